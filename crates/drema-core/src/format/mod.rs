@@ -4,6 +4,7 @@
 
 mod read;
 mod records;
+mod summary;
 mod write;
 
 use std::fmt;
@@ -13,6 +14,7 @@ pub use read::{EpisodeReader, TopicInfo};
 pub use records::{
     KEYFRAME_SCHEMA, KeyframeRecord, OBJECT_STATES_SCHEMA, ObjectStatesRecord, json_schema_of,
 };
+pub use summary::{CameraSummary, EpisodeSummary, KeyframeSummary, TopicSummary};
 pub use write::{WriteOptions, write_episode, write_episode_to};
 
 /// A `MAJOR.MINOR` format version. Readers accept every minor version of their major version

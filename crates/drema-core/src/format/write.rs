@@ -53,11 +53,12 @@ pub fn write_episode(path: &Path, episode: &Episode, options: &WriteOptions) -> 
         Some(p) if !p.as_os_str().is_empty() => p,
         _ => Path::new("."),
     };
-    let tmp = tempfile::Builder::new()
-        .prefix(".drema-episode-")
-        .suffix(".mcap.tmp")
-        .tempfile_in(dir)
-        .map_err(io)?;
+    let mut builder = tempfile::Builder::new();
+    builder.prefix(".drema-episode-").suffix(".mcap.tmp");
+    // tempfile creates 0600 files; an episode is an ordinary output file.
+    #[cfg(unix)]
+    builder.permissions(std::os::unix::fs::PermissionsExt::from_mode(0o644));
+    let tmp = builder.tempfile_in(dir).map_err(io)?;
     let mut out = BufWriter::new(tmp);
     write_episode_to(&mut out, episode, options).map_err(|e| match e {
         FormatError::Container { source, .. } => FormatError::container(path, source),

@@ -1,0 +1,120 @@
+//! drema-cli: the `drema-cli` binary — subcommands, human-readable reports, exit codes. Logic
+//! that Python also needs lives in the library crates; this file only parses flags and prints.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+use drema_core::format::{EpisodeReader, EpisodeSummary};
+
+/// drema turns a few robot demonstrations into many verified new ones.
+#[derive(Parser)]
+#[command(name = "drema-cli", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Validate an episode MCAP file and print its task, topics, cameras, keyframes and duration.
+    ///
+    /// The whole file is decoded, so a zero exit status means the file is a valid drema
+    /// episode. On a bad file the message names the file and the problem, and the exit status
+    /// is 2.
+    Inspect {
+        /// The episode (`.mcap`) to inspect.
+        file: PathBuf,
+        /// Print the summary as JSON instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Inspect { file, json } => match inspect(&file, json) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("error: {e}");
+                ExitCode::from(2)
+            }
+        },
+    }
+}
+
+fn inspect(file: &PathBuf, json: bool) -> anyhow::Result<()> {
+    let reader = EpisodeReader::open(file)?;
+    let summary = EpisodeSummary::of(&reader)?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&summary)?);
+    } else {
+        print!("{}", render(&summary));
+    }
+    Ok(())
+}
+
+fn render(s: &EpisodeSummary) -> String {
+    use std::fmt::Write;
+    let mut out = String::new();
+    let _ = writeln!(out, "{}", s.path);
+    let _ = writeln!(
+        out,
+        "  task         {} (variation {}): {:?}",
+        s.task, s.variation, s.instruction
+    );
+    let _ = writeln!(
+        out,
+        "  format       {} (written by drema {})",
+        s.format_version,
+        if s.drema_version.is_empty() { "?" } else { &s.drema_version }
+    );
+    let _ = writeln!(out, "  duration     {:.3} s, {} steps", s.duration_s, s.steps);
+    if let Some(source) = &s.source_demo {
+        let _ = writeln!(out, "  source demo  {source}");
+    }
+    if let Some(t) = &s.transform {
+        let _ = writeln!(out, "  transform    {}", serde_json::to_string(t).unwrap_or_default());
+    }
+    if let Some(e) = s.verification_error {
+        let _ = writeln!(out, "  verified     max object error {:.4} m", e);
+    }
+    let _ = writeln!(out, "  objects      {}", s.objects.join(", "));
+    let _ = writeln!(out, "  robot URDF   {}", if s.robot_urdf { "attached" } else { "none" });
+    let _ = writeln!(out, "topics ({}):", s.topics.len());
+    for t in &s.topics {
+        let _ = writeln!(out, "  {:<32} {:<26} {:>6} msgs", t.topic, t.schema, t.messages);
+    }
+    let _ = writeln!(out, "cameras ({}):", s.cameras.len());
+    for c in &s.cameras {
+        let streams: Vec<&str> = [(c.rgb, "rgb"), (c.depth, "depth"), (c.mask, "mask")]
+            .iter()
+            .filter(|(on, _)| *on)
+            .map(|(_, n)| *n)
+            .collect();
+        let [fx, fy, cx, cy] = c.fx_fy_cx_cy;
+        let _ = writeln!(
+            out,
+            "  {:<16} {}×{}  fx {fx:.1} fy {fy:.1} cx {cx:.1} cy {cy:.1}  {} obs  [{}]",
+            c.name,
+            c.width,
+            c.height,
+            c.observations,
+            streams.join(", ")
+        );
+    }
+    let _ = writeln!(out, "keyframes ({}):", s.keyframes.len());
+    for k in &s.keyframes {
+        let [x, y, z] = k.ee_pose.position;
+        let _ = writeln!(
+            out,
+            "  #{:<3} t={:>7.3} s  tcp ({x:+.3}, {y:+.3}, {z:+.3}) m  gripper {}{}",
+            k.index,
+            k.time_s,
+            if k.gripper_open { "open" } else { "closed" },
+            if k.ignore_collisions { "  (ignore collisions)" } else { "" }
+        );
+    }
+    out
+}
