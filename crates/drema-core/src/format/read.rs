@@ -1,7 +1,7 @@
 //! Reading episodes: one validating pass at open (container, CRCs, metadata, version, schemas),
 //! then reads that decode only the topics asked for.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 
 use foxglove::Decode;
@@ -54,8 +54,86 @@ pub struct EpisodeReader {
 /// Raw messages of the topics a read asked for, by topic, each `(log_time_ns, payload)`.
 type Collected = BTreeMap<String, Vec<(u64, Vec<u8>)>>;
 
-fn stream_options() -> mcap::read::Options {
-    mcap::read::Options::ValidateChunkCrcs
+/// Largest decompressed chunk accepted. A corrupt chunk header can claim exabytes, and the MCAP
+/// reader would try to allocate them before any CRC is checked.
+pub const MAX_CHUNK_BYTES: u64 = 1 << 30;
+
+struct ChannelRef {
+    topic: String,
+    schema_name: String,
+    schema_encoding: String,
+    message_encoding: String,
+}
+
+enum Item<'a> {
+    Metadata(mcap::records::Metadata),
+    Attachment { name: String, data: &'a [u8] },
+    Message { channel: &'a ChannelRef, log_time: u64, data: &'a [u8] },
+}
+
+/// Walks every record of an in-memory MCAP file (chunks flattened) with mcap's sans-io reader,
+/// CRC-checking each chunk before parsing it and bounding every record's size, so damaged
+/// files give errors instead of huge allocations.
+fn scan(
+    path: &Path,
+    bytes: &[u8],
+    mut visit: impl FnMut(Item<'_>) -> Result<(), FormatError>,
+) -> Result<(), FormatError> {
+    use mcap::records::Record;
+    use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
+    let container = |e| FormatError::container(path, e);
+    let mut reader = LinearReader::new_with_options(
+        LinearReaderOptions::default()
+            .with_prevalidate_chunk_crcs(true)
+            .with_record_length_limit(MAX_CHUNK_BYTES as usize),
+    );
+    let mut rest = bytes;
+    let mut schemas: HashMap<u16, (String, String)> = HashMap::new();
+    let mut channels: HashMap<u16, ChannelRef> = HashMap::new();
+    while let Some(event) = reader.next_event() {
+        match event.map_err(container)? {
+            LinearReadEvent::ReadRequest(need) => {
+                let len = need.min(rest.len());
+                reader.insert(len).copy_from_slice(&rest[..len]);
+                reader.notify_read(len);
+                rest = &rest[len..];
+            }
+            LinearReadEvent::Record { data, opcode } => match mcap::parse_record(opcode, data).map_err(container)? {
+                Record::Schema { header, .. } => {
+                    schemas.insert(header.id, (header.name, header.encoding));
+                }
+                Record::Channel(c) => {
+                    let (schema_name, schema_encoding) = if c.schema_id == 0 {
+                        (String::new(), String::new())
+                    } else {
+                        schemas
+                            .get(&c.schema_id)
+                            .cloned()
+                            .ok_or_else(|| container(mcap::McapError::UnknownSchema(c.topic.clone(), c.schema_id)))?
+                    };
+                    channels.insert(
+                        c.id,
+                        ChannelRef {
+                            topic: c.topic,
+                            schema_name,
+                            schema_encoding,
+                            message_encoding: c.message_encoding,
+                        },
+                    );
+                }
+                Record::Message { header, data } => {
+                    let channel = channels
+                        .get(&header.channel_id)
+                        .ok_or_else(|| container(mcap::McapError::UnknownChannel(header.sequence, header.channel_id)))?;
+                    visit(Item::Message { channel, log_time: header.log_time, data: &data })?;
+                }
+                Record::Metadata(m) => visit(Item::Metadata(m))?,
+                Record::Attachment { header, data, .. } => visit(Item::Attachment { name: header.name, data: &data })?,
+                _ => {}
+            },
+        }
+    }
+    Ok(())
 }
 
 impl EpisodeReader {
@@ -72,56 +150,43 @@ impl EpisodeReader {
     /// Validates an episode held in memory; `path` only names it in errors.
     pub fn from_bytes(path: impl AsRef<Path>, bytes: Vec<u8>) -> Result<Self, FormatError> {
         let path = path.as_ref().to_path_buf();
-        let container = |e| FormatError::container(&path, e);
 
-        // Pass 1: top-level records (metadata, attachments) without decompressing chunks.
+        // One validating pass: every chunk's CRC is checked before its records are parsed,
+        // and no record may claim more than MAX_CHUNK_BYTES.
         let mut metadata_map = None;
         let mut robot_urdf = None;
-        for record in mcap::read::LinearReader::new(&bytes).map_err(container)? {
-            match record.map_err(container)? {
-                mcap::records::Record::Metadata(m) if m.name == METADATA_NAME => {
-                    metadata_map = Some(m.metadata)
-                }
-                mcap::records::Record::Attachment { header, data, .. }
-                    if header.name == URDF_ATTACHMENT =>
-                {
-                    let text = String::from_utf8(data.into_owned()).map_err(|_| {
-                        FormatError::InvalidMetadata {
-                            path: path.clone(),
-                            key: URDF_ATTACHMENT.into(),
-                            problem: "the URDF attachment is not UTF-8 text".into(),
-                        }
+        let mut topics: BTreeMap<String, TopicInfo> = BTreeMap::new();
+        scan(&path, &bytes, |item| {
+            match item {
+                Item::Metadata(m) if m.name == METADATA_NAME => metadata_map = Some(m.metadata),
+                Item::Metadata(_) => {}
+                Item::Attachment { name, data } if name == URDF_ATTACHMENT => {
+                    let text = String::from_utf8(data.to_vec()).map_err(|_| FormatError::InvalidMetadata {
+                        path: path.clone(),
+                        key: URDF_ATTACHMENT.into(),
+                        problem: "the URDF attachment is not UTF-8 text".into(),
                     })?;
                     robot_urdf = Some(text);
                 }
-                _ => {}
+                Item::Attachment { .. } => {}
+                Item::Message { channel, log_time, .. } => {
+                    let info = topics.entry(channel.topic.clone()).or_insert_with(|| TopicInfo {
+                        topic: channel.topic.clone(),
+                        schema_name: channel.schema_name.clone(),
+                        schema_encoding: channel.schema_encoding.clone(),
+                        message_encoding: channel.message_encoding.clone(),
+                        message_count: 0,
+                        time_range: (log_time, log_time),
+                    });
+                    info.message_count += 1;
+                    info.time_range.0 = info.time_range.0.min(log_time);
+                    info.time_range.1 = info.time_range.1.max(log_time);
+                }
             }
-        }
+            Ok(())
+        })?;
         let metadata_map = metadata_map.ok_or_else(|| FormatError::MissingMetadata { path: path.clone() })?;
         let metadata = parse_metadata(&path, &metadata_map)?;
-
-        // Pass 2: every message, CRC-checked, counted per topic (payloads are not decoded).
-        let mut topics: BTreeMap<String, TopicInfo> = BTreeMap::new();
-        let stream = mcap::MessageStream::new_with_options(&bytes, stream_options().into())
-            .map_err(container)?;
-        for message in stream {
-            let message = message.map_err(container)?;
-            let channel = &message.channel;
-            let info = topics.entry(channel.topic.clone()).or_insert_with(|| TopicInfo {
-                topic: channel.topic.clone(),
-                schema_name: channel.schema.as_ref().map_or(String::new(), |s| s.name.clone()),
-                schema_encoding: channel
-                    .schema
-                    .as_ref()
-                    .map_or(String::new(), |s| s.encoding.clone()),
-                message_encoding: channel.message_encoding.clone(),
-                message_count: 0,
-                time_range: (message.log_time, message.log_time),
-            });
-            info.message_count += 1;
-            info.time_range.0 = info.time_range.0.min(message.log_time);
-            info.time_range.1 = info.time_range.1.max(message.log_time);
-        }
 
         for info in topics.values() {
             check_schema(&path, info)?;
@@ -235,18 +300,15 @@ impl EpisodeReader {
     }
 
     fn collect(&self, wanted: impl Fn(&str) -> bool) -> Result<Collected, FormatError> {
-        let container = |e| FormatError::container(&self.path, e);
         let mut out = Collected::new();
-        let stream = mcap::MessageStream::new_with_options(&self.bytes, stream_options().into())
-            .map_err(container)?;
-        for message in stream {
-            let message = message.map_err(container)?;
-            if wanted(&message.channel.topic) {
-                out.entry(message.channel.topic.clone())
-                    .or_default()
-                    .push((message.log_time, message.data.into_owned()));
+        scan(&self.path, &self.bytes, |item| {
+            if let Item::Message { channel, log_time, data } = item {
+                if wanted(&channel.topic) {
+                    out.entry(channel.topic.clone()).or_default().push((log_time, data.to_vec()));
+                }
             }
-        }
+            Ok(())
+        })?;
         Ok(out)
     }
 
