@@ -1,0 +1,9 @@
+"""Type stubs of the Rust extension module."""
+
+__version__: str
+FORMAT_VERSION: str
+
+class DremaError(Exception): ...
+class FormatError(DremaError): ...
+
+def inspect_json(path: str) -> str: ...

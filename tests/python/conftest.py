@@ -1,0 +1,57 @@
+"""Shared fixtures: run drema's Rust fixtures and CLI from the workspace being tested."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT / "docs" / "examples"))
+
+
+def cargo(*args: str) -> subprocess.CompletedProcess:
+    """Run a cargo command in the workspace (reusing the build the Rust tests made)."""
+    env = dict(os.environ)
+    return subprocess.run(["cargo", *args], cwd=ROOT, env=env, capture_output=True, text=True)
+
+
+@pytest.fixture(scope="session")
+def reference_episode(tmp_path_factory) -> tuple[Path, dict]:
+    """The Rust reference episode written by drema, and every value it holds."""
+    out = tmp_path_factory.mktemp("reference")
+    mcap, expected = out / "reference.mcap", out / "reference.json"
+    run = cargo("run", "-q", "-p", "drema-e2e", "--example", "write_reference_episode", "--",
+                str(mcap), str(expected))
+    assert run.returncode == 0, run.stderr
+    return mcap, json.loads(expected.read_text())
+
+
+def dump_with_drema(path: Path) -> dict:
+    """Every value drema decodes from ``path``."""
+    run = cargo("run", "-q", "-p", "drema-e2e", "--example", "dump_episode", "--", str(path))
+    assert run.returncode == 0, run.stderr
+    return json.loads(run.stdout)
+
+
+def drema_cli(*args: str) -> subprocess.CompletedProcess:
+    return cargo("run", "-q", "-p", "drema-cli", "--", *args)
+
+
+def assert_pose(actual: dict, expected: dict, tol: float = 1e-9) -> None:
+    """Positions equal; quaternions (x, y, z, w) equal up to sign."""
+    for a, e in zip(actual["position"], expected["position"]):
+        assert math.isclose(a, e, abs_tol=tol), (actual, expected)
+    dot = sum(a * e for a, e in zip(actual["orientation"], expected["orientation"]))
+    assert math.isclose(abs(dot), 1.0, abs_tol=tol), (actual, expected)
+
+
+def assert_close_lists(actual, expected, tol: float) -> None:
+    assert len(actual) == len(expected)
+    for a, e in zip(actual, expected):
+        assert math.isclose(a, e, abs_tol=tol), (a, e)
