@@ -81,49 +81,67 @@ def tcp_down(position):
 
 def build_demo() -> dict:
     """Every value the demo holds, in the shape drema's test dump uses."""
-    camera_pose = {"position": [1.0, 0.0, 0.5], "orientation": [-0.6532815, 0.6532815, -0.2705981, 0.2705981]}
-    rgb = [(x * 30 + c * 7 + y) % 256 for y in range(HEIGHT) for x in range(WIDTH) for c in range(3)]
-    depth = [0.0 if (x, y) == (0, 0) else 0.8 + 0.01 * x + 0.02 * y for y in range(HEIGHT) for x in range(WIDTH)]
+    camera_pose = {
+        "position": [1.0, 0.0, 0.5],
+        "orientation": [-0.6532815, 0.6532815, -0.2705981, 0.2705981],
+    }
+    rgb = [
+        (x * 30 + c * 7 + y) % 256 for y in range(HEIGHT) for x in range(WIDTH) for c in range(3)
+    ]
+    depth = [
+        0.0 if (x, y) == (0, 0) else 0.8 + 0.01 * x + 0.02 * y
+        for y in range(HEIGHT)
+        for x in range(WIDTH)
+    ]
     depth = [struct.unpack("<f", struct.pack("<f", d))[0] for d in depth]  # as stored (f32)
     mask = [1 if 2 <= x <= 4 and 2 <= y <= 3 else 0 for y in range(HEIGHT) for x in range(WIDTH)]
     block = [(0.55, -0.05, 0.02), (0.55, 0.08, 0.02)]
     keyframes = []
     steps = []
-    for i, (tcp, gripper_open) in enumerate([((0.52, -0.05, 0.03), False), ((0.52, 0.08, 0.03), False)]):
+    for i, (tcp, gripper_open) in enumerate(
+        [((0.52, -0.05, 0.03), False), ((0.52, 0.08, 0.03), False)]
+    ):
         t = 2_000_000_000 + i * 500_000_000
         objects = {"block": pose(block[i], yaw=0.1 * i), "goal_zone": pose((0.55, 0.08, 0.0))}
-        keyframes.append({
-            "index": i,
-            "time_ns": t,
-            "ee_pose": tcp_down(tcp),
-            "gripper_open": gripper_open,
-            "ignore_collisions": i == 0,
-            "objects": objects,
-        })
-        steps.append({
-            "time_ns": t,
-            "joints": {
-                "names": JOINTS,
-                "positions": [0.1 * j + 0.05 * i for j in range(7)] + [0.01, 0.01],
-                "velocities": [],
-                "efforts": [],
-            },
-            "links": {"panda_hand": tcp_down((tcp[0], tcp[1], tcp[2] + 0.1034))},
-            "objects": objects,
-        })
+        keyframes.append(
+            {
+                "index": i,
+                "time_ns": t,
+                "ee_pose": tcp_down(tcp),
+                "gripper_open": gripper_open,
+                "ignore_collisions": i == 0,
+                "objects": objects,
+            }
+        )
+        steps.append(
+            {
+                "time_ns": t,
+                "joints": {
+                    "names": JOINTS,
+                    "positions": [0.1 * j + 0.05 * i for j in range(7)] + [0.01, 0.01],
+                    "velocities": [],
+                    "efforts": [],
+                },
+                "links": {"panda_hand": tcp_down((tcp[0], tcp[1], tcp[2] + 0.1034))},
+                "objects": objects,
+            }
+        )
     cameras = {
-        "front": [{
-            "time_ns": k["time_ns"],
-            "t_world_camera": camera_pose,
-            "width": WIDTH,
-            "height": HEIGHT,
-            "k": K,
-            "distortion_model": "plumb_bob",
-            "d": DISTORTION,
-            "rgb": rgb,
-            "depth": depth,
-            "mask": mask,
-        } for k in keyframes]
+        "front": [
+            {
+                "time_ns": k["time_ns"],
+                "t_world_camera": camera_pose,
+                "width": WIDTH,
+                "height": HEIGHT,
+                "k": K,
+                "distortion_model": "plumb_bob",
+                "d": DISTORTION,
+                "rgb": rgb,
+                "depth": depth,
+                "mask": mask,
+            }
+            for k in keyframes
+        ]
     }
     metadata = {
         "task": "push_block",
@@ -134,8 +152,13 @@ def build_demo() -> dict:
         "verification_error": None,
         "format_version": "1.0",
     }
-    return {"metadata": metadata, "robot_urdf": None, "keyframes": keyframes, "steps": steps,
-            "cameras": cameras}
+    return {
+        "metadata": metadata,
+        "robot_urdf": None,
+        "keyframes": keyframes,
+        "steps": steps,
+        "cameras": cameras,
+    }
 
 
 def stamp(t: int) -> Timestamp:
@@ -145,9 +168,13 @@ def stamp(t: int) -> Timestamp:
 def transform(t: int, child: str, p: dict) -> FrameTransform:
     x, y, z = p["position"]
     qx, qy, qz, qw = p["orientation"]
-    return FrameTransform(timestamp=stamp(t), parent_frame_id="world", child_frame_id=child,
-                          translation=Vector3(x=x, y=y, z=z),
-                          rotation=Quaternion(x=qx, y=qy, z=qz, w=qw))
+    return FrameTransform(
+        timestamp=stamp(t),
+        parent_frame_id="world",
+        child_frame_id=child,
+        translation=Vector3(x=x, y=y, z=z),
+        rotation=Quaternion(x=qx, y=qy, z=qz, w=qw),
+    )
 
 
 def write_demo(path: str) -> dict:
@@ -156,20 +183,37 @@ def write_demo(path: str) -> dict:
     meta = demo["metadata"]
     ctx = foxglove.Context()
     with foxglove.open_mcap(path, allow_overwrite=True, context=ctx) as writer:
-        writer.write_metadata("drema.episode", {
-            "format_version": meta["format_version"],
-            "task": meta["task"],
-            "instruction": meta["instruction"],
-            "variation": str(meta["variation"]),
-        })
+        writer.write_metadata(
+            "drema.episode",
+            {
+                "format_version": meta["format_version"],
+                "task": meta["task"],
+                "instruction": meta["instruction"],
+                "variation": str(meta["variation"]),
+            },
+        )
         tf = FrameTransformsChannel("/tf", context=ctx)
         joints = JointStatesChannel("/robot/joint_states", context=ctx)
-        keyframe = foxglove.Channel("/drema/keyframe", schema=foxglove.Schema(
-            name="drema.Keyframe", encoding="jsonschema", data=json.dumps(KEYFRAME_SCHEMA).encode()),
-            message_encoding="json", context=ctx)
-        objects = foxglove.Channel("/drema/objects", schema=foxglove.Schema(
-            name="drema.ObjectStates", encoding="jsonschema",
-            data=json.dumps(OBJECT_STATES_SCHEMA).encode()), message_encoding="json", context=ctx)
+        keyframe = foxglove.Channel(
+            "/drema/keyframe",
+            schema=foxglove.Schema(
+                name="drema.Keyframe",
+                encoding="jsonschema",
+                data=json.dumps(KEYFRAME_SCHEMA).encode(),
+            ),
+            message_encoding="json",
+            context=ctx,
+        )
+        objects = foxglove.Channel(
+            "/drema/objects",
+            schema=foxglove.Schema(
+                name="drema.ObjectStates",
+                encoding="jsonschema",
+                data=json.dumps(OBJECT_STATES_SCHEMA).encode(),
+            ),
+            message_encoding="json",
+            context=ctx,
+        )
         image = RawImageChannel("/camera/front/image", context=ctx)
         depth = RawImageChannel("/camera/front/depth", context=ctx)
         mask = RawImageChannel("/camera/front/mask", context=ctx)
@@ -182,26 +226,68 @@ def write_demo(path: str) -> dict:
             transforms.append(transform(t, "camera/front", obs["t_world_camera"]))
             tf.log(FrameTransforms(transforms=transforms), log_time=t)
             j = step["joints"]
-            joints.log(JointStates(timestamp=stamp(t), joints=[
-                JointState(name=n, position=p) for n, p in zip(j["names"], j["positions"])]),
-                log_time=t)
-            keyframe.log({key: k[key] for key in
-                          ("index", "ee_pose", "gripper_open", "ignore_collisions")}, log_time=t)
+            joints.log(
+                JointStates(
+                    timestamp=stamp(t),
+                    joints=[
+                        JointState(name=n, position=p) for n, p in zip(j["names"], j["positions"])
+                    ],
+                ),
+                log_time=t,
+            )
+            keyframe.log(
+                {key: k[key] for key in ("index", "ee_pose", "gripper_open", "ignore_collisions")},
+                log_time=t,
+            )
             objects.log({"objects": k["objects"]}, log_time=t)
-            calibration.log(CameraCalibration(
-                timestamp=stamp(t), frame_id="camera/front", width=WIDTH, height=HEIGHT,
-                distortion_model="plumb_bob", D=DISTORTION, K=K), log_time=t)
-            image.log(RawImage(timestamp=stamp(t), frame_id="camera/front", width=WIDTH,
-                               height=HEIGHT, encoding="rgb8", step=WIDTH * 3,
-                               data=bytes(obs["rgb"])), log_time=t)
-            depth.log(RawImage(timestamp=stamp(t), frame_id="camera/front", width=WIDTH,
-                               height=HEIGHT, encoding="32FC1", step=WIDTH * 4,
-                               data=struct.pack(f"<{WIDTH * HEIGHT}f", *obs["depth"])),
-                      log_time=t)
-            mask.log(RawImage(timestamp=stamp(t), frame_id="camera/front", width=WIDTH,
-                              height=HEIGHT, encoding="16UC1", step=WIDTH * 2,
-                              data=struct.pack(f"<{WIDTH * HEIGHT}H", *obs["mask"])),
-                     log_time=t)
+            calibration.log(
+                CameraCalibration(
+                    timestamp=stamp(t),
+                    frame_id="camera/front",
+                    width=WIDTH,
+                    height=HEIGHT,
+                    distortion_model="plumb_bob",
+                    D=DISTORTION,
+                    K=K,
+                ),
+                log_time=t,
+            )
+            image.log(
+                RawImage(
+                    timestamp=stamp(t),
+                    frame_id="camera/front",
+                    width=WIDTH,
+                    height=HEIGHT,
+                    encoding="rgb8",
+                    step=WIDTH * 3,
+                    data=bytes(obs["rgb"]),
+                ),
+                log_time=t,
+            )
+            depth.log(
+                RawImage(
+                    timestamp=stamp(t),
+                    frame_id="camera/front",
+                    width=WIDTH,
+                    height=HEIGHT,
+                    encoding="32FC1",
+                    step=WIDTH * 4,
+                    data=struct.pack(f"<{WIDTH * HEIGHT}f", *obs["depth"]),
+                ),
+                log_time=t,
+            )
+            mask.log(
+                RawImage(
+                    timestamp=stamp(t),
+                    frame_id="camera/front",
+                    width=WIDTH,
+                    height=HEIGHT,
+                    encoding="16UC1",
+                    step=WIDTH * 2,
+                    data=struct.pack(f"<{WIDTH * HEIGHT}H", *obs["mask"]),
+                ),
+                log_time=t,
+            )
     return demo
 
 

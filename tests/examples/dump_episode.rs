@@ -5,7 +5,9 @@ use drema_core::format::EpisodeReader;
 use drema_e2e::EpisodeDump;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let path = std::env::args_os().nth(1).ok_or("usage: dump_episode FILE.mcap")?;
+    let path = std::env::args_os()
+        .nth(1)
+        .ok_or("usage: dump_episode FILE.mcap")?;
     let episode = EpisodeReader::open(&path)?.read_episode()?;
     println!("{}", serde_json::to_string(&EpisodeDump::of(&episode))?);
     Ok(())

@@ -26,8 +26,17 @@ def reference_episode(tmp_path_factory) -> tuple[Path, dict]:
     """The Rust reference episode written by drema, and every value it holds."""
     out = tmp_path_factory.mktemp("reference")
     mcap, expected = out / "reference.mcap", out / "reference.json"
-    run = cargo("run", "-q", "-p", "drema-e2e", "--example", "write_reference_episode", "--",
-                str(mcap), str(expected))
+    run = cargo(
+        "run",
+        "-q",
+        "-p",
+        "drema-e2e",
+        "--example",
+        "write_reference_episode",
+        "--",
+        str(mcap),
+        str(expected),
+    )
     assert run.returncode == 0, run.stderr
     return mcap, json.loads(expected.read_text())
 

@@ -27,7 +27,8 @@ def read_with_python_mcap(path):
                 jsonschema.validate(decoded, json.loads(schema.data))
             else:
                 decoded = DecoderFactory().decoder_for(channel.message_encoding, schema)(
-                    message.data)
+                    message.data
+                )
             by_topic[channel.topic].append((message.log_time, decoded))
     return metadata, attachments, schemas, by_topic
 
@@ -54,8 +55,10 @@ def test_python_mcap_decodes_every_value_drema_wrote(reference_episode):
     assert len(keyframes) == len(expected["keyframes"])
     for (t, k), e in zip(keyframes, expected["keyframes"]):
         assert t == e["time_ns"] and k["index"] == e["index"]
-        assert (k["gripper_open"], k["ignore_collisions"]) == (e["gripper_open"],
-                                                               e["ignore_collisions"])
+        assert (k["gripper_open"], k["ignore_collisions"]) == (
+            e["gripper_open"],
+            e["ignore_collisions"],
+        )
         assert_pose(k["ee_pose"], e["ee_pose"])
         assert set(objects[t]["objects"]) == set(e["objects"])
         for name, p in e["objects"].items():
@@ -114,8 +117,15 @@ def test_drema_reads_a_demo_written_with_foxglove_sdk(tmp_path):
     expected = write_demo.write_demo(str(path))
     got = dump_with_drema(path)
 
-    for key in ("task", "instruction", "variation", "source_demo", "transform",
-                "verification_error", "format_version"):
+    for key in (
+        "task",
+        "instruction",
+        "variation",
+        "source_demo",
+        "transform",
+        "verification_error",
+        "format_version",
+    ):
         assert got["metadata"][key] == expected["metadata"][key], key
     assert got["robot_urdf"] is None
     assert len(got["keyframes"]) == len(expected["keyframes"])

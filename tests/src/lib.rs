@@ -14,6 +14,17 @@ use drema_core::image::{DepthImage, MaskImage, RgbImage};
 use nalgebra::{Isometry3, Point2, Point3, Translation3, UnitQuaternion, Vector3};
 use serde::Serialize;
 
+/// The rest posture DreMa's code uses for the Panda's seven arm joints, radians.
+pub const PANDA_REST: [f64; 7] = [
+    0.0,
+    0.1745,
+    0.0,
+    -0.8727,
+    0.0,
+    1.2217,
+    std::f64::consts::FRAC_PI_4,
+];
+
 /// Half the edge of the reference block, metres.
 const BLOCK_HALF: f64 = 0.025;
 
@@ -32,7 +43,10 @@ pub fn look_at(eye: Point3<f64>, target: Point3<f64>) -> Pose {
 
 /// Ray-casts the reference scene — a checkered table plane z = 0 and an axis-aligned cube
 /// (label 1) centred at `block` — giving exact RGB, z-depth and instance mask.
-pub fn render_reference(camera: &CameraFrame, block: &Point3<f64>) -> (RgbImage, DepthImage, MaskImage) {
+pub fn render_reference(
+    camera: &CameraFrame,
+    block: &Point3<f64>,
+) -> (RgbImage, DepthImage, MaskImage) {
     let (w, h) = (camera.width, camera.height);
     let mut rgb = RgbImage::zeros(w, h);
     let mut depth = DepthImage::zeros(w, h);
@@ -59,7 +73,11 @@ pub fn render_reference(camera: &CameraFrame, block: &Point3<f64>) -> (RgbImage,
                 let t = -origin.z / dir.z;
                 let p = origin + dir * t;
                 let check = ((p.x / 0.05).floor() + (p.y / 0.05).floor()) as i64 & 1;
-                let c = if check == 0 { [180, 170, 150] } else { [120, 110, 95] };
+                let c = if check == 0 {
+                    [180, 170, 150]
+                } else {
+                    [120, 110, 95]
+                };
                 Some((t, c, 0))
             } else {
                 None
@@ -78,7 +96,10 @@ pub fn render_reference(camera: &CameraFrame, block: &Point3<f64>) -> (RgbImage,
 pub fn panda_joint_names() -> Vec<String> {
     (1..=7)
         .map(|i| format!("panda_joint{i}"))
-        .chain(["panda_finger_joint1".to_string(), "panda_finger_joint2".to_string()])
+        .chain([
+            "panda_finger_joint1".to_string(),
+            "panda_finger_joint2".to_string(),
+        ])
         .collect()
 }
 
@@ -87,7 +108,8 @@ pub fn panda_joint_names() -> Vec<String> {
 /// distortion that moves with the TCP. Every image is ray-cast from the poses it is stored
 /// with, so pose, intrinsics and pixels agree.
 pub fn reference_episode() -> Episode {
-    let mut metadata = EpisodeMetadata::new("format_reference", "put the red block on the target", 2);
+    let mut metadata =
+        EpisodeMetadata::new("format_reference", "put the red block on the target", 2);
     metadata.source_demo = Some("demo_000".into());
     metadata.transform = Some(drema_core::transform::EquivariantTransform::Environment {
         yaw: 0.5,
@@ -106,7 +128,12 @@ pub fn reference_episode() -> Episode {
     let plan = [
         (tcp(start + Vector3::new(0.0, 0.0, 0.1)), true, false, start),
         (tcp(start), false, false, start),
-        (tcp(start + Vector3::new(0.0, 0.0, 0.15)), false, true, start + Vector3::new(0.0, 0.0, 0.15)),
+        (
+            tcp(start + Vector3::new(0.0, 0.0, 0.15)),
+            false,
+            true,
+            start + Vector3::new(0.0, 0.0, 0.15),
+        ),
         (tcp(goal), true, false, goal),
     ];
     let front = CameraFrame {
@@ -129,8 +156,11 @@ pub fn reference_episode() -> Episode {
         ]);
         // An intermediate step halfway to each keyframe, then the keyframe itself.
         let positions = |s: f64| -> Vec<f64> {
-            let rest = [0.0, 0.1745, 0.0, -0.8727, 0.0, 1.2217, 0.7854];
-            let mut q: Vec<f64> = rest.iter().enumerate().map(|(j, r)| r + 0.05 * s * (j as f64 + 1.0)).collect();
+            let mut q: Vec<f64> = PANDA_REST
+                .iter()
+                .enumerate()
+                .map(|(j, r)| r + 0.05 * s * (j as f64 + 1.0))
+                .collect();
             let f = if *gripper_open { 0.04 } else { 0.025 };
             q.extend([f, f]);
             q
@@ -143,7 +173,10 @@ pub fn reference_episode() -> Episode {
                 joints,
                 links: BTreeMap::from([
                     ("panda_link0".to_string(), Pose::identity()),
-                    ("panda_hand".to_string(), *t_world_tcp * Isometry3::translation(0.0, 0.0, -0.1034)),
+                    (
+                        "panda_hand".to_string(),
+                        *t_world_tcp * Isometry3::translation(0.0, 0.0, -0.1034),
+                    ),
                 ]),
                 objects: objects.clone(),
             });
@@ -168,7 +201,10 @@ pub fn reference_episode() -> Episode {
             width: 24,
             height: 16,
         };
-        for (camera, list) in [(&front, &mut observations_front), (&wrist, &mut observations_wrist)] {
+        for (camera, list) in [
+            (&front, &mut observations_front),
+            (&wrist, &mut observations_wrist),
+        ] {
             let (rgb, depth, mask) = render_reference(camera, block);
             list.push(CameraObservation {
                 time_ns,
@@ -179,8 +215,12 @@ pub fn reference_episode() -> Episode {
             });
         }
     }
-    episode.observations.insert("front".into(), observations_front);
-    episode.observations.insert("wrist".into(), observations_wrist);
+    episode
+        .observations
+        .insert("front".into(), observations_front);
+    episode
+        .observations
+        .insert("wrist".into(), observations_wrist);
     episode
 }
 
@@ -219,8 +259,14 @@ impl EpisodeDump {
             ("variation".to_string(), json!(m.variation)),
             ("source_demo".to_string(), json!(m.source_demo)),
             ("transform".to_string(), json!(m.transform)),
-            ("verification_error".to_string(), json!(m.verification_error)),
-            ("format_version".to_string(), json!(m.format_version.to_string())),
+            (
+                "verification_error".to_string(),
+                json!(m.verification_error),
+            ),
+            (
+                "format_version".to_string(),
+                json!(m.format_version.to_string()),
+            ),
         ]);
         let keyframes = e
             .keyframes

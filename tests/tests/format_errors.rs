@@ -1,6 +1,8 @@
 //! Bad input: every damaged or invalid episode gives a typed error naming the file and the
 //! problem — never a panic, never a half-written output.
 
+#![allow(clippy::unwrap_used)] // a failed unwrap is a failed test
+
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -56,10 +58,18 @@ fn rebuild(
         }
         let key = (msg.topic.clone(), msg.schema.0.clone());
         let id = *ids.entry(key).or_insert_with(|| {
-            let sid = out.add_schema(&msg.schema.0, &msg.schema.1, &msg.schema.2).unwrap();
-            out.add_channel(sid, &msg.topic, &msg.encoding, &BTreeMap::new()).unwrap()
+            let sid = out
+                .add_schema(&msg.schema.0, &msg.schema.1, &msg.schema.2)
+                .unwrap();
+            out.add_channel(sid, &msg.topic, &msg.encoding, &BTreeMap::new())
+                .unwrap()
         });
-        let header = mcap::records::MessageHeader { channel_id: id, sequence: 0, log_time: msg.log_time, publish_time: msg.log_time };
+        let header = mcap::records::MessageHeader {
+            channel_id: id,
+            sequence: 0,
+            log_time: msg.log_time,
+            publish_time: msg.log_time,
+        };
         out.write_to_known_channel(&header, &msg.data).unwrap();
     }
     out.finish().unwrap();
@@ -68,7 +78,9 @@ fn rebuild(
 }
 
 fn open_and_read(path: &Path, bytes: Vec<u8>) -> Result<(), FormatError> {
-    EpisodeReader::from_bytes(path, bytes)?.read_episode().map(|_| ())
+    EpisodeReader::from_bytes(path, bytes)?
+        .read_episode()
+        .map(|_| ())
 }
 
 fn message_of(e: &FormatError) -> String {
@@ -82,9 +94,20 @@ fn truncated_file() {
     let dir = tempfile::tempdir().unwrap();
     let (_, bytes) = reference_bytes(dir.path());
     let path = dir.path().join("bad.mcap");
-    for keep in [0, 7, 8, 100, bytes.len() / 2, bytes.len() - 9, bytes.len() - 1] {
+    for keep in [
+        0,
+        7,
+        8,
+        100,
+        bytes.len() / 2,
+        bytes.len() - 9,
+        bytes.len() - 1,
+    ] {
         let err = open_and_read(&path, bytes[..keep].to_vec()).unwrap_err();
-        assert!(matches!(err, FormatError::Container { .. }), "cut at {keep}: {err:?}");
+        assert!(
+            matches!(err, FormatError::Container { .. }),
+            "cut at {keep}: {err:?}"
+        );
         message_of(&err);
     }
     // The same through the file system, as a user meets it.
@@ -102,7 +125,11 @@ fn flipped_bytes_in_a_chunk() {
     let path = dir.path().join("bad.mcap");
     for chunk in &summary.chunk_indexes {
         let data_start = chunk.compressed_data_offset().unwrap() as usize;
-        for offset in [0, chunk.compressed_size as usize / 2, chunk.compressed_size as usize - 1] {
+        for offset in [
+            0,
+            chunk.compressed_size as usize / 2,
+            chunk.compressed_size as usize - 1,
+        ] {
             let mut damaged = bytes.clone();
             damaged[data_start + offset] ^= 0x5a;
             let err = open_and_read(&path, damaged).unwrap_err();
@@ -117,41 +144,73 @@ fn wrong_schema_on_a_known_topic() {
     let dir = tempfile::tempdir().unwrap();
     let (_, bytes) = reference_bytes(dir.path());
     let schema = foxglove::messages::PoseInFrame::get_schema().unwrap();
-    let damaged = rebuild(&bytes, |_| true, |m| {
-        if m.topic == "/tf" {
-            m.schema = (schema.name.clone(), schema.encoding.clone(), schema.data.to_vec());
-        }
-        true
-    });
+    let damaged = rebuild(
+        &bytes,
+        |_| true,
+        |m| {
+            if m.topic == "/tf" {
+                m.schema = (
+                    schema.name.clone(),
+                    schema.encoding.clone(),
+                    schema.data.to_vec(),
+                );
+            }
+            true
+        },
+    );
     let err = open_and_read(&dir.path().join("bad.mcap"), damaged).unwrap_err();
-    assert!(matches!(&err, FormatError::WrongSchema { topic, .. } if topic == "/tf"), "{err:?}");
+    assert!(
+        matches!(&err, FormatError::WrongSchema { topic, .. } if topic == "/tf"),
+        "{err:?}"
+    );
     let text = message_of(&err);
-    assert!(text.contains("foxglove.PoseInFrame") && text.contains("foxglove.FrameTransforms"), "{text}");
+    assert!(
+        text.contains("foxglove.PoseInFrame") && text.contains("foxglove.FrameTransforms"),
+        "{text}"
+    );
     // A JSON record with a protobuf encoding is just as wrong.
-    let damaged = rebuild(&bytes, |_| true, |m| {
-        if m.topic == "/drema/keyframe" {
-            m.encoding = "protobuf".into();
-        }
-        true
-    });
+    let damaged = rebuild(
+        &bytes,
+        |_| true,
+        |m| {
+            if m.topic == "/drema/keyframe" {
+                m.encoding = "protobuf".into();
+            }
+            true
+        },
+    );
     let err = open_and_read(&dir.path().join("bad.mcap"), damaged).unwrap_err();
-    assert!(matches!(&err, FormatError::WrongSchema { topic, .. } if topic == "/drema/keyframe"), "{err:?}");
+    assert!(
+        matches!(&err, FormatError::WrongSchema { topic, .. } if topic == "/drema/keyframe"),
+        "{err:?}"
+    );
 }
 
 #[test]
 fn missing_required_topic() {
     let dir = tempfile::tempdir().unwrap();
     let (_, bytes) = reference_bytes(dir.path());
-    for topic in ["/drema/keyframe", "/drema/objects", "/camera/front/calibration", "/tf"] {
+    for topic in [
+        "/drema/keyframe",
+        "/drema/objects",
+        "/camera/front/calibration",
+        "/tf",
+    ] {
         let damaged = rebuild(&bytes, |_| true, |m| m.topic != topic);
         let err = open_and_read(&dir.path().join("bad.mcap"), damaged).unwrap_err();
-        assert!(matches!(&err, FormatError::MissingTopic { topic: t, .. } if t == topic), "{topic}: {err:?}");
+        assert!(
+            matches!(&err, FormatError::MissingTopic { topic: t, .. } if t == topic),
+            "{topic}: {err:?}"
+        );
         message_of(&err);
     }
     // No metadata record at all: not a drema episode.
     let no_metadata = rebuild(&bytes, |_| false, |_| true);
     let err = open_and_read(&dir.path().join("bad.mcap"), no_metadata).unwrap_err();
-    assert!(matches!(err, FormatError::MissingMetadata { .. }), "{err:?}");
+    assert!(
+        matches!(err, FormatError::MissingMetadata { .. }),
+        "{err:?}"
+    );
 }
 
 #[test]
@@ -162,41 +221,64 @@ fn nan_in_a_pose() {
     let path = dir.path().join("bad.mcap");
     // NaN in a /tf translation.
     let mut first = true;
-    let damaged = rebuild(&bytes, |_| true, |m| {
-        if m.topic == "/tf" && std::mem::take(&mut first) {
-            let msg = FrameTransforms {
-                transforms: vec![FrameTransform {
-                    timestamp: None,
-                    parent_frame_id: "world".into(),
-                    child_frame_id: "object/red_block".into(),
-                    translation: Some(Vector3 { x: f64::NAN, y: 0.0, z: 0.0 }),
-                    rotation: Some(Quaternion { x: 0.0, y: 0.0, z: 0.0, w: 1.0 }),
-                }],
-            };
-            m.data.clear();
-            msg.encode(&mut m.data).unwrap();
-        }
-        true
-    });
+    let damaged = rebuild(
+        &bytes,
+        |_| true,
+        |m| {
+            if m.topic == "/tf" && std::mem::take(&mut first) {
+                let msg = FrameTransforms {
+                    transforms: vec![FrameTransform {
+                        timestamp: None,
+                        parent_frame_id: "world".into(),
+                        child_frame_id: "object/red_block".into(),
+                        translation: Some(Vector3 {
+                            x: f64::NAN,
+                            y: 0.0,
+                            z: 0.0,
+                        }),
+                        rotation: Some(Quaternion {
+                            x: 0.0,
+                            y: 0.0,
+                            z: 0.0,
+                            w: 1.0,
+                        }),
+                    }],
+                };
+                m.data.clear();
+                msg.encode(&mut m.data).unwrap();
+            }
+            true
+        },
+    );
     let err = open_and_read(&path, damaged).unwrap_err();
     let text = message_of(&err);
-    assert!(matches!(err, FormatError::InvalidMessage { .. }) && text.contains("non-finite"), "{text}");
+    assert!(
+        matches!(err, FormatError::InvalidMessage { .. }) && text.contains("non-finite"),
+        "{text}"
+    );
     // NaN (and a zero quaternion) in a keyframe's JSON.
     for bad_pose in [
         r#""position":[NaN,0,0],"orientation":[0,0,0,1]"#,
         r#""position":[0.5,0,0],"orientation":[0,0,0,0]"#,
     ] {
-        let damaged = rebuild(&bytes, |_| true, |m| {
-            if m.topic == "/drema/keyframe" {
-                let text = String::from_utf8(m.data.clone()).unwrap();
-                let start = text.find("\"position\"").unwrap();
-                let end = text.find("]},").unwrap() + 1;
-                m.data = format!("{}{}{}", &text[..start], bad_pose, &text[end..]).into_bytes();
-            }
-            true
-        });
+        let damaged = rebuild(
+            &bytes,
+            |_| true,
+            |m| {
+                if m.topic == "/drema/keyframe" {
+                    let text = String::from_utf8(m.data.clone()).unwrap();
+                    let start = text.find("\"position\"").unwrap();
+                    let end = text.find("]},").unwrap() + 1;
+                    m.data = format!("{}{}{}", &text[..start], bad_pose, &text[end..]).into_bytes();
+                }
+                true
+            },
+        );
         let err = open_and_read(&path, damaged).unwrap_err();
-        assert!(matches!(&err, FormatError::InvalidMessage { topic, .. } if topic == "/drema/keyframe"), "{err:?}");
+        assert!(
+            matches!(&err, FormatError::InvalidMessage { topic, .. } if topic == "/drema/keyframe"),
+            "{err:?}"
+        );
         message_of(&err);
     }
     // The writer refuses a NaN pose and leaves no file behind.
@@ -208,7 +290,11 @@ fn nan_in_a_pose() {
     assert!(matches!(err, FormatError::InvalidEpisode { .. }), "{err:?}");
     message_of(&err);
     assert!(!out.exists());
-    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1, "only reference.mcap remains");
+    assert_eq!(
+        std::fs::read_dir(dir.path()).unwrap().count(),
+        1,
+        "only reference.mcap remains"
+    );
 }
 
 #[test]
@@ -216,15 +302,42 @@ fn unknown_format_version() {
     let dir = tempfile::tempdir().unwrap();
     let (_, bytes) = reference_bytes(dir.path());
     let path = dir.path().join("bad.mcap");
-    let v2 = rebuild(&bytes, |m| { m.insert("format_version".into(), "2.0".into()); true }, |_| true);
+    let v2 = rebuild(
+        &bytes,
+        |m| {
+            m.insert("format_version".into(), "2.0".into());
+            true
+        },
+        |_| true,
+    );
     let err = open_and_read(&path, v2).unwrap_err();
-    assert!(matches!(&err, FormatError::UnsupportedVersion { found, .. } if found == "2.0"), "{err:?}");
+    assert!(
+        matches!(&err, FormatError::UnsupportedVersion { found, .. } if found == "2.0"),
+        "{err:?}"
+    );
     assert!(message_of(&err).contains("2.0"));
     // A newer minor version of the same major is read.
-    let v1_7 = rebuild(&bytes, |m| { m.insert("format_version".into(), "1.7".into()); true }, |_| true);
+    let v1_7 = rebuild(
+        &bytes,
+        |m| {
+            m.insert("format_version".into(), "1.7".into());
+            true
+        },
+        |_| true,
+    );
     assert!(open_and_read(&path, v1_7).is_ok());
-    let garbage = rebuild(&bytes, |m| { m.insert("format_version".into(), "one".into()); true }, |_| true);
-    assert!(matches!(open_and_read(&path, garbage), Err(FormatError::InvalidMetadata { .. })));
+    let garbage = rebuild(
+        &bytes,
+        |m| {
+            m.insert("format_version".into(), "one".into());
+            true
+        },
+        |_| true,
+    );
+    assert!(matches!(
+        open_and_read(&path, garbage),
+        Err(FormatError::InvalidMetadata { .. })
+    ));
 }
 
 #[test]

@@ -68,23 +68,43 @@ fn render(s: &EpisodeSummary) -> String {
         out,
         "  format       {} (written by drema {})",
         s.format_version,
-        if s.drema_version.is_empty() { "?" } else { &s.drema_version }
+        if s.drema_version.is_empty() {
+            "?"
+        } else {
+            &s.drema_version
+        }
     );
-    let _ = writeln!(out, "  duration     {:.3} s, {} steps", s.duration_s, s.steps);
+    let _ = writeln!(
+        out,
+        "  duration     {:.3} s, {} steps",
+        s.duration_s, s.steps
+    );
     if let Some(source) = &s.source_demo {
         let _ = writeln!(out, "  source demo  {source}");
     }
     if let Some(t) = &s.transform {
-        let _ = writeln!(out, "  transform    {}", serde_json::to_string(t).unwrap_or_default());
+        let _ = writeln!(
+            out,
+            "  transform    {}",
+            serde_json::to_string(t).unwrap_or_default()
+        );
     }
     if let Some(e) = s.verification_error {
         let _ = writeln!(out, "  verified     max object error {:.4} m", e);
     }
     let _ = writeln!(out, "  objects      {}", s.objects.join(", "));
-    let _ = writeln!(out, "  robot URDF   {}", if s.robot_urdf { "attached" } else { "none" });
+    let _ = writeln!(
+        out,
+        "  robot URDF   {}",
+        if s.robot_urdf { "attached" } else { "none" }
+    );
     let _ = writeln!(out, "topics ({}):", s.topics.len());
     for t in &s.topics {
-        let _ = writeln!(out, "  {:<32} {:<26} {:>6} msgs", t.topic, t.schema, t.messages);
+        let _ = writeln!(
+            out,
+            "  {:<32} {:<26} {:>6} msgs",
+            t.topic, t.schema, t.messages
+        );
     }
     let _ = writeln!(out, "cameras ({}):", s.cameras.len());
     for c in &s.cameras {
@@ -113,7 +133,11 @@ fn render(s: &EpisodeSummary) -> String {
             k.index,
             k.time_s,
             if k.gripper_open { "open" } else { "closed" },
-            if k.ignore_collisions { "  (ignore collisions)" } else { "" }
+            if k.ignore_collisions {
+                "  (ignore collisions)"
+            } else {
+                ""
+            }
         );
     }
     out

@@ -1,6 +1,8 @@
 //! `drema-cli inspect` on real files: a good episode prints its content, bad files exit 2 with a
 //! message naming the file and the problem.
 
+#![allow(clippy::unwrap_used)] // a failed unwrap is a failed test
+
 use std::process::Command;
 
 use drema_core::format::{WriteOptions, write_episode};
@@ -13,9 +15,18 @@ fn cli() -> Command {
 fn inspect_prints_topics_cameras_keyframes_task_and_duration() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("demo.mcap");
-    write_episode(&path, &drema_e2e::reference_episode(), &WriteOptions::default()).unwrap();
+    write_episode(
+        &path,
+        &drema_e2e::reference_episode(),
+        &WriteOptions::default(),
+    )
+    .unwrap();
     let out = cli().arg("inspect").arg(&path).output().unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let text = String::from_utf8(out.stdout).unwrap();
     for needle in [
         "format_reference",
@@ -31,7 +42,11 @@ fn inspect_prints_topics_cameras_keyframes_task_and_duration() {
     ] {
         assert!(text.contains(needle), "{needle:?} not in\n{text}");
     }
-    let out = cli().args(["inspect", "--json"]).arg(&path).output().unwrap();
+    let out = cli()
+        .args(["inspect", "--json"])
+        .arg(&path)
+        .output()
+        .unwrap();
     let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(json["task"], "format_reference");
     assert_eq!(json["keyframes"].as_array().unwrap().len(), 4);
@@ -43,7 +58,12 @@ fn inspect_prints_topics_cameras_keyframes_task_and_duration() {
 fn inspect_fails_cleanly_on_bad_files() {
     let dir = tempfile::tempdir().unwrap();
     let good = dir.path().join("demo.mcap");
-    write_episode(&good, &drema_e2e::reference_episode(), &WriteOptions::default()).unwrap();
+    write_episode(
+        &good,
+        &drema_e2e::reference_episode(),
+        &WriteOptions::default(),
+    )
+    .unwrap();
     let bytes = std::fs::read(&good).unwrap();
     let truncated = dir.path().join("truncated.mcap");
     std::fs::write(&truncated, &bytes[..bytes.len() / 2]).unwrap();
@@ -59,7 +79,10 @@ fn inspect_fails_cleanly_on_bad_files() {
         assert_eq!(out.status.code(), Some(2));
         let err = String::from_utf8(out.stderr).unwrap();
         let name = path.file_name().unwrap().to_str().unwrap();
-        assert!(err.starts_with("error: ") && err.contains(name) && err.contains(problem), "{err}");
+        assert!(
+            err.starts_with("error: ") && err.contains(name) && err.contains(problem),
+            "{err}"
+        );
         assert!(!err.contains("panicked"), "{err}");
     }
 }

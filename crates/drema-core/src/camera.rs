@@ -137,9 +137,7 @@ impl PinholeIntrinsics {
 
     /// The 3×3 row-major intrinsic matrix `K` (as `foxglove.CameraCalibration.K`).
     pub fn k_matrix(&self) -> [f64; 9] {
-        [
-            self.fx, 0.0, self.cx, 0.0, self.fy, self.cy, 0.0, 0.0, 1.0,
-        ]
+        [self.fx, 0.0, self.cx, 0.0, self.fy, self.cy, 0.0, 0.0, 1.0]
     }
 
     /// Checks that the focal lengths are positive and everything is finite.
@@ -206,7 +204,9 @@ impl CameraFrame {
     /// when the point is behind the camera. Pixels outside the image are returned as they are.
     pub fn project_world(&self, p_world: &Point3<f64>) -> Option<(Point2<f64>, f64)> {
         let p_camera = self.t_world_camera.inverse_transform_point(p_world);
-        self.intrinsics.project(&p_camera).map(|uv| (uv, p_camera.z))
+        self.intrinsics
+            .project(&p_camera)
+            .map(|uv| (uv, p_camera.z))
     }
 
     /// The world point seen at pixel `(u, v)` with z-depth `depth` metres.

@@ -211,7 +211,10 @@ mod tests {
     #[test]
     fn missing_depth_is_none() {
         let d = DepthImage::new(3, 1, vec![0.0, f32::NAN, 0.75]).unwrap();
-        assert_eq!((d.depth(0, 0), d.depth(1, 0), d.depth(2, 0)), (None, None, Some(0.75)));
+        assert_eq!(
+            (d.depth(0, 0), d.depth(1, 0), d.depth(2, 0)),
+            (None, None, Some(0.75))
+        );
         let mm = DepthImage::from_millimetres(2, 1, &[0, 1250]).unwrap();
         assert_eq!(mm.depth(1, 0), Some(1.25));
     }

@@ -236,7 +236,11 @@ impl Default for TransformSampler {
 
 fn uniform(rng: &mut ChaCha8Rng, range: [f64; 2]) -> f64 {
     let [lo, hi] = range;
-    if hi > lo { rng.random_range(lo..hi) } else { lo }
+    if hi > lo {
+        rng.random_range(lo..hi)
+    } else {
+        lo
+    }
 }
 
 impl TransformSampler {
@@ -250,8 +254,7 @@ impl TransformSampler {
             transform: EquivariantTransform::Identity,
         }];
         for id in 1..=count as u32 {
-            let transform = if rng.random_bool(self.object_rotation_probability.clamp(0.0, 1.0))
-            {
+            let transform = if rng.random_bool(self.object_rotation_probability.clamp(0.0, 1.0)) {
                 EquivariantTransform::ObjectRotation {
                     yaw: uniform(&mut rng, self.object_yaw),
                     center: [final_tcp.x, final_tcp.y, final_tcp.z],
@@ -282,11 +285,17 @@ mod tests {
         let c = -1.0f64..1.0;
         prop_oneof![
             Just(EquivariantTransform::Identity),
-            (-7.0f64..7.0, [c.clone(), c.clone(), c.clone()], [c.clone(), c.clone(), c.clone()])
-                .prop_map(|(yaw, pivot, translation)| EquivariantTransform::Environment {
-                    yaw,
-                    pivot,
-                    translation
+            (
+                -7.0f64..7.0,
+                [c.clone(), c.clone(), c.clone()],
+                [c.clone(), c.clone(), c.clone()]
+            )
+                .prop_map(|(yaw, pivot, translation)| {
+                    EquivariantTransform::Environment {
+                        yaw,
+                        pivot,
+                        translation,
+                    }
                 }),
             (-7.0f64..7.0, [c.clone(), c.clone(), c])
                 .prop_map(|(yaw, center)| EquivariantTransform::ObjectRotation { yaw, center }),
@@ -296,7 +305,10 @@ mod tests {
     fn any_pose() -> impl Strategy<Value = Pose> {
         let c = -2.0f64..2.0;
         let q = -1.0f64..1.0;
-        ([c.clone(), c.clone(), c], [q.clone(), q.clone(), q.clone(), q])
+        (
+            [c.clone(), c.clone(), c],
+            [q.clone(), q.clone(), q.clone(), q],
+        )
             .prop_filter("non-degenerate quaternion", |(_, q)| {
                 q.iter().map(|v| v * v).sum::<f64>() > 1e-3
             })
@@ -379,7 +391,9 @@ mod tests {
         assert_eq!(a.len(), 21);
         for c in &a[1..] {
             match c.transform {
-                EquivariantTransform::Environment { translation, yaw, .. } => {
+                EquivariantTransform::Environment {
+                    translation, yaw, ..
+                } => {
                     assert!(translation[0].abs() <= 0.15 && translation[1].abs() <= 0.15);
                     assert!(yaw.abs() <= std::f64::consts::PI);
                 }

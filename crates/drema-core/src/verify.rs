@@ -56,7 +56,10 @@ pub struct Verification {
 }
 
 /// The goal of a transformed demo: the source demo's final object poses under `transform`.
-pub fn transformed_goal(source_final: &ObjectStates, transform: &EquivariantTransform) -> ObjectStates {
+pub fn transformed_goal(
+    source_final: &ObjectStates,
+    transform: &EquivariantTransform,
+) -> ObjectStates {
     let t = transform.isometry();
     source_final
         .iter()
@@ -67,7 +70,11 @@ pub fn transformed_goal(source_final: &ObjectStates, transform: &EquivariantTran
 /// Compares final object positions (world frame) against the goal's, accepting iff every goal
 /// object is present with a finite position and the largest error is below `tau` (metres).
 /// Objects in `final_objects` but not in the goal are ignored.
-pub fn verify_final_positions(final_objects: &ObjectStates, goal: &ObjectStates, tau: f64) -> Verification {
+pub fn verify_final_positions(
+    final_objects: &ObjectStates,
+    goal: &ObjectStates,
+    tau: f64,
+) -> Verification {
     let mut errors = BTreeMap::new();
     let mut rejection = None;
     if goal.is_empty() {
@@ -131,8 +138,14 @@ mod tests {
 
     #[test]
     fn accepts_below_tau_and_keeps_every_error() {
-        let goal = ObjectStates::from([("a".into(), at(0.5, 0.0, 0.1)), ("b".into(), at(0.4, 0.2, 0.1))]);
-        let fin = ObjectStates::from([("a".into(), at(0.51, 0.0, 0.1)), ("b".into(), at(0.4, 0.2, 0.1))]);
+        let goal = ObjectStates::from([
+            ("a".into(), at(0.5, 0.0, 0.1)),
+            ("b".into(), at(0.4, 0.2, 0.1)),
+        ]);
+        let fin = ObjectStates::from([
+            ("a".into(), at(0.51, 0.0, 0.1)),
+            ("b".into(), at(0.4, 0.2, 0.1)),
+        ]);
         let v = verify_final_positions(&fin, &goal, DEFAULT_TAU);
         assert!(v.accepted, "{v:?}");
         assert!((v.errors["a"] - 0.01).abs() < 1e-12 && v.errors["b"] == 0.0);
@@ -141,8 +154,14 @@ mod tests {
 
     #[test]
     fn rejects_with_the_reason() {
-        let goal = ObjectStates::from([("a".into(), at(0.5, 0.0, 0.1)), ("b".into(), at(0.4, 0.2, 0.1))]);
-        let fin = ObjectStates::from([("a".into(), at(0.5, 0.02, 0.1)), ("b".into(), at(0.4, 0.2, 0.1))]);
+        let goal = ObjectStates::from([
+            ("a".into(), at(0.5, 0.0, 0.1)),
+            ("b".into(), at(0.4, 0.2, 0.1)),
+        ]);
+        let fin = ObjectStates::from([
+            ("a".into(), at(0.5, 0.02, 0.1)),
+            ("b".into(), at(0.4, 0.2, 0.1)),
+        ]);
         let v = verify_final_positions(&fin, &goal, DEFAULT_TAU);
         assert!(!v.accepted);
         match v.rejection {
@@ -152,24 +171,45 @@ mod tests {
             }
             other => panic!("unexpected {other:?}"),
         }
-        let missing = verify_final_positions(&ObjectStates::from([("a".into(), at(0.5, 0.0, 0.1))]), &goal, 0.015);
-        assert_eq!(missing.rejection, Some(Rejection::MissingObject { object: "b".into() }));
-        assert_eq!(missing.errors.len(), 1);
-        let nan = verify_final_positions(
-            &ObjectStates::from([("a".into(), at(f64::NAN, 0.0, 0.1)), ("b".into(), at(0.4, 0.2, 0.1))]),
+        let missing = verify_final_positions(
+            &ObjectStates::from([("a".into(), at(0.5, 0.0, 0.1))]),
             &goal,
             0.015,
         );
-        assert_eq!(nan.rejection, Some(Rejection::NonFinite { object: "a".into() }));
+        assert_eq!(
+            missing.rejection,
+            Some(Rejection::MissingObject { object: "b".into() })
+        );
+        assert_eq!(missing.errors.len(), 1);
+        let nan = verify_final_positions(
+            &ObjectStates::from([
+                ("a".into(), at(f64::NAN, 0.0, 0.1)),
+                ("b".into(), at(0.4, 0.2, 0.1)),
+            ]),
+            &goal,
+            0.015,
+        );
+        assert_eq!(
+            nan.rejection,
+            Some(Rejection::NonFinite { object: "a".into() })
+        );
         assert!(!verify_final_positions(&goal, &ObjectStates::new(), 0.015).accepted);
     }
 
     #[test]
     fn goal_follows_the_transform() {
         let source = ObjectStates::from([("a".into(), at(0.4, 0.0, 0.1))]);
-        let t = EquivariantTransform::Environment { yaw: 0.0, pivot: [0.3, 0.0, 0.0], translation: [0.15, -0.15, 0.0] };
+        let t = EquivariantTransform::Environment {
+            yaw: 0.0,
+            pivot: [0.3, 0.0, 0.0],
+            translation: [0.15, -0.15, 0.0],
+        };
         let goal = transformed_goal(&source, &t);
-        let v = verify_final_positions(&ObjectStates::from([("a".into(), at(0.55, -0.15, 0.1))]), &goal, DEFAULT_TAU);
+        let v = verify_final_positions(
+            &ObjectStates::from([("a".into(), at(0.55, -0.15, 0.1))]),
+            &goal,
+            DEFAULT_TAU,
+        );
         assert!(v.accepted && v.max_error < 1e-12);
         // The untransformed final state is 0.21 m away from the transformed goal.
         assert!(!verify_final_positions(&source, &goal, DEFAULT_TAU).accepted);

@@ -6,8 +6,18 @@ use pyo3::create_exception;
 use pyo3::exceptions::PyException;
 use pyo3::prelude::*;
 
-create_exception!(_drema, DremaError, PyException, "Base of every error raised by drema.");
-create_exception!(_drema, FormatError, DremaError, "An episode file is unreadable or invalid; the message names the file and the problem.");
+create_exception!(
+    _drema,
+    DremaError,
+    PyException,
+    "Base of every error raised by drema."
+);
+create_exception!(
+    _drema,
+    FormatError,
+    DremaError,
+    "An episode file is unreadable or invalid; the message names the file and the problem."
+);
 
 /// Validates the episode at `path` and returns its summary (task, topics, cameras, keyframes,
 /// duration) as a JSON string. Raises `FormatError` naming the file and the problem.
@@ -24,7 +34,10 @@ fn inspect_json(py: Python<'_>, path: std::path::PathBuf) -> PyResult<String> {
 #[pymodule]
 fn _drema(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", drema_core::VERSION)?;
-    m.add("FORMAT_VERSION", drema_core::format::FORMAT_VERSION.to_string())?;
+    m.add(
+        "FORMAT_VERSION",
+        drema_core::format::FORMAT_VERSION.to_string(),
+    )?;
     m.add("DremaError", m.py().get_type::<DremaError>())?;
     m.add("FormatError", m.py().get_type::<FormatError>())?;
     m.add_function(wrap_pyfunction!(inspect_json, m)?)?;

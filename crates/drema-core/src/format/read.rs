@@ -5,13 +5,15 @@ use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 
 use foxglove::Decode;
-use foxglove::messages::{CameraCalibration, CompressedImage, FrameTransforms, JointStates, RawImage};
+use foxglove::messages::{
+    CameraCalibration, CompressedImage, FrameTransforms, JointStates, RawImage,
+};
 
 use super::records::{KeyframeRecord, ObjectStatesRecord};
 use super::{
-    CameraStream, FORMAT_VERSION, FormatError, FormatVersion, JOINT_STATES_TOPIC,
-    KEYFRAME_SCHEMA, KEYFRAME_TOPIC, METADATA_NAME, OBJECT_STATES_SCHEMA, OBJECTS_TOPIC,
-    TF_TOPIC, URDF_ATTACHMENT, camera_frame_id, camera_topic, parse_camera_topic,
+    CameraStream, FORMAT_VERSION, FormatError, FormatVersion, JOINT_STATES_TOPIC, KEYFRAME_SCHEMA,
+    KEYFRAME_TOPIC, METADATA_NAME, OBJECT_STATES_SCHEMA, OBJECTS_TOPIC, TF_TOPIC, URDF_ATTACHMENT,
+    camera_frame_id, camera_topic, parse_camera_topic,
 };
 use crate::camera::{CameraFrame, Distortion, PinholeIntrinsics};
 use crate::episode::{
@@ -67,8 +69,15 @@ struct ChannelRef {
 
 enum Item<'a> {
     Metadata(mcap::records::Metadata),
-    Attachment { name: String, data: &'a [u8] },
-    Message { channel: &'a ChannelRef, log_time: u64, data: &'a [u8] },
+    Attachment {
+        name: String,
+        data: &'a [u8],
+    },
+    Message {
+        channel: &'a ChannelRef,
+        log_time: u64,
+        data: &'a [u8],
+    },
 }
 
 /// Walks every record of an in-memory MCAP file (chunks flattened) with mcap's sans-io reader,
@@ -98,7 +107,9 @@ fn scan(
                 reader.notify_read(len);
                 rest = &rest[len..];
             }
-            LinearReadEvent::Record { data, opcode } => match mcap::parse_record(opcode, data).map_err(container)? {
+            LinearReadEvent::Record { data, opcode } => match mcap::parse_record(opcode, data)
+                .map_err(container)?
+            {
                 Record::Schema { header, .. } => {
                     schemas.insert(header.id, (header.name, header.encoding));
                 }
@@ -106,10 +117,9 @@ fn scan(
                     let (schema_name, schema_encoding) = if c.schema_id == 0 {
                         (String::new(), String::new())
                     } else {
-                        schemas
-                            .get(&c.schema_id)
-                            .cloned()
-                            .ok_or_else(|| container(mcap::McapError::UnknownSchema(c.topic.clone(), c.schema_id)))?
+                        schemas.get(&c.schema_id).cloned().ok_or_else(|| {
+                            container(mcap::McapError::UnknownSchema(c.topic.clone(), c.schema_id))
+                        })?
                     };
                     channels.insert(
                         c.id,
@@ -122,13 +132,23 @@ fn scan(
                     );
                 }
                 Record::Message { header, data } => {
-                    let channel = channels
-                        .get(&header.channel_id)
-                        .ok_or_else(|| container(mcap::McapError::UnknownChannel(header.sequence, header.channel_id)))?;
-                    visit(Item::Message { channel, log_time: header.log_time, data: &data })?;
+                    let channel = channels.get(&header.channel_id).ok_or_else(|| {
+                        container(mcap::McapError::UnknownChannel(
+                            header.sequence,
+                            header.channel_id,
+                        ))
+                    })?;
+                    visit(Item::Message {
+                        channel,
+                        log_time: header.log_time,
+                        data: &data,
+                    })?;
                 }
                 Record::Metadata(m) => visit(Item::Metadata(m))?,
-                Record::Attachment { header, data, .. } => visit(Item::Attachment { name: header.name, data: &data })?,
+                Record::Attachment { header, data, .. } => visit(Item::Attachment {
+                    name: header.name,
+                    data: &data,
+                })?,
                 _ => {}
             },
         }
@@ -161,23 +181,29 @@ impl EpisodeReader {
                 Item::Metadata(m) if m.name == METADATA_NAME => metadata_map = Some(m.metadata),
                 Item::Metadata(_) => {}
                 Item::Attachment { name, data } if name == URDF_ATTACHMENT => {
-                    let text = String::from_utf8(data.to_vec()).map_err(|_| FormatError::InvalidMetadata {
-                        path: path.clone(),
-                        key: URDF_ATTACHMENT.into(),
-                        problem: "the URDF attachment is not UTF-8 text".into(),
+                    let text = String::from_utf8(data.to_vec()).map_err(|_| {
+                        FormatError::InvalidMetadata {
+                            path: path.clone(),
+                            key: URDF_ATTACHMENT.into(),
+                            problem: "the URDF attachment is not UTF-8 text".into(),
+                        }
                     })?;
                     robot_urdf = Some(text);
                 }
                 Item::Attachment { .. } => {}
-                Item::Message { channel, log_time, .. } => {
-                    let info = topics.entry(channel.topic.clone()).or_insert_with(|| TopicInfo {
-                        topic: channel.topic.clone(),
-                        schema_name: channel.schema_name.clone(),
-                        schema_encoding: channel.schema_encoding.clone(),
-                        message_encoding: channel.message_encoding.clone(),
-                        message_count: 0,
-                        time_range: (log_time, log_time),
-                    });
+                Item::Message {
+                    channel, log_time, ..
+                } => {
+                    let info = topics
+                        .entry(channel.topic.clone())
+                        .or_insert_with(|| TopicInfo {
+                            topic: channel.topic.clone(),
+                            schema_name: channel.schema_name.clone(),
+                            schema_encoding: channel.schema_encoding.clone(),
+                            message_encoding: channel.message_encoding.clone(),
+                            message_count: 0,
+                            time_range: (log_time, log_time),
+                        });
                     info.message_count += 1;
                     info.time_range.0 = info.time_range.0.min(log_time);
                     info.time_range.1 = info.time_range.1.max(log_time);
@@ -185,7 +211,8 @@ impl EpisodeReader {
             }
             Ok(())
         })?;
-        let metadata_map = metadata_map.ok_or_else(|| FormatError::MissingMetadata { path: path.clone() })?;
+        let metadata_map =
+            metadata_map.ok_or_else(|| FormatError::MissingMetadata { path: path.clone() })?;
         let metadata = parse_metadata(&path, &metadata_map)?;
 
         for info in topics.values() {
@@ -202,14 +229,23 @@ impl EpisodeReader {
                 })
             }
         };
-        require(KEYFRAME_TOPIC, "an episode is a sequence of keyframe actions")?;
-        require(OBJECTS_TOPIC, "verification needs the objects' poses at each keyframe")?;
+        require(
+            KEYFRAME_TOPIC,
+            "an episode is a sequence of keyframe actions",
+        )?;
+        require(
+            OBJECTS_TOPIC,
+            "verification needs the objects' poses at each keyframe",
+        )?;
         for name in camera_names(&topics) {
             require(
                 &camera_topic(&name, CameraStream::Calibration),
                 &format!("camera {name} has images but no intrinsics"),
             )?;
-            require(TF_TOPIC, &format!("camera {name} needs its pose camera/{name} in /tf"))?;
+            require(
+                TF_TOPIC,
+                &format!("camera {name} needs its pose camera/{name} in /tf"),
+            )?;
         }
         Ok(Self {
             path,
@@ -247,13 +283,19 @@ impl EpisodeReader {
 
     /// First and last log time of any message, ns.
     pub fn time_range(&self) -> Option<(u64, u64)> {
-        self.topics.values().map(|t| t.time_range).reduce(|a, b| (a.0.min(b.0), a.1.max(b.1)))
+        self.topics
+            .values()
+            .map(|t| t.time_range)
+            .reduce(|a, b| (a.0.min(b.0), a.1.max(b.1)))
     }
 
     /// The raw payloads of one topic, `(log_time_ns, bytes)` in file order; nothing else is
     /// decoded.
     pub fn read_topic_raw(&self, topic: &str) -> Result<Vec<(u64, Vec<u8>)>, FormatError> {
-        Ok(self.collect(|t| t == topic)?.remove(topic).unwrap_or_default())
+        Ok(self
+            .collect(|t| t == topic)?
+            .remove(topic)
+            .unwrap_or_default())
     }
 
     /// The keyframes with their object states, in index order.
@@ -302,9 +344,16 @@ impl EpisodeReader {
     fn collect(&self, wanted: impl Fn(&str) -> bool) -> Result<Collected, FormatError> {
         let mut out = Collected::new();
         scan(&self.path, &self.bytes, |item| {
-            if let Item::Message { channel, log_time, data } = item {
+            if let Item::Message {
+                channel,
+                log_time,
+                data,
+            } = item
+            {
                 if wanted(&channel.topic) {
-                    out.entry(channel.topic.clone()).or_default().push((log_time, data.to_vec()));
+                    out.entry(channel.topic.clone())
+                        .or_default()
+                        .push((log_time, data.to_vec()));
                 }
             }
             Ok(())
@@ -325,14 +374,28 @@ impl EpisodeReader {
     where
         M::Error: std::fmt::Display,
     {
-        M::decode(data).map_err(|e| self.invalid(topic, time_ns, format!("protobuf decode failed: {e}")))
+        M::decode(data)
+            .map_err(|e| self.invalid(topic, time_ns, format!("protobuf decode failed: {e}")))
     }
 
-    fn json<T: serde::de::DeserializeOwned>(&self, topic: &str, time_ns: u64, data: &[u8]) -> Result<T, FormatError> {
-        serde_json::from_slice(data).map_err(|e| self.invalid(topic, time_ns, format!("invalid JSON record: {e}")))
+    fn json<T: serde::de::DeserializeOwned>(
+        &self,
+        topic: &str,
+        time_ns: u64,
+        data: &[u8],
+    ) -> Result<T, FormatError> {
+        serde_json::from_slice(data)
+            .map_err(|e| self.invalid(topic, time_ns, format!("invalid JSON record: {e}")))
     }
 
-    fn pose(&self, topic: &str, time_ns: u64, what: &str, p: [f64; 3], q: [f64; 4]) -> Result<Pose, FormatError> {
+    fn pose(
+        &self,
+        topic: &str,
+        time_ns: u64,
+        what: &str,
+        p: [f64; 3],
+        q: [f64; 4],
+    ) -> Result<Pose, FormatError> {
         pose_from_xyz_xyzw(p, q).map_err(|e| self.invalid(topic, time_ns, format!("{what}: {e}")))
     }
 
@@ -356,7 +419,11 @@ impl EpisodeReader {
                 }
                 let v = tr.translation.unwrap_or_default();
                 let q = tr.rotation.ok_or_else(|| {
-                    self.invalid(TF_TOPIC, t, format!("transform of {} has no rotation", tr.child_frame_id))
+                    self.invalid(
+                        TF_TOPIC,
+                        t,
+                        format!("transform of {} has no rotation", tr.child_frame_id),
+                    )
                 })?;
                 let pose = self.pose(
                     TF_TOPIC,
@@ -377,7 +444,13 @@ impl EpisodeReader {
             let record: ObjectStatesRecord = self.json(OBJECTS_TOPIC, t, &data)?;
             let mut objects = ObjectStates::new();
             for (name, p) in record.objects {
-                let pose = self.pose(OBJECTS_TOPIC, t, &format!("object {name}"), p.position, p.orientation)?;
+                let pose = self.pose(
+                    OBJECTS_TOPIC,
+                    t,
+                    &format!("object {name}"),
+                    p.position,
+                    p.orientation,
+                )?;
                 objects.insert(name, pose);
             }
             objects_at.insert(t, objects);
@@ -396,7 +469,10 @@ impl EpisodeReader {
                 self.invalid(
                     KEYFRAME_TOPIC,
                     t,
-                    format!("keyframe {} has no {OBJECTS_TOPIC} message at the same log time", record.index),
+                    format!(
+                        "keyframe {} has no {OBJECTS_TOPIC} message at the same log time",
+                        record.index
+                    ),
                 )
             })?;
             keyframes.push(Keyframe {
@@ -413,25 +489,43 @@ impl EpisodeReader {
         keyframes.sort_by_key(|k| (k.index, k.time_ns));
         for pair in keyframes.windows(2) {
             if pair[0].index == pair[1].index {
-                return Err(self.invalid(KEYFRAME_TOPIC, pair[1].time_ns, format!("keyframe index {} appears twice", pair[1].index)));
+                return Err(self.invalid(
+                    KEYFRAME_TOPIC,
+                    pair[1].time_ns,
+                    format!("keyframe index {} appears twice", pair[1].index),
+                ));
             }
         }
         Ok(keyframes)
     }
 
-    fn decode_steps(&self, c: &mut Collected, tf: &[(u64, String, Pose)]) -> Result<Vec<Step>, FormatError> {
+    fn decode_steps(
+        &self,
+        c: &mut Collected,
+        tf: &[(u64, String, Pose)],
+    ) -> Result<Vec<Step>, FormatError> {
         let mut steps = Vec::new();
         for (t, data) in c.remove(JOINT_STATES_TOPIC).unwrap_or_default() {
             let msg: JointStates = self.proto(JOINT_STATES_TOPIC, t, &data)?;
             let mut joints = JointState::default();
-            let has_velocity = msg.joints.iter().all(|j| j.velocity.is_some()) && !msg.joints.is_empty();
-            let has_effort = msg.joints.iter().all(|j| j.effort.is_some()) && !msg.joints.is_empty();
+            let has_velocity =
+                msg.joints.iter().all(|j| j.velocity.is_some()) && !msg.joints.is_empty();
+            let has_effort =
+                msg.joints.iter().all(|j| j.effort.is_some()) && !msg.joints.is_empty();
             for j in msg.joints {
                 let position = j.position.ok_or_else(|| {
-                    self.invalid(JOINT_STATES_TOPIC, t, format!("joint {} has no position", j.name))
+                    self.invalid(
+                        JOINT_STATES_TOPIC,
+                        t,
+                        format!("joint {} has no position", j.name),
+                    )
                 })?;
                 if !position.is_finite() {
-                    return Err(self.invalid(JOINT_STATES_TOPIC, t, format!("joint {} position is not finite", j.name)));
+                    return Err(self.invalid(
+                        JOINT_STATES_TOPIC,
+                        t,
+                        format!("joint {} position is not finite", j.name),
+                    ));
                 }
                 joints.names.push(j.name);
                 joints.positions.push(position);
@@ -509,24 +603,44 @@ impl EpisodeReader {
             }
         }
 
-        let latest = |list: &[(u64, Pose)], t: u64| list.iter().rev().find(|(pt, _)| *pt <= t).map(|p| p.1);
+        let latest =
+            |list: &[(u64, Pose)], t: u64| list.iter().rev().find(|(pt, _)| *pt <= t).map(|p| p.1);
         let mut out = Vec::new();
         for (t, images) in by_time {
             let t_world_camera = latest(&poses, t).ok_or_else(|| {
-                self.invalid(TF_TOPIC, t, format!("no pose of {frame_id} at or before this image"))
+                self.invalid(
+                    TF_TOPIC,
+                    t,
+                    format!("no pose of {frame_id} at or before this image"),
+                )
             })?;
             let (intrinsics, width, height) = calibrations
                 .iter()
                 .rev()
                 .find(|(ct, _)| *ct <= t)
                 .map(|c| c.1)
-                .ok_or_else(|| self.invalid(&calib_topic, t, "no calibration at or before this image"))?;
+                .ok_or_else(|| {
+                    self.invalid(&calib_topic, t, "no calibration at or before this image")
+                })?;
             let sizes = [
-                images.rgb.as_ref().map(|i| ("image", i.width(), i.height())),
-                images.depth.as_ref().map(|i| ("depth", i.width(), i.height())),
-                images.mask.as_ref().map(|i| ("mask", i.width(), i.height())),
+                images
+                    .rgb
+                    .as_ref()
+                    .map(|i| ("image", i.width(), i.height())),
+                images
+                    .depth
+                    .as_ref()
+                    .map(|i| ("depth", i.width(), i.height())),
+                images
+                    .mask
+                    .as_ref()
+                    .map(|i| ("mask", i.width(), i.height())),
             ];
-            if let Some((stream, w, h)) = sizes.into_iter().flatten().find(|s| (s.1, s.2) != (width, height)) {
+            if let Some((stream, w, h)) = sizes
+                .into_iter()
+                .flatten()
+                .find(|s| (s.1, s.2) != (width, height))
+            {
                 return Err(self.invalid(
                     &format!("/camera/{name}/{stream}"),
                     t,
@@ -550,14 +664,24 @@ impl EpisodeReader {
         Ok(out)
     }
 
-    fn intrinsics(&self, topic: &str, t: u64, msg: &CameraCalibration) -> Result<(PinholeIntrinsics, u32, u32), FormatError> {
+    fn intrinsics(
+        &self,
+        topic: &str,
+        t: u64,
+        msg: &CameraCalibration,
+    ) -> Result<(PinholeIntrinsics, u32, u32), FormatError> {
         if msg.k.len() != 9 {
-            return Err(self.invalid(topic, t, format!("K has {} entries, expected 9", msg.k.len())));
+            return Err(self.invalid(
+                topic,
+                t,
+                format!("K has {} entries, expected 9", msg.k.len()),
+            ));
         }
         if msg.k[0] == 0.0 {
             return Err(self.invalid(topic, t, "K[0] = 0 marks an uncalibrated camera"));
         }
-        let distortion = Distortion::from_ros(&msg.distortion_model, &msg.d).map_err(|e| self.invalid(topic, t, e))?;
+        let distortion = Distortion::from_ros(&msg.distortion_model, &msg.d)
+            .map_err(|e| self.invalid(topic, t, e))?;
         let k = PinholeIntrinsics {
             fx: msg.k[0],
             fy: msg.k[4],
@@ -584,7 +708,10 @@ fn camera_names(topics: &BTreeMap<String, TopicInfo>) -> Vec<String> {
     names
 }
 
-fn parse_metadata(path: &Path, map: &BTreeMap<String, String>) -> Result<EpisodeMetadata, FormatError> {
+fn parse_metadata(
+    path: &Path,
+    map: &BTreeMap<String, String>,
+) -> Result<EpisodeMetadata, FormatError> {
     let bad = |key: &str, problem: String| FormatError::InvalidMetadata {
         path: path.to_path_buf(),
         key: key.to_string(),
@@ -626,7 +753,11 @@ fn parse_metadata(path: &Path, map: &BTreeMap<String, String>) -> Result<Episode
 
 fn check_schema(path: &Path, info: &TopicInfo) -> Result<(), FormatError> {
     let proto = |names: &[&str]| -> (Vec<String>, &'static str, &'static str) {
-        (names.iter().map(|n| format!("foxglove.{n}")).collect(), "protobuf", "protobuf")
+        (
+            names.iter().map(|n| format!("foxglove.{n}")).collect(),
+            "protobuf",
+            "protobuf",
+        )
     };
     let (names, schema_encoding, message_encoding) = match info.topic.as_str() {
         TF_TOPIC => proto(&["FrameTransforms"]),
@@ -648,7 +779,10 @@ fn check_schema(path: &Path, info: &TopicInfo) -> Result<(), FormatError> {
     Err(FormatError::WrongSchema {
         path: path.to_path_buf(),
         topic: info.topic.clone(),
-        expected: format!("{} ({schema_encoding} schema, {message_encoding} messages)", names.join(" or ")),
+        expected: format!(
+            "{} ({schema_encoding} schema, {message_encoding} messages)",
+            names.join(" or ")
+        ),
         found: format!(
             "{} ({} schema, {} messages)",
             info.schema_name, info.schema_encoding, info.message_encoding
@@ -664,12 +798,20 @@ enum Decoded {
 
 /// Decodes one image message into drema's image types, converting the encodings other
 /// recorders use (bgr8/rgba8/mono8 colour, 16UC1 millimetre depth, PNG) on the way in.
-fn decode_image(stream: CameraStream, schema: Option<&str>, data: &[u8]) -> Result<Decoded, String> {
+fn decode_image(
+    stream: CameraStream,
+    schema: Option<&str>,
+    data: &[u8],
+) -> Result<Decoded, String> {
     let (width, height, encoding, pixels): (u32, u32, String, Vec<u8>) = match schema {
         Some("foxglove.CompressedImage") => {
-            let msg = CompressedImage::decode(data).map_err(|e| format!("protobuf decode failed: {e}"))?;
+            let msg = CompressedImage::decode(data)
+                .map_err(|e| format!("protobuf decode failed: {e}"))?;
             if msg.format != "png" {
-                return Err(format!("compressed format {:?} is not supported (drema reads png)", msg.format));
+                return Err(format!(
+                    "compressed format {:?} is not supported (drema reads png)",
+                    msg.format
+                ));
             }
             decode_png(&msg.data)?
         }
@@ -702,35 +844,69 @@ fn decode_image(stream: CameraStream, schema: Option<&str>, data: &[u8]) -> Resu
         }
     };
     let size_err = |e: crate::image::ImageSizeError| e.to_string();
-    let u16s = |b: &[u8]| b.chunks_exact(2).map(|c| u16::from_le_bytes([c[0], c[1]])).collect::<Vec<_>>();
+    let u16s = |b: &[u8]| {
+        b.chunks_exact(2)
+            .map(|c| u16::from_le_bytes([c[0], c[1]]))
+            .collect::<Vec<_>>()
+    };
     match (stream, encoding.as_str()) {
-        (CameraStream::Image, "rgb8") => RgbImage::new(width, height, pixels).map(Decoded::Rgb).map_err(size_err),
+        (CameraStream::Image, "rgb8") => RgbImage::new(width, height, pixels)
+            .map(Decoded::Rgb)
+            .map_err(size_err),
         (CameraStream::Image, "bgr8") => {
-            let rgb = pixels.chunks_exact(3).flat_map(|p| [p[2], p[1], p[0]]).collect();
-            RgbImage::new(width, height, rgb).map(Decoded::Rgb).map_err(size_err)
+            let rgb = pixels
+                .chunks_exact(3)
+                .flat_map(|p| [p[2], p[1], p[0]])
+                .collect();
+            RgbImage::new(width, height, rgb)
+                .map(Decoded::Rgb)
+                .map_err(size_err)
         }
         (CameraStream::Image, "rgba8") => {
-            let rgb = pixels.chunks_exact(4).flat_map(|p| [p[0], p[1], p[2]]).collect();
-            RgbImage::new(width, height, rgb).map(Decoded::Rgb).map_err(size_err)
+            let rgb = pixels
+                .chunks_exact(4)
+                .flat_map(|p| [p[0], p[1], p[2]])
+                .collect();
+            RgbImage::new(width, height, rgb)
+                .map(Decoded::Rgb)
+                .map_err(size_err)
         }
         (CameraStream::Image, "bgra8") => {
-            let rgb = pixels.chunks_exact(4).flat_map(|p| [p[2], p[1], p[0]]).collect();
-            RgbImage::new(width, height, rgb).map(Decoded::Rgb).map_err(size_err)
+            let rgb = pixels
+                .chunks_exact(4)
+                .flat_map(|p| [p[2], p[1], p[0]])
+                .collect();
+            RgbImage::new(width, height, rgb)
+                .map(Decoded::Rgb)
+                .map_err(size_err)
         }
         (CameraStream::Image, "mono8" | "8UC1") => {
             let rgb = pixels.iter().flat_map(|&v| [v, v, v]).collect();
-            RgbImage::new(width, height, rgb).map(Decoded::Rgb).map_err(size_err)
+            RgbImage::new(width, height, rgb)
+                .map(Decoded::Rgb)
+                .map_err(size_err)
         }
         (CameraStream::Depth, "32FC1") => {
-            let d = pixels.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
-            DepthImage::new(width, height, d).map(Decoded::Depth).map_err(size_err)
+            let d = pixels
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .collect();
+            DepthImage::new(width, height, d)
+                .map(Decoded::Depth)
+                .map_err(size_err)
         }
         (CameraStream::Depth, "16UC1" | "mono16") => {
-            DepthImage::from_millimetres(width, height, &u16s(&pixels)).map(Decoded::Depth).map_err(size_err)
+            DepthImage::from_millimetres(width, height, &u16s(&pixels))
+                .map(Decoded::Depth)
+                .map_err(size_err)
         }
-        (CameraStream::Mask, "16UC1" | "mono16") => MaskImage::new(width, height, u16s(&pixels)).map(Decoded::Mask).map_err(size_err),
+        (CameraStream::Mask, "16UC1" | "mono16") => MaskImage::new(width, height, u16s(&pixels))
+            .map(Decoded::Mask)
+            .map_err(size_err),
         (CameraStream::Mask, "mono8" | "8UC1") => {
-            MaskImage::new(width, height, pixels.iter().map(|&v| v as u16).collect()).map(Decoded::Mask).map_err(size_err)
+            MaskImage::new(width, height, pixels.iter().map(|&v| v as u16).collect())
+                .map(Decoded::Mask)
+                .map_err(size_err)
         }
         (stream, encoding) => Err(format!("encoding {encoding} cannot be a {stream:?} image")),
     }
@@ -743,7 +919,9 @@ fn decode_png(data: &[u8]) -> Result<(u32, u32, String, Vec<u8>), String> {
     let mut reader = decoder.read_info().map_err(|e| format!("bad PNG: {e}"))?;
     let size = reader.output_buffer_size().ok_or("PNG too large")?;
     let mut buf = vec![0; size];
-    let info = reader.next_frame(&mut buf).map_err(|e| format!("bad PNG: {e}"))?;
+    let info = reader
+        .next_frame(&mut buf)
+        .map_err(|e| format!("bad PNG: {e}"))?;
     buf.truncate(info.buffer_size());
     let (w, h) = (info.width, info.height);
     use png::{BitDepth, ColorType};
@@ -756,6 +934,10 @@ fn decode_png(data: &[u8]) -> Result<(u32, u32, String, Vec<u8>), String> {
             let le = buf.chunks_exact(2).flat_map(|c| [c[1], c[0]]).collect();
             (w, h, "16UC1".into(), le)
         }
-        (c, d) => return Err(format!("PNG colour type {c:?} at {d:?} bits is not supported")),
+        (c, d) => {
+            return Err(format!(
+                "PNG colour type {c:?} at {d:?} bits is not supported"
+            ));
+        }
     })
 }

@@ -14,9 +14,9 @@ use foxglove::messages::{
 
 use super::records::{KeyframeRecord, ObjectStatesRecord, json_schema_of};
 use super::{
-    CameraStream, FORMAT_VERSION, FormatError, JOINT_STATES_TOPIC, KEYFRAME_SCHEMA,
-    KEYFRAME_TOPIC, METADATA_NAME, OBJECT_STATES_SCHEMA, OBJECTS_TOPIC, TF_TOPIC, URDF_ATTACHMENT,
-    WORLD_FRAME, camera_frame_id, camera_topic, link_frame_id, object_frame_id,
+    CameraStream, FORMAT_VERSION, FormatError, JOINT_STATES_TOPIC, KEYFRAME_SCHEMA, KEYFRAME_TOPIC,
+    METADATA_NAME, OBJECT_STATES_SCHEMA, OBJECTS_TOPIC, TF_TOPIC, URDF_ATTACHMENT, WORLD_FRAME,
+    camera_frame_id, camera_topic, link_frame_id, object_frame_id,
 };
 use crate::camera::CameraFrame;
 use crate::episode::Episode;
@@ -43,7 +43,11 @@ impl Default for WriteOptions {
 /// Writes `episode` to `path` atomically (temporary file in the same folder, then rename).
 /// The episode is validated first: every pose finite, images the size of their camera, camera
 /// names without `/`. On error nothing is left at `path`.
-pub fn write_episode(path: &Path, episode: &Episode, options: &WriteOptions) -> Result<(), FormatError> {
+pub fn write_episode(
+    path: &Path,
+    episode: &Episode,
+    options: &WriteOptions,
+) -> Result<(), FormatError> {
     let io = |source| FormatError::Io {
         path: path.to_path_buf(),
         source,
@@ -108,16 +112,14 @@ pub fn write_episode_to<W: Write + Seek>(
 
     let mut messages = Messages::default();
     for step in &episode.steps {
-        let transforms = step
-            .links
-            .iter()
-            .map(|(link, pose)| frame_transform(step.time_ns, &link_frame_id(link), pose))
-            .chain(
-                step.objects
-                    .iter()
-                    .map(|(name, pose)| frame_transform(step.time_ns, &object_frame_id(name), pose)),
-            )
-            .collect::<Vec<_>>();
+        let transforms =
+            step.links
+                .iter()
+                .map(|(link, pose)| frame_transform(step.time_ns, &link_frame_id(link), pose))
+                .chain(step.objects.iter().map(|(name, pose)| {
+                    frame_transform(step.time_ns, &object_frame_id(name), pose)
+                }))
+                .collect::<Vec<_>>();
         if !transforms.is_empty() {
             messages.push_proto(TF_TOPIC, step.time_ns, &FrameTransforms { transforms });
         }
@@ -154,7 +156,12 @@ pub fn write_episode_to<W: Write + Seek>(
                 .map(|(n, p)| (n.clone(), PoseRecord::from_pose(p)))
                 .collect(),
         };
-        messages.push_json::<ObjectStatesRecord>(OBJECTS_TOPIC, OBJECT_STATES_SCHEMA, k.time_ns, &objects);
+        messages.push_json::<ObjectStatesRecord>(
+            OBJECTS_TOPIC,
+            OBJECT_STATES_SCHEMA,
+            k.time_ns,
+            &objects,
+        );
     }
     for (name, observations) in &episode.observations {
         let frame_id = camera_frame_id(name);
@@ -177,7 +184,11 @@ pub fn write_episode_to<W: Write + Seek>(
             if !unchanged {
                 last_calibration = Some(calibration.clone());
                 calibration.timestamp = Some(timestamp(t));
-                messages.push_proto(&camera_topic(name, CameraStream::Calibration), t, &calibration);
+                messages.push_proto(
+                    &camera_topic(name, CameraStream::Calibration),
+                    t,
+                    &calibration,
+                );
             }
             let raw = |encoding: &str, bytes_per_pixel: u32, data: Vec<u8>| RawImage {
                 timestamp: Some(timestamp(t)),
@@ -194,11 +205,19 @@ pub fn write_episode_to<W: Write + Seek>(
             }
             if let Some(depth) = &o.depth {
                 let bytes = depth.data().iter().flat_map(|d| d.to_le_bytes()).collect();
-                messages.push_proto(&camera_topic(name, CameraStream::Depth), t, &raw("32FC1", 4, bytes));
+                messages.push_proto(
+                    &camera_topic(name, CameraStream::Depth),
+                    t,
+                    &raw("32FC1", 4, bytes),
+                );
             }
             if let Some(mask) = &o.mask {
                 let bytes = mask.data().iter().flat_map(|d| d.to_le_bytes()).collect();
-                messages.push_proto(&camera_topic(name, CameraStream::Mask), t, &raw("16UC1", 2, bytes));
+                messages.push_proto(
+                    &camera_topic(name, CameraStream::Mask),
+                    t,
+                    &raw("16UC1", 2, bytes),
+                );
             }
         }
     }
@@ -217,7 +236,12 @@ pub fn write_episode_to<W: Write + Seek>(
                     .add_schema(&kind.schema_name, &kind.schema_encoding, &kind.schema_data)
                     .map_err(mcap_err)?;
                 let id = writer
-                    .add_channel(schema_id, &m.topic, &kind.message_encoding, &BTreeMap::new())
+                    .add_channel(
+                        schema_id,
+                        &m.topic,
+                        &kind.message_encoding,
+                        &BTreeMap::new(),
+                    )
                     .map_err(mcap_err)?;
                 channel_ids.insert(m.topic.as_str(), id);
                 id
@@ -367,7 +391,9 @@ fn calibration(camera: &CameraFrame, frame_id: &str) -> CameraCalibration {
         d,
         k: k.k_matrix().to_vec(),
         r: vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-        p: vec![k.fx, 0.0, k.cx, 0.0, 0.0, k.fy, k.cy, 0.0, 0.0, 0.0, 1.0, 0.0],
+        p: vec![
+            k.fx, 0.0, k.cx, 0.0, 0.0, k.fy, k.cy, 0.0, 0.0, 0.0, 1.0, 0.0,
+        ],
     }
 }
 
@@ -383,11 +409,17 @@ fn validate(path: &Path, episode: &Episode) -> Result<(), FormatError> {
     };
     for k in &episode.keyframes {
         if !pose_is_finite(&k.action.t_world_tcp) {
-            return Err(bad(format!("keyframe {} has a non-finite TCP pose", k.index)));
+            return Err(bad(format!(
+                "keyframe {} has a non-finite TCP pose",
+                k.index
+            )));
         }
         for (name, pose) in &k.objects {
             if !pose_is_finite(pose) {
-                return Err(bad(format!("keyframe {}: object {name} has a non-finite pose", k.index)));
+                return Err(bad(format!(
+                    "keyframe {}: object {name} has a non-finite pose",
+                    k.index
+                )));
             }
         }
     }
@@ -397,33 +429,56 @@ fn validate(path: &Path, episode: &Episode) -> Result<(), FormatError> {
             || (!j.velocities.is_empty() && j.velocities.len() != j.names.len())
             || (!j.efforts.is_empty() && j.efforts.len() != j.names.len())
         {
-            return Err(bad(format!("step at {} ns: joint vectors differ in length from names", s.time_ns)));
+            return Err(bad(format!(
+                "step at {} ns: joint vectors differ in length from names",
+                s.time_ns
+            )));
         }
-        if let Some((name, _)) = s.links.iter().chain(&s.objects).find(|(_, p)| !pose_is_finite(p)) {
-            return Err(bad(format!("step at {} ns: {name} has a non-finite pose", s.time_ns)));
+        if let Some((name, _)) = s
+            .links
+            .iter()
+            .chain(&s.objects)
+            .find(|(_, p)| !pose_is_finite(p))
+        {
+            return Err(bad(format!(
+                "step at {} ns: {name} has a non-finite pose",
+                s.time_ns
+            )));
         }
     }
     for (name, observations) in &episode.observations {
         if name.is_empty() || name.contains('/') {
-            return Err(bad(format!("camera name {name:?} must be non-empty and contain no '/'")));
+            return Err(bad(format!(
+                "camera name {name:?} must be non-empty and contain no '/'"
+            )));
         }
         for o in observations {
             let c = &o.camera;
             if c.name != *name {
-                return Err(bad(format!("observation of camera {} filed under {name}", c.name)));
+                return Err(bad(format!(
+                    "observation of camera {} filed under {name}",
+                    c.name
+                )));
             }
             c.intrinsics
                 .validate()
                 .map_err(|e| bad(format!("camera {name}: {e}")))?;
             if !pose_is_finite(&c.t_world_camera) {
-                return Err(bad(format!("camera {name} at {} ns has a non-finite pose", o.time_ns)));
+                return Err(bad(format!(
+                    "camera {name} at {} ns has a non-finite pose",
+                    o.time_ns
+                )));
             }
             let sizes = [
                 o.rgb.as_ref().map(|i| (i.width(), i.height())),
                 o.depth.as_ref().map(|i| (i.width(), i.height())),
                 o.mask.as_ref().map(|i| (i.width(), i.height())),
             ];
-            if let Some((w, h)) = sizes.into_iter().flatten().find(|&s| s != (c.width, c.height)) {
+            if let Some((w, h)) = sizes
+                .into_iter()
+                .flatten()
+                .find(|&s| s != (c.width, c.height))
+            {
                 return Err(bad(format!(
                     "camera {name} at {} ns: image is {w}×{h} but the camera is {}×{}",
                     o.time_ns, c.width, c.height

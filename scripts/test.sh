@@ -1,0 +1,52 @@
+#!/usr/bin/env bash
+# The one command that installs everything drema's tests need and runs them all:
+#   apt packages (when missing), rustfmt/clippy, a .venv with the Python test packages and the
+#   drema extension built into it; then cargo fmt --check, clippy -D warnings, ruff, the Rust
+#   tests and the Python tests. Safe to re-run: installed pieces are reused.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+ROOT=$(pwd)
+
+step() { printf '\n==> %s\n' "$*"; }
+
+# System packages the tests need. Nothing yet beyond Python's venv module; the wgpu backend will
+# add mesa-vulkan-drivers and libvulkan1 (lavapipe) here.
+APT_PACKAGES=()
+if ! python3 -c 'import venv, ensurepip' 2>/dev/null; then APT_PACKAGES+=(python3-venv); fi
+missing=()
+for p in "${APT_PACKAGES[@]}"; do dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p"); done
+if [ ${#missing[@]} -gt 0 ]; then
+  step "apt-get install ${missing[*]}"
+  SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO=sudo
+  $SUDO apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "${missing[@]}"
+fi
+
+if command -v rustup >/dev/null 2>&1; then
+  rustup component add rustfmt clippy >/dev/null 2>&1 || true
+fi
+
+step "Python virtualenv (.venv) with the test packages and the drema extension"
+if [ ! -x .venv/bin/python ]; then python3 -m venv .venv; fi
+PY="$ROOT/.venv/bin/python"
+"$PY" -m pip install -q --disable-pip-version-check "maturin>=1.16,<2"
+export PYO3_PYTHON="$PY"
+# Builds crates/drema-py into drema._drema and installs the package with its [test] extras.
+"$ROOT/.venv/bin/maturin" develop -E test >.venv/maturin-develop.log 2>&1 ||
+  { cat .venv/maturin-develop.log; exit 1; }
+
+step "cargo fmt --check"
+cargo fmt --all -- --check
+
+step "cargo clippy --workspace --all-targets -D warnings"
+cargo clippy -q --workspace --all-targets -- -D warnings
+
+step "ruff"
+"$ROOT/.venv/bin/ruff" check python tests/python docs/examples
+"$ROOT/.venv/bin/ruff" format --check python tests/python docs/examples
+
+step "cargo test (Rust)"
+cargo test -q --workspace --exclude drema-py
+
+step "pytest (Python)"
+"$PY" -m pytest -q tests/python
