@@ -29,6 +29,9 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Print the JSON Schemas of drema's own MCAP records (`drema.Keyframe`,
+    /// `drema.ObjectStates`), exactly as they are embedded in every episode file.
+    Schema,
 }
 
 fn main() -> ExitCode {
@@ -41,6 +44,12 @@ fn main() -> ExitCode {
                 ExitCode::from(2)
             }
         },
+        Command::Schema => {
+            for (name, schema) in drema_core::format::record_schemas() {
+                println!("// {name}\n{}\n", String::from_utf8_lossy(&schema));
+            }
+            ExitCode::SUCCESS
+        }
     }
 }
 

@@ -5,6 +5,6 @@
 //! converts between drema-core's f64 nalgebra geometry and rapier's f32 glam types, and nowhere
 //! else does. It parses no CLI flags and touches no Python.
 //!
-//! Status: the crate is laid out in the workspace; its contents arrive with issues [2]
-//! (robot and physics), [3] (reference tasks), [5] (build) and [6] (generate). It exports
+//! Status: the crate is laid out in the workspace; its contents arrive with issues \[2\]
+//! (robot and physics), \[3\] (reference tasks), \[5\] (build) and \[6\] (generate). It exports
 //! nothing yet.

@@ -4,5 +4,5 @@
 //! rasterizer and a wgpu backend), depth post-filters, reconstruction from RGB-D and TSDF mesh
 //! extraction. It knows nothing about robots or tasks.
 //!
-//! Status: the crate is laid out in the workspace; its contents arrive with issues [4]
-//! (PLY, transforms, CPU renderer) and [8] (wgpu). It exports nothing yet.
+//! Status: the crate is laid out in the workspace; its contents arrive with issues \[4\]
+//! (PLY, transforms, CPU renderer) and \[8\] (wgpu). It exports nothing yet.

@@ -13,6 +13,7 @@ use std::path::PathBuf;
 pub use read::{EpisodeReader, TopicInfo};
 pub use records::{
     KEYFRAME_SCHEMA, KeyframeRecord, OBJECT_STATES_SCHEMA, ObjectStatesRecord, json_schema_of,
+    record_schemas,
 };
 pub use summary::{CameraSummary, EpisodeSummary, KeyframeSummary, TopicSummary};
 pub use write::{WriteOptions, write_episode, write_episode_to};

@@ -38,6 +38,14 @@ pub struct ObjectStatesRecord {
     pub objects: BTreeMap<String, PoseRecord>,
 }
 
+/// Every drema JSON record's schema name and JSON Schema, as embedded in episode files.
+pub fn record_schemas() -> Vec<(&'static str, Vec<u8>)> {
+    vec![
+        (KEYFRAME_SCHEMA, json_schema_of::<KeyframeRecord>()),
+        (OBJECT_STATES_SCHEMA, json_schema_of::<ObjectStatesRecord>()),
+    ]
+}
+
 /// The JSON Schema (draft 2020-12) of `T`, as bytes to store in an MCAP schema record.
 pub fn json_schema_of<T: JsonSchema>() -> Vec<u8> {
     let schema = schemars::schema_for!(T);
