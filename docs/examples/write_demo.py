@@ -165,12 +165,12 @@ def stamp(t: int) -> Timestamp:
     return Timestamp(sec=t // 1_000_000_000, nsec=t % 1_000_000_000)
 
 
-def transform(t: int, child: str, p: dict) -> FrameTransform:
+def transform(t: int, child: str, p: dict, parent: str = "world") -> FrameTransform:
     x, y, z = p["position"]
     qx, qy, qz, qw = p["orientation"]
     return FrameTransform(
         timestamp=stamp(t),
-        parent_frame_id="world",
+        parent_frame_id=parent,
         child_frame_id=child,
         translation=Vector3(x=x, y=y, z=z),
         rotation=Quaternion(x=qx, y=qy, z=qz, w=qw),
@@ -224,6 +224,9 @@ def write_demo(path: str) -> dict:
             transforms = [transform(t, f"robot/{n}", p) for n, p in step["links"].items()]
             transforms += [transform(t, f"object/{n}", p) for n, p in step["objects"].items()]
             transforms.append(transform(t, "camera/front", obs["t_world_camera"]))
+            # Frames outside drema's robot/, object/ and camera/ namespaces (a ROS tf tree,
+            # say) may be logged too; drema ignores them.
+            transforms.append(transform(t, "base_link", pose((0.0, 0.0, 0.0)), parent="odom"))
             tf.log(FrameTransforms(transforms=transforms), log_time=t)
             j = step["joints"]
             joints.log(

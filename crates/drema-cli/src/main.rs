@@ -67,20 +67,21 @@ fn inspect(file: &PathBuf, json: bool) -> anyhow::Result<()> {
 fn render(s: &EpisodeSummary) -> String {
     use std::fmt::Write;
     let mut out = String::new();
+    let m = &s.metadata;
     let _ = writeln!(out, "{}", s.path);
     let _ = writeln!(
         out,
         "  task         {} (variation {}): {:?}",
-        s.task, s.variation, s.instruction
+        m.task, m.variation, m.instruction
     );
     let _ = writeln!(
         out,
         "  format       {} (written by drema {})",
-        s.format_version,
-        if s.drema_version.is_empty() {
+        m.format_version,
+        if m.drema_version.is_empty() {
             "?"
         } else {
-            &s.drema_version
+            &m.drema_version
         }
     );
     let _ = writeln!(
@@ -88,17 +89,17 @@ fn render(s: &EpisodeSummary) -> String {
         "  duration     {:.3} s, {} steps",
         s.duration_s, s.steps
     );
-    if let Some(source) = &s.source_demo {
+    if let Some(source) = &m.source_demo {
         let _ = writeln!(out, "  source demo  {source}");
     }
-    if let Some(t) = &s.transform {
+    if let Some(t) = &m.transform {
         let _ = writeln!(
             out,
             "  transform    {}",
             serde_json::to_string(t).unwrap_or_default()
         );
     }
-    if let Some(e) = s.verification_error {
+    if let Some(e) = m.verification_error {
         let _ = writeln!(out, "  verified     max object error {:.4} m", e);
     }
     let _ = writeln!(out, "  objects      {}", s.objects.join(", "));

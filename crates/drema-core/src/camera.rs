@@ -1,7 +1,7 @@
 //! Pinhole cameras in the OpenCV optical frame (+x right, +y down, +z forward), with any
 //! principal point and optional lens distortion, and named camera frames posed in the world.
 
-use nalgebra::{Point2, Point3, Vector3};
+use nalgebra::{Point2, Point3};
 use serde::{Deserialize, Serialize};
 
 use crate::geometry::Pose;
@@ -176,11 +176,6 @@ impl PinholeIntrinsics {
         let n = self.distortion.undistort(d);
         Point3::new(n.x * depth, n.y * depth, depth)
     }
-
-    /// The unit direction, in the optical frame, of the ray through pixel `(u, v)`.
-    pub fn ray(&self, pixel: &Point2<f64>) -> Vector3<f64> {
-        self.unproject(pixel, 1.0).coords.normalize()
-    }
 }
 
 /// A named camera at one instant: where it is (`T_world_camera`, camera-to-world, optical
@@ -212,14 +207,6 @@ impl CameraFrame {
     /// The world point seen at pixel `(u, v)` with z-depth `depth` metres.
     pub fn unproject_world(&self, pixel: &Point2<f64>, depth: f64) -> Point3<f64> {
         self.t_world_camera * self.intrinsics.unproject(pixel, depth)
-    }
-
-    /// Whether pixel coordinates fall inside the image (`0 ≤ u < width`, `0 ≤ v < height`).
-    pub fn contains(&self, pixel: &Point2<f64>) -> bool {
-        pixel.x >= 0.0
-            && pixel.y >= 0.0
-            && pixel.x < self.width as f64
-            && pixel.y < self.height as f64
     }
 }
 

@@ -101,7 +101,7 @@ pub struct CameraObservation {
 }
 
 /// File-level facts about an episode (the `drema.episode` metadata record).
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct EpisodeMetadata {
     /// Task name (`slide_block`, …).
     pub task: String,
@@ -206,5 +206,57 @@ impl Episode {
             keyframes,
             observations: BTreeMap::new(),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Point3;
+
+    fn pick_episode() -> Episode {
+        let mut e = Episode::new(EpisodeMetadata::new("lift", "lift the cube", 0));
+        let cube = Pose::translation(0.5, 0.1, 0.02);
+        for (i, z) in [0.12, 0.02].into_iter().enumerate() {
+            e.keyframes.push(Keyframe {
+                index: i as u32,
+                time_ns: i as u64 * 1_000_000_000,
+                action: KeyframeAction {
+                    t_world_tcp: Pose::translation(0.5, 0.1, z),
+                    gripper_open: i == 0,
+                    ignore_collisions: false,
+                },
+                objects: ObjectStates::from([("cube".to_string(), cube)]),
+            });
+        }
+        e.steps.push(Step {
+            time_ns: 0,
+            joints: JointState::from_positions(vec!["j1".into(), "j2".into()], vec![0.1, -0.2]),
+            links: BTreeMap::new(),
+            objects: ObjectStates::new(),
+        });
+        e
+    }
+
+    #[test]
+    fn transformed_targets_move_actions_and_objects_together_and_drop_stale_state() {
+        let e = pick_episode();
+        let t = EquivariantTransform::ObjectRotation {
+            yaw: std::f64::consts::FRAC_PI_2,
+            center: [0.5, 0.0, 0.3],
+        };
+        let moved = e.transformed_targets(&t);
+        assert_eq!(moved.metadata.transform, Some(t));
+        // The cube at (0.5, 0.1) turns 90° about (0.5, 0) to (0.4, 0); the TCP goes with it.
+        let cube = moved.final_objects().unwrap()["cube"];
+        assert!((cube.translation.vector - Point3::new(0.4, 0.0, 0.02).coords).norm() < 1e-12);
+        let tcp = moved.keyframes[1].action.t_world_tcp;
+        assert!((tcp.translation.vector - cube.translation.vector).norm() < 1e-12);
+        assert!(moved.keyframes[0].action.gripper_open);
+        // Joint states and observations must come from executing the new actions.
+        assert!(moved.steps.is_empty() && moved.observations.is_empty());
+        assert_eq!(e.steps[0].joints.position("j2"), Some(-0.2));
+        assert_eq!(e.steps[0].joints.position("j3"), None);
+        assert_eq!(e.time_range(), Some((0, 1_000_000_000)));
     }
 }

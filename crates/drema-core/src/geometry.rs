@@ -79,11 +79,6 @@ pub fn rotation_about_vertical_axis(angle: f64, pivot: &Point3<f64>) -> Pose {
         * Isometry3::translation(-axis_point.x, -axis_point.y, -axis_point.z)
 }
 
-/// Angle in radians between two rotations (0 when equal, π at most).
-pub fn rotation_angle_between(a: &UnitQuaternion<f64>, b: &UnitQuaternion<f64>) -> f64 {
-    a.angle_to(b)
-}
-
 /// A pose as it appears in drema's JSON records: position in metres, orientation x, y, z, w.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]

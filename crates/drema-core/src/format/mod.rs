@@ -37,6 +37,12 @@ impl fmt::Display for FormatVersion {
     }
 }
 
+impl serde::Serialize for FormatVersion {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_str(self)
+    }
+}
+
 impl std::str::FromStr for FormatVersion {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {

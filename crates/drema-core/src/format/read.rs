@@ -405,12 +405,20 @@ impl EpisodeReader {
         for (t, data) in c.remove(TF_TOPIC).unwrap_or_default() {
             let msg: FrameTransforms = self.proto(TF_TOPIC, t, &data)?;
             for tr in msg.transforms {
+                // Only drema's own frames are read; other transforms a recorder logs (a ROS tf
+                // tree, say) are left alone.
+                let ours = ["robot/", "object/", "camera/"]
+                    .iter()
+                    .any(|p| tr.child_frame_id.starts_with(p));
+                if !ours {
+                    continue;
+                }
                 if tr.parent_frame_id != super::WORLD_FRAME {
                     return Err(self.invalid(
                         TF_TOPIC,
                         t,
                         format!(
-                            "transform of {} has parent {:?}; drema episodes give every pose in {:?}",
+                            "transform of {} has parent {:?}; drema gives its frames in {:?}",
                             tr.child_frame_id,
                             tr.parent_frame_id,
                             super::WORLD_FRAME
@@ -849,43 +857,25 @@ fn decode_image(
             .map(|c| u16::from_le_bytes([c[0], c[1]]))
             .collect::<Vec<_>>()
     };
-    match (stream, encoding.as_str()) {
-        (CameraStream::Image, "rgb8") => RgbImage::new(width, height, pixels)
+    // Colour encodings: samples per pixel and where R, G, B sit in each pixel.
+    let colour = match encoding.as_str() {
+        "rgb8" => Some((3, [0, 1, 2])),
+        "bgr8" => Some((3, [2, 1, 0])),
+        "rgba8" => Some((4, [0, 1, 2])),
+        "bgra8" => Some((4, [2, 1, 0])),
+        "mono8" | "8UC1" => Some((1, [0, 0, 0])),
+        _ => None,
+    };
+    if let (CameraStream::Image, Some((n, [r, g, b]))) = (stream, colour) {
+        let rgb = pixels
+            .chunks_exact(n)
+            .flat_map(|p| [p[r], p[g], p[b]])
+            .collect();
+        return RgbImage::new(width, height, rgb)
             .map(Decoded::Rgb)
-            .map_err(size_err),
-        (CameraStream::Image, "bgr8") => {
-            let rgb = pixels
-                .chunks_exact(3)
-                .flat_map(|p| [p[2], p[1], p[0]])
-                .collect();
-            RgbImage::new(width, height, rgb)
-                .map(Decoded::Rgb)
-                .map_err(size_err)
-        }
-        (CameraStream::Image, "rgba8") => {
-            let rgb = pixels
-                .chunks_exact(4)
-                .flat_map(|p| [p[0], p[1], p[2]])
-                .collect();
-            RgbImage::new(width, height, rgb)
-                .map(Decoded::Rgb)
-                .map_err(size_err)
-        }
-        (CameraStream::Image, "bgra8") => {
-            let rgb = pixels
-                .chunks_exact(4)
-                .flat_map(|p| [p[2], p[1], p[0]])
-                .collect();
-            RgbImage::new(width, height, rgb)
-                .map(Decoded::Rgb)
-                .map_err(size_err)
-        }
-        (CameraStream::Image, "mono8" | "8UC1") => {
-            let rgb = pixels.iter().flat_map(|&v| [v, v, v]).collect();
-            RgbImage::new(width, height, rgb)
-                .map(Decoded::Rgb)
-                .map_err(size_err)
-        }
+            .map_err(size_err);
+    }
+    match (stream, encoding.as_str()) {
         (CameraStream::Depth, "32FC1") => {
             let d = pixels
                 .chunks_exact(4)

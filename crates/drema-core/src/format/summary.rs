@@ -5,8 +5,8 @@ use serde::Serialize;
 
 use super::{EpisodeReader, FormatError};
 use crate::camera::Distortion;
+use crate::episode::EpisodeMetadata;
 use crate::geometry::PoseRecord;
-use crate::transform::EquivariantTransform;
 
 /// One topic: name, schema, message encoding and count.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -65,22 +65,9 @@ pub struct KeyframeSummary {
 pub struct EpisodeSummary {
     /// The file.
     pub path: String,
-    /// Format version the file states.
-    pub format_version: String,
-    /// drema version that wrote it (empty if unknown).
-    pub drema_version: String,
-    /// Task name.
-    pub task: String,
-    /// Language instruction.
-    pub instruction: String,
-    /// Task variation.
-    pub variation: u32,
-    /// The demo it was derived from, if imagined.
-    pub source_demo: Option<String>,
-    /// The transform applied, if imagined.
-    pub transform: Option<EquivariantTransform>,
-    /// Verification error, metres, if verified.
-    pub verification_error: Option<f64>,
+    /// The `drema.episode` metadata (its fields appear at the top level in JSON).
+    #[serde(flatten)]
+    pub metadata: EpisodeMetadata,
     /// Seconds from the first to the last message.
     pub duration_s: f64,
     /// Number of recorded steps.
@@ -101,7 +88,6 @@ impl EpisodeSummary {
     /// Decodes the whole file behind `reader` and summarises it.
     pub fn of(reader: &EpisodeReader) -> Result<Self, FormatError> {
         let episode = reader.read_episode()?;
-        let m = &episode.metadata;
         let (start, end) = reader.time_range().unwrap_or((0, 0));
         let cameras = episode
             .observations
@@ -131,14 +117,7 @@ impl EpisodeSummary {
         objects.dedup();
         Ok(EpisodeSummary {
             path: reader.path().display().to_string(),
-            format_version: m.format_version.to_string(),
-            drema_version: m.drema_version.clone(),
-            task: m.task.clone(),
-            instruction: m.instruction.clone(),
-            variation: m.variation,
-            source_demo: m.source_demo.clone(),
-            transform: m.transform,
-            verification_error: m.verification_error,
+            metadata: episode.metadata.clone(),
             duration_s: end.saturating_sub(start) as f64 * 1e-9,
             steps: episode.steps.len(),
             objects,
