@@ -1,10 +1,66 @@
-//! drema-sim: the Rapier world — table, objects from meshes, a URDF robot as a multibody, IK,
-//! keyframe execution and grasping; the world model (physics plus bound Gaussians), its `build`
-//! from a scan and the `generate` pipeline; the reference task suite with scripted experts and
-//! success checks; and an independent triangle-mesh renderer for the reference scenes. It
-//! converts between drema-core's f64 nalgebra geometry and rapier's f32 glam types, and nowhere
-//! else does. It parses no CLI flags and touches no Python.
+//! drema-sim: the Rapier world — table, objects from primitives or meshes, a URDF robot as a
+//! multibody, IK, keyframe execution and grasping by friction. Later: the world model (physics
+//! plus bound Gaussians), `build` from a scan, the `generate` pipeline, the reference task
+//! suite and the independent triangle-mesh renderer of the reference scenes. It converts
+//! between drema-core's f64 nalgebra geometry and rapier's f32 glam types, and nowhere else
+//! does. It parses no CLI flags and touches no Python.
 //!
-//! Status: the crate is laid out in the workspace; its contents arrive with issues \[2\]
-//! (robot and physics), \[3\] (reference tasks), \[5\] (build) and \[6\] (generate). It exports
-//! nothing yet.
+//! Modules: [`robot`] (URDF, kinematic chain, IK), [`physics`] (the rapier scene),
+//! [`execute`] (keyframe execution and trajectory recording).
+//!
+//! Limitations: URDF `mimic` is not simulated by rapier, so gripper joints are driven
+//! together by drema; `ignore_collisions` does not change the straight-line Cartesian
+//! motion (there is no motion planner).
+
+mod convert;
+pub mod execute;
+pub mod physics;
+pub mod robot;
+
+use std::path::PathBuf;
+
+/// Everything that can go wrong building or driving a simulated scene.
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    /// The URDF could not be read or parsed, or does not describe a usable robot.
+    #[error("URDF {file}: {problem}")]
+    Urdf {
+        /// The file (or `<urdf text>`).
+        file: String,
+        /// What is wrong.
+        problem: String,
+    },
+    /// A mesh the URDF references was not found.
+    #[error("mesh {uri} not found (searched: {})", searched.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", "))]
+    MissingMesh {
+        /// The URI as written in the URDF.
+        uri: String,
+        /// Every path tried.
+        searched: Vec<PathBuf>,
+    },
+    /// A `package://` URI would resolve outside its package root.
+    #[error("mesh {uri} resolves outside its package root")]
+    PathEscapesRoot {
+        /// The URI as written.
+        uri: String,
+    },
+    /// A link with collision elements ended up without a collider (a mesh failed to load).
+    #[error("link {link} has collision geometry but no collider could be built from it ({detail})")]
+    MissingCollider {
+        /// The URDF link.
+        link: String,
+        /// Which geometry failed.
+        detail: String,
+    },
+    /// An object description is unusable.
+    #[error("object {object}: {problem}")]
+    InvalidObject {
+        /// The object's name.
+        object: String,
+        /// What is wrong.
+        problem: String,
+    },
+    /// The scene has no robot but an operation needs one.
+    #[error("the scene has no robot")]
+    NoRobot,
+}

@@ -1,0 +1,952 @@
+//! The rapier scene: a fixed table slab, objects from primitives or triangle meshes, and a URDF
+//! robot as a multibody driven by joint PD motors. All poses in and out are f64 world-frame
+//! (`T_world_x`); conversion to rapier's f32 happens here and in `convert.rs` only.
+
+use std::collections::BTreeMap;
+
+use drema_core::episode::{JointState, ObjectStates};
+use drema_core::geometry::Pose;
+use nalgebra::{Isometry3, UnitQuaternion, Vector3};
+use rapier3d::prelude::*;
+use rapier3d_urdf::{UrdfLoaderOptions, UrdfMultibodyOptions, UrdfRobot};
+
+use crate::SimError;
+use crate::convert::{from_rapier, to_rapier, vec_to_rapier};
+use crate::robot::RobotModel;
+
+/// World-level simulation settings; defaults from DESIGN.md (240 Hz, g = −9.81 m/s² along z).
+#[derive(Debug, Clone)]
+pub struct SceneOptions {
+    /// Physics step, seconds.
+    pub timestep: f64,
+    /// Gravity in the world frame, m/s².
+    pub gravity: [f64; 3],
+    /// Solver iterations per step (more gives stiffer contacts and grasps).
+    pub solver_iterations: usize,
+}
+
+impl Default for SceneOptions {
+    fn default() -> Self {
+        Self {
+            timestep: 1.0 / 240.0,
+            gravity: [0.0, 0.0, -9.81],
+            solver_iterations: 8,
+        }
+    }
+}
+
+/// A fixed table slab whose top face lies on a plane.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TableSpec {
+    /// A point on the table top (its centre), world frame, metres.
+    pub top_center: [f64; 3],
+    /// Upward unit normal of the top face.
+    pub normal: [f64; 3],
+    /// Half extents of the top face along the slab's own x and y, metres.
+    pub half_extents: [f64; 2],
+    /// Slab thickness, metres.
+    pub thickness: f64,
+    /// Coulomb friction coefficient.
+    pub friction: f64,
+}
+
+impl TableSpec {
+    /// A horizontal table whose top is at height `z`, centred at (x, y).
+    pub fn horizontal(center_x: f64, center_y: f64, z: f64, half_x: f64, half_y: f64) -> Self {
+        Self {
+            top_center: [center_x, center_y, z],
+            normal: [0.0, 0.0, 1.0],
+            half_extents: [half_x, half_y],
+            thickness: 0.05,
+            friction: 0.5,
+        }
+    }
+
+    /// A table on the plane `n·x + d = 0` (n need not be unit; it is made to point up), centred
+    /// at the projection of `(center_x, center_y, 0)` onto the plane.
+    pub fn from_plane(
+        plane: [f64; 4],
+        center_x: f64,
+        center_y: f64,
+        half_x: f64,
+        half_y: f64,
+    ) -> Self {
+        let mut n = Vector3::new(plane[0], plane[1], plane[2]);
+        let mut d = plane[3];
+        let len = n.norm();
+        n /= len;
+        d /= len;
+        if n.z < 0.0 {
+            n = -n;
+            d = -d;
+        }
+        let p = Vector3::new(center_x, center_y, 0.0);
+        let on_plane = p - n * (n.dot(&p) + d);
+        Self {
+            top_center: [on_plane.x, on_plane.y, on_plane.z],
+            normal: [n.x, n.y, n.z],
+            ..Self::horizontal(0.0, 0.0, 0.0, half_x, half_y)
+        }
+    }
+}
+
+/// The geometry of an object, in its own frame (metres). Cylinders and capsules lie along z.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Shape {
+    /// A box.
+    Cuboid {
+        /// Half extents along x, y, z.
+        half_extents: [f64; 3],
+    },
+    /// A ball.
+    Sphere {
+        /// Radius.
+        radius: f64,
+    },
+    /// A cylinder along z.
+    Cylinder {
+        /// Radius.
+        radius: f64,
+        /// Half of the length.
+        half_height: f64,
+    },
+    /// A capsule along z (the half height excludes the caps).
+    Capsule {
+        /// Radius.
+        radius: f64,
+        /// Half of the segment length.
+        half_height: f64,
+    },
+    /// A triangle mesh (closed and outward-facing for volumes to be right).
+    Mesh {
+        /// Vertices, metres.
+        vertices: Vec<[f64; 3]>,
+        /// Triangles as vertex indices.
+        triangles: Vec<[u32; 3]>,
+    },
+}
+
+/// How an object's collider is made from its shape.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ColliderKind {
+    /// The primitive itself; a mesh gets its convex hull.
+    Exact,
+    /// The convex hull of the shape.
+    ConvexHull,
+    /// Approximate convex decomposition (parry's VHACD) of a mesh.
+    ConvexDecomposition {
+        /// Voxel resolution of the decomposition (parry's default is 64).
+        resolution: u32,
+        /// Largest number of convex parts.
+        max_convex_hulls: u32,
+    },
+    /// The triangle mesh as is (fixed objects only: dynamic trimeshes are unstable).
+    TriMesh,
+}
+
+/// How an object's mass is given.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum MassSpec {
+    /// The mass in kg.
+    Kilograms(f64),
+    /// Density in kg/m³, times the shape's volume (the mesh's own volume for meshes).
+    Density(f64),
+}
+
+/// One object of the scene.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ObjectSpec {
+    /// Unique name (as in `/drema/objects`).
+    pub name: String,
+    /// Geometry in the object frame.
+    pub shape: Shape,
+    /// How the collider is built.
+    pub collider: ColliderKind,
+    /// `T_world_object` at the start.
+    pub pose: Pose,
+    /// Mass.
+    pub mass: MassSpec,
+    /// Coulomb friction coefficient.
+    pub friction: f64,
+    /// Restitution (bounciness), 0…1.
+    pub restitution: f64,
+    /// Never moves.
+    pub fixed: bool,
+    /// Takes part in contacts (false: a visual marker such as a target zone).
+    pub collidable: bool,
+}
+
+impl ObjectSpec {
+    /// A dynamic, collidable object with density 700 kg/m³, friction 0.5, no bounce.
+    pub fn new(name: impl Into<String>, shape: Shape, pose: Pose) -> Self {
+        Self {
+            name: name.into(),
+            shape,
+            collider: ColliderKind::Exact,
+            pose,
+            mass: MassSpec::Density(700.0),
+            friction: 0.5,
+            restitution: 0.0,
+            fixed: false,
+            collidable: true,
+        }
+    }
+
+    /// A `size`-metre cube of `mass` kg resting on the plane z = `table_z` at (x, y).
+    pub fn cube(
+        name: impl Into<String>,
+        size: f64,
+        mass: f64,
+        x: f64,
+        y: f64,
+        table_z: f64,
+    ) -> Self {
+        Self {
+            mass: MassSpec::Kilograms(mass),
+            ..Self::new(
+                name,
+                Shape::Cuboid {
+                    half_extents: [size / 2.0; 3],
+                },
+                Pose::translation(x, y, table_z + size / 2.0),
+            )
+        }
+    }
+}
+
+/// The volume of a closed triangle mesh, m³ (divergence theorem; orientation-independent).
+pub fn mesh_volume(vertices: &[[f64; 3]], triangles: &[[u32; 3]]) -> f64 {
+    triangles
+        .iter()
+        .map(|t| {
+            let [a, b, c] = t.map(|i| Vector3::from(vertices[i as usize]));
+            a.dot(&b.cross(&c)) / 6.0
+        })
+        .sum::<f64>()
+        .abs()
+}
+
+fn shape_volume(shape: &Shape) -> f64 {
+    use std::f64::consts::PI;
+    match shape {
+        Shape::Cuboid { half_extents: h } => 8.0 * h[0] * h[1] * h[2],
+        Shape::Sphere { radius: r } => 4.0 / 3.0 * PI * r.powi(3),
+        Shape::Cylinder {
+            radius: r,
+            half_height: h,
+        } => PI * r * r * 2.0 * h,
+        Shape::Capsule {
+            radius: r,
+            half_height: h,
+        } => PI * r * r * 2.0 * h + 4.0 / 3.0 * PI * r.powi(3),
+        Shape::Mesh {
+            vertices,
+            triangles,
+        } => mesh_volume(vertices, triangles),
+    }
+}
+
+fn build_shape(spec: &ObjectSpec) -> Result<SharedShape, SimError> {
+    let bad = |problem: String| SimError::InvalidObject {
+        object: spec.name.clone(),
+        problem,
+    };
+    let positive = |v: f64, what: &str| {
+        if v.is_finite() && v > 0.0 {
+            Ok(v as f32)
+        } else {
+            Err(bad(format!("{what} must be positive and finite, got {v}")))
+        }
+    };
+    let mesh_points = |vertices: &[[f64; 3]]| -> Vec<Vector> {
+        vertices
+            .iter()
+            .map(|v| Vector::new(v[0] as f32, v[1] as f32, v[2] as f32))
+            .collect()
+    };
+    let hull_of = |points: &[Vector]| {
+        SharedShape::convex_hull(points)
+            .ok_or_else(|| bad("the convex hull is degenerate (flat or too few points)".into()))
+    };
+    Ok(match (&spec.shape, spec.collider) {
+        (Shape::Cuboid { half_extents: h }, _) => SharedShape::cuboid(
+            positive(h[0], "half extent")?,
+            positive(h[1], "half extent")?,
+            positive(h[2], "half extent")?,
+        ),
+        (Shape::Sphere { radius }, _) => SharedShape::ball(positive(*radius, "radius")?),
+        (
+            Shape::Cylinder {
+                radius,
+                half_height,
+            },
+            _,
+        ) => {
+            // rapier's cylinders lie along y; drema's along z.
+            let c = SharedShape::cylinder(
+                positive(*half_height, "half height")?,
+                positive(*radius, "radius")?,
+            );
+            SharedShape::compound(vec![(
+                Pose3::rotation(Vector::X * std::f32::consts::FRAC_PI_2),
+                c,
+            )])
+        }
+        (
+            Shape::Capsule {
+                radius,
+                half_height,
+            },
+            _,
+        ) => SharedShape::capsule_z(
+            positive(*half_height, "half height")?,
+            positive(*radius, "radius")?,
+        ),
+        (
+            Shape::Mesh {
+                vertices,
+                triangles,
+            },
+            kind,
+        ) => {
+            if vertices.iter().flatten().any(|v| !v.is_finite()) {
+                return Err(bad("mesh has non-finite vertices".into()));
+            }
+            if triangles
+                .iter()
+                .flatten()
+                .any(|&i| i as usize >= vertices.len())
+            {
+                return Err(bad("a triangle indexes past the vertex list".into()));
+            }
+            let points = mesh_points(vertices);
+            match kind {
+                ColliderKind::Exact | ColliderKind::ConvexHull => hull_of(&points)?,
+                ColliderKind::ConvexDecomposition {
+                    resolution,
+                    max_convex_hulls,
+                } => {
+                    let params = rapier3d::parry::transformation::vhacd::VHACDParameters {
+                        resolution,
+                        max_convex_hulls,
+                        ..Default::default()
+                    };
+                    SharedShape::convex_decomposition_with_params(&points, triangles, &params)
+                }
+                ColliderKind::TriMesh => {
+                    if !spec.fixed {
+                        return Err(bad("a triangle-mesh collider needs a fixed object; use a convex hull or decomposition".into()));
+                    }
+                    SharedShape::trimesh(points, triangles.clone())
+                        .map_err(|e| bad(format!("bad triangle mesh: {e}")))?
+                }
+            }
+        }
+    })
+}
+
+use rapier3d::math::Pose as Pose3;
+
+/// Natural frequency of contact constraints, Hz (rapier's default is 30).
+const CONTACT_HZ: f32 = 120.0;
+
+/// Reflected inertia added to each gripper DoF, kg.
+const GRIPPER_ARMATURE: f64 = 0.5;
+
+/// One simulated DoF of the robot.
+#[derive(Debug, Clone)]
+struct Dof {
+    name: String,
+    handle: MultibodyJointHandle,
+    axis: JointAxis,
+    effort: f64,
+}
+
+/// The robot inside a scene.
+#[derive(Debug, Clone)]
+pub(crate) struct RobotInstance {
+    pub(crate) model: RobotModel,
+    /// `T_world_base`.
+    pub(crate) base: Pose,
+    links: Vec<(String, RigidBodyHandle)>,
+    arm: Vec<Dof>,
+    gripper: Vec<Dof>,
+    tcp_body: RigidBodyHandle,
+    /// `T_body_tcp`.
+    tcp_offset: Isometry3<f64>,
+}
+
+/// Gains of the joint PD motors. The arm uses rapier's acceleration-based model (gains are ω²
+/// and 2ζω, independent of link inertia); the gripper a force-based one, so that a closed
+/// gripper squeezes with a real force (N/m, N·s/m) capped at its effort limit.
+#[derive(Debug, Clone)]
+pub struct MotorGains {
+    /// Arm position gain, 1/s².
+    pub arm_stiffness: f64,
+    /// Arm velocity gain, 1/s.
+    pub arm_damping: f64,
+    /// Gripper position gain, N/m.
+    pub gripper_stiffness: f64,
+    /// Gripper velocity gain, N·s/m (effort / damping is the free closing speed).
+    pub gripper_damping: f64,
+}
+
+impl Default for MotorGains {
+    fn default() -> Self {
+        Self {
+            arm_stiffness: 2500.0,
+            arm_damping: 100.0,
+            gripper_stiffness: 2000.0,
+            gripper_damping: 100.0,
+        }
+    }
+}
+
+/// A rapier world with a table, named objects and optionally one robot.
+pub struct Scene {
+    world: PhysicsWorld,
+    objects: BTreeMap<String, RigidBodyHandle>,
+    robot: Option<RobotInstance>,
+    gains: MotorGains,
+    steps: u64,
+    timestep: f64,
+}
+
+impl Scene {
+    /// An empty world.
+    pub fn new(options: &SceneOptions) -> Self {
+        let mut world = PhysicsWorld::new();
+        world.gravity = vec_to_rapier(&Vector3::from(options.gravity));
+        world.integration_parameters.dt = options.timestep as f32;
+        world.integration_parameters.num_solver_iterations = options.solver_iterations.max(1);
+        // Contact recycling keeps a pair's old contact points until it has moved 5 cm relative
+        // to itself: far too coarse at table-top scale (fingers stalled on stale points 6 mm
+        // short of a cube). drema recomputes contacts every step.
+        world.integration_parameters.contact_recycling = false;
+        // rapier's tolerances scale with a "length unit" (default 1 m: 5 mm of allowed
+        // penetration, 2 cm of speculative margin). Table-top objects are ~10 cm.
+        world.integration_parameters.length_unit = 0.1;
+        // Stiffer contacts than rapier's game-oriented 30 Hz: a 20 N grasp on a 100 g cube
+        // otherwise sinks millimetres into it.
+        world
+            .integration_parameters
+            .contact_softness
+            .natural_frequency = CONTACT_HZ;
+        world
+            .integration_parameters
+            .static_contact_softness
+            .natural_frequency = 2.0 * CONTACT_HZ;
+        Self {
+            world,
+            objects: BTreeMap::new(),
+            robot: None,
+            gains: MotorGains::default(),
+            steps: 0,
+            timestep: options.timestep,
+        }
+    }
+
+    /// Seconds simulated so far.
+    pub fn time(&self) -> f64 {
+        self.steps as f64 * self.timestep
+    }
+
+    /// Nanoseconds simulated so far.
+    pub fn time_ns(&self) -> u64 {
+        (self.steps as f64 * self.timestep * 1e9).round() as u64
+    }
+
+    /// The physics step, seconds.
+    pub fn timestep(&self) -> f64 {
+        self.timestep
+    }
+
+    /// Adds the table slab.
+    pub fn add_table(&mut self, table: &TableSpec) {
+        let n = Vector3::from(table.normal).normalize();
+        let rotation = UnitQuaternion::rotation_between(&Vector3::z(), &n).unwrap_or_else(|| {
+            UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI)
+        });
+        let top = Vector3::from(table.top_center);
+        let center = top - n * (table.thickness / 2.0);
+        let pose = Isometry3::from_parts(center.into(), rotation);
+        let body = self
+            .world
+            .bodies
+            .insert(RigidBodyBuilder::fixed().pose(to_rapier(&pose)));
+        let collider = ColliderBuilder::cuboid(
+            table.half_extents[0] as f32,
+            table.half_extents[1] as f32,
+            (table.thickness / 2.0) as f32,
+        )
+        .friction(table.friction as f32);
+        self.world
+            .colliders
+            .insert_with_parent(collider, body, &mut self.world.bodies);
+    }
+
+    /// Adds an object; names must be unique.
+    pub fn add_object(&mut self, spec: &ObjectSpec) -> Result<(), SimError> {
+        let bad = |problem: String| SimError::InvalidObject {
+            object: spec.name.clone(),
+            problem,
+        };
+        if self.objects.contains_key(&spec.name) {
+            return Err(bad("an object of this name already exists".into()));
+        }
+        if !spec.pose.translation.vector.iter().all(|v| v.is_finite()) {
+            return Err(bad("non-finite pose".into()));
+        }
+        let shape = build_shape(spec)?;
+        let mass = match spec.mass {
+            MassSpec::Kilograms(m) => m,
+            MassSpec::Density(rho) => rho * shape_volume(&spec.shape),
+        };
+        if !spec.fixed && !(mass.is_finite() && mass > 0.0) {
+            return Err(bad(format!("mass must be positive, got {mass} kg")));
+        }
+        let builder = if spec.fixed {
+            RigidBodyBuilder::fixed()
+        } else {
+            RigidBodyBuilder::dynamic()
+        };
+        let body = self
+            .world
+            .bodies
+            .insert(builder.pose(to_rapier(&spec.pose)));
+        let mut collider = ColliderBuilder::new(shape)
+            .friction(spec.friction as f32)
+            .restitution(spec.restitution as f32);
+        if !spec.fixed {
+            collider = collider.mass(mass as f32);
+        }
+        if !spec.collidable {
+            collider = collider
+                .collision_groups(InteractionGroups::none())
+                .solver_groups(InteractionGroups::none());
+        }
+        self.world
+            .colliders
+            .insert_with_parent(collider, body, &mut self.world.bodies);
+        self.objects.insert(spec.name.clone(), body);
+        Ok(())
+    }
+
+    /// Adds `model` with its base at `T_world_base`, arm joints at `q` (radians / metres, base
+    /// to tip) and the gripper open. The arm is gravity-compensated, as the Panda's own
+    /// controller is; objects still feel its contacts and its motors' limited torques.
+    pub fn add_robot(&mut self, model: &RobotModel, base: Pose, q: &[f64]) -> Result<(), SimError> {
+        let options = UrdfLoaderOptions {
+            make_roots_fixed: true,
+            shift: to_rapier(&base),
+            mesh_converter: Some(MeshConverter::ConvexHull),
+            rigid_body_blueprint: RigidBodyBuilder::dynamic()
+                .gravity_scale(0.0)
+                .can_sleep(false),
+            collider_blueprint: ColliderBuilder::default().density(0.0).friction(1.0),
+            ..Default::default()
+        };
+        // Mesh paths were resolved to absolute paths when the model was parsed.
+        let urdf_robot = UrdfRobot::from_robot(&model.urdf, options, std::path::Path::new("/"));
+        for link in &urdf_robot.links {
+            let source = &model.urdf.links[link.urdf_link_index];
+            if link.colliders.len() < source.collision.len() {
+                let detail = source
+                    .collision
+                    .iter()
+                    .map(|c| match &c.geometry {
+                        rapier3d_urdf::urdf_rs::Geometry::Mesh { filename, .. } => {
+                            format!("mesh {filename}")
+                        }
+                        other => format!("{other:?}"),
+                    })
+                    .collect::<Vec<_>>()
+                    .join(", ");
+                return Err(SimError::MissingCollider {
+                    link: source.name.clone(),
+                    detail,
+                });
+            }
+        }
+        let link_names: Vec<String> = urdf_robot
+            .links
+            .iter()
+            .map(|l| model.urdf.links[l.urdf_link_index].name.clone())
+            .collect();
+        let joint_names: Vec<String> = urdf_robot
+            .joints
+            .iter()
+            .map(|j| model.urdf.joints[j.urdf_joint_index].name.clone())
+            .collect();
+        let handles = urdf_robot.insert_using_multibody_joints(
+            &mut self.world.bodies,
+            &mut self.world.colliders,
+            &mut self.world.multibody_joints,
+            UrdfMultibodyOptions::DISABLE_SELF_CONTACTS,
+        );
+        let links: Vec<(String, RigidBodyHandle)> = link_names
+            .iter()
+            .cloned()
+            .zip(handles.links.iter().map(|l| l.body))
+            .collect();
+        let dof_of = |name: &str, revolute: bool, effort: f64| -> Result<Dof, SimError> {
+            let i = joint_names
+                .iter()
+                .position(|n| n == name)
+                .ok_or_else(|| SimError::Urdf {
+                    file: model.urdf.name.clone(),
+                    problem: format!("joint {name} was not built"),
+                })?;
+            let handle = handles.joints[i].joint.ok_or_else(|| SimError::Urdf {
+                file: model.urdf.name.clone(),
+                problem: format!("joint {name} is not part of the robot's multibody"),
+            })?;
+            Ok(Dof {
+                name: name.to_string(),
+                handle,
+                axis: if revolute {
+                    JointAxis::AngX
+                } else {
+                    JointAxis::LinX
+                },
+                effort,
+            })
+        };
+        let arm = model
+            .arm
+            .iter()
+            .map(|&i| {
+                let j = &model.chain[i];
+                dof_of(&j.name, j.revolute, j.effort)
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        let gripper = model
+            .gripper
+            .iter()
+            .map(|j| dof_of(&j.name, false, j.effort))
+            .collect::<Result<Vec<_>, _>>()?;
+
+        // Gripper joints that mimic another (the Panda's fingers) are coupled to it, as the
+        // real hand's mechanism couples them: a grasp centres the object between the fingers.
+        for (dof, joint) in gripper.iter().zip(&model.gripper) {
+            let source = model.urdf.joints.iter().find(|j| j.name == joint.name);
+            let Some(mimic) = source.and_then(|j| j.mimic.as_ref()) else {
+                continue;
+            };
+            let Some(leader) = gripper.iter().find(|d| d.name == mimic.joint) else {
+                continue;
+            };
+            let leader_link = self
+                .world
+                .multibody_joints
+                .get(leader.handle)
+                .map(|(_, id)| id);
+            if let (Some(leader_link), Some((mb, follower_link))) =
+                (leader_link, self.world.multibody_joints.get_mut(dof.handle))
+            {
+                mb.add_dof_coupling(rapier3d::dynamics::MultibodyDofCoupling {
+                    link1: leader_link,
+                    dof1: 0,
+                    axis1: 0,
+                    link2: follower_link,
+                    dof2: 0,
+                    axis2: 0,
+                    coeff: mimic.multiplier.unwrap_or(1.0) as f32,
+                    offset: mimic.offset.unwrap_or(0.0) as f32,
+                });
+            }
+        }
+
+        // A gripper finger weighs 15 g, but its drive's reflected inertia is far larger; without
+        // it the finger–object contacts are as soft as the finger is light (rapier scales
+        // contact stiffness with the effective mass) and a 20 N squeeze sinks a centimetre in.
+        for dof in &gripper {
+            if let Some((mb, id)) = self.world.multibody_joints.get_mut(dof.handle) {
+                let index = mb.link(id).map(|l| l.assembly_id());
+                if let Some(i) = index {
+                    mb.armature_mut()[i] = GRIPPER_ARMATURE as f32;
+                }
+            }
+        }
+
+        // The TCP rides on the nearest chain link that has a body.
+        let chain = model.chain_poses(&model.rest());
+        let tcp_in_base = chain
+            .last()
+            .map(|c| c.1)
+            .unwrap_or_else(Isometry3::identity);
+        let (tcp_link, body_in_base) = chain
+            .iter()
+            .rev()
+            .find_map(|(name, pose)| {
+                links
+                    .iter()
+                    .find(|(n, _)| n == name)
+                    .map(|(_, h)| (*h, *pose))
+            })
+            .ok_or(SimError::Urdf {
+                file: model.urdf.name.clone(),
+                problem: "no link of the TCP chain has a body".into(),
+            })?;
+        let instance = RobotInstance {
+            model: model.clone(),
+            base,
+            links,
+            arm,
+            gripper,
+            tcp_body: tcp_link,
+            tcp_offset: body_in_base.inverse() * tcp_in_base,
+        };
+        // The fixed root collapses to 0 DoF on the first forward kinematics.
+        if let Some(mb) = self
+            .world
+            .multibody_joints
+            .get_mut(instance.arm[0].handle)
+            .map(|(mb, _)| mb)
+        {
+            mb.forward_kinematics(&self.world.bodies, true);
+        }
+        self.robot = Some(instance);
+        let open = model.config.gripper_open;
+        self.set_robot_configuration(q, open)?;
+        self.command_arm(q, None)?;
+        self.command_gripper(open)?;
+        Ok(())
+    }
+
+    pub(crate) fn robot(&self) -> Result<&RobotInstance, SimError> {
+        self.robot.as_ref().ok_or(SimError::NoRobot)
+    }
+
+    /// The robot model, if there is a robot.
+    pub fn robot_model(&self) -> Option<&RobotModel> {
+        self.robot.as_ref().map(|r| &r.model)
+    }
+
+    /// Teleports the robot to arm joints `q` and gripper opening `gripper` (per finger), with
+    /// zero velocity. Joint positions outside their limits are clamped.
+    pub fn set_robot_configuration(&mut self, q: &[f64], gripper: f64) -> Result<(), SimError> {
+        let robot = self.robot.as_ref().ok_or(SimError::NoRobot)?;
+        let limits = robot.model.arm_limits();
+        let mut targets: Vec<(MultibodyJointHandle, JointAxis, f64)> = robot
+            .arm
+            .iter()
+            .zip(q)
+            .zip(&limits)
+            .map(|((d, qi), [lo, hi])| (d.handle, d.axis, qi.clamp(*lo, *hi)))
+            .collect();
+        for (d, j) in robot.gripper.iter().zip(&robot.model.gripper) {
+            targets.push((d.handle, d.axis, gripper.clamp(j.limits[0], j.limits[1])));
+        }
+        let Some(first) = targets.first().map(|t| t.0) else {
+            return Ok(());
+        };
+        let Some((mb, _)) = self.world.multibody_joints.get_mut(first) else {
+            return Ok(());
+        };
+        let mut displacement = vec![0.0f32; mb.ndofs()];
+        for (handle, axis, value) in &targets {
+            // Every DoF of the robot lives in the same multibody.
+            let link_id = self.world.multibody_joints.get(*handle).map(|(_, id)| id);
+            if let Some(id) = link_id {
+                let (mb, _) = self
+                    .world
+                    .multibody_joints
+                    .get(first)
+                    .expect("robot multibody");
+                let link = mb.link(id).expect("robot link");
+                let current = coordinate(link.joint(), *axis);
+                displacement[link.assembly_id()] = *value as f32 - current;
+            }
+        }
+        let (mb, _) = self
+            .world
+            .multibody_joints
+            .get_mut(first)
+            .expect("robot multibody");
+        mb.apply_displacements(&displacement);
+        mb.generalized_velocity_mut().fill(0.0);
+        mb.forward_kinematics(&self.world.bodies, false);
+        mb.update_rigid_bodies(&mut self.world.bodies, true);
+        Ok(())
+    }
+
+    /// Sets the arm's motor targets: positions `q` and, if given, feed-forward velocities.
+    pub fn command_arm(&mut self, q: &[f64], qdot: Option<&[f64]>) -> Result<(), SimError> {
+        let robot = self.robot.as_ref().ok_or(SimError::NoRobot)?;
+        let (k, d) = (
+            self.gains.arm_stiffness as f32,
+            self.gains.arm_damping as f32,
+        );
+        for (i, dof) in robot.arm.iter().enumerate() {
+            let v = qdot.map_or(0.0, |v| v[i]) as f32;
+            if let Some((mb, id)) = self.world.multibody_joints.get_mut(dof.handle) {
+                let joint = &mut mb.link_mut(id).expect("robot link").joint.data;
+                joint.set_motor(dof.axis, q[i] as f32, v, k, d);
+                joint.set_motor_max_force(dof.axis, dof.effort as f32);
+            }
+        }
+        Ok(())
+    }
+
+    /// Drives every gripper joint toward `opening` (metres per finger) with its effort limit
+    /// (the URDF's, 20 N per Panda finger): a grasp squeezes with that force and holds by
+    /// friction.
+    pub fn command_gripper(&mut self, opening: f64) -> Result<(), SimError> {
+        let robot = self.robot.as_ref().ok_or(SimError::NoRobot)?;
+        let (k, d) = (
+            self.gains.gripper_stiffness as f32,
+            self.gains.gripper_damping as f32,
+        );
+        for dof in &robot.gripper {
+            if let Some((mb, id)) = self.world.multibody_joints.get_mut(dof.handle) {
+                let joint = &mut mb.link_mut(id).expect("robot link").joint.data;
+                joint.set_motor_model(dof.axis, MotorModel::ForceBased);
+                joint.set_motor_position(dof.axis, opening as f32, k, d);
+                joint.set_motor_max_force(dof.axis, dof.effort as f32);
+            }
+        }
+        Ok(())
+    }
+
+    /// Advances the simulation by one step.
+    pub fn step(&mut self) {
+        self.world.step();
+        self.steps += 1;
+    }
+
+    /// Advances the simulation by `n` steps.
+    pub fn step_n(&mut self, n: usize) {
+        for _ in 0..n {
+            self.step();
+        }
+    }
+
+    /// `T_world_object` of `name`.
+    pub fn object_pose(&self, name: &str) -> Option<Pose> {
+        self.objects
+            .get(name)
+            .map(|h| from_rapier(self.world.bodies[*h].position()))
+    }
+
+    /// Linear speed of object `name`, m/s.
+    pub fn object_speed(&self, name: &str) -> Option<f64> {
+        self.objects
+            .get(name)
+            .map(|h| self.world.bodies[*h].linvel().length() as f64)
+    }
+
+    /// Sets the linear velocity (world frame, m/s) of object `name`.
+    pub fn set_object_velocity(&mut self, name: &str, velocity: [f64; 3]) -> Result<(), SimError> {
+        let h = *self
+            .objects
+            .get(name)
+            .ok_or_else(|| SimError::InvalidObject {
+                object: name.to_string(),
+                problem: "no such object".into(),
+            })?;
+        self.world.bodies[h].set_linvel(vec_to_rapier(&Vector3::from(velocity)), true);
+        Ok(())
+    }
+
+    /// Every object's pose.
+    pub fn object_poses(&self) -> ObjectStates {
+        self.objects
+            .iter()
+            .map(|(n, h)| (n.clone(), from_rapier(self.world.bodies[*h].position())))
+            .collect()
+    }
+
+    /// Every object's name.
+    pub fn object_names(&self) -> Vec<String> {
+        self.objects.keys().cloned().collect()
+    }
+
+    /// `(URDF link name, T_world_link)` of every simulated robot link, for posing the robot's
+    /// Gaussians in the renderer. Empty without a robot.
+    pub fn link_poses(&self) -> Vec<(String, Pose)> {
+        self.robot.as_ref().map_or_else(Vec::new, |r| {
+            r.links
+                .iter()
+                .map(|(n, h)| (n.clone(), from_rapier(self.world.bodies[*h].position())))
+                .collect()
+        })
+    }
+
+    /// `T_world_tcp` as simulated.
+    pub fn tcp_pose(&self) -> Result<Pose, SimError> {
+        let r = self.robot()?;
+        Ok(from_rapier(self.world.bodies[r.tcp_body].position()) * r.tcp_offset)
+    }
+
+    fn dof_state(&self, dof: &Dof) -> (f64, f64) {
+        let Some((mb, id)) = self.world.multibody_joints.get(dof.handle) else {
+            return (f64::NAN, f64::NAN);
+        };
+        let link = mb.link(id).expect("robot link");
+        let q = coordinate(link.joint(), dof.axis) as f64;
+        let v = mb.joint_velocity(link).get(0).copied().unwrap_or(0.0) as f64;
+        (q, v)
+    }
+
+    /// Arm joint positions (rad / m), base to tip.
+    pub fn arm_positions(&self) -> Result<Vec<f64>, SimError> {
+        let r = self.robot()?;
+        Ok(r.arm.iter().map(|d| self.dof_state(d).0).collect())
+    }
+
+    /// Gripper joint positions (m per finger).
+    pub fn gripper_positions(&self) -> Result<Vec<f64>, SimError> {
+        let r = self.robot()?;
+        Ok(r.gripper.iter().map(|d| self.dof_state(d).0).collect())
+    }
+
+    /// Every robot joint's position and velocity (arm, then gripper), by URDF name.
+    pub fn joint_state(&self) -> JointState {
+        let Some(r) = &self.robot else {
+            return JointState::default();
+        };
+        let mut js = JointState::default();
+        for d in r.arm.iter().chain(&r.gripper) {
+            let (q, v) = self.dof_state(d);
+            js.names.push(d.name.clone());
+            js.positions.push(q);
+            js.velocities.push(v);
+        }
+        js
+    }
+
+    /// A hash of the exact bit patterns of every body's pose and velocity (FNV-1a, stable
+    /// across platforms and Rust versions): equal hashes mean bit-identical states.
+    pub fn state_hash(&self) -> u64 {
+        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+        let mut eat = |v: f32| {
+            for b in v.to_bits().to_le_bytes() {
+                h ^= b as u64;
+                h = h.wrapping_mul(0x0000_0100_0000_01b3);
+            }
+        };
+        for (_, body) in self.world.bodies.iter() {
+            let p = body.position();
+            for v in [p.translation.x, p.translation.y, p.translation.z] {
+                eat(v);
+            }
+            for v in [p.rotation.x, p.rotation.y, p.rotation.z, p.rotation.w] {
+                eat(v);
+            }
+            let (l, a) = (body.linvel(), body.angvel());
+            for v in [l.x, l.y, l.z, a.x, a.y, a.z] {
+                eat(v);
+            }
+        }
+        h
+    }
+}
+
+/// The generalized coordinate of a one-DoF joint along `axis`.
+fn coordinate(joint: &MultibodyJoint, axis: JointAxis) -> f32 {
+    match axis {
+        JointAxis::LinX => joint.coords()[0],
+        _ => joint.coords()[3],
+    }
+}
