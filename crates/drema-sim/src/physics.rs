@@ -660,11 +660,15 @@ impl Scene {
         // A gripper finger weighs 15 g, but its drive's reflected inertia is far larger; without
         // it the finger–object contacts are as soft as the finger is light (rapier scales
         // contact stiffness with the effective mass) and a 20 N squeeze sinks a centimetre in.
-        for dof in &gripper {
+        let armature = arm
+            .iter()
+            .zip(model.arm_armature())
+            .chain(gripper.iter().map(|d| (d, GRIPPER_ARMATURE)));
+        for (dof, value) in armature {
             if let Some((mb, id)) = self.world.multibody_joints.get_mut(dof.handle) {
                 let index = mb.link(id).map(|l| l.assembly_id());
                 if let Some(i) = index {
-                    mb.armature_mut()[i] = GRIPPER_ARMATURE as f32;
+                    mb.armature_mut()[i] = value as f32;
                 }
             }
         }
@@ -847,6 +851,13 @@ impl Scene {
             })?;
         self.world.bodies[h].set_linvel(vec_to_rapier(&Vector3::from(velocity)), true);
         Ok(())
+    }
+
+    /// Mass of object `name`, kg (0 for fixed objects).
+    pub fn object_mass(&self, name: &str) -> Option<f64> {
+        self.objects
+            .get(name)
+            .map(|h| self.world.bodies[*h].mass() as f64)
     }
 
     /// Every object's pose.

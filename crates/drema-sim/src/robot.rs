@@ -120,7 +120,27 @@ pub struct RobotConfig {
     /// Rest posture of the arm joints (the chain's movable joints, base to tip), radians or m.
     /// IK is biased toward it; empty means the middle of each joint's range.
     pub rest: Vec<f64>,
+    /// Reflected rotor inertia of each arm joint (kg·m² or kg), added to the simulated joint
+    /// inertia; empty means [`DEFAULT_ARMATURE`] for every joint. Geared robot joints behave
+    /// as nearly independent inertias because of it; without it the PD-driven arm's coupled
+    /// joints can fall into slow oscillations near singular configurations.
+    pub arm_armature: Vec<f64>,
 }
+
+/// Arm armature used when a robot's configuration gives none, kg·m².
+pub const DEFAULT_ARMATURE: f64 = 0.2;
+
+/// Reflected inertias of the Franka arm's joints, kg·m² (Franka's FR3 figures, as used by
+/// Drake's franka_description).
+pub const PANDA_ARMATURE: [f64; 7] = [
+    0.605721456,
+    0.605721456,
+    0.462474144,
+    0.462474144,
+    0.205544064,
+    0.205544064,
+    0.205544064,
+];
 
 impl RobotConfig {
     /// The configuration of the bundled Panda (and of URDFs that follow franka_description's
@@ -132,6 +152,7 @@ impl RobotConfig {
             gripper_open: 0.04,
             gripper_closed: 0.0,
             rest: PANDA_REST.to_vec(),
+            arm_armature: PANDA_ARMATURE.to_vec(),
         }
     }
 }
@@ -357,6 +378,15 @@ impl RobotModel {
     /// The arm joints' position limits.
     pub fn arm_limits(&self) -> Vec<[f64; 2]> {
         self.arm.iter().map(|&i| self.chain[i].limits).collect()
+    }
+
+    /// Reflected inertia of each arm joint (configured, else [`DEFAULT_ARMATURE`]).
+    pub fn arm_armature(&self) -> Vec<f64> {
+        if self.config.arm_armature.len() == self.dof() {
+            self.config.arm_armature.clone()
+        } else {
+            vec![DEFAULT_ARMATURE; self.dof()]
+        }
     }
 
     /// The rest posture (the configured one, else mid-range).
