@@ -35,11 +35,23 @@ pub struct PackageResolver {
 impl PackageResolver {
     /// A resolver over `roots` followed by `DREMA_PACKAGE_PATH` and `ROS_PACKAGE_PATH`.
     pub fn new(roots: impl IntoIterator<Item = PathBuf>) -> Self {
+        Self::with_search_paths(
+            roots,
+            std::env::var_os("DREMA_PACKAGE_PATH"),
+            std::env::var_os("ROS_PACKAGE_PATH"),
+        )
+    }
+
+    /// A resolver over `roots`, then the entries of a `DREMA_PACKAGE_PATH`-style and a
+    /// `ROS_PACKAGE_PATH`-style value (`:`-separated; empty entries ignored).
+    pub fn with_search_paths(
+        roots: impl IntoIterator<Item = PathBuf>,
+        drema_package_path: Option<std::ffi::OsString>,
+        ros_package_path: Option<std::ffi::OsString>,
+    ) -> Self {
         let mut all: Vec<PathBuf> = roots.into_iter().collect();
-        for var in ["DREMA_PACKAGE_PATH", "ROS_PACKAGE_PATH"] {
-            if let Some(value) = std::env::var_os(var) {
-                all.extend(std::env::split_paths(&value).filter(|p| !p.as_os_str().is_empty()));
-            }
+        for value in [drema_package_path, ros_package_path].into_iter().flatten() {
+            all.extend(std::env::split_paths(&value).filter(|p| !p.as_os_str().is_empty()));
         }
         Self { roots: all }
     }
