@@ -42,8 +42,8 @@ step "cargo clippy --workspace --all-targets -D warnings"
 cargo clippy -q --workspace --all-targets -- -D warnings
 
 step "ruff"
-"$ROOT/.venv/bin/ruff" check python tests/python docs/examples crates/drema-sim/assets
-"$ROOT/.venv/bin/ruff" format --check python tests/python docs/examples crates/drema-sim/assets crates/drema-sim/assets
+"$ROOT/.venv/bin/ruff" check python tests/python docs/examples crates/drema-sim/assets benchmarks
+"$ROOT/.venv/bin/ruff" format --check python tests/python docs/examples crates/drema-sim/assets benchmarks crates/drema-sim/assets
 
 step "cargo test (Rust)"
 cargo test -q --workspace --exclude drema-py

@@ -20,8 +20,10 @@ def pybullet_fk(configs):
     client = pb.connect(pb.DIRECT)
     try:
         robot = pb.loadURDF(str(URDF), useFixedBase=True, physicsClientId=client)
-        joints = [pb.getJointInfo(robot, i, physicsClientId=client)
-                  for i in range(pb.getNumJoints(robot, physicsClientId=client))]
+        joints = [
+            pb.getJointInfo(robot, i, physicsClientId=client)
+            for i in range(pb.getNumJoints(robot, physicsClientId=client))
+        ]
         arm = [j[0] for j in joints if j[2] == pb.JOINT_REVOLUTE]
         fingers = [j[0] for j in joints if j[2] == pb.JOINT_PRISMATIC]
         limits = [(joints[i][8], joints[i][9]) for i in arm]
@@ -33,8 +35,9 @@ def pybullet_fk(configs):
                 pb.resetJointState(robot, i, 0.02, physicsClientId=client)
             links = {}
             for j in joints:
-                state = pb.getLinkState(robot, j[0], computeForwardKinematics=1,
-                                        physicsClientId=client)
+                state = pb.getLinkState(
+                    robot, j[0], computeForwardKinematics=1, physicsClientId=client
+                )
                 links[j[12].decode()] = list(state[4]) + list(state[5])
             results.append(links)
         return results, limits
@@ -55,8 +58,19 @@ def test_fk_matches_pybullet_for_100_random_configurations(tmp_path):
     expected, _ = pybullet_fk(configs)
     path = tmp_path / "configs.json"
     path.write_text(json.dumps(configs))
-    run = cargo("run", "-q", "-p", "drema-sim", "--example", "urdf_fk", "--", str(URDF),
-                str(URDF.parent), "panda_grasptarget", str(path))
+    run = cargo(
+        "run",
+        "-q",
+        "-p",
+        "drema-sim",
+        "--example",
+        "urdf_fk",
+        "--",
+        str(URDF),
+        str(URDF.parent),
+        "panda_grasptarget",
+        str(path),
+    )
     assert run.returncode == 0, run.stderr
     got = json.loads(run.stdout)
     assert len(got) == 100
@@ -71,5 +85,6 @@ def test_fk_matches_pybullet_for_100_random_configurations(tmp_path):
                     continue
                 assert close(pose, bullet[link]), (kind, link, pose, bullet[link])
                 worst[kind] = max(worst[kind], math.dist(pose[:3], bullet[link][:3]))
-    print(f"largest position difference: chain {worst['chain']:.2e} m, "
-          f"rapier {worst['rapier']:.2e} m")
+    print(
+        f"largest position difference: chain {worst['chain']:.2e} m, rapier {worst['rapier']:.2e} m"
+    )

@@ -14,17 +14,6 @@ use drema_core::image::{DepthImage, MaskImage, RgbImage};
 use nalgebra::{Isometry3, Point2, Point3, Translation3, UnitQuaternion, Vector3};
 use serde::Serialize;
 
-/// The rest posture DreMa's code uses for the Panda's seven arm joints, radians.
-pub const PANDA_REST: [f64; 7] = [
-    0.0,
-    0.1745,
-    0.0,
-    -0.8727,
-    0.0,
-    1.2217,
-    std::f64::consts::FRAC_PI_4,
-];
-
 /// Half the edge of the reference block, metres.
 const BLOCK_HALF: f64 = 0.025;
 
@@ -156,7 +145,7 @@ pub fn reference_episode() -> Episode {
         ]);
         // An intermediate step halfway to each keyframe, then the keyframe itself.
         let positions = |s: f64| -> Vec<f64> {
-            let mut q: Vec<f64> = PANDA_REST
+            let mut q: Vec<f64> = drema_sim::robot::PANDA_REST
                 .iter()
                 .enumerate()
                 .map(|(j, r)| r + 0.05 * s * (j as f64 + 1.0))

@@ -32,6 +32,23 @@ enum Command {
     /// Print the JSON Schemas of drema's own MCAP records (`drema.Keyframe`,
     /// `drema.ObjectStates`), exactly as they are embedded in every episode file.
     Schema,
+    /// Measure drema's speed on this machine.
+    #[command(subcommand)]
+    Bench(Bench),
+}
+
+#[derive(Subcommand)]
+enum Bench {
+    /// The simulator: a Panda picks one of five cubes and places it; reports the median wall
+    /// time per waypoint (motion with IK at 60 Hz, physics at 240 Hz, gripper, recording).
+    Sim {
+        /// Repetitions of the whole pick-and-place.
+        #[arg(long, default_value_t = 10)]
+        runs: usize,
+        /// Print the measurements as JSON.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 fn main() -> ExitCode {
@@ -42,6 +59,13 @@ fn main() -> ExitCode {
             Err(e) => {
                 eprintln!("error: {e}");
                 ExitCode::from(2)
+            }
+        },
+        Command::Bench(Bench::Sim { runs, json }) => match bench_sim(runs, json) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("error: {e}");
+                ExitCode::FAILURE
             }
         },
         Command::Schema => {
@@ -60,6 +84,43 @@ fn inspect(file: &PathBuf, json: bool) -> anyhow::Result<()> {
         println!("{}", serde_json::to_string_pretty(&summary)?);
     } else {
         print!("{}", render(&summary));
+    }
+    Ok(())
+}
+
+fn bench_sim(runs: usize, json: bool) -> anyhow::Result<()> {
+    if cfg!(debug_assertions) {
+        eprintln!(
+            "warning: this is a debug build; benchmark a release build (cargo run --release)"
+        );
+    }
+    let b = drema_sim::bench::run_pick_and_place(runs)?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&b)?);
+    } else {
+        println!(
+            "pick-and-place, 5 cubes on a table, {} runs × {} waypoints",
+            b.runs, b.waypoints_per_run
+        );
+        println!(
+            "  median per waypoint    {:.2} ms (min {:.2}, max {:.2})",
+            b.median_waypoint_s * 1e3,
+            b.min_waypoint_s * 1e3,
+            b.max_waypoint_s * 1e3
+        );
+        println!(
+            "  median steps/waypoint  {:.0}",
+            b.median_steps_per_waypoint
+        );
+        println!(
+            "  median per step        {:.1} µs (physics, IK, recording)",
+            b.median_step_us
+        );
+        println!(
+            "  all keyframes reached  {}; cube placed within {:.1} mm",
+            b.all_reached,
+            b.place_error_m * 1e3
+        );
     }
     Ok(())
 }

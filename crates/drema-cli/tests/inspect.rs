@@ -86,3 +86,21 @@ fn inspect_fails_cleanly_on_bad_files() {
         assert!(!err.contains("panicked"), "{err}");
     }
 }
+
+#[test]
+fn bench_sim_runs_and_reports_json() {
+    let out = cli()
+        .args(["bench", "sim", "--runs", "1", "--json"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(json["waypoints_per_run"], 6);
+    assert_eq!(json["all_reached"], true);
+    assert!(json["median_waypoint_s"].as_f64().unwrap() > 0.0);
+    assert!(json["place_error_m"].as_f64().unwrap() < 0.015);
+}

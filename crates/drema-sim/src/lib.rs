@@ -12,6 +12,7 @@
 //! together by drema; `ignore_collisions` does not change the straight-line Cartesian
 //! motion (there is no motion planner).
 
+pub mod bench;
 mod convert;
 pub mod execute;
 pub mod physics;

@@ -502,7 +502,8 @@ impl Scene {
             MassSpec::Kilograms(m) => m,
             MassSpec::Density(rho) => rho * shape_volume(&spec.shape),
         };
-        if !spec.fixed && !(mass.is_finite() && mass > 0.0) {
+        let usable_mass = mass.is_finite() && mass > 0.0;
+        if !spec.fixed && !usable_mass {
             return Err(bad(format!("mass must be positive, got {mass} kg")));
         }
         let builder = if spec.fixed {

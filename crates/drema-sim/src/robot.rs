@@ -21,8 +21,17 @@ use crate::SimError;
 /// `assets/make_panda_urdf.py`), embedded so the default robot needs no files.
 pub const PANDA_URDF: &str = include_str!("../assets/panda.urdf");
 
-/// The rest posture of the Panda's seven arm joints used by DreMa's code, radians.
-pub const PANDA_REST: [f64; 7] = [0.0, 0.1745, 0.0, -0.8727, 0.0, 1.2217, 0.7854];
+/// The rest posture of the Panda's seven arm joints used by DreMa's code, radians (its last
+/// entry, 0.7854, is π/4).
+pub const PANDA_REST: [f64; 7] = [
+    0.0,
+    0.1745,
+    0.0,
+    -0.8727,
+    0.0,
+    1.2217,
+    std::f64::consts::FRAC_PI_4,
+];
 
 /// Finds the files behind `package://<package>/<path>` URIs: `<root>/<package>/<path>` for the
 /// first root where that file exists. Roots come from the options, then `DREMA_PACKAGE_PATH`,
@@ -522,6 +531,12 @@ impl RobotModel {
                 *qi = qi.clamp(*lo, *hi);
             }
         };
+        let rest_distance = |q: &DVector<f64>| {
+            q.iter()
+                .zip(&rest)
+                .map(|(a, b)| (a - b).powi(2))
+                .sum::<f64>()
+        };
         let mut q = DVector::from_column_slice(seed);
         clamp(&mut q);
         let mut best = IkSolution {
@@ -530,21 +545,41 @@ impl RobotModel {
             orientation_error: f64::INFINITY,
             iterations: 0,
         };
+        let mut best_rest = f64::INFINITY;
+        let mut refinements = 0;
         let lambda2 = options.damping * options.damping;
         for iteration in 0..=options.max_iterations {
             let (t, jac) = self.jacobian(q.as_slice());
             let dp = target.translation.vector - t.translation.vector;
             let dr = (target.rotation * t.rotation.inverse()).scaled_axis();
             let (pe, re) = (dp.norm(), dr.norm());
-            if pe + re < best.position_error + best.orientation_error {
-                best = IkSolution {
-                    q: q.as_slice().to_vec(),
-                    position_error: pe,
-                    orientation_error: re,
-                    iterations: iteration,
-                };
+            let converged = pe <= options.position_tolerance && re <= options.orientation_tolerance;
+            let candidate = IkSolution {
+                q: q.as_slice().to_vec(),
+                position_error: pe,
+                orientation_error: re,
+                iterations: iteration,
+            };
+            if converged {
+                // Among converged solutions, keep the one nearest the rest posture.
+                let d = rest_distance(&q);
+                if !best.converged(options) || d < best_rest {
+                    best = candidate;
+                    best_rest = d;
+                }
+            } else if !best.converged(options)
+                && pe + re < best.position_error + best.orientation_error
+            {
+                best = candidate;
             }
-            if best.converged(options) || iteration == options.max_iterations {
+            if best.converged(options) {
+                // Refine toward rest for a bounded number of iterations after convergence.
+                refinements += 1;
+                if options.rest_gain == 0.0 || refinements > options.rest_iterations {
+                    break;
+                }
+            }
+            if iteration == options.max_iterations {
                 break;
             }
             let e = Vector6::new(dp.x, dp.y, dp.z, dr.x, dr.y, dr.z);
@@ -558,14 +593,18 @@ impl RobotModel {
             let pinv = jac.transpose() * DMatrix::from_column_slice(6, 6, inv.as_slice());
             let mut dq = &pinv * DVector::from_column_slice(e.as_slice());
             // Null-space pull toward the rest posture: moves the elbow, not the TCP. Damping
-            // leaks a little of it into the TCP, so it fades out near convergence.
-            let fade = ((pe / options.position_tolerance).max(re / options.orientation_tolerance)
-                / 10.0)
-                .min(1.0);
+            // leaks a little of it into the TCP, so before the first convergence it fades out
+            // as the target nears; afterwards the task term corrects the leak and the
+            // nearest-to-rest converged iterate is kept.
+            let fade = if refinements > 0 {
+                1.0
+            } else {
+                ((pe / options.position_tolerance).max(re / options.orientation_tolerance) / 10.0)
+                    .min(1.0)
+            };
             let pull = DVector::from_iterator(n, q.iter().zip(&rest).map(|(qi, r)| r - qi))
                 * (options.rest_gain * fade);
-            let null = &pull - &pinv * (&jac * &pull);
-            dq += null;
+            dq += &pull - &pinv * (&jac * &pull);
             let step = dq.amax();
             if step > options.max_step {
                 dq *= options.max_step / step;
@@ -593,6 +632,9 @@ pub struct IkOptions {
     pub max_step: f64,
     /// Gain of the null-space pull toward the rest posture (0 disables it).
     pub rest_gain: f64,
+    /// Extra iterations after convergence spent moving toward the rest posture in the null
+    /// space (the nearest-to-rest converged iterate is returned).
+    pub rest_iterations: usize,
 }
 
 impl Default for IkOptions {
@@ -603,7 +645,8 @@ impl Default for IkOptions {
             max_iterations: 300,
             damping: 0.02,
             max_step: 0.2,
-            rest_gain: 0.05,
+            rest_gain: 0.1,
+            rest_iterations: 10,
         }
     }
 }
@@ -704,6 +747,36 @@ mod tests {
                 assert!(qi >= lo && qi <= hi);
             }
         }
+    }
+
+    #[test]
+    fn the_rest_bias_keeps_the_redundant_joint_near_rest() {
+        // The Panda has one redundant DoF: many elbows reach the same TCP pose. Started far
+        // from rest, the biased solver ends nearer the rest posture than the unbiased one.
+        let panda = RobotModel::panda();
+        let target = panda.fk(&PANDA_REST);
+        let seed = [0.8, 0.3, -0.9, -1.2, 0.7, 1.0, 0.2];
+        let biased = IkOptions::default();
+        let unbiased = IkOptions {
+            rest_gain: 0.0,
+            ..IkOptions::default()
+        };
+        let a = panda.solve_from(&target, &seed, &biased);
+        let b = panda.solve_from(&target, &seed, &unbiased);
+        assert!(a.converged(&biased) && b.converged(&unbiased));
+        let dist = |q: &[f64]| {
+            q.iter()
+                .zip(&PANDA_REST)
+                .map(|(x, r)| (x - r).powi(2))
+                .sum::<f64>()
+                .sqrt()
+        };
+        assert!(
+            dist(&a.q) < 0.5 * dist(&b.q),
+            "biased {} vs unbiased {}",
+            dist(&a.q),
+            dist(&b.q)
+        );
     }
 
     #[test]

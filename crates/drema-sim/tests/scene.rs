@@ -186,6 +186,38 @@ fn given_mass_fixed_and_non_collidable_objects() {
 }
 
 #[test]
+fn restitution_makes_a_ball_bounce() {
+    let bounce_height = |restitution: f64| {
+        let mut scene = Scene::new(&SceneOptions::default());
+        let mut table = TableSpec::horizontal(0.0, 0.0, 0.0, 0.5, 0.5);
+        table.friction = 0.5;
+        scene.add_table(&table);
+        let mut ball = ObjectSpec::new(
+            "ball",
+            Shape::Sphere { radius: 0.02 },
+            Pose::translation(0.0, 0.0, 0.32),
+        );
+        ball.restitution = restitution;
+        ball.mass = MassSpec::Kilograms(0.05);
+        scene.add_object(&ball).unwrap();
+        // Fall 0.3 m (≈ 0.25 s), then find the highest point of the first bounce.
+        scene.step_n(72);
+        let mut top: f64 = 0.0;
+        for _ in 0..240 {
+            scene.step();
+            top = top.max(scene.object_pose("ball").unwrap().translation.z - 0.02);
+        }
+        top
+    };
+    let dead = bounce_height(0.0);
+    let lively = bounce_height(0.8);
+    // e = 0.8 returns e² = 64 % of the drop height (rapier averages the restitution of the
+    // pair, the table's being 0, so 0.4² of 0.3 m ≈ 4.8 cm); e = 0 does not bounce.
+    assert!(dead < 0.005, "dead ball bounced {dead} m");
+    assert!(lively > 0.03 && lively < 0.07, "bounced {lively} m");
+}
+
+#[test]
 fn a_table_from_a_tilted_plane_holds_objects_on_its_surface() {
     // The plane z = 0.1 x + 0.05, i.e. −0.1 x + z − 0.05 = 0; high friction keeps a cube put.
     let mut table = TableSpec::from_plane([-0.1, 0.0, 1.0, -0.05], 0.5, 0.0, 0.4, 0.4);
@@ -329,4 +361,4 @@ fn simulation_is_bit_for_bit_deterministic() {
     assert_eq!(a, PINNED_PICK_AND_PLACE_HASH, "new hash {a:#018x}");
 }
 
-const PINNED_PICK_AND_PLACE_HASH: u64 = 0xcb48_23cc_5b97_d2ae;
+const PINNED_PICK_AND_PLACE_HASH: u64 = 0x6583_9209_04ed_817d;

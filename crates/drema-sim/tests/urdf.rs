@@ -102,6 +102,50 @@ fn package_uris_resolve_through_search_roots_and_every_link_gets_a_collider() {
     assert!((tcp.x - 0.3 * 0.5f64.cos()).abs() < 1e-5 && (tcp.y - 0.3 * 0.5f64.sin()).abs() < 1e-5);
 }
 
+/// The same tetrahedron as COLLADA 1.4 (what ROS packages ship as .dae).
+const TETRA_DAE: &str = r##"<?xml version="1.0" encoding="utf-8"?>
+<COLLADA xmlns="http://www.collada.org/2005/11/COLLADASchema" version="1.4.1">
+  <asset><unit name="meter" meter="1"/><up_axis>Z_UP</up_axis></asset>
+  <library_geometries>
+    <geometry id="tetra" name="tetra"><mesh>
+      <source id="tetra-pos">
+        <float_array id="tetra-pos-array" count="12">0 0 0 0.1 0 0 0 0.1 0 0 0 0.1</float_array>
+        <technique_common><accessor source="#tetra-pos-array" count="4" stride="3">
+          <param name="X" type="float"/><param name="Y" type="float"/><param name="Z" type="float"/>
+        </accessor></technique_common>
+      </source>
+      <vertices id="tetra-vtx"><input semantic="POSITION" source="#tetra-pos"/></vertices>
+      <triangles count="4"><input semantic="VERTEX" source="#tetra-vtx" offset="0"/>
+        <p>0 2 1 0 1 3 0 3 2 1 2 3</p></triangles>
+    </mesh></geometry>
+  </library_geometries>
+  <library_visual_scenes><visual_scene id="scene">
+    <node id="n"><instance_geometry url="#tetra"/></node>
+  </visual_scene></library_visual_scenes>
+  <scene><instance_visual_scene url="#scene"/></scene>
+</COLLADA>
+"##;
+
+#[test]
+fn collada_and_wavefront_meshes_load_too() {
+    let (dir, root) = package_tree();
+    std::fs::write(root.join("my_robot/meshes/arm.dae"), TETRA_DAE).unwrap();
+    std::fs::write(
+        root.join("my_robot/meshes/arm.obj"),
+        "v 0 0 0\nv 0.1 0 0\nv 0 0.1 0\nv 0 0 0.1\nf 1 3 2\nf 1 2 4\nf 1 4 3\nf 2 3 4\n",
+    )
+    .unwrap();
+    for ext in ["dae", "obj"] {
+        let urdf = write_urdf(dir.path(), &format!("package://my_robot/meshes/arm.{ext}"));
+        let resolver = PackageResolver::with_roots_only([root.clone()]);
+        let model = RobotModel::from_urdf_file(&urdf, &resolver, config()).unwrap();
+        let mut scene = Scene::new(&SceneOptions::default());
+        scene
+            .add_robot(&model, Pose::identity(), &[0.0])
+            .unwrap_or_else(|e| panic!("{ext}: {e}"));
+    }
+}
+
 #[test]
 fn a_missing_mesh_names_the_uri_and_every_path_searched() {
     let (dir, root) = package_tree();
