@@ -16,6 +16,7 @@ pub mod bench;
 mod convert;
 pub mod execute;
 pub mod physics;
+pub mod reality;
 pub mod robot;
 
 use std::path::PathBuf;

@@ -124,6 +124,9 @@ pub enum Shape {
         /// Triangles as vertex indices.
         triangles: Vec<[u32; 3]>,
     },
+    /// Several primitives rigidly joined, each at its pose in the object frame (a cup, an
+    /// open box). Parts should not overlap, for the volume to be right.
+    Compound(Vec<(Pose, Shape)>),
 }
 
 /// How an object's collider is made from its shape.
@@ -243,10 +246,15 @@ fn shape_volume(shape: &Shape) -> f64 {
             vertices,
             triangles,
         } => mesh_volume(vertices, triangles),
+        Shape::Compound(parts) => parts.iter().map(|(_, s)| shape_volume(s)).sum(),
     }
 }
 
 fn build_shape(spec: &ObjectSpec) -> Result<SharedShape, SimError> {
+    build_part(spec, &spec.shape)
+}
+
+fn build_part(spec: &ObjectSpec, shape: &Shape) -> Result<SharedShape, SimError> {
     let bad = |problem: String| SimError::InvalidObject {
         object: spec.name.clone(),
         problem,
@@ -268,7 +276,20 @@ fn build_shape(spec: &ObjectSpec) -> Result<SharedShape, SimError> {
         SharedShape::convex_hull(points)
             .ok_or_else(|| bad("the convex hull is degenerate (flat or too few points)".into()))
     };
-    Ok(match (&spec.shape, spec.collider) {
+    Ok(match (shape, spec.collider) {
+        (Shape::Compound(parts), _) => {
+            if parts.is_empty() {
+                return Err(bad("a compound needs at least one part".into()));
+            }
+            let mut built = Vec::new();
+            for (pose, part) in parts {
+                if matches!(part, Shape::Compound(_)) {
+                    return Err(bad("compounds cannot nest".into()));
+                }
+                built.push((to_rapier(pose), build_part(spec, part)?));
+            }
+            SharedShape::compound(built)
+        }
         (Shape::Cuboid { half_extents: h }, _) => SharedShape::cuboid(
             positive(h[0], "half extent")?,
             positive(h[1], "half extent")?,
