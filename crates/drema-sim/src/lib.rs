@@ -18,6 +18,7 @@ pub mod execute;
 pub mod physics;
 pub mod reality;
 pub mod robot;
+pub mod tasks;
 
 use std::path::PathBuf;
 

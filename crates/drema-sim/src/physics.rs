@@ -251,10 +251,18 @@ fn shape_volume(shape: &Shape) -> f64 {
 }
 
 fn build_shape(spec: &ObjectSpec) -> Result<SharedShape, SimError> {
-    build_part(spec, &spec.shape)
+    let (offset, shape) = build_part(spec, &spec.shape)?;
+    Ok(if offset == Pose3::IDENTITY {
+        shape
+    } else {
+        SharedShape::compound(vec![(offset, shape)])
+    })
 }
 
-fn build_part(spec: &ObjectSpec, shape: &Shape) -> Result<SharedShape, SimError> {
+/// A collider shape and its pose in the object frame (rapier's cylinders lie along y, so
+/// drema's z-cylinders come with a rotation; compounds fold it into their parts, since parry
+/// forbids nesting compounds).
+fn build_part(spec: &ObjectSpec, shape: &Shape) -> Result<(Pose3, SharedShape), SimError> {
     let bad = |problem: String| SimError::InvalidObject {
         object: spec.name.clone(),
         problem,
@@ -276,7 +284,7 @@ fn build_part(spec: &ObjectSpec, shape: &Shape) -> Result<SharedShape, SimError>
         SharedShape::convex_hull(points)
             .ok_or_else(|| bad("the convex hull is degenerate (flat or too few points)".into()))
     };
-    Ok(match (shape, spec.collider) {
+    let built = match (shape, spec.collider) {
         (Shape::Compound(parts), _) => {
             if parts.is_empty() {
                 return Err(bad("a compound needs at least one part".into()));
@@ -286,9 +294,10 @@ fn build_part(spec: &ObjectSpec, shape: &Shape) -> Result<SharedShape, SimError>
                 if matches!(part, Shape::Compound(_)) {
                     return Err(bad("compounds cannot nest".into()));
                 }
-                built.push((to_rapier(pose), build_part(spec, part)?));
+                let (offset, shape) = build_part(spec, part)?;
+                built.push((to_rapier(pose) * offset, shape));
             }
-            SharedShape::compound(built)
+            return Ok((Pose3::IDENTITY, SharedShape::compound(built)));
         }
         (Shape::Cuboid { half_extents: h }, _) => SharedShape::cuboid(
             positive(h[0], "half extent")?,
@@ -308,10 +317,7 @@ fn build_part(spec: &ObjectSpec, shape: &Shape) -> Result<SharedShape, SimError>
                 positive(*half_height, "half height")?,
                 positive(*radius, "radius")?,
             );
-            SharedShape::compound(vec![(
-                Pose3::rotation(Vector::X * std::f32::consts::FRAC_PI_2),
-                c,
-            )])
+            return Ok((Pose3::rotation(Vector::X * std::f32::consts::FRAC_PI_2), c));
         }
         (
             Shape::Capsule {
@@ -363,7 +369,8 @@ fn build_part(spec: &ObjectSpec, shape: &Shape) -> Result<SharedShape, SimError>
                 }
             }
         }
-    })
+    };
+    Ok((Pose3::IDENTITY, built))
 }
 
 use rapier3d::math::Pose as Pose3;

@@ -1,0 +1,27 @@
+//! Expert success of every reference task: `cargo run --release -p drema-sim --example
+//! expert_success -- [EPISODES] [id|ood]`.
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let episodes = args.first().and_then(|a| a.parse().ok()).unwrap_or(10);
+    let placement = args
+        .get(1)
+        .map(|a| a.parse())
+        .transpose()?
+        .unwrap_or(drema_sim::tasks::Placement::InDistribution);
+    for task in drema_sim::tasks::TaskKind::ALL {
+        let t = std::time::Instant::now();
+        let r = drema_sim::tasks::expert_success(task, episodes, 0, placement)?;
+        println!(
+            "{:<14} {}/{} in {:.1} s",
+            task.name(),
+            r.solved,
+            r.episodes,
+            t.elapsed().as_secs_f64()
+        );
+        for (seed, variation, reason) in r.failures.iter().take(5) {
+            println!("    seed {seed} variation {variation}: {reason}");
+        }
+    }
+    Ok(())
+}
