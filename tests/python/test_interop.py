@@ -39,7 +39,8 @@ def test_python_mcap_decodes_every_value_drema_wrote(reference_episode):
 
     meta = metadata["drema.episode"]
     want = expected["metadata"]
-    assert meta["format_version"] == "1.0"
+    assert meta["format_version"] == "1.1"
+    assert meta["kind"] == "episode"
     assert (meta["task"], meta["instruction"]) == (want["task"], want["instruction"])
     assert int(meta["variation"]) == want["variation"]
     assert meta["source_demo"] == want["source_demo"]

@@ -100,9 +100,22 @@ pub struct CameraObservation {
     pub mask: Option<MaskImage>,
 }
 
+/// What a file records.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EpisodeKind {
+    /// A demonstration, imagined episode or rollout: keyframes are required.
+    #[default]
+    Episode,
+    /// A scan of a scene (a moving camera, the robot's joint state): no keyframes.
+    Scan,
+}
+
 /// File-level facts about an episode (the `drema.episode` metadata record).
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct EpisodeMetadata {
+    /// Episode or scan.
+    pub kind: EpisodeKind,
     /// Task name (`slide_block`, …).
     pub task: String,
     /// Natural-language instruction given to the policy.
@@ -125,6 +138,7 @@ impl EpisodeMetadata {
     /// Metadata for an original demonstration of `task`.
     pub fn new(task: impl Into<String>, instruction: impl Into<String>, variation: u32) -> Self {
         Self {
+            kind: EpisodeKind::Episode,
             task: task.into(),
             instruction: instruction.into(),
             variation,

@@ -17,7 +17,7 @@ use super::{
 };
 use crate::camera::{CameraFrame, Distortion, PinholeIntrinsics};
 use crate::episode::{
-    CameraObservation, Episode, EpisodeMetadata, JointState, Keyframe, KeyframeAction,
+    CameraObservation, Episode, EpisodeKind, EpisodeMetadata, JointState, Keyframe, KeyframeAction,
     ObjectStates, Step,
 };
 use crate::geometry::{Pose, pose_from_xyz_xyzw};
@@ -747,7 +747,18 @@ fn parse_metadata(
         .map(|s| s.parse::<f64>())
         .transpose()
         .map_err(|e| bad("verification_error", e.to_string()))?;
+    let kind = match map.get("kind").map(String::as_str) {
+        None | Some("episode") => EpisodeKind::Episode,
+        Some("scan") => EpisodeKind::Scan,
+        Some(other) => {
+            return Err(bad(
+                "kind",
+                format!("{other:?} is neither \"episode\" nor \"scan\""),
+            ));
+        }
+    };
     Ok(EpisodeMetadata {
+        kind,
         task: get("task")?.clone(),
         instruction: map.get("instruction").cloned().unwrap_or_default(),
         variation,

@@ -340,6 +340,14 @@ fn metadata_map(episode: &Episode) -> BTreeMap<String, String> {
         ("task".to_string(), m.task.clone()),
         ("instruction".to_string(), m.instruction.clone()),
         ("variation".to_string(), m.variation.to_string()),
+        (
+            "kind".to_string(),
+            match m.kind {
+                crate::episode::EpisodeKind::Episode => "episode",
+                crate::episode::EpisodeKind::Scan => "scan",
+            }
+            .to_string(),
+        ),
     ]);
     if let Some(source) = &m.source_demo {
         map.insert("source_demo".into(), source.clone());
