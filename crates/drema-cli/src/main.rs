@@ -4,8 +4,18 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+use std::path::Path;
+use std::time::Instant;
+
+use anyhow::Context;
 use clap::{Parser, Subcommand};
-use drema_core::format::{EpisodeReader, EpisodeSummary};
+use drema_core::format::{EpisodeReader, EpisodeSummary, WriteOptions, write_episode};
+use drema_sim::execute::{ExecutionOptions, execute_keyframes};
+use drema_sim::record::{
+    CameraRig, RecordOptions, ScanOptions, SceneView, record_demo, record_scan,
+};
+use drema_sim::tasks::{Placement, TaskKind, expert_success};
+use indicatif::{ProgressBar, ProgressStyle};
 
 /// drema turns a few robot demonstrations into many verified new ones.
 #[derive(Parser)]
@@ -35,6 +45,101 @@ enum Command {
     /// Measure drema's speed on this machine.
     #[command(subcommand)]
     Bench(Bench),
+    /// The reference task suite: list, record demos and scans, check the experts, pictures.
+    #[command(subcommand)]
+    Tasks(Tasks),
+    /// Write the built-in sample: a scan and one demonstration of slide_block.
+    Sample {
+        /// Output folder (created): scan.mcap and demos/slide_block_000000.mcap.
+        #[arg(long, default_value = "sample")]
+        out: PathBuf,
+    },
+}
+
+#[derive(Subcommand)]
+enum Tasks {
+    /// List the tasks with their variations and an example instruction.
+    List,
+    /// Record expert demonstrations (keyframes, RGB-D from front, left_shoulder,
+    /// right_shoulder and wrist at the start and after every keyframe, joint and object states).
+    Record {
+        /// Task name (see `tasks list`).
+        #[arg(long)]
+        task: String,
+        /// Number of demonstrations (seeds seed, seed+1, …; variations cycle).
+        #[arg(long, default_value_t = 5)]
+        episodes: usize,
+        /// First seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Output folder (created).
+        #[arg(long)]
+        out: PathBuf,
+        /// Placement distribution: id (where demos go) or ood (elsewhere).
+        #[arg(long, default_value = "id")]
+        placement: String,
+        /// Camera image size, pixels (square).
+        #[arg(long, default_value_t = 128)]
+        size: u32,
+    },
+    /// Record a scan of a task's initial scene: an orbiting camera's RGB-D, masks and poses,
+    /// and the robot's joint state (the input of `build`).
+    Scan {
+        /// Task name.
+        #[arg(long)]
+        task: String,
+        /// Seed of the scene.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Variation.
+        #[arg(long, default_value_t = 0)]
+        variation: u32,
+        /// Output file.
+        #[arg(long)]
+        out: PathBuf,
+        /// Number of views.
+        #[arg(long, default_value_t = 120)]
+        views: usize,
+        /// Image width, pixels (at most 1280).
+        #[arg(long, default_value_t = 320)]
+        width: u32,
+        /// Image height, pixels (at most 720).
+        #[arg(long, default_value_t = 240)]
+        height: u32,
+        /// Depth noise coefficient: σ = k·z² metres.
+        #[arg(long, default_value_t = 0.0)]
+        depth_noise: f64,
+    },
+    /// Run every task's expert on many seeds and report its success rate.
+    Check {
+        /// Episodes per task.
+        #[arg(long, default_value_t = 50)]
+        episodes: usize,
+        /// First seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Placement distribution: id or ood.
+        #[arg(long, default_value = "id")]
+        placement: String,
+        /// Only this task.
+        #[arg(long)]
+        task: Option<String>,
+        /// Print the results as JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Render each task's start and goal (front camera) as PNG files.
+    Pictures {
+        /// Output folder (created).
+        #[arg(long)]
+        out: PathBuf,
+        /// Image width and height, pixels.
+        #[arg(long, default_value_t = 320)]
+        width: u32,
+        /// See `width`.
+        #[arg(long, default_value_t = 240)]
+        height: u32,
+    },
 }
 
 #[derive(Subcommand)]
@@ -68,6 +173,8 @@ fn main() -> ExitCode {
                 ExitCode::FAILURE
             }
         },
+        Command::Tasks(t) => report(tasks(t)),
+        Command::Sample { out } => report(sample(&out)),
         Command::Schema => {
             for (name, schema) in drema_core::format::record_schemas() {
                 println!("// {name}\n{}\n", String::from_utf8_lossy(&schema));
@@ -85,6 +192,244 @@ fn inspect(file: &PathBuf, json: bool) -> anyhow::Result<()> {
     } else {
         print!("{}", render(&summary));
     }
+    Ok(())
+}
+
+fn report(result: anyhow::Result<()>) -> ExitCode {
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn task_named(name: &str) -> anyhow::Result<TaskKind> {
+    TaskKind::from_name(name).ok_or_else(|| {
+        let names: Vec<&str> = TaskKind::ALL.iter().map(|t| t.name()).collect();
+        anyhow::anyhow!("unknown task {name:?}; the tasks are {}", names.join(", "))
+    })
+}
+
+fn progress(len: usize, what: &str) -> ProgressBar {
+    let bar = ProgressBar::new(len as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{msg:>14} [{bar:30}] {pos}/{len} {elapsed}")
+            .expect("a valid template")
+            .progress_chars("=> "),
+    );
+    bar.set_message(what.to_string());
+    bar
+}
+
+/// Writes `bytes` to `path` through a temporary file in the same folder.
+fn write_atomically(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    let tmp = dir.join(format!(
+        ".{}.tmp",
+        path.file_name().and_then(|n| n.to_str()).unwrap_or("out")
+    ));
+    std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("renaming into {}", path.display()))?;
+    Ok(())
+}
+
+fn record_demos(
+    task: TaskKind,
+    episodes: usize,
+    seed: u64,
+    placement: Placement,
+    size: u32,
+    out: &Path,
+) -> anyhow::Result<usize> {
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let mut options = RecordOptions::default();
+    options.cameras.width = size;
+    options.cameras.height = size;
+    let bar = progress(episodes, task.name());
+    let mut written = 0;
+    for i in 0..episodes {
+        let s = seed + i as u64;
+        let instance = task.instance(i as u32 % task.variations(), s, placement);
+        let demo = record_demo(&instance, &options)?;
+        match demo.success {
+            Ok(()) => {
+                let path = out.join(format!("{}_{:06}.mcap", task.name(), s));
+                write_episode(&path, &demo.episode, &WriteOptions::default())?;
+                written += 1;
+            }
+            Err(reason) => bar.println(format!(
+                "seed {s}: the expert failed ({reason}); not written"
+            )),
+        }
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    Ok(written)
+}
+
+fn tasks(command: Tasks) -> anyhow::Result<()> {
+    match command {
+        Tasks::List => {
+            for t in TaskKind::ALL {
+                let example = t.instance(0, 0, Placement::InDistribution).instruction;
+                println!(
+                    "{:<14} {} variations  e.g. {example:?}",
+                    t.name(),
+                    t.variations()
+                );
+            }
+        }
+        Tasks::Record {
+            task,
+            episodes,
+            seed,
+            out,
+            placement,
+            size,
+        } => {
+            let task = task_named(&task)?;
+            let placement: Placement = placement.parse().map_err(anyhow::Error::msg)?;
+            let written = record_demos(task, episodes, seed, placement, size, &out)?;
+            println!(
+                "wrote {written} of {episodes} {} demos to {}",
+                task.name(),
+                out.display()
+            );
+        }
+        Tasks::Scan {
+            task,
+            seed,
+            variation,
+            out,
+            views,
+            width,
+            height,
+            depth_noise,
+        } => {
+            let task = task_named(&task)?;
+            let instance = task.instance(variation, seed, Placement::InDistribution);
+            let options = ScanOptions {
+                views,
+                width,
+                height,
+                depth_noise,
+                ..Default::default()
+            };
+            let scan = record_scan(&instance, &options)?;
+            write_episode(&out, &scan, &WriteOptions::default())?;
+            println!(
+                "wrote a {views}-view {width}×{height} scan of {} to {}",
+                task.name(),
+                out.display()
+            );
+        }
+        Tasks::Check {
+            episodes,
+            seed,
+            placement,
+            task,
+            json,
+        } => {
+            let placement: Placement = placement.parse().map_err(anyhow::Error::msg)?;
+            let list = match task {
+                Some(name) => vec![task_named(&name)?],
+                None => TaskKind::ALL.to_vec(),
+            };
+            let mut results = Vec::new();
+            for t in list {
+                let start = Instant::now();
+                let r = expert_success(t, episodes, seed, placement)?;
+                if !json {
+                    println!(
+                        "{:<14} {:>3}/{:<3} {:5.1} %  ({:.1} s)",
+                        t.name(),
+                        r.solved,
+                        r.episodes,
+                        100.0 * r.solved as f64 / r.episodes.max(1) as f64,
+                        start.elapsed().as_secs_f64()
+                    );
+                    for (s, v, reason) in &r.failures {
+                        println!("    seed {s}, variation {v}: {reason}");
+                    }
+                }
+                results.push(r);
+            }
+            if json {
+                println!("{}", serde_json::to_string_pretty(&results)?);
+            }
+        }
+        Tasks::Pictures { out, width, height } => {
+            std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+            let mut rig = CameraRig {
+                width,
+                height,
+                ..CameraRig::default()
+            };
+            rig.wrist = None;
+            for t in TaskKind::ALL {
+                let instance = t.instance(0, 0, Placement::InDistribution);
+                let mut scene = instance.build_scene()?;
+                let view = SceneView::of(&instance);
+                let frames: Vec<_> = rig
+                    .frames(&scene)
+                    .into_iter()
+                    .filter(|c| c.name == "front")
+                    .collect();
+                let shot = |scene: &drema_sim::physics::Scene| {
+                    view.observe(scene, &frames, 0)
+                        .remove("front")
+                        .and_then(|o| o.rgb)
+                };
+                let start = shot(&scene).context("no front camera")?;
+                execute_keyframes(&mut scene, &instance.expert, &ExecutionOptions::default())?;
+                scene.step_n(120);
+                let goal = shot(&scene).context("no front camera")?;
+                write_atomically(
+                    &out.join(format!("{}_start.png", t.name())),
+                    &start.to_png(),
+                )?;
+                write_atomically(&out.join(format!("{}_goal.png", t.name())), &goal.to_png())?;
+            }
+            println!(
+                "wrote {} pictures to {}",
+                2 * TaskKind::ALL.len(),
+                out.display()
+            );
+        }
+    }
+    Ok(())
+}
+
+fn sample(out: &Path) -> anyhow::Result<()> {
+    let start = Instant::now();
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let instance = TaskKind::SlideBlock.instance(0, 0, Placement::InDistribution);
+    let scan = record_scan(&instance, &ScanOptions::default())?;
+    let scan_path = out.join("scan.mcap");
+    write_episode(&scan_path, &scan, &WriteOptions::default())?;
+    let written = record_demos(
+        TaskKind::SlideBlock,
+        1,
+        0,
+        Placement::InDistribution,
+        128,
+        &out.join("demos"),
+    )?;
+    anyhow::ensure!(
+        written == 1,
+        "the slide_block expert failed on the sample scene"
+    );
+    println!(
+        "wrote {} and {} in {:.1} s",
+        scan_path.display(),
+        out.join("demos/slide_block_000000.mcap").display(),
+        start.elapsed().as_secs_f64()
+    );
     Ok(())
 }
 
@@ -129,7 +474,16 @@ fn render(s: &EpisodeSummary) -> String {
     use std::fmt::Write;
     let mut out = String::new();
     let m = &s.metadata;
-    let _ = writeln!(out, "{}", s.path);
+    let _ = writeln!(
+        out,
+        "{}{}",
+        s.path,
+        if m.kind == drema_core::episode::EpisodeKind::Scan {
+            "  (scan)"
+        } else {
+            ""
+        }
+    );
     let _ = writeln!(
         out,
         "  task         {} (variation {}): {:?}",

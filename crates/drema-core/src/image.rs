@@ -163,6 +163,25 @@ impl DepthImage {
     }
 }
 
+impl RgbImage {
+    /// The image as an 8-bit RGB PNG file's bytes.
+    pub fn to_png(&self) -> Vec<u8> {
+        let mut out = Vec::new();
+        {
+            let mut encoder = png::Encoder::new(&mut out, self.width, self.height);
+            encoder.set_color(png::ColorType::Rgb);
+            encoder.set_depth(png::BitDepth::Eight);
+            let mut writer = encoder
+                .write_header()
+                .expect("writing to a Vec cannot fail");
+            writer
+                .write_image_data(&self.data)
+                .expect("the buffer matches the header");
+        }
+        out
+    }
+}
+
 impl<F: PixelFormat> Clone for Image<F> {
     fn clone(&self) -> Self {
         Self {

@@ -14,9 +14,11 @@
 
 pub mod bench;
 mod convert;
+pub mod evaluate;
 pub mod execute;
 pub mod physics;
 pub mod reality;
+pub mod record;
 pub mod robot;
 pub mod tasks;
 

@@ -229,14 +229,16 @@ impl EpisodeReader {
                 })
             }
         };
-        require(
-            KEYFRAME_TOPIC,
-            "an episode is a sequence of keyframe actions",
-        )?;
-        require(
-            OBJECTS_TOPIC,
-            "verification needs the objects' poses at each keyframe",
-        )?;
+        if metadata.kind == EpisodeKind::Episode {
+            require(
+                KEYFRAME_TOPIC,
+                "an episode is a sequence of keyframe actions",
+            )?;
+            require(
+                OBJECTS_TOPIC,
+                "verification needs the objects' poses at each keyframe",
+            )?;
+        }
         for name in camera_names(&topics) {
             require(
                 &camera_topic(&name, CameraStream::Calibration),

@@ -112,6 +112,7 @@ impl EpisodeSummary {
             .keyframes
             .iter()
             .flat_map(|k| k.objects.keys().cloned())
+            .chain(episode.steps.iter().flat_map(|s| s.objects.keys().cloned()))
             .collect();
         objects.sort();
         objects.dedup();

@@ -1,0 +1,452 @@
+//! Recording reference-task episodes and scans in drema's episode format: the scene drawn by
+//! the reality renderer from the policy cameras (front, shoulders, wrist) at the start and after
+//! every keyframe, or from an orbiting camera for a scan.
+
+use std::collections::BTreeMap;
+use std::sync::Arc;
+
+use drema_core::camera::{CameraFrame, PinholeIntrinsics};
+use drema_core::episode::{
+    CameraObservation, Episode, EpisodeKind, EpisodeMetadata, Keyframe, Step,
+};
+use drema_core::geometry::Pose;
+use nalgebra::{Isometry3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use rapier3d_urdf::urdf_rs;
+
+use crate::SimError;
+use crate::execute::{ExecutionOptions, execute_keyframes};
+use crate::physics::{Scene, Shape};
+use crate::reality::{RealityOptions, RenderItem, TriangleMesh, render};
+use crate::robot::{PANDA_URDF, RobotModel};
+use crate::tasks::{ROBOT_LABEL, SETTLE_S, TABLE_COLOR, TaskInstance, table};
+
+/// A camera looking from `eye` at `target` (OpenCV optical frame), `up` fixing the roll.
+pub fn look_at(eye: Point3<f64>, target: Point3<f64>, up: Vector3<f64>) -> Pose {
+    let forward = (target - eye).normalize();
+    let right = forward.cross(&up).normalize();
+    let down = forward.cross(&right);
+    let rotation = Rotation3::from_basis_unchecked(&[right, down, forward]);
+    Isometry3::from_parts(
+        Translation3::from(eye.coords),
+        UnitQuaternion::from_rotation_matrix(&rotation),
+    )
+}
+
+/// Where the policy cameras are: three fixed around the table, one on the hand.
+#[derive(Debug, Clone)]
+pub struct CameraRig {
+    /// Image width and height, pixels (128 by default).
+    pub width: u32,
+    /// See `width`.
+    pub height: u32,
+    /// Static cameras: name, `T_world_camera`, vertical field of view (radians).
+    pub fixed: Vec<(String, Pose, f64)>,
+    /// The wrist camera's `T_hand_camera` and field of view; `None` for no wrist camera.
+    pub wrist: Option<(Pose, f64)>,
+}
+
+impl Default for CameraRig {
+    fn default() -> Self {
+        let target = Point3::new(0.45, 0.0, 0.05);
+        let up = Vector3::z();
+        Self {
+            width: 128,
+            height: 128,
+            fixed: vec![
+                (
+                    "front".into(),
+                    look_at(Point3::new(1.35, 0.0, 0.75), target, up),
+                    45f64.to_radians(),
+                ),
+                (
+                    "left_shoulder".into(),
+                    look_at(Point3::new(0.2, 0.6, 0.8), target, up),
+                    50f64.to_radians(),
+                ),
+                (
+                    "right_shoulder".into(),
+                    look_at(Point3::new(0.2, -0.6, 0.8), target, up),
+                    50f64.to_radians(),
+                ),
+            ],
+            // Behind the fingers on the hand, looking down past them (hand +z is "forward").
+            wrist: Some((
+                look_at(
+                    Point3::new(0.06, 0.0, 0.03),
+                    Point3::new(0.0, 0.0, 0.2),
+                    Vector3::x(),
+                ),
+                70f64.to_radians(),
+            )),
+        }
+    }
+}
+
+impl CameraRig {
+    /// The cameras' frames for the scene's current robot pose.
+    pub fn frames(&self, scene: &Scene) -> Vec<CameraFrame> {
+        let k = |fov| PinholeIntrinsics::from_vertical_fov(fov, self.width, self.height);
+        let mut out: Vec<CameraFrame> = self
+            .fixed
+            .iter()
+            .map(|(name, pose, fov)| CameraFrame {
+                name: name.clone(),
+                t_world_camera: *pose,
+                intrinsics: k(*fov),
+                width: self.width,
+                height: self.height,
+            })
+            .collect();
+        if let Some((t_hand_camera, fov)) = &self.wrist {
+            if let Some((_, hand)) = scene
+                .link_poses()
+                .into_iter()
+                .find(|(n, _)| n == "panda_hand")
+            {
+                out.push(CameraFrame {
+                    name: "wrist".into(),
+                    t_world_camera: hand * t_hand_camera,
+                    intrinsics: k(*fov),
+                    width: self.width,
+                    height: self.height,
+                });
+            }
+        }
+        out
+    }
+}
+
+/// Everything the reality renderer needs to draw a task scene: table, objects and robot links
+/// as meshes with colours and labels.
+#[derive(Debug, Clone)]
+pub struct SceneView {
+    table: RenderItem,
+    objects: Vec<(String, Arc<TriangleMesh>, [u8; 3], u16)>,
+    robot: Vec<(String, Pose, Arc<TriangleMesh>, [u8; 3])>,
+    /// Renderer settings (light, noise, near plane).
+    pub options: RealityOptions,
+}
+
+fn urdf_color(robot: &urdf_rs::Robot, material: &Option<urdf_rs::Material>) -> [u8; 3] {
+    let rgba = material.as_ref().and_then(|m| {
+        m.color.as_ref().map(|c| c.rgba.0).or_else(|| {
+            robot
+                .materials
+                .iter()
+                .find(|g| g.name == m.name)
+                .and_then(|g| g.color.as_ref().map(|c| c.rgba.0))
+        })
+    });
+    rgba.map_or([200, 200, 200], |c| {
+        [c[0], c[1], c[2]].map(|v| (v * 255.0).round() as u8)
+    })
+}
+
+impl SceneView {
+    /// The view of `instance` with the bundled Panda's visual primitives.
+    pub fn of(instance: &TaskInstance) -> Self {
+        let t = table();
+        let slab = Shape::Cuboid {
+            half_extents: [t.half_extents[0], t.half_extents[1], t.thickness / 2.0],
+        };
+        let table = RenderItem {
+            mesh: Arc::new(TriangleMesh::from_shape(&slab, 8)),
+            pose: Pose::translation(
+                t.top_center[0],
+                t.top_center[1],
+                t.top_center[2] - t.thickness / 2.0,
+            ),
+            color: TABLE_COLOR,
+            label: 0,
+        };
+        let objects = instance
+            .objects
+            .iter()
+            .map(|o| {
+                (
+                    o.spec.name.clone(),
+                    Arc::new(TriangleMesh::from_shape(&o.spec.shape, 32)),
+                    o.color,
+                    o.label,
+                )
+            })
+            .collect();
+        let model = RobotModel::panda();
+        let mut robot = Vec::new();
+        for link in &model.urdf.links {
+            for v in &link.visual {
+                let shape = match &v.geometry {
+                    urdf_rs::Geometry::Box { size } => Shape::Cuboid {
+                        half_extents: [size[0] / 2.0, size[1] / 2.0, size[2] / 2.0],
+                    },
+                    urdf_rs::Geometry::Cylinder { radius, length } => Shape::Cylinder {
+                        radius: *radius,
+                        half_height: length / 2.0,
+                    },
+                    urdf_rs::Geometry::Capsule { radius, length } => Shape::Capsule {
+                        radius: *radius,
+                        half_height: length / 2.0,
+                    },
+                    urdf_rs::Geometry::Sphere { radius } => Shape::Sphere { radius: *radius },
+                    urdf_rs::Geometry::Mesh { .. } => continue,
+                };
+                let [x, y, z] = v.origin.xyz.0;
+                let [r, p, yaw] = v.origin.rpy.0;
+                let origin = Isometry3::from_parts(
+                    Translation3::new(x, y, z),
+                    UnitQuaternion::from_euler_angles(r, p, yaw),
+                );
+                robot.push((
+                    link.name.clone(),
+                    origin,
+                    Arc::new(TriangleMesh::from_shape(&shape, 16)),
+                    urdf_color(&model.urdf, &v.material),
+                ));
+            }
+        }
+        Self {
+            table,
+            objects,
+            robot,
+            options: RealityOptions::default(),
+        }
+    }
+
+    /// The render items for the scene's current state.
+    pub fn items(&self, scene: &Scene) -> Vec<RenderItem> {
+        let poses = scene.object_poses();
+        let links: BTreeMap<String, Pose> = scene.link_poses().into_iter().collect();
+        let mut items = vec![self.table.clone()];
+        for (name, mesh, color, label) in &self.objects {
+            if let Some(pose) = poses.get(name) {
+                items.push(RenderItem {
+                    mesh: mesh.clone(),
+                    pose: *pose,
+                    color: *color,
+                    label: *label,
+                });
+            }
+        }
+        for (link, origin, mesh, color) in &self.robot {
+            if let Some(pose) = links.get(link) {
+                items.push(RenderItem {
+                    mesh: mesh.clone(),
+                    pose: pose * origin,
+                    color: *color,
+                    label: ROBOT_LABEL,
+                });
+            }
+        }
+        items
+    }
+
+    /// What `cameras` see of the scene now.
+    pub fn observe(
+        &self,
+        scene: &Scene,
+        cameras: &[CameraFrame],
+        time_ns: u64,
+    ) -> BTreeMap<String, CameraObservation> {
+        let items = self.items(scene);
+        cameras
+            .iter()
+            .map(|camera| {
+                let (rgb, depth, mask) = render(camera, &items, &self.options);
+                (
+                    camera.name.clone(),
+                    CameraObservation {
+                        time_ns,
+                        camera: camera.clone(),
+                        rgb: Some(rgb),
+                        depth: Some(depth),
+                        mask: Some(mask),
+                    },
+                )
+            })
+            .collect()
+    }
+}
+
+/// How a demonstration is recorded.
+#[derive(Debug, Clone)]
+pub struct RecordOptions {
+    /// The policy cameras.
+    pub cameras: CameraRig,
+    /// Record every n-th physics step (4 = 60 Hz at 240 Hz physics).
+    pub step_stride: usize,
+    /// Keyframe execution settings.
+    pub execution: ExecutionOptions,
+}
+
+impl Default for RecordOptions {
+    fn default() -> Self {
+        Self {
+            cameras: CameraRig::default(),
+            step_stride: 4,
+            execution: ExecutionOptions::default(),
+        }
+    }
+}
+
+/// A recorded demonstration and whether the expert solved the task.
+#[derive(Debug, Clone)]
+pub struct RecordedDemo {
+    /// The episode: keyframes, steps, observations at the start and after each keyframe.
+    pub episode: Episode,
+    /// `Ok` when solved, else why not.
+    pub success: Result<(), String>,
+}
+
+fn metadata(instance: &TaskInstance) -> EpisodeMetadata {
+    EpisodeMetadata::new(
+        instance.task.name(),
+        instance.instruction.clone(),
+        instance.variation,
+    )
+}
+
+/// Runs the expert on `instance` and records it: observations from every camera at the start
+/// and after each keyframe, every `step_stride`-th physics step, keyframes with object states.
+pub fn record_demo(
+    instance: &TaskInstance,
+    options: &RecordOptions,
+) -> Result<RecordedDemo, SimError> {
+    let mut scene = instance.build_scene()?;
+    let view = SceneView::of(instance);
+    let mut episode = Episode::new(metadata(instance));
+    episode.robot_urdf = Some(PANDA_URDF.to_string());
+    let observe = |scene: &Scene, episode: &mut Episode| {
+        let cams = options.cameras.frames(scene);
+        for (name, obs) in view.observe(scene, &cams, scene.time_ns()) {
+            episode.observations.entry(name).or_default().push(obs);
+        }
+    };
+    observe(&scene, &mut episode);
+    let execution_options = ExecutionOptions {
+        record_stride: options.step_stride.max(1),
+        ..options.execution.clone()
+    };
+    let mut success = Ok(());
+    for (index, action) in instance.expert.iter().enumerate() {
+        let run = execute_keyframes(&mut scene, std::slice::from_ref(action), &execution_options)?;
+        // The first recorded step of each call repeats the last of the previous one.
+        let reached = run.all_reached();
+        let outcome = run.keyframes[0].outcome.clone();
+        let skip = usize::from(!episode.steps.is_empty());
+        episode.steps.extend(run.trajectory.into_iter().skip(skip));
+        episode.keyframes.push(Keyframe {
+            index: index as u32,
+            time_ns: scene.time_ns(),
+            action: action.clone(),
+            objects: scene.object_poses(),
+        });
+        observe(&scene, &mut episode);
+        if !reached {
+            success = Err(format!("keyframe {index} not reached: {outcome:?}"));
+            break;
+        }
+    }
+    if success.is_ok() {
+        scene.step_n((SETTLE_S / scene.timestep()).round() as usize);
+        success = instance.check(&scene);
+    }
+    // Steps are unique by time (a keyframe's last step may repeat as the next one's first).
+    episode.steps.dedup_by(|b, a| a.time_ns == b.time_ns);
+    Ok(RecordedDemo { episode, success })
+}
+
+/// How a scan is taken: an orbiting camera around the table centre.
+#[derive(Debug, Clone)]
+pub struct ScanOptions {
+    /// Number of views (120 by default).
+    pub views: usize,
+    /// Image size, pixels (320×240 by default; up to 1280×720).
+    pub width: u32,
+    /// See `width`.
+    pub height: u32,
+    /// Orbit radius, metres, and height range (lowest, highest), metres.
+    pub radius: f64,
+    /// See `radius`.
+    pub heights: [f64; 2],
+    /// Vertical field of view, radians.
+    pub fov: f64,
+    /// Depth noise (see [`RealityOptions::depth_noise`]).
+    pub depth_noise: f64,
+}
+
+impl Default for ScanOptions {
+    fn default() -> Self {
+        Self {
+            views: 120,
+            width: 320,
+            height: 240,
+            radius: 0.75,
+            heights: [0.35, 0.8],
+            fov: 55f64.to_radians(),
+            depth_noise: 0.0,
+        }
+    }
+}
+
+/// A scan of `instance`'s initial scene: `views` RGB-D + mask images from a camera orbiting the
+/// table twice while rising, its poses, and the robot's joint state (a `kind = scan` episode).
+pub fn record_scan(instance: &TaskInstance, options: &ScanOptions) -> Result<Episode, SimError> {
+    if options.width == 0 || options.height == 0 || options.width > 1280 || options.height > 720 {
+        return Err(SimError::InvalidObject {
+            object: "scan".into(),
+            problem: format!(
+                "image size {}×{} is outside 1×1…1280×720",
+                options.width, options.height
+            ),
+        });
+    }
+    let scene = instance.build_scene()?;
+    let mut view = SceneView::of(instance);
+    view.options.depth_noise = options.depth_noise;
+    let mut meta = metadata(instance);
+    meta.kind = EpisodeKind::Scan;
+    let mut episode = Episode::new(meta);
+    episode.robot_urdf = Some(PANDA_URDF.to_string());
+    episode.steps.push(Step {
+        time_ns: 0,
+        joints: scene.joint_state(),
+        links: scene.link_poses().into_iter().collect(),
+        objects: scene.object_poses(),
+    });
+    let center = Point3::new(0.45, 0.0, 0.0);
+    let items = view.items(&scene);
+    let mut list = Vec::with_capacity(options.views);
+    for i in 0..options.views {
+        let s = i as f64 / options.views.max(1) as f64;
+        let angle = 2.0 * std::f64::consts::TAU * s;
+        let z = options.heights[0] + (options.heights[1] - options.heights[0]) * s;
+        let eye = Point3::new(
+            center.x + options.radius * angle.cos(),
+            center.y + options.radius * angle.sin(),
+            z,
+        );
+        let camera = CameraFrame {
+            name: "scan".into(),
+            t_world_camera: look_at(eye, Point3::new(center.x, center.y, 0.05), Vector3::z()),
+            intrinsics: PinholeIntrinsics::from_vertical_fov(
+                options.fov,
+                options.width,
+                options.height,
+            ),
+            width: options.width,
+            height: options.height,
+        };
+        let mut o = view.options.clone();
+        o.seed = i as u64;
+        let (rgb, depth, mask) = render(&camera, &items, &o);
+        list.push(CameraObservation {
+            time_ns: (i as u64 + 1) * 33_333_333,
+            camera,
+            rgb: Some(rgb),
+            depth: Some(depth),
+            mask: Some(mask),
+        });
+    }
+    episode.observations.insert("scan".into(), list);
+    Ok(episode)
+}
