@@ -195,8 +195,8 @@ def run_pybullet(runs):
             times.append(time.perf_counter() - t0)
             steps.append(scene.steps - before)
             was_open = gripper_open
-        (x, y, _), _ = pb.getBasePositionAndOrientation(scene.cubes[0], physicsClientId=scene.c)
-        place_error = math.dist((x, y), PLACE)
+        (x, y, z), _ = pb.getBasePositionAndOrientation(scene.cubes[0], physicsClientId=scene.c)
+        place_error = math.dist((x, y, z), (*PLACE, 0.025))
         pb.disconnect(scene.c)
     return {
         "median_waypoint_s": statistics.median(times),

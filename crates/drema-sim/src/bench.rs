@@ -86,7 +86,8 @@ pub struct SimBenchmark {
     pub median_step_us: f64,
     /// Whether every keyframe of every run was reached.
     pub all_reached: bool,
-    /// Distance of the placed cube from its target at the end of the last run, metres.
+    /// Distance of the placed cube's centre from where it should rest (on the table at the
+    /// place position) at the end of the last run, metres.
     pub place_error_m: f64,
 }
 
@@ -123,9 +124,8 @@ pub fn run_pick_and_place(runs: usize) -> Result<SimBenchmark, SimError> {
             per_step.push(elapsed / n.max(1.0) * 1e6);
         }
         let cube = scene.object_pose("cube0").unwrap_or_else(Pose::identity);
-        place_error = ((cube.translation.x - PLACE.0).powi(2)
-            + (cube.translation.y - PLACE.1).powi(2))
-        .sqrt();
+        place_error =
+            (cube.translation.vector - nalgebra::Vector3::new(PLACE.0, PLACE.1, 0.025)).norm();
     }
     let (lo, hi) = times.iter().fold((f64::INFINITY, 0.0f64), |(lo, hi), t| {
         (lo.min(*t), hi.max(*t))

@@ -195,10 +195,7 @@ pub fn execute_keyframes(
     };
     recorder.record(scene, true);
     let mut q_cmd = scene.arm_positions()?;
-    let mut gripper_open = scene
-        .gripper_positions()?
-        .iter()
-        .all(|g| *g > 0.5 * (open_width + closed_width));
+    let mut gripper_open = scene.gripper_commanded_open();
     let mut reports = Vec::new();
     let mut keyframe_steps = Vec::new();
 

@@ -436,6 +436,8 @@ pub struct Scene {
     objects: BTreeMap<String, RigidBodyHandle>,
     robot: Option<RobotInstance>,
     gains: MotorGains,
+    /// The last gripper opening commanded, metres per finger.
+    gripper_command: f64,
     steps: u64,
     timestep: f64,
 }
@@ -469,6 +471,7 @@ impl Scene {
             objects: BTreeMap::new(),
             robot: None,
             gains: MotorGains::default(),
+            gripper_command: 0.0,
             steps: 0,
             timestep: options.timestep,
         }
@@ -827,6 +830,7 @@ impl Scene {
     /// friction.
     pub fn command_gripper(&mut self, opening: f64) -> Result<(), SimError> {
         let robot = self.robot.as_ref().ok_or(SimError::NoRobot)?;
+        self.gripper_command = opening;
         let (k, d) = (
             self.gains.gripper_stiffness as f32,
             self.gains.gripper_damping as f32,
@@ -840,6 +844,15 @@ impl Scene {
             }
         }
         Ok(())
+    }
+
+    /// Whether the gripper was last commanded open (toward more than half its opening range),
+    /// whatever the fingers are holding.
+    pub fn gripper_commanded_open(&self) -> bool {
+        self.robot.as_ref().is_some_and(|r| {
+            let c = &r.model.config;
+            self.gripper_command > 0.5 * (c.gripper_open + c.gripper_closed)
+        })
     }
 
     /// Advances the simulation by one step.
