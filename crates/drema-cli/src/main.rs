@@ -443,29 +443,7 @@ fn bench_sim(runs: usize, json: bool) -> anyhow::Result<()> {
     if json {
         println!("{}", serde_json::to_string_pretty(&b)?);
     } else {
-        println!(
-            "pick-and-place, 5 cubes on a table, {} runs × {} waypoints",
-            b.runs, b.waypoints_per_run
-        );
-        println!(
-            "  median per waypoint    {:.2} ms (min {:.2}, max {:.2})",
-            b.median_waypoint_s * 1e3,
-            b.min_waypoint_s * 1e3,
-            b.max_waypoint_s * 1e3
-        );
-        println!(
-            "  median steps/waypoint  {:.0}",
-            b.median_steps_per_waypoint
-        );
-        println!(
-            "  median per step        {:.1} µs (physics, IK, recording)",
-            b.median_step_us
-        );
-        println!(
-            "  all keyframes reached  {}; cube placed within {:.1} mm",
-            b.all_reached,
-            b.place_error_m * 1e3
-        );
+        println!("{b}");
     }
     Ok(())
 }

@@ -142,3 +142,36 @@ pub fn run_pick_and_place(runs: usize) -> Result<SimBenchmark, SimError> {
         place_error_m: place_error,
     })
 }
+
+impl std::fmt::Display for SimBenchmark {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        writeln!(
+            f,
+            "pick-and-place, 5 cubes on a table, {} runs × {} waypoints",
+            self.runs, self.waypoints_per_run
+        )?;
+        writeln!(
+            f,
+            "  median per waypoint    {:.2} ms (min {:.2}, max {:.2})",
+            self.median_waypoint_s * 1e3,
+            self.min_waypoint_s * 1e3,
+            self.max_waypoint_s * 1e3
+        )?;
+        writeln!(
+            f,
+            "  median steps/waypoint  {:.0}",
+            self.median_steps_per_waypoint
+        )?;
+        writeln!(
+            f,
+            "  median per step        {:.1} µs (physics, IK, recording)",
+            self.median_step_us
+        )?;
+        write!(
+            f,
+            "  all keyframes reached  {}; cube placed within {:.1} mm",
+            self.all_reached,
+            self.place_error_m * 1e3
+        )
+    }
+}

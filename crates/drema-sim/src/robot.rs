@@ -427,39 +427,38 @@ impl RobotModel {
             .collect()
     }
 
-    /// `T_base_link` of every link on the chain for arm joint positions `q` (base link first,
-    /// TCP link last), in the robot's base frame.
-    pub fn chain_poses(&self, q: &[f64]) -> Vec<(String, Isometry3<f64>)> {
+    /// Walks the chain for arm joint positions `q`, calling `visit` with each joint and
+    /// `T_base_child` of its child link.
+    fn walk_chain(
+        &self,
+        q: &[f64],
+        mut visit: impl FnMut(&ChainJoint, &Isometry3<f64>),
+    ) -> Isometry3<f64> {
         let mut t = Isometry3::identity();
-        let mut out = vec![(self.root_link.clone(), t)];
-        let mut k = 0;
+        let mut movable = q.iter();
         for j in &self.chain {
             let qi = if j.movable {
-                k += 1;
-                q[k - 1]
+                movable.next().copied().unwrap_or(0.0)
             } else {
                 0.0
             };
             t = t * j.origin * j.motion(qi);
-            out.push((j.child_link.clone(), t));
+            visit(j, &t);
         }
+        t
+    }
+
+    /// `T_base_link` of every link on the chain for arm joint positions `q` (base link first,
+    /// TCP link last), in the robot's base frame.
+    pub fn chain_poses(&self, q: &[f64]) -> Vec<(String, Isometry3<f64>)> {
+        let mut out = vec![(self.root_link.clone(), Isometry3::identity())];
+        self.walk_chain(q, |j, t| out.push((j.child_link.clone(), *t)));
         out
     }
 
     /// `T_base_tcp` for arm joint positions `q`.
     pub fn fk(&self, q: &[f64]) -> Isometry3<f64> {
-        let mut t = Isometry3::identity();
-        let mut k = 0;
-        for j in &self.chain {
-            let qi = if j.movable {
-                k += 1;
-                q[k - 1]
-            } else {
-                0.0
-            };
-            t = t * j.origin * j.motion(qi);
-        }
-        t
+        self.walk_chain(q, |_, _| {})
     }
 
     /// The TCP pose and the 6×n geometric Jacobian (rows: linear, then angular velocity, in the
