@@ -4,5 +4,67 @@
 //! rasterizer and a wgpu backend), depth post-filters, reconstruction from RGB-D and TSDF mesh
 //! extraction. It knows nothing about robots or tasks.
 //!
-//! Status: the crate is laid out in the workspace; its contents arrive with issues \[4\]
-//! (PLY, transforms, CPU renderer) and \[8\] (wgpu). It exports nothing yet.
+//! Status: [`cloud`] (the cloud type and its rigid transforms), [`ply`] (3DGS/2DGS PLY read and
+//! write) and [`sh`] (spherical harmonics and their rotation) exist; the renderers,
+//! post-filters and reconstruction arrive with issues \[4\] and \[8\].
+
+pub mod cloud;
+pub mod ply;
+pub mod sh;
+
+/// Everything that can be wrong with a Gaussian cloud or its file, naming the source.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SplatError {
+    /// The file could not be read or written.
+    #[error("{file}: {problem}")]
+    Io {
+        /// The file.
+        file: String,
+        /// The OS error.
+        problem: String,
+    },
+    /// The PLY header is malformed or unsupported.
+    #[error("{file}: bad PLY header: {problem}")]
+    Header {
+        /// The file.
+        file: String,
+        /// What is wrong.
+        problem: String,
+    },
+    /// A property every Gaussian PLY needs is absent.
+    #[error("{file}: the vertex element has no `{property}` property")]
+    MissingProperty {
+        /// The file.
+        file: String,
+        /// The property.
+        property: String,
+    },
+    /// The `f_rest_*` properties are not 3·((d+1)² − 1) for a degree d ≤ 3 (or not numbered 0…).
+    #[error(
+        "{file}: {count} f_rest properties do not make a spherical-harmonic degree 0–3 (0, 9, 24 or 45 expected)"
+    )]
+    InconsistentSh {
+        /// The file.
+        file: String,
+        /// How many there are.
+        count: usize,
+    },
+    /// The file ends before the data its header declares.
+    #[error("{file}: truncated: {actual} of {expected} bytes (or rows) of vertex data")]
+    Truncated {
+        /// The file.
+        file: String,
+        /// Bytes (binary) or rows (ASCII) needed.
+        expected: usize,
+        /// Present.
+        actual: usize,
+    },
+    /// A value is unusable (NaN, infinite, zero quaternion, inconsistent lengths).
+    #[error("{file}: {problem}")]
+    Invalid {
+        /// The file or cloud.
+        file: String,
+        /// What is wrong.
+        problem: String,
+    },
+}
