@@ -5,11 +5,13 @@
 //! extraction. It knows nothing about robots or tasks.
 //!
 //! Status: [`cloud`] (the cloud type and its rigid transforms), [`ply`] (3DGS/2DGS PLY read and
-//! write) and [`sh`] (spherical harmonics and their rotation) exist; the renderers,
-//! post-filters and reconstruction arrive with issues \[4\] and \[8\].
+//! write), [`sh`] (spherical harmonics and their rotation) and [`render`] (the CPU 3DGS
+//! renderer) exist; 2DGS ray–surfel rendering, post-filters, the wgpu backend and
+//! reconstruction arrive with issues \[4\] and \[8\].
 
 pub mod cloud;
 pub mod ply;
+pub mod render;
 pub mod sh;
 
 /// Everything that can be wrong with a Gaussian cloud or its file, naming the source.

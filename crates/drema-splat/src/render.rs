@@ -1,0 +1,651 @@
+//! The CPU reference renderer: 3DGS EWA splatting (with the usual 0.3 px² low-pass dilation)
+//! in 16×16 screen tiles rendered in parallel with rayon, front-to-back alpha compositing with
+//! early stop, for any pinhole camera (principal point anywhere, near plane configurable).
+//! Outputs colour, alpha, expected and median depth and a per-pixel label. It is the
+//! specification the wgpu backend is tested against: clear before clever.
+//!
+//! 2DGS surfels are splatted here as flat 3D Gaussians (EWA); the ray–surfel intersection of
+//! 2DGS proper is not implemented yet.
+//!
+//! Pixel (u, v) samples the image point (u, v), i.e. pixel centres sit at integer coordinates as
+//! in OpenCV (gsplat samples at u + 0.5: shift cx, cy by 0.5 to compare).
+
+use drema_core::camera::CameraFrame;
+use drema_core::image::{DepthImage, MaskImage, RgbImage};
+use nalgebra::{Matrix2, Matrix3, Point3, Quaternion, UnitQuaternion, Vector3};
+use rayon::prelude::*;
+
+use crate::cloud::{GaussianCloud, SplatKind};
+use crate::sh;
+
+/// Screen tile size, pixels.
+const TILE: usize = 16;
+/// Contributions below this alpha are skipped (as in 3DGS).
+const MIN_ALPHA: f32 = 1.0 / 255.0;
+/// Alpha is capped so that no single Gaussian is fully opaque (as in 3DGS).
+const MAX_ALPHA: f32 = 0.99;
+/// Compositing stops once transmittance falls below this.
+const MIN_TRANSMITTANCE: f32 = 1e-4;
+/// Screen-space low-pass dilation added to every 2D covariance, px².
+const DILATION: f64 = 0.3;
+
+/// Rendering settings.
+#[derive(Debug, Clone)]
+pub struct RenderOptions {
+    /// Gaussians nearer than this (metres along the optical axis) are not drawn. Small by
+    /// default so that a wrist camera sees what is in front of it (DreMa used 0.2 m).
+    pub near: f64,
+    /// Gaussians farther than this are not drawn, metres.
+    pub far: f64,
+    /// Colour behind everything, RGB in 0–1.
+    pub background: [f32; 3],
+    /// Render at `supersample ×` the resolution and area-average down (1 = off).
+    pub supersample: u32,
+}
+
+impl Default for RenderOptions {
+    fn default() -> Self {
+        Self {
+            near: 0.01,
+            far: 100.0,
+            background: [0.0; 3],
+            supersample: 1,
+        }
+    }
+}
+
+/// One rendered view; all buffers row-major, `width × height`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RenderOutput {
+    /// Width, pixels.
+    pub width: u32,
+    /// Height, pixels.
+    pub height: u32,
+    /// Colour including the background, RGB in 0–1.
+    pub color: Vec<[f32; 3]>,
+    /// Accumulated opacity, 0–1.
+    pub alpha: Vec<f32>,
+    /// Opacity-weighted mean z-depth of the contributions, metres (0 where alpha is 0).
+    pub depth_expected: Vec<f32>,
+    /// z-depth where transmittance crosses ½, metres (0 where it never does).
+    pub depth_median: Vec<f32>,
+    /// Label of the strongest contribution (0 where none or unlabelled).
+    pub labels: Vec<u16>,
+}
+
+impl RenderOutput {
+    /// RGB (8-bit), median depth (metres, 0 = none) and labels as drema images.
+    pub fn to_images(&self) -> (RgbImage, DepthImage, MaskImage) {
+        let rgb = self
+            .color
+            .iter()
+            .flat_map(|c| c.map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8))
+            .collect();
+        (
+            RgbImage::new(self.width, self.height, rgb).expect("sized"),
+            DepthImage::new(self.width, self.height, self.depth_median.clone()).expect("sized"),
+            MaskImage::new(self.width, self.height, self.labels.clone()).expect("sized"),
+        )
+    }
+}
+
+/// A Gaussian projected into one camera.
+#[derive(Debug, Clone, Copy)]
+struct Projected {
+    mean: [f32; 2],
+    /// Inverse of the dilated 2D covariance (a, b, c) of `a x² + 2 b x y + c y²`.
+    conic: [f32; 3],
+    depth: f32,
+    opacity: f32,
+    color: [f32; 3],
+    label: u16,
+    radius: f32,
+}
+
+fn sigmoid(x: f32) -> f32 {
+    1.0 / (1.0 + (-x).exp())
+}
+
+fn project(cloud: &GaussianCloud, camera: &CameraFrame, options: &RenderOptions) -> Vec<Projected> {
+    let k = &camera.intrinsics;
+    let world_to_camera = camera.t_world_camera.inverse();
+    let w = world_to_camera.rotation.to_rotation_matrix().into_inner();
+    let eye = camera.t_world_camera.translation.vector;
+    let (width, height) = (camera.width as f64, camera.height as f64);
+    // As in 3DGS/gsplat, the Jacobian is evaluated with x/z, y/z clamped to 1.3× the field of
+    // view, which keeps Gaussians far outside the image from exploding.
+    let lim_x = |v: f64| {
+        v.clamp(
+            (-k.cx - 0.3 * width) / k.fx,
+            (width - k.cx + 0.3 * width) / k.fx,
+        )
+    };
+    let lim_y = |v: f64| {
+        v.clamp(
+            (-k.cy - 0.3 * height) / k.fy,
+            (height - k.cy + 0.3 * height) / k.fy,
+        )
+    };
+    (0..cloud.len())
+        .into_par_iter()
+        .filter_map(|i| {
+            let m = cloud.means[i];
+            let mean = Point3::new(m[0] as f64, m[1] as f64, m[2] as f64);
+            let p = world_to_camera * mean;
+            if p.z < options.near || p.z > options.far {
+                return None;
+            }
+            let [qx, qy, qz, qw] = cloud.rotations[i].map(|v| v as f64);
+            let r = UnitQuaternion::new_normalize(Quaternion::new(qw, qx, qy, qz))
+                .to_rotation_matrix()
+                .into_inner();
+            let s = cloud.log_scales[i].map(|v| (v as f64).exp());
+            let s3 = if cloud.kind == SplatKind::Surfel2d {
+                [s[0], s[1], 0.0]
+            } else {
+                s
+            };
+            let rs = r * Matrix3::from_diagonal(&Vector3::from(s3));
+            let cov_cam = w * (rs * rs.transpose()) * w.transpose();
+            let (tx, ty) = (lim_x(p.x / p.z) * p.z, lim_y(p.y / p.z) * p.z);
+            let z = p.z;
+            let j = nalgebra::Matrix2x3::new(
+                k.fx / z,
+                0.0,
+                -k.fx * tx / (z * z),
+                0.0,
+                k.fy / z,
+                -k.fy * ty / (z * z),
+            );
+            let cov2 = j * cov_cam * j.transpose() + Matrix2::identity() * DILATION;
+            let det = cov2.determinant();
+            if det <= 0.0 || !det.is_finite() {
+                return None;
+            }
+            let inv = Matrix2::new(cov2[(1, 1)], -cov2[(0, 1)], -cov2[(1, 0)], cov2[(0, 0)]) / det;
+            let mid = 0.5 * (cov2[(0, 0)] + cov2[(1, 1)]);
+            let lambda = mid + (mid * mid - det).max(0.1).sqrt();
+            let radius = (3.0 * lambda.sqrt()).ceil();
+            let uv = k.project(&p)?;
+            if uv.x + radius < 0.0
+                || uv.y + radius < 0.0
+                || uv.x - radius >= width
+                || uv.y - radius >= height
+            {
+                return None;
+            }
+            let dir = (mean.coords - eye).normalize();
+            let c = sh::eval(cloud.sh_degree, cloud.sh_of(i), &dir);
+            Some(Projected {
+                mean: [uv.x as f32, uv.y as f32],
+                conic: [inv[(0, 0)] as f32, inv[(0, 1)] as f32, inv[(1, 1)] as f32],
+                depth: z as f32,
+                opacity: sigmoid(cloud.opacity_logits[i]),
+                color: c.map(|v| v as f32),
+                label: cloud.labels.as_ref().map_or(0, |l| l[i]),
+                radius: radius as f32,
+            })
+        })
+        .collect()
+}
+
+/// Renders one view at the camera's own resolution (no supersampling).
+fn render_native(
+    cloud: &GaussianCloud,
+    camera: &CameraFrame,
+    options: &RenderOptions,
+) -> RenderOutput {
+    let (w, h) = (camera.width as usize, camera.height as usize);
+    let mut splats = project(cloud, camera, options);
+    // Front to back, ties broken by index for determinism.
+    splats.sort_by(|a, b| a.depth.total_cmp(&b.depth));
+    let tiles_x = w.div_ceil(TILE);
+    let tiles_y = h.div_ceil(TILE);
+    let mut bins: Vec<Vec<u32>> = vec![Vec::new(); tiles_x * tiles_y];
+    for (i, s) in splats.iter().enumerate() {
+        let x0 = ((s.mean[0] - s.radius).floor().max(0.0) as usize) / TILE;
+        let y0 = ((s.mean[1] - s.radius).floor().max(0.0) as usize) / TILE;
+        let x1 = ((s.mean[0] + s.radius).ceil().min(w as f32 - 1.0).max(0.0) as usize) / TILE;
+        let y1 = ((s.mean[1] + s.radius).ceil().min(h as f32 - 1.0).max(0.0) as usize) / TILE;
+        for ty in y0..=y1.min(tiles_y - 1) {
+            for tx in x0..=x1.min(tiles_x - 1) {
+                bins[ty * tiles_x + tx].push(i as u32);
+            }
+        }
+    }
+    let tile_results: Vec<(usize, Vec<([f32; 3], f32, f32, f32, u16)>)> = bins
+        .par_iter()
+        .enumerate()
+        .map(|(t, list)| {
+            let (tx, ty) = (t % tiles_x, t / tiles_x);
+            let mut out = Vec::with_capacity(TILE * TILE);
+            for y in ty * TILE..((ty + 1) * TILE).min(h) {
+                for x in tx * TILE..((tx + 1) * TILE).min(w) {
+                    let (px, py) = (x as f32, y as f32);
+                    let mut transmittance = 1.0f32;
+                    let mut color = [0.0f32; 3];
+                    let (mut depth_sum, mut weight_sum) = (0.0f32, 0.0f32);
+                    let mut median = 0.0f32;
+                    let (mut best, mut label) = (0.0f32, 0u16);
+                    for &i in list {
+                        let s = &splats[i as usize];
+                        let (dx, dy) = (px - s.mean[0], py - s.mean[1]);
+                        let power = -0.5 * (s.conic[0] * dx * dx + s.conic[2] * dy * dy)
+                            - s.conic[1] * dx * dy;
+                        if power > 0.0 {
+                            continue;
+                        }
+                        let alpha = (s.opacity * power.exp()).min(MAX_ALPHA);
+                        if alpha < MIN_ALPHA {
+                            continue;
+                        }
+                        let next = transmittance * (1.0 - alpha);
+                        if next < MIN_TRANSMITTANCE {
+                            break;
+                        }
+                        let weight = alpha * transmittance;
+                        for c in 0..3 {
+                            color[c] += s.color[c] * weight;
+                        }
+                        depth_sum += s.depth * weight;
+                        weight_sum += weight;
+                        if transmittance > 0.5 && next <= 0.5 {
+                            median = s.depth;
+                        }
+                        if weight > best {
+                            best = weight;
+                            label = s.label;
+                        }
+                        transmittance = next;
+                    }
+                    for c in 0..3 {
+                        color[c] += transmittance * options.background[c];
+                    }
+                    let expected = if weight_sum > 0.0 {
+                        depth_sum / weight_sum
+                    } else {
+                        0.0
+                    };
+                    out.push((color, 1.0 - transmittance, expected, median, label));
+                }
+            }
+            (t, out)
+        })
+        .collect();
+    let mut result = RenderOutput {
+        width: camera.width,
+        height: camera.height,
+        color: vec![[0.0; 3]; w * h],
+        alpha: vec![0.0; w * h],
+        depth_expected: vec![0.0; w * h],
+        depth_median: vec![0.0; w * h],
+        labels: vec![0; w * h],
+    };
+    for (t, pixels) in tile_results {
+        let (tx, ty) = (t % tiles_x, t / tiles_x);
+        let mut it = pixels.into_iter();
+        for y in ty * TILE..((ty + 1) * TILE).min(h) {
+            for x in tx * TILE..((tx + 1) * TILE).min(w) {
+                let (c, a, de, dm, l) = it.next().expect("one value per pixel");
+                let i = y * w + x;
+                result.color[i] = c;
+                result.alpha[i] = a;
+                result.depth_expected[i] = de;
+                result.depth_median[i] = dm;
+                result.labels[i] = l;
+            }
+        }
+    }
+    result
+}
+
+/// The camera at `k ×` the resolution: same field of view and principal point in image terms.
+fn scaled(camera: &CameraFrame, k: u32) -> CameraFrame {
+    let f = k as f64;
+    let mut c = camera.clone();
+    c.width *= k;
+    c.height *= k;
+    c.intrinsics.fx *= f;
+    c.intrinsics.fy *= f;
+    // Pixel centres at integers: pixel u's area [u − ½, u + ½] maps to k sub-pixels.
+    c.intrinsics.cx = (camera.intrinsics.cx + 0.5) * f - 0.5;
+    c.intrinsics.cy = (camera.intrinsics.cy + 0.5) * f - 0.5;
+    c
+}
+
+fn downsample(big: &RenderOutput, k: usize, width: u32, height: u32) -> RenderOutput {
+    let (w, h) = (width as usize, height as usize);
+    let bw = big.width as usize;
+    let n = (k * k) as f32;
+    let mut out = RenderOutput {
+        width,
+        height,
+        color: vec![[0.0; 3]; w * h],
+        alpha: vec![0.0; w * h],
+        depth_expected: vec![0.0; w * h],
+        depth_median: vec![0.0; w * h],
+        labels: vec![0; w * h],
+    };
+    for y in 0..h {
+        for x in 0..w {
+            let i = y * w + x;
+            let mut counts: Vec<(u16, usize)> = Vec::new();
+            let (mut de, mut dm, mut dm_n, mut a) = (0.0f32, 0.0f32, 0usize, 0.0f32);
+            for sy in 0..k {
+                for sx in 0..k {
+                    let j = (y * k + sy) * bw + x * k + sx;
+                    for c in 0..3 {
+                        out.color[i][c] += big.color[j][c] / n;
+                    }
+                    a += big.alpha[j];
+                    de += big.depth_expected[j] * big.alpha[j];
+                    if big.depth_median[j] > 0.0 {
+                        dm += big.depth_median[j];
+                        dm_n += 1;
+                    }
+                    match counts.iter_mut().find(|(l, _)| *l == big.labels[j]) {
+                        Some(e) => e.1 += 1,
+                        None => counts.push((big.labels[j], 1)),
+                    }
+                }
+            }
+            out.alpha[i] = a / n;
+            out.depth_expected[i] = if a > 0.0 { de / a } else { 0.0 };
+            // A sub-pixel majority decides whether the pixel has a median depth.
+            out.depth_median[i] = if 2 * dm_n >= k * k {
+                dm / dm_n as f32
+            } else {
+                0.0
+            };
+            out.labels[i] = counts
+                .iter()
+                .max_by_key(|(l, c)| (*c, *l))
+                .map_or(0, |e| e.0);
+        }
+    }
+    out
+}
+
+/// Renders `cloud` from every camera (world-frame cloud, `T_world_camera` cameras).
+pub fn render(
+    cloud: &GaussianCloud,
+    cameras: &[CameraFrame],
+    options: &RenderOptions,
+) -> Vec<RenderOutput> {
+    cameras
+        .iter()
+        .map(|camera| {
+            let k = options.supersample.max(1);
+            if k == 1 {
+                render_native(cloud, camera, options)
+            } else {
+                let big = render_native(cloud, &scaled(camera, k), options);
+                downsample(&big, k as usize, camera.width, camera.height)
+            }
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use drema_core::camera::PinholeIntrinsics;
+    use drema_core::geometry::Pose;
+    use nalgebra::{Isometry3, Translation3};
+
+    /// A camera at the origin looking along +z (world = optical frame).
+    fn camera(w: u32, h: u32, cx: f64, cy: f64) -> CameraFrame {
+        CameraFrame {
+            name: "c".into(),
+            t_world_camera: Pose::identity(),
+            intrinsics: PinholeIntrinsics::new(100.0, 100.0, cx, cy),
+            width: w,
+            height: h,
+        }
+    }
+
+    fn dc(c: [f32; 3]) -> [f32; 3] {
+        c.map(|v| (v - 0.5) / 0.282_094_8)
+    }
+
+    fn logit(p: f32) -> f32 {
+        (p / (1.0 - p)).ln()
+    }
+
+    #[test]
+    fn a_single_gaussian_has_its_colour_opacity_and_depth_at_its_centre() {
+        let mut cloud = GaussianCloud::new(SplatKind::Gaussian3d, 0);
+        cloud.push(
+            [0.0, 0.0, 2.0],
+            [(0.05f32).ln(); 3],
+            [0.0, 0.0, 0.0, 1.0],
+            logit(0.8),
+            &[dc([0.9, 0.2, 0.1])],
+            Some(7),
+        );
+        // An off-centre principal point: the optical axis hits pixel (20, 12).
+        let out = &render(
+            &cloud,
+            &[camera(64, 48, 20.0, 12.0)],
+            &RenderOptions::default(),
+        )[0];
+        let i = 12 * 64 + 20;
+        assert!((out.alpha[i] - 0.8).abs() < 1e-3, "alpha {}", out.alpha[i]);
+        for (c, want) in out.color[i].iter().zip([0.9, 0.2, 0.1]) {
+            assert!((c - want * 0.8).abs() < 2e-3, "{:?}", out.color[i]);
+        }
+        assert!(
+            (out.depth_expected[i] - 2.0).abs() < 1e-6 && (out.depth_median[i] - 2.0).abs() < 1e-6
+        );
+        assert_eq!(out.labels[i], 7);
+        // Its brightest pixel is the one on the axis, and it falls off as a Gaussian:
+        // σ = 0.05 m at 2 m is 2.5 px, so 2.5 px away alpha is 0.8·e^{−½}.
+        let ring = out.alpha[12 * 64 + 20 + 5];
+        let sigma2 = 2.5f32 * 2.5 + 0.3;
+        assert!(
+            (ring - 0.8 * (-0.5 * 25.0 / sigma2).exp()).abs() < 2e-3,
+            "{ring}"
+        );
+        assert_eq!(out.labels[0], 0);
+        assert_eq!(out.alpha[0], 0.0);
+    }
+
+    #[test]
+    fn nearer_gaussians_cover_farther_ones_and_compositing_stops_when_saturated() {
+        let mut cloud = GaussianCloud::new(SplatKind::Gaussian3d, 0);
+        // Pushed far first, so order comes from depth, not from the array.
+        cloud.push(
+            [0.0, 0.0, 3.0],
+            [(0.2f32).ln(); 3],
+            [0.0, 0.0, 0.0, 1.0],
+            logit(0.9),
+            &[dc([0.0, 0.0, 1.0])],
+            Some(2),
+        );
+        cloud.push(
+            [0.0, 0.0, 1.0],
+            [(0.1f32).ln(); 3],
+            [0.0, 0.0, 0.0, 1.0],
+            logit(0.9),
+            &[dc([1.0, 0.0, 0.0])],
+            Some(1),
+        );
+        let out = &render(
+            &cloud,
+            &[camera(32, 32, 16.0, 16.0)],
+            &RenderOptions::default(),
+        )[0];
+        let i = 16 * 32 + 16;
+        // 0.9 red in front, then 0.9 of the remaining 0.1 blue.
+        assert!(
+            (out.color[i][0] - 0.9).abs() < 2e-3 && (out.color[i][2] - 0.09).abs() < 2e-3,
+            "{:?}",
+            out.color[i]
+        );
+        assert!((out.alpha[i] - 0.99).abs() < 1e-3);
+        assert_eq!(out.labels[i], 1);
+        assert!((out.depth_median[i] - 1.0).abs() < 1e-6);
+        // Saturation: 10 opaque layers in front; whatever lies behind them is never reached.
+        let mut wall = GaussianCloud::new(SplatKind::Gaussian3d, 0);
+        for k in 0..10 {
+            wall.push(
+                [0.0, 0.0, 1.0 + 0.01 * k as f32],
+                [(0.3f32).ln(); 3],
+                [0.0, 0.0, 0.0, 1.0],
+                logit(0.99),
+                &[dc([0.5; 3])],
+                None,
+            );
+        }
+        let before = render(&wall, &[camera(8, 8, 4.0, 4.0)], &RenderOptions::default())[0].clone();
+        wall.push(
+            [0.0, 0.0, 2.0],
+            [(0.3f32).ln(); 3],
+            [0.0, 0.0, 0.0, 1.0],
+            logit(0.99),
+            &[dc([1.0, 1.0, 1.0])],
+            Some(9),
+        );
+        let after = &render(&wall, &[camera(8, 8, 4.0, 4.0)], &RenderOptions::default())[0];
+        assert_eq!(before.color, after.color);
+        assert!(after.labels.iter().all(|l| *l != 9));
+    }
+
+    #[test]
+    fn the_near_plane_is_configurable() {
+        let mut cloud = GaussianCloud::new(SplatKind::Gaussian3d, 0);
+        cloud.push(
+            [0.0, 0.0, 0.05],
+            [(0.01f32).ln(); 3],
+            [0.0, 0.0, 0.0, 1.0],
+            logit(0.9),
+            &[dc([1.0; 3])],
+            None,
+        );
+        let near_default = &render(
+            &cloud,
+            &[camera(16, 16, 8.0, 8.0)],
+            &RenderOptions::default(),
+        )[0];
+        assert!(
+            near_default.alpha[8 * 16 + 8] > 0.5,
+            "a Gaussian 5 cm away is drawn by default"
+        );
+        let far_near = RenderOptions {
+            near: 0.2,
+            ..Default::default()
+        };
+        assert_eq!(
+            render(&cloud, &[camera(16, 16, 8.0, 8.0)], &far_near)[0].alpha[8 * 16 + 8],
+            0.0
+        );
+    }
+
+    #[test]
+    fn supersampling_preserves_colour_and_background() {
+        let mut cloud = GaussianCloud::new(SplatKind::Gaussian3d, 0);
+        cloud.push(
+            [0.0, 0.0, 2.0],
+            [(0.08f32).ln(); 3],
+            [0.0, 0.0, 0.0, 1.0],
+            logit(0.99),
+            &[dc([0.2, 0.6, 0.4])],
+            Some(3),
+        );
+        let options = RenderOptions {
+            supersample: 4,
+            background: [1.0, 1.0, 1.0],
+            ..Default::default()
+        };
+        let out = &render(&cloud, &[camera(32, 32, 16.0, 16.0)], &options)[0];
+        assert_eq!((out.width, out.height), (32, 32));
+        let c = out.color[16 * 32 + 16];
+        assert!((c[1] - (0.6 * 0.99 + 0.01)).abs() < 0.03, "{c:?}");
+        assert_eq!(out.color[0], [1.0, 1.0, 1.0]);
+        assert_eq!(out.labels[16 * 32 + 16], 3);
+    }
+
+    #[test]
+    fn rotating_the_cloud_equals_moving_the_camera_the_other_way() {
+        // A degree-3 cloud with strong view-dependent colour, seen from a camera at −z.
+        let mut cloud = GaussianCloud::new(SplatKind::Gaussian3d, 3);
+        for i in 0..60 {
+            let f = i as f32;
+            let sh: Vec<[f32; 3]> = (0..16)
+                .map(|k| {
+                    if k == 0 {
+                        dc([0.5, 0.5, 0.5])
+                    } else {
+                        [
+                            (f * 0.7 + k as f32).sin() * 0.4,
+                            (f * 1.3 - k as f32).cos() * 0.4,
+                            ((f + k as f32) * 0.37).sin() * 0.4,
+                        ]
+                    }
+                })
+                .collect();
+            let q = [(f * 0.3).sin(), (f * 0.5).cos(), (f * 0.7).sin(), 1.5];
+            let n = q.iter().map(|v| v * v).sum::<f32>().sqrt();
+            cloud.push(
+                [
+                    (f * 0.61).sin() * 0.3,
+                    (f * 0.37).cos() * 0.3,
+                    (f * 0.83).sin() * 0.3,
+                ],
+                [-2.5 - 0.02 * f, -2.8, -3.0],
+                q.map(|v| v / n),
+                1.0,
+                &sh,
+                None,
+            );
+        }
+        let cam = CameraFrame {
+            name: "c".into(),
+            t_world_camera: Isometry3::from_parts(
+                Translation3::new(0.2, -0.1, -1.5),
+                UnitQuaternion::from_euler_angles(0.05, 0.1, 0.0),
+            ),
+            intrinsics: PinholeIntrinsics::new(120.0, 120.0, 40.0, 30.0),
+            width: 80,
+            height: 60,
+        };
+        let t = Isometry3::from_parts(
+            Translation3::new(0.3, 0.1, -0.2),
+            UnitQuaternion::from_euler_angles(0.4, -0.7, 1.2),
+        );
+        let mut moved = cloud.clone();
+        moved.transform(&t, None);
+        let mut moved_cam = cam.clone();
+        moved_cam.t_world_camera = t * cam.t_world_camera;
+        let a = &render(&moved, &[moved_cam], &RenderOptions::default())[0];
+        let b = &render(&cloud, &[cam.clone()], &RenderOptions::default())[0];
+        let mse: f64 = a
+            .color
+            .iter()
+            .zip(&b.color)
+            .flat_map(|(x, y)| (0..3).map(move |c| ((x[c] - y[c]) as f64).powi(2)))
+            .sum::<f64>()
+            / (3 * a.color.len()) as f64;
+        let psnr = -10.0 * mse.log10();
+        assert!(psnr > 50.0, "PSNR {psnr} dB");
+        // …and view-dependent colour was there to get wrong: without the SH rotation it differs.
+        let mut unrotated = cloud.clone();
+        unrotated.transform(&t, None);
+        unrotated.sh = cloud.sh.clone();
+        let mut moved_cam = cam.clone();
+        moved_cam.t_world_camera = t * cam.t_world_camera;
+        let c = &render(&unrotated, &[moved_cam], &RenderOptions::default())[0];
+        let mse_wrong: f64 = c
+            .color
+            .iter()
+            .zip(&b.color)
+            .flat_map(|(x, y)| (0..3).map(move |k| ((x[k] - y[k]) as f64).powi(2)))
+            .sum::<f64>()
+            / (3 * c.color.len()) as f64;
+        assert!(
+            -10.0 * mse_wrong.log10() < psnr - 15.0,
+            "view dependence too weak to test: {} dB",
+            -10.0 * mse_wrong.log10()
+        );
+    }
+}
