@@ -48,6 +48,36 @@ enum Command {
     /// The reference task suite: list, record demos and scans, check the experts, pictures.
     #[command(subcommand)]
     Tasks(Tasks),
+    /// Render a Gaussian PLY from orbiting cameras (or one given camera) to PNG files: colour,
+    /// depth (colour-mapped) and labels.
+    Render {
+        /// The PLY (INRIA 3DGS layout).
+        file: PathBuf,
+        /// Output folder (created): view_NNN_color.png, _depth.png, _labels.png.
+        #[arg(long)]
+        out: PathBuf,
+        /// Number of orbiting views (ignored with --eye).
+        #[arg(long, default_value_t = 8)]
+        views: usize,
+        /// Camera position x,y,z (metres); looks at --target.
+        #[arg(long, value_delimiter = ',')]
+        eye: Option<Vec<f64>>,
+        /// Point looked at x,y,z (default: the cloud's centre).
+        #[arg(long, value_delimiter = ',')]
+        target: Option<Vec<f64>>,
+        /// Image width, pixels.
+        #[arg(long, default_value_t = 320)]
+        width: u32,
+        /// Image height, pixels.
+        #[arg(long, default_value_t = 240)]
+        height: u32,
+        /// Vertical field of view, degrees.
+        #[arg(long, default_value_t = 60.0)]
+        fov: f64,
+        /// Supersampling factor.
+        #[arg(long, default_value_t = 4)]
+        supersample: u32,
+    },
     /// Write the built-in sample: a scan and one demonstration of slide_block.
     Sample {
         /// Output folder (created): scan.mcap and demos/slide_block_000000.mcap.
@@ -154,6 +184,22 @@ enum Bench {
         #[arg(long)]
         json: bool,
     },
+    /// The CPU splat renderer: five 128×128 views of a seeded 200k-Gaussian scene at 4×
+    /// supersampling; reports the median time of a call rendering all five.
+    Render {
+        /// Gaussians in the scene.
+        #[arg(long, default_value_t = 200_000)]
+        gaussians: usize,
+        /// View size, pixels.
+        #[arg(long, default_value_t = 128)]
+        size: u32,
+        /// Supersampling factor.
+        #[arg(long, default_value_t = 4)]
+        supersample: u32,
+        /// Runs (the median is reported).
+        #[arg(long, default_value_t = 5)]
+        runs: usize,
+    },
 }
 
 fn main() -> ExitCode {
@@ -174,6 +220,41 @@ fn main() -> ExitCode {
             }
         },
         Command::Tasks(t) => report(tasks(t)),
+        Command::Bench(Bench::Render {
+            gaussians,
+            size,
+            supersample,
+            runs,
+        }) => {
+            if cfg!(debug_assertions) {
+                eprintln!(
+                    "warning: this is a debug build; benchmark a release build (cargo run --release)"
+                );
+            }
+            println!(
+                "{}",
+                drema_splat::bench::run(gaussians, size, supersample, runs)
+            );
+            ExitCode::SUCCESS
+        }
+        Command::Render {
+            file,
+            out,
+            views,
+            eye,
+            target,
+            width,
+            height,
+            fov,
+            supersample,
+        } => report(render_ply(
+            &file,
+            &out,
+            views,
+            eye,
+            target,
+            (width, height, fov, supersample),
+        )),
         Command::Sample { out } => report(sample(&out)),
         Command::Schema => {
             for (name, schema) in drema_core::format::record_schemas() {
@@ -402,6 +483,137 @@ fn tasks(command: Tasks) -> anyhow::Result<()> {
             );
         }
     }
+    Ok(())
+}
+
+/// A colour for a depth in [lo, hi]: near is yellow, far is dark blue; no depth is black.
+fn depth_color(d: f32, lo: f32, hi: f32) -> [u8; 3] {
+    if d <= 0.0 {
+        return [0, 0, 0];
+    }
+    let t = ((d - lo) / (hi - lo).max(1e-6)).clamp(0.0, 1.0);
+    let lerp = |a: f32, b: f32| (a + (b - a) * t) as u8;
+    [lerp(250.0, 20.0), lerp(230.0, 30.0), lerp(60.0, 120.0)]
+}
+
+fn label_color(l: u16) -> [u8; 3] {
+    if l == 0 {
+        return [0, 0, 0];
+    }
+    let h = (l as u32).wrapping_mul(2_654_435_761);
+    [
+        (h >> 24) as u8 | 64,
+        (h >> 16) as u8 | 64,
+        (h >> 8) as u8 | 64,
+    ]
+}
+
+fn render_ply(
+    file: &Path,
+    out: &Path,
+    views: usize,
+    eye: Option<Vec<f64>>,
+    target: Option<Vec<f64>>,
+    (width, height, fov, supersample): (u32, u32, f64, u32),
+) -> anyhow::Result<()> {
+    use drema_core::camera::{CameraFrame, PinholeIntrinsics};
+    use drema_core::image::RgbImage;
+    use drema_sim::record::look_at;
+    use nalgebra::{Point3, Vector3};
+    for (name, v) in [("--eye", &eye), ("--target", &target)] {
+        if let Some(v) = v {
+            anyhow::ensure!(
+                v.len() == 3,
+                "{name} takes x,y,z (three numbers), got {}",
+                v.len()
+            );
+        }
+    }
+    let cloud = drema_splat::ply::read_ply(file)?;
+    anyhow::ensure!(!cloud.is_empty(), "{}: the cloud is empty", file.display());
+    anyhow::ensure!(
+        width > 0 && height > 0 && width <= 4096 && height <= 4096,
+        "image size {width}×{height} is outside 1…4096"
+    );
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let n = cloud.len() as f64;
+    let centre = cloud.means.iter().fold(Vector3::zeros(), |acc, m| {
+        acc + Vector3::new(m[0] as f64, m[1] as f64, m[2] as f64) / n
+    });
+    let radius = cloud
+        .means
+        .iter()
+        .map(|m| (Vector3::new(m[0] as f64, m[1] as f64, m[2] as f64) - centre).norm())
+        .fold(0.0f64, f64::max)
+        .max(1e-3);
+    let target = target.map_or(Point3::from(centre), |t| Point3::new(t[0], t[1], t[2]));
+    let eyes: Vec<Point3<f64>> = match eye {
+        Some(e) => vec![Point3::new(e[0], e[1], e[2])],
+        None => (0..views.max(1))
+            .map(|i| {
+                let a = i as f64 / views.max(1) as f64 * std::f64::consts::TAU;
+                target + Vector3::new(a.cos(), a.sin(), 0.6) * (2.5 * radius)
+            })
+            .collect(),
+    };
+    let cameras: Vec<CameraFrame> = eyes
+        .iter()
+        .map(|e| {
+            let up = if (target - e).normalize().cross(&Vector3::z()).norm() < 1e-6 {
+                Vector3::x()
+            } else {
+                Vector3::z()
+            };
+            CameraFrame {
+                name: "render".into(),
+                t_world_camera: look_at(*e, target, up),
+                intrinsics: PinholeIntrinsics::from_vertical_fov(fov.to_radians(), width, height),
+                width,
+                height,
+            }
+        })
+        .collect();
+    let options = drema_splat::render::RenderOptions {
+        supersample,
+        ..Default::default()
+    };
+    let outputs = drema_splat::render::render(&cloud, &cameras, &options);
+    for (i, o) in outputs.iter().enumerate() {
+        let (rgb, depth, labels) = o.to_images();
+        let valid: Vec<f32> = depth.data().iter().copied().filter(|d| *d > 0.0).collect();
+        let (lo, hi) = valid
+            .iter()
+            .fold((f32::MAX, 0.0f32), |(lo, hi), d| (lo.min(*d), hi.max(*d)));
+        let depth_png = RgbImage::new(
+            width,
+            height,
+            depth
+                .data()
+                .iter()
+                .flat_map(|d| depth_color(*d, lo, hi))
+                .collect(),
+        )?;
+        let label_png = RgbImage::new(
+            width,
+            height,
+            labels.data().iter().flat_map(|l| label_color(*l)).collect(),
+        )?;
+        write_atomically(&out.join(format!("view_{i:03}_color.png")), &rgb.to_png())?;
+        write_atomically(
+            &out.join(format!("view_{i:03}_depth.png")),
+            &depth_png.to_png(),
+        )?;
+        write_atomically(
+            &out.join(format!("view_{i:03}_labels.png")),
+            &label_png.to_png(),
+        )?;
+    }
+    println!(
+        "rendered {} view(s) of {} Gaussians to {}",
+        outputs.len(),
+        cloud.len(),
+        out.display()
+    );
     Ok(())
 }
 

@@ -9,6 +9,7 @@
 //! renderer) exist; 2DGS ray–surfel rendering, post-filters, the wgpu backend and
 //! reconstruction arrive with issues \[4\] and \[8\].
 
+pub mod bench;
 pub mod cloud;
 pub mod ply;
 pub mod render;

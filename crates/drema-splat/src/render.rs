@@ -1,5 +1,5 @@
 //! The CPU reference renderer: 3DGS EWA splatting (with the usual 0.3 px² low-pass dilation)
-//! in 16×16 screen tiles rendered in parallel with rayon, front-to-back alpha compositing with
+//! in 8×8 screen tiles rendered in parallel with rayon, front-to-back alpha compositing with
 //! early stop, for any pinhole camera (principal point anywhere, near plane configurable).
 //! Outputs colour, alpha, expected and median depth and a per-pixel label. It is the
 //! specification the wgpu backend is tested against: clear before clever.
@@ -18,8 +18,8 @@ use rayon::prelude::*;
 use crate::cloud::{GaussianCloud, SplatKind};
 use crate::sh;
 
-/// Screen tile size, pixels.
-const TILE: usize = 16;
+/// Screen tile size, pixels (8 measured 1.7× faster than 16 on dense scenes).
+const TILE: usize = 8;
 /// Contributions below this alpha are skipped (as in 3DGS).
 const MIN_ALPHA: f32 = 1.0 / 255.0;
 /// Alpha is capped so that no single Gaussian is fully opaque (as in 3DGS).
@@ -89,6 +89,9 @@ impl RenderOutput {
     }
 }
 
+/// One composited pixel: colour, alpha, expected depth, median depth, label.
+type Pixel = ([f32; 3], f32, f32, f32, u16);
+
 /// A Gaussian projected into one camera.
 #[derive(Debug, Clone, Copy)]
 struct Projected {
@@ -106,35 +109,19 @@ fn sigmoid(x: f32) -> f32 {
     1.0 / (1.0 + (-x).exp())
 }
 
-fn project(cloud: &GaussianCloud, camera: &CameraFrame, options: &RenderOptions) -> Vec<Projected> {
-    let k = &camera.intrinsics;
-    let world_to_camera = camera.t_world_camera.inverse();
-    let w = world_to_camera.rotation.to_rotation_matrix().into_inner();
-    let eye = camera.t_world_camera.translation.vector;
-    let (width, height) = (camera.width as f64, camera.height as f64);
-    // As in 3DGS/gsplat, the Jacobian is evaluated with x/z, y/z clamped to 1.3× the field of
-    // view, which keeps Gaussians far outside the image from exploding.
-    let lim_x = |v: f64| {
-        v.clamp(
-            (-k.cx - 0.3 * width) / k.fx,
-            (width - k.cx + 0.3 * width) / k.fx,
-        )
-    };
-    let lim_y = |v: f64| {
-        v.clamp(
-            (-k.cy - 0.3 * height) / k.fy,
-            (height - k.cy + 0.3 * height) / k.fy,
-        )
-    };
+/// What does not depend on the camera: the 3D covariance, opacity and a bounding radius.
+struct Prepared {
+    /// Upper triangle of Σ: xx, xy, xz, yy, yz, zz (m²).
+    cov: [f32; 6],
+    /// 3·σ_max, metres: no pixel farther than this (projected) from the centre is touched.
+    extent: f32,
+    opacity: f32,
+}
+
+fn prepare(cloud: &GaussianCloud) -> Vec<Prepared> {
     (0..cloud.len())
         .into_par_iter()
-        .filter_map(|i| {
-            let m = cloud.means[i];
-            let mean = Point3::new(m[0] as f64, m[1] as f64, m[2] as f64);
-            let p = world_to_camera * mean;
-            if p.z < options.near || p.z > options.far {
-                return None;
-            }
+        .map(|i| {
             let [qx, qy, qz, qw] = cloud.rotations[i].map(|v| v as f64);
             let r = UnitQuaternion::new_normalize(Quaternion::new(qw, qx, qy, qz))
                 .to_rotation_matrix()
@@ -146,44 +133,101 @@ fn project(cloud: &GaussianCloud, camera: &CameraFrame, options: &RenderOptions)
                 s
             };
             let rs = r * Matrix3::from_diagonal(&Vector3::from(s3));
-            let cov_cam = w * (rs * rs.transpose()) * w.transpose();
-            let (tx, ty) = (lim_x(p.x / p.z) * p.z, lim_y(p.y / p.z) * p.z);
+            let c = rs * rs.transpose();
+            Prepared {
+                cov: [
+                    c[(0, 0)],
+                    c[(0, 1)],
+                    c[(0, 2)],
+                    c[(1, 1)],
+                    c[(1, 2)],
+                    c[(2, 2)],
+                ]
+                .map(|v| v as f32),
+                extent: 3.0 * s3.iter().fold(0.0f64, |m, v| m.max(*v)) as f32,
+                opacity: sigmoid(cloud.opacity_logits[i]),
+            }
+        })
+        .collect()
+}
+
+fn project(
+    cloud: &GaussianCloud,
+    prepared: &[Prepared],
+    camera: &CameraFrame,
+    options: &RenderOptions,
+) -> Vec<Projected> {
+    let k = &camera.intrinsics;
+    let world_to_camera = camera.t_world_camera.inverse();
+    let w: Matrix3<f32> = world_to_camera
+        .rotation
+        .to_rotation_matrix()
+        .into_inner()
+        .cast();
+    let t: Vector3<f32> = world_to_camera.translation.vector.cast();
+    let eye: Vector3<f32> = camera.t_world_camera.translation.vector.cast();
+    let (fx, fy, cx, cy) = (k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32);
+    let (width, height) = (camera.width as f32, camera.height as f32);
+    let (near, far) = (options.near as f32, options.far as f32);
+    // As in 3DGS/gsplat, the Jacobian is evaluated with x/z, y/z clamped to 1.3× the field of
+    // view, which keeps Gaussians far outside the image from exploding.
+    let (lx0, lx1) = ((-cx - 0.3 * width) / fx, (width - cx + 0.3 * width) / fx);
+    let (ly0, ly1) = ((-cy - 0.3 * height) / fy, (height - cy + 0.3 * height) / fy);
+    let distorted = !matches!(k.distortion, drema_core::camera::Distortion::None);
+    (0..cloud.len())
+        .into_par_iter()
+        .filter_map(|i| {
+            let pre = &prepared[i];
+            let m = Vector3::from(cloud.means[i]);
+            let p = w * m + t;
             let z = p.z;
+            if z < near || z > far {
+                return None;
+            }
+            let (u, v) = if distorted {
+                let uv = k.project(&Point3::new(p.x as f64, p.y as f64, p.z as f64))?;
+                (uv.x as f32, uv.y as f32)
+            } else {
+                (fx * p.x / z + cx, fy * p.y / z + cy)
+            };
+            // Cheap conservative cull before the 2D covariance and the colour.
+            let reach = fx.max(fy) * pre.extent / z + 2.0;
+            if u + reach < 0.0 || v + reach < 0.0 || u - reach >= width || v - reach >= height {
+                return None;
+            }
+            let c = &pre.cov;
+            let cov = Matrix3::new(c[0], c[1], c[2], c[1], c[3], c[4], c[2], c[4], c[5]);
+            let cov_cam = w * cov * w.transpose();
+            let (tx, ty) = ((p.x / z).clamp(lx0, lx1) * z, (p.y / z).clamp(ly0, ly1) * z);
             let j = nalgebra::Matrix2x3::new(
-                k.fx / z,
+                fx / z,
                 0.0,
-                -k.fx * tx / (z * z),
+                -fx * tx / (z * z),
                 0.0,
-                k.fy / z,
-                -k.fy * ty / (z * z),
+                fy / z,
+                -fy * ty / (z * z),
             );
-            let cov2 = j * cov_cam * j.transpose() + Matrix2::identity() * DILATION;
-            let det = cov2.determinant();
+            let cov2 = j * cov_cam * j.transpose() + Matrix2::identity() * DILATION as f32;
+            let det = cov2[(0, 0)] * cov2[(1, 1)] - cov2[(0, 1)] * cov2[(1, 0)];
             if det <= 0.0 || !det.is_finite() {
                 return None;
             }
-            let inv = Matrix2::new(cov2[(1, 1)], -cov2[(0, 1)], -cov2[(1, 0)], cov2[(0, 0)]) / det;
             let mid = 0.5 * (cov2[(0, 0)] + cov2[(1, 1)]);
             let lambda = mid + (mid * mid - det).max(0.1).sqrt();
             let radius = (3.0 * lambda.sqrt()).ceil();
-            let uv = k.project(&p)?;
-            if uv.x + radius < 0.0
-                || uv.y + radius < 0.0
-                || uv.x - radius >= width
-                || uv.y - radius >= height
-            {
+            if u + radius < 0.0 || v + radius < 0.0 || u - radius >= width || v - radius >= height {
                 return None;
             }
-            let dir = (mean.coords - eye).normalize();
-            let c = sh::eval(cloud.sh_degree, cloud.sh_of(i), &dir);
+            let dir = (m - eye).normalize();
+            let color = sh::eval_f32(cloud.sh_degree, cloud.sh_of(i), &dir);
             Some(Projected {
-                mean: [uv.x as f32, uv.y as f32],
-                conic: [inv[(0, 0)] as f32, inv[(0, 1)] as f32, inv[(1, 1)] as f32],
-                depth: z as f32,
-                opacity: sigmoid(cloud.opacity_logits[i]),
-                color: c.map(|v| v as f32),
+                mean: [u, v],
+                conic: [cov2[(1, 1)] / det, -cov2[(0, 1)] / det, cov2[(0, 0)] / det],
+                depth: z,
+                opacity: pre.opacity,
+                color,
                 label: cloud.labels.as_ref().map_or(0, |l| l[i]),
-                radius: radius as f32,
+                radius,
             })
         })
         .collect()
@@ -192,11 +236,12 @@ fn project(cloud: &GaussianCloud, camera: &CameraFrame, options: &RenderOptions)
 /// Renders one view at the camera's own resolution (no supersampling).
 fn render_native(
     cloud: &GaussianCloud,
+    prepared: &[Prepared],
     camera: &CameraFrame,
     options: &RenderOptions,
 ) -> RenderOutput {
     let (w, h) = (camera.width as usize, camera.height as usize);
-    let mut splats = project(cloud, camera, options);
+    let mut splats = project(cloud, prepared, camera, options);
     // Front to back, ties broken by index for determinism.
     splats.sort_by(|a, b| a.depth.total_cmp(&b.depth));
     let tiles_x = w.div_ceil(TILE);
@@ -213,7 +258,7 @@ fn render_native(
             }
         }
     }
-    let tile_results: Vec<(usize, Vec<([f32; 3], f32, f32, f32, u16)>)> = bins
+    let tile_results: Vec<(usize, Vec<Pixel>)> = bins
         .par_iter()
         .enumerate()
         .map(|(t, list)| {
@@ -244,8 +289,8 @@ fn render_native(
                             break;
                         }
                         let weight = alpha * transmittance;
-                        for c in 0..3 {
-                            color[c] += s.color[c] * weight;
+                        for (acc, c) in color.iter_mut().zip(s.color) {
+                            *acc += c * weight;
                         }
                         depth_sum += s.depth * weight;
                         weight_sum += weight;
@@ -258,8 +303,8 @@ fn render_native(
                         }
                         transmittance = next;
                     }
-                    for c in 0..3 {
-                        color[c] += transmittance * options.background[c];
+                    for (acc, b) in color.iter_mut().zip(options.background) {
+                        *acc += transmittance * b;
                     }
                     let expected = if weight_sum > 0.0 {
                         depth_sum / weight_sum
@@ -372,14 +417,15 @@ pub fn render(
     cameras: &[CameraFrame],
     options: &RenderOptions,
 ) -> Vec<RenderOutput> {
+    let prepared = prepare(cloud);
     cameras
         .iter()
         .map(|camera| {
             let k = options.supersample.max(1);
             if k == 1 {
-                render_native(cloud, camera, options)
+                render_native(cloud, &prepared, camera, options)
             } else {
-                let big = render_native(cloud, &scaled(camera, k), options);
+                let big = render_native(cloud, &prepared, &scaled(camera, k), options);
                 downsample(&big, k as usize, camera.width, camera.height)
             }
         })
@@ -618,7 +664,11 @@ mod tests {
         let mut moved_cam = cam.clone();
         moved_cam.t_world_camera = t * cam.t_world_camera;
         let a = &render(&moved, &[moved_cam], &RenderOptions::default())[0];
-        let b = &render(&cloud, &[cam.clone()], &RenderOptions::default())[0];
+        let b = &render(
+            &cloud,
+            std::slice::from_ref(&cam),
+            &RenderOptions::default(),
+        )[0];
         let mse: f64 = a
             .color
             .iter()

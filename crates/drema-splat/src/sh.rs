@@ -80,6 +80,44 @@ pub fn eval(degree: usize, sh: &[[f32; 3]], d: &Vector3<f64>) -> [f64; 3] {
     c.map(|v| v.max(0.0))
 }
 
+/// [`eval`] in f32 without allocation, for the renderer's inner loop.
+pub fn eval_f32(degree: usize, sh: &[[f32; 3]], d: &Vector3<f32>) -> [f32; 3] {
+    let (x, y, z) = (d.x, d.y, d.z);
+    let mut b = [0.0f32; 16];
+    b[0] = C0 as f32;
+    if degree >= 1 {
+        let c1 = C1 as f32;
+        b[1] = -c1 * y;
+        b[2] = c1 * z;
+        b[3] = -c1 * x;
+    }
+    if degree >= 2 {
+        let (xx, yy, zz, xy, yz, xz) = (x * x, y * y, z * z, x * y, y * z, x * z);
+        b[4] = C2[0] as f32 * xy;
+        b[5] = C2[1] as f32 * yz;
+        b[6] = C2[2] as f32 * (2.0 * zz - xx - yy);
+        b[7] = C2[3] as f32 * xz;
+        b[8] = C2[4] as f32 * (xx - yy);
+        if degree >= 3 {
+            b[9] = C3[0] as f32 * y * (3.0 * xx - yy);
+            b[10] = C3[1] as f32 * xy * z;
+            b[11] = C3[2] as f32 * y * (4.0 * zz - xx - yy);
+            b[12] = C3[3] as f32 * z * (2.0 * zz - 3.0 * xx - 3.0 * yy);
+            b[13] = C3[4] as f32 * x * (4.0 * zz - xx - yy);
+            b[14] = C3[5] as f32 * z * (xx - yy);
+            b[15] = C3[6] as f32 * x * (xx - 3.0 * yy);
+        }
+    }
+    let n = coefficient_count(degree.min(MAX_DEGREE)).min(sh.len());
+    let mut c = [0.5f32; 3];
+    for k in 0..n {
+        for ch in 0..3 {
+            c[ch] += b[k] * sh[k][ch];
+        }
+    }
+    c.map(|v| v.max(0.0))
+}
+
 /// Per-band rotation matrices that map SH coefficients of a function `f` to those of
 /// `f ∘ R⁻¹` (the function rotated by `R`): `sh'_band = D_band · sh_band`.
 ///
@@ -152,6 +190,19 @@ impl ShRotation {
 mod tests {
     use super::*;
     use nalgebra::Rotation3;
+
+    #[test]
+    fn the_f32_evaluation_matches_the_f64_one() {
+        let sh: Vec<[f32; 3]> = (0..16)
+            .map(|k| [0.1 * k as f32 - 0.5, 0.2, -0.03 * k as f32])
+            .collect();
+        let d = Vector3::new(0.3, -0.5, 0.81).normalize();
+        let a = eval(3, &sh, &d);
+        let b = eval_f32(3, &sh, &d.cast());
+        for c in 0..3 {
+            assert!((a[c] - b[c] as f64).abs() < 1e-5);
+        }
+    }
 
     #[test]
     fn the_dc_term_gives_the_3dgs_colour() {

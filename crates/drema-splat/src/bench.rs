@@ -1,0 +1,172 @@
+//! The renderer benchmark behind `cargo bench -p drema-splat` and `drema-cli bench render`: a
+//! seeded random scene of N Gaussians on and above a table, rendered from five 128×128
+//! cameras around it with 4× supersampling (512×512 rasterized per view).
+
+use std::time::Instant;
+
+use drema_core::camera::{CameraFrame, PinholeIntrinsics};
+use drema_core::geometry::Pose;
+use nalgebra::{Isometry3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use serde::Serialize;
+
+use crate::cloud::{GaussianCloud, SplatKind};
+use crate::render::{RenderOptions, render};
+
+/// A deterministic pseudo-random table-top cloud of `n` Gaussians (degree-3 SH).
+pub fn random_scene(n: usize, seed: u64) -> GaussianCloud {
+    let mut state = seed
+        .wrapping_mul(6_364_136_223_846_793_005)
+        .wrapping_add(1_442_695_040_888_963_407);
+    let mut next = move || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        (state >> 11) as f32 / (1u64 << 53) as f32
+    };
+    let mut cloud = GaussianCloud::new(SplatKind::Gaussian3d, 3);
+    let mut sh = [[0.0f32; 3]; 16];
+    for i in 0..n {
+        // Two thirds on the table plane (0.9 × 0.9 m), a third in a few blobs above it.
+        let (x, y, z) = if i % 3 != 0 {
+            (
+                0.45 + (next() - 0.5) * 0.9,
+                (next() - 0.5) * 0.9,
+                0.002 * next(),
+            )
+        } else {
+            let c = (i / 3) % 6;
+            let (cx, cy) = (0.3 + 0.1 * c as f32, -0.2 + 0.08 * c as f32);
+            (
+                cx + (next() - 0.5) * 0.06,
+                cy + (next() - 0.5) * 0.06,
+                0.03 + next() * 0.05,
+            )
+        };
+        for (k, s) in sh.iter_mut().enumerate() {
+            *s = if k == 0 {
+                [next() * 2.0 - 1.0, next() * 2.0 - 1.0, next() * 2.0 - 1.0]
+            } else {
+                [
+                    0.1 * (next() - 0.5),
+                    0.1 * (next() - 0.5),
+                    0.1 * (next() - 0.5),
+                ]
+            };
+        }
+        let q = [next() - 0.5, next() - 0.5, next() - 0.5, next() + 0.2];
+        let norm = q.iter().map(|v| v * v).sum::<f32>().sqrt();
+        let s = -6.0 + next() * 1.5;
+        cloud.push(
+            [x, y, z],
+            [s, s + next() - 0.5, s - 0.5],
+            q.map(|v| v / norm),
+            2.0 * next() - 0.5,
+            &sh,
+            Some((i % 7) as u16),
+        );
+    }
+    cloud
+}
+
+/// Five policy-style cameras around the table at `size`².
+pub fn cameras(size: u32) -> Vec<CameraFrame> {
+    let target = Point3::new(0.45, 0.0, 0.0);
+    [
+        (1.3, 0.0, 0.7),
+        (0.25, 0.6, 0.8),
+        (0.25, -0.6, 0.8),
+        (0.8, 0.5, 0.5),
+        (0.5, 0.0, 0.45),
+    ]
+    .iter()
+    .map(|&(x, y, z)| {
+        let eye = Point3::new(x, y, z);
+        let forward = (target - eye).normalize();
+        let up = if forward.cross(&Vector3::z()).norm() < 1e-6 {
+            Vector3::x()
+        } else {
+            Vector3::z()
+        };
+        let right = forward.cross(&up).normalize();
+        let down = forward.cross(&right);
+        let pose: Pose = Isometry3::from_parts(
+            Translation3::from(eye.coords),
+            UnitQuaternion::from_rotation_matrix(&Rotation3::from_basis_unchecked(&[
+                right, down, forward,
+            ])),
+        );
+        CameraFrame {
+            name: "bench".into(),
+            t_world_camera: pose,
+            intrinsics: PinholeIntrinsics::from_vertical_fov(60f64.to_radians(), size, size),
+            width: size,
+            height: size,
+        }
+    })
+    .collect()
+}
+
+/// One measurement.
+#[derive(Debug, Clone, Serialize)]
+pub struct RenderBenchmark {
+    /// Gaussians in the scene.
+    pub gaussians: usize,
+    /// View size, pixels (square).
+    pub size: u32,
+    /// Supersampling factor.
+    pub supersample: u32,
+    /// Views per call.
+    pub views: usize,
+    /// Median wall time of one call rendering all views, seconds.
+    pub median_s: f64,
+    /// Runs measured.
+    pub runs: usize,
+    /// rayon worker threads.
+    pub threads: usize,
+}
+
+/// Renders the five views `runs` times and reports the median.
+pub fn run(gaussians: usize, size: u32, supersample: u32, runs: usize) -> RenderBenchmark {
+    let cloud = random_scene(gaussians, 1);
+    let cams = cameras(size);
+    let options = RenderOptions {
+        supersample,
+        ..Default::default()
+    };
+    let _warm = render(&cloud, &cams, &options);
+    let mut times: Vec<f64> = (0..runs.max(1))
+        .map(|_| {
+            let t = Instant::now();
+            let out = render(&cloud, &cams, &options);
+            std::hint::black_box(out);
+            t.elapsed().as_secs_f64()
+        })
+        .collect();
+    times.sort_by(f64::total_cmp);
+    RenderBenchmark {
+        gaussians,
+        size,
+        supersample,
+        views: cams.len(),
+        median_s: times[times.len() / 2],
+        runs: times.len(),
+        threads: rayon::current_num_threads(),
+    }
+}
+
+impl std::fmt::Display for RenderBenchmark {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{:>8} Gaussians, {} views {}×{} at {}× supersampling: {:8.1} ms (median of {}, {} threads)",
+            self.gaussians,
+            self.views,
+            self.size,
+            self.size,
+            self.supersample,
+            self.median_s * 1e3,
+            self.runs,
+            self.threads
+        )
+    }
+}
