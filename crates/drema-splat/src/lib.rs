@@ -11,6 +11,7 @@
 
 pub mod bench;
 pub mod cloud;
+pub mod filter;
 pub mod ply;
 pub mod render;
 pub mod sh;
