@@ -4,8 +4,9 @@
 //! Outputs colour, alpha, expected and median depth and a per-pixel label. It is the
 //! specification the wgpu backend is tested against: clear before clever.
 //!
-//! 2DGS surfels are splatted here as flat 3D Gaussians (EWA); the ray–surfel intersection of
-//! 2DGS proper is not implemented yet.
+//! 2DGS surfels are rendered by ray–surfel intersection (the exact Gaussian value where the
+//! pixel's ray meets the surfel's plane, with 2DGS's screen-space low-pass filter for surfels
+//! seen edge-on), and their depth is that of the intersection point.
 //!
 //! Pixel (u, v) samples the image point (u, v), i.e. pixel centres sit at integer coordinates as
 //! in OpenCV (gsplat samples at u + 0.5: shift cx, cy by 0.5 to compare).
@@ -103,6 +104,16 @@ struct Projected {
     color: [f32; 3],
     label: u16,
     radius: f32,
+    /// For 2DGS surfels: centre `p`, scaled tangents `a`, `b` and normal `a × b`, camera frame.
+    surfel: Option<Surfel>,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Surfel {
+    p: Vector3<f32>,
+    a: Vector3<f32>,
+    b: Vector3<f32>,
+    n: Vector3<f32>,
 }
 
 fn sigmoid(x: f32) -> f32 {
@@ -113,6 +124,8 @@ fn sigmoid(x: f32) -> f32 {
 struct Prepared {
     /// Upper triangle of Σ: xx, xy, xz, yy, yz, zz (m²).
     cov: [f32; 6],
+    /// World-frame tangent axes scaled by σ (2DGS surfels only).
+    tangents: [[f32; 3]; 2],
     /// 3·σ_max, metres: no pixel farther than this (projected) from the centre is touched.
     extent: f32,
     opacity: f32,
@@ -134,7 +147,12 @@ fn prepare(cloud: &GaussianCloud) -> Vec<Prepared> {
             };
             let rs = r * Matrix3::from_diagonal(&Vector3::from(s3));
             let c = rs * rs.transpose();
+            let axis = |k: usize| {
+                let v = rs.column(k);
+                [v[0] as f32, v[1] as f32, v[2] as f32]
+            };
             Prepared {
+                tangents: [axis(0), axis(1)],
                 cov: [
                     c[(0, 0)],
                     c[(0, 1)],
@@ -220,6 +238,22 @@ fn project(
             }
             let dir = (m - eye).normalize();
             let color = sh::eval_f32(cloud.sh_degree, cloud.sh_of(i), &dir);
+            let surfel = (cloud.kind == SplatKind::Surfel2d).then(|| {
+                let a = w * Vector3::from(pre.tangents[0]);
+                let b = w * Vector3::from(pre.tangents[1]);
+                Surfel {
+                    p,
+                    a,
+                    b,
+                    n: a.cross(&b),
+                }
+            });
+            // A surfel's footprint is bounded by its 3σ disc (plus the low-pass filter).
+            let radius = if surfel.is_some() {
+                reach.max(radius)
+            } else {
+                radius
+            };
             Some(Projected {
                 mean: [u, v],
                 conic: [cov2[(1, 1)] / det, -cov2[(0, 1)] / det, cov2[(0, 0)] / det],
@@ -228,6 +262,7 @@ fn project(
                 color,
                 label: cloud.labels.as_ref().map_or(0, |l| l[i]),
                 radius,
+                surfel,
             })
         })
         .collect()
@@ -242,6 +277,8 @@ fn render_native(
 ) -> RenderOutput {
     let (w, h) = (camera.width as usize, camera.height as usize);
     let mut splats = project(cloud, prepared, camera, options);
+    let k = &camera.intrinsics;
+    let ray = (k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32);
     // Front to back, ties broken by index for determinism.
     splats.sort_by(|a, b| a.depth.total_cmp(&b.depth));
     let tiles_x = w.div_ceil(TILE);
@@ -275,12 +312,39 @@ fn render_native(
                     for &i in list {
                         let s = &splats[i as usize];
                         let (dx, dy) = (px - s.mean[0], py - s.mean[1]);
-                        let power = -0.5 * (s.conic[0] * dx * dx + s.conic[2] * dy * dy)
-                            - s.conic[1] * dx * dy;
-                        if power > 0.0 {
-                            continue;
-                        }
-                        let alpha = (s.opacity * power.exp()).min(MAX_ALPHA);
+                        let (value, depth) = match &s.surfel {
+                            None => {
+                                let power = -0.5 * (s.conic[0] * dx * dx + s.conic[2] * dy * dy)
+                                    - s.conic[1] * dx * dy;
+                                if power > 0.0 {
+                                    continue;
+                                }
+                                (power.exp(), s.depth)
+                            }
+                            Some(surfel) => {
+                                // The pixel's ray r (z = 1) meets the surfel plane at t·r.
+                                let r =
+                                    Vector3::new((px - ray.2) / ray.0, (py - ray.3) / ray.1, 1.0);
+                                let denom = surfel.n.dot(&r);
+                                let screen = (-(dx * dx + dy * dy)).exp();
+                                let (g, z) = if denom.abs() > 1e-12 {
+                                    let t = surfel.n.dot(&surfel.p) / denom;
+                                    let d = r * t - surfel.p;
+                                    let u = d.dot(&surfel.a) / surfel.a.norm_squared();
+                                    let v = d.dot(&surfel.b) / surfel.b.norm_squared();
+                                    ((-0.5 * (u * u + v * v)).exp(), t)
+                                } else {
+                                    (0.0, s.depth)
+                                };
+                                // 2DGS's low-pass filter: never thinner than ~1 px on screen.
+                                if screen > g {
+                                    (screen, s.depth)
+                                } else {
+                                    (g, z)
+                                }
+                            }
+                        };
+                        let alpha = (s.opacity * value).min(MAX_ALPHA);
                         if alpha < MIN_ALPHA {
                             continue;
                         }
@@ -292,10 +356,10 @@ fn render_native(
                         for (acc, c) in color.iter_mut().zip(s.color) {
                             *acc += c * weight;
                         }
-                        depth_sum += s.depth * weight;
+                        depth_sum += depth * weight;
                         weight_sum += weight;
                         if transmittance > 0.5 && next <= 0.5 {
-                            median = s.depth;
+                            median = depth;
                         }
                         if weight > best {
                             best = weight;
@@ -696,6 +760,78 @@ mod tests {
             -10.0 * mse_wrong.log10() < psnr - 15.0,
             "view dependence too weak to test: {} dB",
             -10.0 * mse_wrong.log10()
+        );
+    }
+
+    #[test]
+    fn surfels_are_rendered_by_ray_plane_intersection() {
+        let s = (0.05f32).ln();
+        // Facing the camera at 2 m, σ = 0.05 m: 5 px right of the centre the ray meets the
+        // plane 0.1 m = 2σ out, so alpha = 0.8·e^{−2} (no screen dilation as with EWA).
+        let mut facing = GaussianCloud::new(SplatKind::Surfel2d, 0);
+        facing.push(
+            [0.0, 0.0, 2.0],
+            [s, s, 0.0],
+            [0.0, 0.0, 0.0, 1.0],
+            logit(0.8),
+            &[dc([1.0; 3])],
+            Some(4),
+        );
+        let out = &render(
+            &facing,
+            &[camera(64, 48, 32.0, 24.0)],
+            &RenderOptions::default(),
+        )[0];
+        assert!((out.alpha[24 * 64 + 32] - 0.8).abs() < 1e-3);
+        assert!(
+            (out.alpha[24 * 64 + 37] - 0.8 * (-2.0f32).exp()).abs() < 1e-3,
+            "{}",
+            out.alpha[24 * 64 + 37]
+        );
+        assert_eq!(out.labels[24 * 64 + 32], 4);
+        // Tilted 45° about x: depth is where each ray meets the plane, not the centre's.
+        let h = std::f32::consts::FRAC_PI_8;
+        let mut tilted = GaussianCloud::new(SplatKind::Surfel2d, 0);
+        tilted.push(
+            [0.0, 0.0, 2.0],
+            [s, s, 0.0],
+            [h.sin(), 0.0, 0.0, h.cos()],
+            logit(0.8),
+            &[dc([1.0; 3])],
+            None,
+        );
+        let out = &render(
+            &tilted,
+            &[camera(64, 48, 32.0, 24.0)],
+            &RenderOptions::default(),
+        )[0];
+        // The plane's normal is (0, −sin 45°, cos 45°): the ray (0, 0.02, 1) meets it at
+        // t = 2 / (1 − 0.02) m.
+        let d = out.depth_expected[26 * 64 + 32];
+        assert!((d - 2.0 / 0.98).abs() < 1e-4, "depth {d}");
+        let d_up = out.depth_expected[22 * 64 + 32];
+        assert!((d_up - 2.0 / 1.02).abs() < 1e-4, "depth {d_up}");
+        // Edge-on: only 2DGS's low-pass filter draws it, about a pixel wide.
+        let q = std::f32::consts::FRAC_1_SQRT_2;
+        let mut edge = GaussianCloud::new(SplatKind::Surfel2d, 0);
+        edge.push(
+            [0.0, 0.0, 2.0],
+            [s, s, 0.0],
+            [0.0, q, 0.0, q],
+            logit(0.8),
+            &[dc([1.0; 3])],
+            None,
+        );
+        let out = &render(
+            &edge,
+            &[camera(64, 48, 32.0, 24.0)],
+            &RenderOptions::default(),
+        )[0];
+        assert!((out.alpha[24 * 64 + 32] - 0.8).abs() < 1e-3);
+        assert!(
+            out.alpha[24 * 64 + 29] < 0.01,
+            "{}",
+            out.alpha[24 * 64 + 29]
         );
     }
 }
