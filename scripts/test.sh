@@ -35,6 +35,16 @@ export PYO3_PYTHON="$PY"
 "$ROOT/.venv/bin/maturin" develop -E test >.venv/maturin-develop.log 2>&1 ||
   { cat .venv/maturin-develop.log; exit 1; }
 
+step "splat-transform (PlayCanvas's Gaussian-splat converter, for the compressed.ply tests)"
+if ! command -v npm >/dev/null 2>&1; then
+  SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO=sudo
+  $SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq nodejs npm
+fi
+if [ ! -x .venv/npm/node_modules/.bin/splat-transform ]; then
+  npm install --silent --no-audit --no-fund --prefix .venv/npm @playcanvas/splat-transform@2.7.1
+fi
+export DREMA_SPLAT_TRANSFORM="$ROOT/.venv/npm/node_modules/.bin/splat-transform"
+
 step "cargo fmt --check"
 cargo fmt --all -- --check
 

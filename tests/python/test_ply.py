@@ -123,3 +123,47 @@ def test_drema_reads_plyfile_written_3dgs_and_2dgs(tmp_path):
         ).stdout
     )
     assert [m[0] for m in got["means"]] == [0.25, -1.5]
+
+
+def test_drema_decodes_supersplat_compressed_ply_like_splat_transform(tmp_path):
+    """splat-transform (PlayCanvas) compresses a degree-3 cloud; drema's decoding of the
+    compressed.ply equals splat-transform's own decompression, value for value."""
+    import os
+    import subprocess
+
+    tool = os.environ.get("DREMA_SPLAT_TRANSFORM", "splat-transform")
+    rng = np.random.default_rng(2)
+    n = 700  # three chunks of 256
+    names = ["x", "y", "z", "f_dc_0", "f_dc_1", "f_dc_2"] + [f"f_rest_{i}" for i in range(45)]
+    names += ["opacity", "scale_0", "scale_1", "scale_2", "rot_0", "rot_1", "rot_2", "rot_3"]
+    data = np.zeros(n, dtype=[(k, "f4") for k in names])
+    for k in names:
+        data[k] = rng.normal(size=n) * 0.3
+    for k in ("scale_0", "scale_1", "scale_2"):
+        data[k] = -4 + rng.normal(size=n) * 0.5
+    src, packed, back = (tmp_path / "in.ply", tmp_path / "c.compressed.ply", tmp_path / "back.ply")
+    PlyData([PlyElement.describe(data, "vertex")]).write(str(src))
+    for a, b in ((src, packed), (packed, back)):
+        subprocess.run([tool, "-w", str(a), str(b)], check=True, capture_output=True)
+    run = cargo("run", "-q", "-p", "drema-e2e", "--example", "splat_ply", "--", "dump", str(packed))
+    assert run.returncode == 0, run.stderr
+    got = json.loads(run.stdout)
+    v = PlyData.read(str(back))["vertex"]
+    assert got["sh_degree"] == 3 and len(got["means"]) == n
+    np.testing.assert_array_equal(
+        np.array(got["means"], np.float32), np.stack([v["x"], v["y"], v["z"]], 1)
+    )
+    np.testing.assert_array_equal(
+        np.array(got["log_scales"], np.float32), np.stack([v[f"scale_{i}"] for i in range(3)], 1)
+    )
+    q = np.stack([v["rot_1"], v["rot_2"], v["rot_3"], v["rot_0"]], 1)
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    err = np.minimum(
+        np.abs(np.array(got["rotations"]) - q).max(1), np.abs(np.array(got["rotations"]) + q).max(1)
+    )
+    assert err.max() < 1e-6
+    sh = np.array(got["sh"], np.float32).reshape(n, 16, 3)
+    np.testing.assert_allclose(sh[:, 0], np.stack([v[f"f_dc_{c}"] for c in range(3)], 1), atol=1e-6)
+    rest = np.stack([v[f"f_rest_{i}"] for i in range(45)], 1).reshape(n, 3, 15)
+    np.testing.assert_allclose(sh[:, 1:], rest.transpose(0, 2, 1), atol=1e-6)
+    np.testing.assert_allclose(np.array(got["opacity_logits"]), v["opacity"], atol=1e-5)

@@ -6,8 +6,8 @@
 //!
 //! Status: [`cloud`] (the cloud type and its rigid transforms), [`ply`] (3DGS/2DGS PLY read and
 //! write), [`sh`] (spherical harmonics and their rotation), [`render`] (the CPU renderer: 3DGS
-//! EWA and 2DGS ray–surfel) and [`filter`] (depth post-filters) exist; SuperSplat's
-//! compressed.ply, parity tests against gsplat, the renderer's speed target, the wgpu backend
+//! EWA and 2DGS ray–surfel) and [`filter`] (depth post-filters) exist (PLY reading includes
+//! SuperSplat's compressed.ply); parity tests against gsplat, the renderer's speed target, the wgpu backend
 //! and reconstruction are still to come (issues \[4\], \[5\], \[8\]).
 
 pub mod bench;

@@ -154,6 +154,13 @@ pub fn read_ply_bytes(source: &str, bytes: &[u8]) -> Result<GaussianCloud, Splat
             file: source.into(),
             problem: "no `vertex` element".into(),
         })?;
+    if header.elements[vertex_index]
+        .properties
+        .iter()
+        .any(|(n, _)| n == "packed_position")
+    {
+        return read_compressed(source, bytes, &header);
+    }
     let vertex = &header.elements[vertex_index];
     let column: HashMap<&str, usize> = vertex
         .properties
@@ -299,6 +306,188 @@ pub fn read_ply_bytes(source: &str, bytes: &[u8]) -> Result<GaussianCloud, Splat
             &sh,
             label.map(|j| v[j] as u16),
         );
+    }
+    cloud.validate(source)?;
+    Ok(cloud)
+}
+
+/// Decodes every row of element `e` (binary) starting at `offset` into f64s.
+fn element_values(e: &Element, body: &[u8], offset: usize) -> Option<Vec<f64>> {
+    let row: usize = e.properties.iter().map(|(_, t)| t.size()).sum();
+    let data = body.get(offset..offset + row * e.count)?;
+    let mut out = Vec::with_capacity(e.count * e.properties.len());
+    for r in 0..e.count {
+        let mut at = r * row;
+        for (_, ty) in &e.properties {
+            out.push(ty.read_le(&data[at..at + ty.size()]));
+            at += ty.size();
+        }
+    }
+    Some(out)
+}
+
+/// SuperSplat / splat-transform "compressed.ply": 256-Gaussian chunks with min/max bounds,
+/// positions and log-scales packed 11-10-11 bits, rotations as the three smallest components in
+/// 10 bits each with a 2-bit index of the largest, colour and opacity 8-8-8-8, optional SH in
+/// one byte each (bucket centres: (byte + ½) / 32 − 4, as splat-transform 2.7 decodes them).
+fn read_compressed(
+    source: &str,
+    bytes: &[u8],
+    header: &Header,
+) -> Result<GaussianCloud, SplatError> {
+    let bad = |problem: String| SplatError::Header {
+        file: source.to_string(),
+        problem,
+    };
+    if !header.binary {
+        return Err(bad("a compressed PLY must be binary".into()));
+    }
+    let body = &bytes[header.body_offset..];
+    let mut offset = 0;
+    let mut chunk = None;
+    let mut vertex = None;
+    let mut sh_element = None;
+    for e in &header.elements {
+        let size = e.count * e.properties.iter().map(|(_, t)| t.size()).sum::<usize>();
+        let values = element_values(e, body, offset).ok_or(SplatError::Truncated {
+            file: source.to_string(),
+            expected: offset + size,
+            actual: body.len(),
+        })?;
+        match e.name.as_str() {
+            "chunk" => chunk = Some((e, values)),
+            "vertex" => vertex = Some((e, values)),
+            "sh" => sh_element = Some((e, values)),
+            _ => {}
+        }
+        offset += size;
+    }
+    let (chunk_e, chunks) =
+        chunk.ok_or_else(|| bad("compressed PLY without a `chunk` element".into()))?;
+    let (vertex_e, packed) = vertex.ok_or_else(|| bad("no `vertex` element".into()))?;
+    let col = |e: &Element, name: &str| {
+        e.properties
+            .iter()
+            .position(|(n, _)| n == name)
+            .ok_or_else(|| SplatError::MissingProperty {
+                file: source.to_string(),
+                property: name.to_string(),
+            })
+    };
+    let cw = chunk_e.properties.len();
+    let names = [
+        "min_x",
+        "min_y",
+        "min_z",
+        "max_x",
+        "max_y",
+        "max_z",
+        "min_scale_x",
+        "min_scale_y",
+        "min_scale_z",
+        "max_scale_x",
+        "max_scale_y",
+        "max_scale_z",
+    ];
+    let mut bounds = [0usize; 12];
+    for (slot, name) in bounds.iter_mut().zip(names) {
+        *slot = col(chunk_e, name)?;
+    }
+    let colour_bounds: Option<[usize; 6]> = ["min_r", "min_g", "min_b", "max_r", "max_g", "max_b"]
+        .iter()
+        .map(|n| col(chunk_e, n).ok())
+        .collect::<Option<Vec<_>>>()
+        .map(|v| [v[0], v[1], v[2], v[3], v[4], v[5]]);
+    let vw = vertex_e.properties.len();
+    let packed_cols = [
+        col(vertex_e, "packed_position")?,
+        col(vertex_e, "packed_rotation")?,
+        col(vertex_e, "packed_scale")?,
+        col(vertex_e, "packed_color")?,
+    ];
+    if chunk_e.count * 256 < vertex_e.count {
+        return Err(bad(format!(
+            "{} chunks cannot hold {} Gaussians",
+            chunk_e.count, vertex_e.count
+        )));
+    }
+    let (degree, sh_values, sh_width) = match &sh_element {
+        Some((e, values)) => {
+            let n = e.properties.len();
+            let degree = if n % 3 == 0 {
+                degree_of(n / 3 + 1)
+            } else {
+                None
+            };
+            let degree = degree.ok_or_else(|| SplatError::InconsistentSh {
+                file: source.to_string(),
+                count: n,
+            })?;
+            if e.count != vertex_e.count {
+                return Err(bad(
+                    "the sh element's count differs from the vertex count".into()
+                ));
+            }
+            (degree, values.as_slice(), n)
+        }
+        None => (0, &[][..], 0),
+    };
+    let unorm = |v: u32, bits: u32| (v & ((1 << bits) - 1)) as f64 / ((1u32 << bits) - 1) as f64;
+    let unpack_111011 = |v: u32| [unorm(v >> 21, 11), unorm(v >> 11, 10), unorm(v, 11)];
+    let lerp = |a: f64, b: f64, t: f64| a * (1.0 - t) + b * t;
+    let k = coefficient_count(degree);
+    let mut cloud = GaussianCloud::new(SplatKind::Gaussian3d, degree);
+    for i in 0..vertex_e.count {
+        let c = &chunks[(i / 256) * cw..(i / 256 + 1) * cw];
+        let p = |j: usize| packed[i * vw + packed_cols[j]] as u32;
+        let pos = unpack_111011(p(0));
+        let mean = [0, 1, 2].map(|a| lerp(c[bounds[a]], c[bounds[a + 3]], pos[a]) as f32);
+        let sc = unpack_111011(p(2));
+        let log_scale = [0, 1, 2].map(|a| lerp(c[bounds[a + 6]], c[bounds[a + 9]], sc[a]) as f32);
+        // Rotation: three components in [−1/√2, 1/√2] and the largest recovered; the decoded
+        // order is the file's rot_0..3 (w, x, y, z).
+        let r = p(1);
+        let norm = std::f64::consts::SQRT_2;
+        let (a, b, cc) = (
+            (unorm(r >> 20, 10) - 0.5) * norm,
+            (unorm(r >> 10, 10) - 0.5) * norm,
+            (unorm(r, 10) - 0.5) * norm,
+        );
+        let m = (1.0 - (a * a + b * b + cc * cc)).max(0.0).sqrt();
+        let wxyz = match r >> 30 {
+            0 => [m, a, b, cc],
+            1 => [a, m, b, cc],
+            2 => [a, b, m, cc],
+            _ => [a, b, cc, m],
+        };
+        let col8 = p(3);
+        let mut rgba = [
+            unorm(col8 >> 24, 8),
+            unorm(col8 >> 16, 8),
+            unorm(col8 >> 8, 8),
+            unorm(col8, 8),
+        ];
+        if let Some(cb) = colour_bounds {
+            for ch in 0..3 {
+                rgba[ch] = lerp(c[cb[ch]], c[cb[ch + 3]], rgba[ch]);
+            }
+        }
+        let opacity = if rgba[3] <= 0.0 {
+            -40.0
+        } else if rgba[3] >= 1.0 {
+            40.0
+        } else {
+            -(1.0 / rgba[3] - 1.0).ln()
+        };
+        let c0 = crate::sh::coefficient_count(0) as f64 * 0.282_094_791_773_878_14;
+        let mut sh = vec![[0, 1, 2].map(|ch| ((rgba[ch] - 0.5) / c0) as f32)];
+        for coeff in 1..k {
+            sh.push([0, 1, 2].map(|ch| {
+                ((sh_values[i * sh_width + ch * (k - 1) + (coeff - 1)] + 0.5) / 32.0 - 4.0) as f32
+            }));
+        }
+        let rotation = [wxyz[1], wxyz[2], wxyz[3], wxyz[0]].map(|v| v as f32);
+        cloud.push(mean, log_scale, rotation, opacity as f32, &sh, None);
     }
     cloud.validate(source)?;
     Ok(cloud)
@@ -492,5 +681,57 @@ mod tests {
                 .to_string()
                 .contains("zero quaternion")
         );
+    }
+
+    #[test]
+    fn compressed_ply_bits_decode_as_documented() {
+        let mut bytes = b"ply\nformat binary_little_endian 1.0\nelement chunk 1\n".to_vec();
+        for n in [
+            "min_x",
+            "min_y",
+            "min_z",
+            "max_x",
+            "max_y",
+            "max_z",
+            "min_scale_x",
+            "min_scale_y",
+            "min_scale_z",
+            "max_scale_x",
+            "max_scale_y",
+            "max_scale_z",
+        ] {
+            bytes.extend(format!("property float {n}\n").bytes());
+        }
+        bytes.extend(b"element vertex 1\nproperty uint packed_position\nproperty uint packed_rotation\nproperty uint packed_scale\nproperty uint packed_color\nend_header\n");
+        for v in [
+            -1.0f32, 0.0, 1.0, 1.0, 2.0, 3.0, -5.0, -5.0, -5.0, -3.0, -3.0, -3.0,
+        ] {
+            bytes.extend(v.to_le_bytes());
+        }
+        // Position: x at the top of its 11 bits (max), y 0 (min), z at the top (max).
+        let position: u32 = (2047 << 21) | 2047;
+        // Rotation: largest is rot_3 (z), the other three at mid-scale (0).
+        let rotation: u32 = (3 << 30) | (511 << 20) | (511 << 10) | 511;
+        let scale: u32 = 0; // all at their minimum
+        let colour: u32 = (255 << 24) | (128 << 8) | 255; // r = 1, g = 0, b ≈ 0.5, opaque
+        for v in [position, rotation, scale, colour] {
+            bytes.extend(v.to_le_bytes());
+        }
+        let c = read_ply_bytes("c", &bytes).unwrap();
+        assert_eq!(c.means[0], [1.0, 0.0, 3.0]);
+        assert_eq!(c.log_scales[0], [-5.0; 3]);
+        let q = c.rotations[0];
+        assert!(
+            q[0].abs() < 2e-3
+                && q[1].abs() < 2e-3
+                && (q[2] - 1.0).abs() < 1e-5
+                && q[3].abs() < 2e-3,
+            "{q:?}"
+        );
+        assert_eq!(c.opacity_logits[0], 40.0);
+        assert!((c.sh[0][0] - 0.5 / 0.282_094_8).abs() < 1e-4);
+        // Truncated: the vertex data is cut short.
+        let err = read_ply_bytes("c", &bytes[..bytes.len() - 3]).unwrap_err();
+        assert!(matches!(err, SplatError::Truncated { .. }), "{err:?}");
     }
 }
