@@ -17,12 +17,20 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let cloud = drema_splat::ply::read_ply(Path::new(ply))?;
     let c: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(camera)?)?;
     let num = |k: &str| c[k].as_f64().ok_or(format!("camera.{k} missing"));
-    let m: Vec<f64> = c["t_world_camera"].as_array().ok_or("camera.t_world_camera missing")?.iter().filter_map(|v| v.as_f64()).collect();
+    let m: Vec<f64> = c["t_world_camera"]
+        .as_array()
+        .ok_or("camera.t_world_camera missing")?
+        .iter()
+        .filter_map(|v| v.as_f64())
+        .collect();
     if m.len() != 16 {
         return Err("t_world_camera must have 16 numbers".into());
     }
     let r = Matrix3::new(m[0], m[1], m[2], m[4], m[5], m[6], m[8], m[9], m[10]);
-    let pose = nalgebra::Isometry3::from_parts(Translation3::new(m[3], m[7], m[11]), UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix(&r)));
+    let pose = nalgebra::Isometry3::from_parts(
+        Translation3::new(m[3], m[7], m[11]),
+        UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix(&r)),
+    );
     let frame = CameraFrame {
         name: "parity".into(),
         t_world_camera: pose,

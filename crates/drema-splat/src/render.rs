@@ -475,7 +475,34 @@ fn downsample(big: &RenderOutput, k: usize, width: u32, height: u32) -> RenderOu
     out
 }
 
-/// Renders `cloud` from every camera (world-frame cloud, `T_world_camera` cameras).
+/// One interface for every splat backend (the CPU reference here; wgpu later), so callers and
+/// parity tests do not care which one runs.
+pub trait Renderer {
+    /// Renders `cloud` (world frame) from every camera (`T_world_camera`).
+    fn render(
+        &self,
+        cloud: &GaussianCloud,
+        cameras: &[CameraFrame],
+        options: &RenderOptions,
+    ) -> Vec<RenderOutput>;
+}
+
+/// The CPU reference renderer (see the module docs).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct CpuRenderer;
+
+impl Renderer for CpuRenderer {
+    fn render(
+        &self,
+        cloud: &GaussianCloud,
+        cameras: &[CameraFrame],
+        options: &RenderOptions,
+    ) -> Vec<RenderOutput> {
+        render(cloud, cameras, options)
+    }
+}
+
+/// Renders `cloud` from every camera (world-frame cloud, `T_world_camera` cameras) on the CPU.
 pub fn render(
     cloud: &GaussianCloud,
     cameras: &[CameraFrame],
