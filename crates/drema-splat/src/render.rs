@@ -106,6 +106,8 @@ struct Projected {
     radius: f32,
     /// For 2DGS surfels: centre `p`, scaled tangents `a`, `b` and normal `a × b`, camera frame.
     surfel: Option<Surfel>,
+    /// ln(1 / (255 · opacity)): exponents below it give alpha < 1/255.
+    log_cutoff: f32,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -263,6 +265,7 @@ fn project(
                 label: cloud.labels.as_ref().map_or(0, |l| l[i]),
                 radius,
                 surfel,
+                log_cutoff: (MIN_ALPHA / pre.opacity).ln(),
             })
         })
         .collect()
@@ -316,7 +319,8 @@ fn render_native(
                             None => {
                                 let power = -0.5 * (s.conic[0] * dx * dx + s.conic[2] * dy * dy)
                                     - s.conic[1] * dx * dy;
-                                if power > 0.0 {
+                                // Below the cutoff, alpha would be < 1/255: skip before exp().
+                                if power > 0.0 || power < s.log_cutoff {
                                     continue;
                                 }
                                 (power.exp(), s.depth)
