@@ -218,26 +218,16 @@ pub fn read_ply_bytes(source: &str, bytes: &[u8]) -> Result<GaussianCloud, Splat
     let mut values = vec![0.0f64; vertex.count * width];
     let body = &bytes[header.body_offset..];
     if header.binary {
-        let mut offset = 0;
-        for e in &header.elements[..vertex_index] {
-            offset += e.count * e.properties.iter().map(|(_, t)| t.size()).sum::<usize>();
-        }
+        let offset: usize = header.elements[..vertex_index]
+            .iter()
+            .map(|e| e.count * e.properties.iter().map(|(_, t)| t.size()).sum::<usize>())
+            .sum();
         let row: usize = vertex.properties.iter().map(|(_, t)| t.size()).sum();
-        let needed = offset + row * vertex.count;
-        if body.len() < needed {
-            return Err(SplatError::Truncated {
-                file: source.to_string(),
-                expected: needed,
-                actual: body.len(),
-            });
-        }
-        for i in 0..vertex.count {
-            let mut at = offset + i * row;
-            for (j, (_, ty)) in vertex.properties.iter().enumerate() {
-                values[i * width + j] = ty.read_le(&body[at..at + ty.size()]);
-                at += ty.size();
-            }
-        }
+        values = element_values(vertex, body, offset).ok_or(SplatError::Truncated {
+            file: source.to_string(),
+            expected: offset + row * vertex.count,
+            actual: body.len(),
+        })?;
     } else {
         let text = std::str::from_utf8(body).map_err(|_| SplatError::Header {
             file: source.into(),
@@ -326,6 +316,22 @@ fn element_values(e: &Element, body: &[u8], offset: usize) -> Option<Vec<f64>> {
     Some(out)
 }
 
+/// The per-chunk bounds of a compressed PLY, in file order.
+const CHUNK_BOUNDS: [&str; 12] = [
+    "min_x",
+    "min_y",
+    "min_z",
+    "max_x",
+    "max_y",
+    "max_z",
+    "min_scale_x",
+    "min_scale_y",
+    "min_scale_z",
+    "max_scale_x",
+    "max_scale_y",
+    "max_scale_z",
+];
+
 /// SuperSplat / splat-transform "compressed.ply": 256-Gaussian chunks with min/max bounds,
 /// positions and log-scales packed 11-10-11 bits, rotations as the three smallest components in
 /// 10 bits each with a 2-bit index of the largest, colour and opacity 8-8-8-8, optional SH in
@@ -375,22 +381,8 @@ fn read_compressed(
             })
     };
     let cw = chunk_e.properties.len();
-    let names = [
-        "min_x",
-        "min_y",
-        "min_z",
-        "max_x",
-        "max_y",
-        "max_z",
-        "min_scale_x",
-        "min_scale_y",
-        "min_scale_z",
-        "max_scale_x",
-        "max_scale_y",
-        "max_scale_z",
-    ];
     let mut bounds = [0usize; 12];
-    for (slot, name) in bounds.iter_mut().zip(names) {
+    for (slot, name) in bounds.iter_mut().zip(CHUNK_BOUNDS) {
         *slot = col(chunk_e, name)?;
     }
     let colour_bounds: Option<[usize; 6]> = ["min_r", "min_g", "min_b", "max_r", "max_g", "max_b"]
@@ -686,20 +678,7 @@ mod tests {
     #[test]
     fn compressed_ply_bits_decode_as_documented() {
         let mut bytes = b"ply\nformat binary_little_endian 1.0\nelement chunk 1\n".to_vec();
-        for n in [
-            "min_x",
-            "min_y",
-            "min_z",
-            "max_x",
-            "max_y",
-            "max_z",
-            "min_scale_x",
-            "min_scale_y",
-            "min_scale_z",
-            "max_scale_x",
-            "max_scale_y",
-            "max_scale_z",
-        ] {
+        for n in CHUNK_BOUNDS {
             bytes.extend(format!("property float {n}\n").bytes());
         }
         bytes.extend(b"element vertex 1\nproperty uint packed_position\nproperty uint packed_rotation\nproperty uint packed_scale\nproperty uint packed_color\nend_header\n");
