@@ -1,5 +1,5 @@
 //! The CPU reference renderer: 3DGS EWA splatting (with the usual 0.3 px² low-pass dilation)
-//! in 8×8 screen tiles rendered in parallel with rayon, front-to-back alpha compositing with
+//! in 16×16 screen tiles rendered in parallel with rayon, front-to-back alpha compositing with
 //! early stop, for any pinhole camera (principal point anywhere, near plane configurable).
 //! Outputs colour, alpha, expected and median depth and a per-pixel label. It is the
 //! specification the wgpu backend is tested against: clear before clever.
@@ -19,8 +19,9 @@ use rayon::prelude::*;
 use crate::cloud::{GaussianCloud, SplatKind};
 use crate::sh;
 
-/// Screen tile size, pixels (8 measured 1.7× faster than 16 on dense scenes).
-const TILE: usize = 8;
+/// Screen tile size, pixels (as in 3DGS; with Gaussian-major tile loops 8, 16 and 32 measured
+/// the same).
+const TILE: usize = 16;
 /// Contributions below this alpha are skipped (as in 3DGS).
 const MIN_ALPHA: f32 = 1.0 / 255.0;
 /// Alpha is capped so that no single Gaussian is fully opaque (as in 3DGS).
@@ -271,6 +272,44 @@ fn project(
         .collect()
 }
 
+/// The unweighted footprint value of splat `s` at pixel (px, py) and the depth of that
+/// contribution, or `None` when it contributes less than 1/255 there. `ray` is (fx, fy, cx, cy).
+#[inline]
+fn footprint(s: &Projected, px: f32, py: f32, ray: (f32, f32, f32, f32)) -> Option<(f32, f32)> {
+    let (dx, dy) = (px - s.mean[0], py - s.mean[1]);
+    match &s.surfel {
+        None => {
+            let power = -0.5 * (s.conic[0] * dx * dx + s.conic[2] * dy * dy) - s.conic[1] * dx * dy;
+            // Below the cutoff, alpha would be < 1/255: skip before exp().
+            if power > 0.0 || power < s.log_cutoff {
+                return None;
+            }
+            Some((power.exp(), s.depth))
+        }
+        Some(surfel) => {
+            // The pixel's ray r (z = 1) meets the surfel plane at t·r.
+            let r = Vector3::new((px - ray.2) / ray.0, (py - ray.3) / ray.1, 1.0);
+            let denom = surfel.n.dot(&r);
+            let screen = (-(dx * dx + dy * dy)).exp();
+            let (g, z) = if denom.abs() > 1e-12 {
+                let t = surfel.n.dot(&surfel.p) / denom;
+                let d = r * t - surfel.p;
+                let u = d.dot(&surfel.a) / surfel.a.norm_squared();
+                let v = d.dot(&surfel.b) / surfel.b.norm_squared();
+                ((-0.5 * (u * u + v * v)).exp(), t)
+            } else {
+                (0.0, s.depth)
+            };
+            // 2DGS's low-pass filter: never thinner than ~1 px on screen.
+            Some(if screen > g {
+                (screen, s.depth)
+            } else {
+                (g, z)
+            })
+        }
+    }
+}
+
 /// Renders one view at the camera's own resolution (no supersampling).
 fn render_native(
     cloud: &GaussianCloud,
@@ -303,83 +342,81 @@ fn render_native(
         .enumerate()
         .map(|(t, list)| {
             let (tx, ty) = (t % tiles_x, t / tiles_x);
-            let mut out = Vec::with_capacity(TILE * TILE);
-            for y in ty * TILE..((ty + 1) * TILE).min(h) {
-                for x in tx * TILE..((tx + 1) * TILE).min(w) {
-                    let (px, py) = (x as f32, y as f32);
-                    let mut transmittance = 1.0f32;
-                    let mut color = [0.0f32; 3];
-                    let (mut depth_sum, mut weight_sum) = (0.0f32, 0.0f32);
-                    let mut median = 0.0f32;
-                    let (mut best, mut label) = (0.0f32, 0u16);
-                    for &i in list {
-                        let s = &splats[i as usize];
-                        let (dx, dy) = (px - s.mean[0], py - s.mean[1]);
-                        let (value, depth) = match &s.surfel {
-                            None => {
-                                let power = -0.5 * (s.conic[0] * dx * dx + s.conic[2] * dy * dy)
-                                    - s.conic[1] * dx * dy;
-                                // Below the cutoff, alpha would be < 1/255: skip before exp().
-                                if power > 0.0 || power < s.log_cutoff {
-                                    continue;
-                                }
-                                (power.exp(), s.depth)
-                            }
-                            Some(surfel) => {
-                                // The pixel's ray r (z = 1) meets the surfel plane at t·r.
-                                let r =
-                                    Vector3::new((px - ray.2) / ray.0, (py - ray.3) / ray.1, 1.0);
-                                let denom = surfel.n.dot(&r);
-                                let screen = (-(dx * dx + dy * dy)).exp();
-                                let (g, z) = if denom.abs() > 1e-12 {
-                                    let t = surfel.n.dot(&surfel.p) / denom;
-                                    let d = r * t - surfel.p;
-                                    let u = d.dot(&surfel.a) / surfel.a.norm_squared();
-                                    let v = d.dot(&surfel.b) / surfel.b.norm_squared();
-                                    ((-0.5 * (u * u + v * v)).exp(), t)
-                                } else {
-                                    (0.0, s.depth)
-                                };
-                                // 2DGS's low-pass filter: never thinner than ~1 px on screen.
-                                if screen > g {
-                                    (screen, s.depth)
-                                } else {
-                                    (g, z)
-                                }
-                            }
+            let (x0, y0) = (tx * TILE, ty * TILE);
+            let (x1, y1) = ((x0 + TILE).min(w), (y0 + TILE).min(h));
+            // Per-pixel compositing state of the tile; Gaussians are visited once each, front
+            // to back, over the tile pixels their 3σ box covers.
+            let mut trans = [1.0f32; TILE * TILE];
+            let mut done = [false; TILE * TILE];
+            let mut color = [[0.0f32; 3]; TILE * TILE];
+            let mut depth_sum = [0.0f32; TILE * TILE];
+            let mut weight_sum = [0.0f32; TILE * TILE];
+            let mut median = [0.0f32; TILE * TILE];
+            let mut best = [0.0f32; TILE * TILE];
+            let mut label = [0u16; TILE * TILE];
+            let mut active = (x1 - x0) * (y1 - y0);
+            for &i in list {
+                let s = &splats[i as usize];
+                let gx0 = ((s.mean[0] - s.radius).ceil().max(x0 as f32)) as usize;
+                let gy0 = ((s.mean[1] - s.radius).ceil().max(y0 as f32)) as usize;
+                let gx1 = ((s.mean[0] + s.radius).floor() as i64).min(x1 as i64 - 1);
+                let gy1 = ((s.mean[1] + s.radius).floor() as i64).min(y1 as i64 - 1);
+                if gx1 < gx0 as i64 || gy1 < gy0 as i64 {
+                    continue;
+                }
+                for y in gy0..=gy1 as usize {
+                    for x in gx0..=gx1 as usize {
+                        let p = (y - y0) * TILE + (x - x0);
+                        if done[p] {
+                            continue;
+                        }
+                        let Some((value, depth)) = footprint(s, x as f32, y as f32, ray) else {
+                            continue;
                         };
                         let alpha = (s.opacity * value).min(MAX_ALPHA);
                         if alpha < MIN_ALPHA {
                             continue;
                         }
-                        let next = transmittance * (1.0 - alpha);
+                        let next = trans[p] * (1.0 - alpha);
                         if next < MIN_TRANSMITTANCE {
-                            break;
+                            done[p] = true;
+                            active -= 1;
+                            continue;
                         }
-                        let weight = alpha * transmittance;
-                        for (acc, c) in color.iter_mut().zip(s.color) {
+                        let weight = alpha * trans[p];
+                        for (acc, c) in color[p].iter_mut().zip(s.color) {
                             *acc += c * weight;
                         }
-                        depth_sum += depth * weight;
-                        weight_sum += weight;
-                        if transmittance > 0.5 && next <= 0.5 {
-                            median = depth;
+                        depth_sum[p] += depth * weight;
+                        weight_sum[p] += weight;
+                        if trans[p] > 0.5 && next <= 0.5 {
+                            median[p] = depth;
                         }
-                        if weight > best {
-                            best = weight;
-                            label = s.label;
+                        if weight > best[p] {
+                            best[p] = weight;
+                            label[p] = s.label;
                         }
-                        transmittance = next;
+                        trans[p] = next;
                     }
-                    for (acc, b) in color.iter_mut().zip(options.background) {
-                        *acc += transmittance * b;
+                }
+                if active == 0 {
+                    break;
+                }
+            }
+            let mut out = Vec::with_capacity(TILE * TILE);
+            for y in y0..y1 {
+                for x in x0..x1 {
+                    let p = (y - y0) * TILE + (x - x0);
+                    let mut c = color[p];
+                    for (acc, b) in c.iter_mut().zip(options.background) {
+                        *acc += trans[p] * b;
                     }
-                    let expected = if weight_sum > 0.0 {
-                        depth_sum / weight_sum
+                    let expected = if weight_sum[p] > 0.0 {
+                        depth_sum[p] / weight_sum[p]
                     } else {
                         0.0
                     };
-                    out.push((color, 1.0 - transmittance, expected, median, label));
+                    out.push((c, 1.0 - trans[p], expected, median[p], label[p]));
                 }
             }
             (t, out)
