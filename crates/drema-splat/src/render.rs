@@ -41,7 +41,8 @@ pub struct RenderOptions {
     pub far: f64,
     /// Colour behind everything, RGB in 0–1.
     pub background: [f32; 3],
-    /// Render at `supersample ×` the resolution and area-average down (1 = off).
+    /// Render at `supersample ×` the resolution and area-average down (1 = off; 4 by default,
+    /// as DESIGN.md asks — the original DreMa stride-subsampled instead).
     pub supersample: u32,
 }
 
@@ -51,7 +52,17 @@ impl Default for RenderOptions {
             near: 0.01,
             far: 100.0,
             background: [0.0; 3],
+            supersample: 4,
+        }
+    }
+}
+
+impl RenderOptions {
+    /// The defaults without supersampling: one sample per pixel, at its centre.
+    pub fn native() -> Self {
+        Self {
             supersample: 1,
+            ..Self::default()
         }
     }
 }
@@ -605,7 +616,7 @@ mod tests {
         let out = &render(
             &cloud,
             &[camera(64, 48, 20.0, 12.0)],
-            &RenderOptions::default(),
+            &RenderOptions::native(),
         )[0];
         let i = 12 * 64 + 20;
         assert!((out.alpha[i] - 0.8).abs() < 1e-3, "alpha {}", out.alpha[i]);
@@ -651,7 +662,7 @@ mod tests {
         let out = &render(
             &cloud,
             &[camera(32, 32, 16.0, 16.0)],
-            &RenderOptions::default(),
+            &RenderOptions::native(),
         )[0];
         let i = 16 * 32 + 16;
         // 0.9 red in front, then 0.9 of the remaining 0.1 blue.
@@ -675,7 +686,7 @@ mod tests {
                 None,
             );
         }
-        let before = render(&wall, &[camera(8, 8, 4.0, 4.0)], &RenderOptions::default())[0].clone();
+        let before = render(&wall, &[camera(8, 8, 4.0, 4.0)], &RenderOptions::native())[0].clone();
         wall.push(
             [0.0, 0.0, 2.0],
             [(0.3f32).ln(); 3],
@@ -684,7 +695,7 @@ mod tests {
             &[dc([1.0, 1.0, 1.0])],
             Some(9),
         );
-        let after = &render(&wall, &[camera(8, 8, 4.0, 4.0)], &RenderOptions::default())[0];
+        let after = &render(&wall, &[camera(8, 8, 4.0, 4.0)], &RenderOptions::native())[0];
         assert_eq!(before.color, after.color);
         assert!(after.labels.iter().all(|l| *l != 9));
     }
@@ -703,7 +714,7 @@ mod tests {
         let near_default = &render(
             &cloud,
             &[camera(16, 16, 8.0, 8.0)],
-            &RenderOptions::default(),
+            &RenderOptions::native(),
         )[0];
         assert!(
             near_default.alpha[8 * 16 + 8] > 0.5,
@@ -795,12 +806,8 @@ mod tests {
         moved.transform(&t, None);
         let mut moved_cam = cam.clone();
         moved_cam.t_world_camera = t * cam.t_world_camera;
-        let a = &render(&moved, &[moved_cam], &RenderOptions::default())[0];
-        let b = &render(
-            &cloud,
-            std::slice::from_ref(&cam),
-            &RenderOptions::default(),
-        )[0];
+        let a = &render(&moved, &[moved_cam], &RenderOptions::native())[0];
+        let b = &render(&cloud, std::slice::from_ref(&cam), &RenderOptions::native())[0];
         let mse: f64 = a
             .color
             .iter()
@@ -816,7 +823,7 @@ mod tests {
         unrotated.sh = cloud.sh.clone();
         let mut moved_cam = cam.clone();
         moved_cam.t_world_camera = t * cam.t_world_camera;
-        let c = &render(&unrotated, &[moved_cam], &RenderOptions::default())[0];
+        let c = &render(&unrotated, &[moved_cam], &RenderOptions::native())[0];
         let mse_wrong: f64 = c
             .color
             .iter()
@@ -848,7 +855,7 @@ mod tests {
         let out = &render(
             &facing,
             &[camera(64, 48, 32.0, 24.0)],
-            &RenderOptions::default(),
+            &RenderOptions::native(),
         )[0];
         assert!((out.alpha[24 * 64 + 32] - 0.8).abs() < 1e-3);
         assert!(
@@ -871,7 +878,7 @@ mod tests {
         let out = &render(
             &tilted,
             &[camera(64, 48, 32.0, 24.0)],
-            &RenderOptions::default(),
+            &RenderOptions::native(),
         )[0];
         // The plane's normal is (0, −sin 45°, cos 45°): the ray (0, 0.02, 1) meets it at
         // t = 2 / (1 − 0.02) m.
@@ -893,7 +900,7 @@ mod tests {
         let out = &render(
             &edge,
             &[camera(64, 48, 32.0, 24.0)],
-            &RenderOptions::default(),
+            &RenderOptions::native(),
         )[0];
         assert!((out.alpha[24 * 64 + 32] - 0.8).abs() < 1e-3);
         assert!(
