@@ -106,6 +106,7 @@ pub fn reference_episode() -> Episode {
         translation: [0.15, -0.15, 0.0],
     });
     metadata.verification_error = Some(0.0042);
+    metadata.mask_labels = BTreeMap::from([(1, "red_block".to_string())]);
     let mut episode = Episode::new(metadata);
     episode.robot_urdf = Some("<robot name=\"reference\"><link name=\"base\"/></robot>".into());
 
@@ -256,6 +257,7 @@ impl EpisodeDump {
                 "format_version".to_string(),
                 json!(m.format_version.to_string()),
             ),
+            ("mask_labels".to_string(), json!(m.mask_labels)),
         ]);
         let keyframes = e
             .keyframes

@@ -23,6 +23,7 @@ fn assert_same(a: &Episode, b: &Episode) {
         (&mb.source_demo, &mb.transform, mb.verification_error)
     );
     assert_eq!(a.robot_urdf, b.robot_urdf);
+    assert_eq!(ma.mask_labels, mb.mask_labels);
     assert_eq!(a.keyframes.len(), b.keyframes.len());
     for (x, y) in a.keyframes.iter().zip(&b.keyframes) {
         assert_eq!(

@@ -132,6 +132,8 @@ pub struct EpisodeMetadata {
     pub drema_version: String,
     /// Version of the episode format the file uses (set by the writer).
     pub format_version: crate::format::FormatVersion,
+    /// What each instance-mask label means: label → object name (0, background, is implicit).
+    pub mask_labels: BTreeMap<u16, String>,
 }
 
 impl EpisodeMetadata {
@@ -147,6 +149,7 @@ impl EpisodeMetadata {
             verification_error: None,
             drema_version: crate::VERSION.to_string(),
             format_version: crate::format::FORMAT_VERSION,
+            mask_labels: BTreeMap::new(),
         }
     }
 }

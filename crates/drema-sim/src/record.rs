@@ -298,11 +298,14 @@ pub struct RecordedDemo {
 }
 
 fn metadata(instance: &TaskInstance) -> EpisodeMetadata {
-    EpisodeMetadata::new(
+    let mut m = EpisodeMetadata::new(
         instance.task.name(),
         instance.instruction.clone(),
         instance.variation,
-    )
+    );
+    m.mask_labels = crate::tasks::labels(instance);
+    m.mask_labels.insert(ROBOT_LABEL, "robot".into());
+    m
 }
 
 /// Runs the expert on `instance` and records it: observations from every camera at the start

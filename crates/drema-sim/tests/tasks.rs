@@ -154,6 +154,9 @@ fn a_recorded_demo_reads_back_with_four_cameras_and_labelled_masks() {
     assert_eq!(back.steps.len(), e.steps.len());
     assert_eq!(back.observations["wrist"].len(), e.keyframes.len() + 1);
     assert_eq!(back.metadata.task, "place_cube");
+    // The label map names what the masks show.
+    assert_eq!(back.metadata.mask_labels[&1], "red_cube");
+    assert_eq!(back.metadata.mask_labels[&1000], "robot");
     assert!(back.robot_urdf.unwrap().contains("panda_tcp"));
 }
 

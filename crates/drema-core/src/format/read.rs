@@ -759,8 +759,15 @@ fn parse_metadata(
             ));
         }
     };
+    let mask_labels = map
+        .get("mask_labels")
+        .map(|s| serde_json::from_str::<BTreeMap<u16, String>>(s))
+        .transpose()
+        .map_err(|e| bad("mask_labels", e.to_string()))?
+        .unwrap_or_default();
     Ok(EpisodeMetadata {
         kind,
+        mask_labels,
         task: get("task")?.clone(),
         instruction: map.get("instruction").cloned().unwrap_or_default(),
         variation,

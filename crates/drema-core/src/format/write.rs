@@ -358,6 +358,12 @@ fn metadata_map(episode: &Episode) -> BTreeMap<String, String> {
             serde_json::to_string(t).expect("a transform serialises"),
         );
     }
+    if !m.mask_labels.is_empty() {
+        map.insert(
+            "mask_labels".into(),
+            serde_json::to_string(&m.mask_labels).expect("a label map serialises"),
+        );
+    }
     if let Some(e) = m.verification_error {
         map.insert("verification_error".into(), format!("{e:?}"));
     }
