@@ -283,42 +283,101 @@ fn project(
         .collect()
 }
 
-/// The unweighted footprint value of splat `s` at pixel (px, py) and the depth of that
-/// contribution, or `None` when it contributes less than 1/255 there. `ray` is (fx, fy, cx, cy).
-#[inline]
-fn footprint(s: &Projected, px: f32, py: f32, ray: (f32, f32, f32, f32)) -> Option<(f32, f32)> {
-    let (dx, dy) = (px - s.mean[0], py - s.mean[1]);
-    match &s.surfel {
-        None => {
-            let power = -0.5 * (s.conic[0] * dx * dx + s.conic[2] * dy * dy) - s.conic[1] * dx * dy;
-            // Below the cutoff, alpha would be < 1/255: skip before exp().
-            if power > 0.0 || power < s.log_cutoff {
-                return None;
-            }
-            Some((power.exp(), s.depth))
+/// Compositing state of one pixel.
+#[derive(Clone, Copy)]
+struct PixelState {
+    trans: f32,
+    color: [f32; 3],
+    depth_sum: f32,
+    weight_sum: f32,
+    median: f32,
+    best: f32,
+    label: u16,
+    done: bool,
+}
+
+impl PixelState {
+    const EMPTY: Self = Self {
+        trans: 1.0,
+        color: [0.0; 3],
+        depth_sum: 0.0,
+        weight_sum: 0.0,
+        median: 0.0,
+        best: 0.0,
+        label: 0,
+        done: false,
+    };
+
+    /// Composites one contribution behind what is there; returns true when the pixel becomes
+    /// saturated (the contribution is then not added, as in 3DGS).
+    #[inline]
+    fn add(&mut self, alpha: f32, depth: f32, color: &[f32; 3], label: u16) -> bool {
+        let next = self.trans * (1.0 - alpha);
+        if next < MIN_TRANSMITTANCE {
+            self.done = true;
+            return true;
         }
-        Some(surfel) => {
-            // The pixel's ray r (z = 1) meets the surfel plane at t·r.
-            let r = Vector3::new((px - ray.2) / ray.0, (py - ray.3) / ray.1, 1.0);
-            let denom = surfel.n.dot(&r);
-            let screen = (-(dx * dx + dy * dy)).exp();
-            let (g, z) = if denom.abs() > 1e-12 {
-                let t = surfel.n.dot(&surfel.p) / denom;
-                let d = r * t - surfel.p;
-                let u = d.dot(&surfel.a) / surfel.a.norm_squared();
-                let v = d.dot(&surfel.b) / surfel.b.norm_squared();
-                ((-0.5 * (u * u + v * v)).exp(), t)
-            } else {
-                (0.0, s.depth)
-            };
-            // 2DGS's low-pass filter: never thinner than ~1 px on screen.
-            Some(if screen > g {
-                (screen, s.depth)
-            } else {
-                (g, z)
-            })
+        let weight = alpha * self.trans;
+        for (acc, c) in self.color.iter_mut().zip(color) {
+            *acc += c * weight;
         }
+        self.depth_sum += depth * weight;
+        self.weight_sum += weight;
+        if self.trans > 0.5 && next <= 0.5 {
+            self.median = depth;
+        }
+        if weight > self.best {
+            self.best = weight;
+            self.label = label;
+        }
+        self.trans = next;
+        false
     }
+}
+
+/// A 3DGS splat's Gaussian value at pixel (px, py) and its depth, or `None` when it would give
+/// alpha < 1/255 there.
+#[inline]
+fn ewa(s: &Projected, px: f32, py: f32) -> Option<(f32, f32)> {
+    let (dx, dy) = (px - s.mean[0], py - s.mean[1]);
+    let power = -0.5 * (s.conic[0] * dx * dx + s.conic[2] * dy * dy) - s.conic[1] * dx * dy;
+    // Below the cutoff, alpha would be < 1/255: skip before exp().
+    if power > 0.0 || power < s.log_cutoff {
+        return None;
+    }
+    Some((power.exp(), s.depth))
+}
+
+/// A 2DGS surfel's value where pixel (px, py)'s ray meets its plane (or the screen-space
+/// low-pass value, whichever is larger) and the depth of that point. `ray` is (fx, fy, cx, cy).
+#[inline]
+fn ray_surfel(
+    s: &Projected,
+    surfel: &Surfel,
+    px: f32,
+    py: f32,
+    ray: (f32, f32, f32, f32),
+) -> Option<(f32, f32)> {
+    let (dx, dy) = (px - s.mean[0], py - s.mean[1]);
+    // The pixel's ray r (z = 1) meets the surfel plane at t·r.
+    let r = Vector3::new((px - ray.2) / ray.0, (py - ray.3) / ray.1, 1.0);
+    let denom = surfel.n.dot(&r);
+    let screen = (-(dx * dx + dy * dy)).exp();
+    let (g, z) = if denom.abs() > 1e-12 {
+        let t = surfel.n.dot(&surfel.p) / denom;
+        let d = r * t - surfel.p;
+        let u = d.dot(&surfel.a) / surfel.a.norm_squared();
+        let v = d.dot(&surfel.b) / surfel.b.norm_squared();
+        ((-0.5 * (u * u + v * v)).exp(), t)
+    } else {
+        (0.0, s.depth)
+    };
+    // 2DGS's low-pass filter: never thinner than ~1 px on screen.
+    Some(if screen > g {
+        (screen, s.depth)
+    } else {
+        (g, z)
+    })
 }
 
 /// Renders one view at the camera's own resolution (no supersampling).
@@ -357,14 +416,7 @@ fn render_native(
             let (x1, y1) = ((x0 + TILE).min(w), (y0 + TILE).min(h));
             // Per-pixel compositing state of the tile; Gaussians are visited once each, front
             // to back, over the tile pixels their 3σ box covers.
-            let mut trans = [1.0f32; TILE * TILE];
-            let mut done = [false; TILE * TILE];
-            let mut color = [[0.0f32; 3]; TILE * TILE];
-            let mut depth_sum = [0.0f32; TILE * TILE];
-            let mut weight_sum = [0.0f32; TILE * TILE];
-            let mut median = [0.0f32; TILE * TILE];
-            let mut best = [0.0f32; TILE * TILE];
-            let mut label = [0u16; TILE * TILE];
+            let mut px = [PixelState::EMPTY; TILE * TILE];
             let mut active = (x1 - x0) * (y1 - y0);
             for &i in list {
                 let s = &splats[i as usize];
@@ -376,38 +428,26 @@ fn render_native(
                     continue;
                 }
                 for y in gy0..=gy1 as usize {
+                    let row = &mut px[(y - y0) * TILE..(y - y0 + 1) * TILE];
                     for x in gx0..=gx1 as usize {
-                        let p = (y - y0) * TILE + (x - x0);
-                        if done[p] {
+                        let st = &mut row[x - x0];
+                        if st.done {
                             continue;
                         }
-                        let Some((value, depth)) = footprint(s, x as f32, y as f32, ray) else {
+                        let footprint = match &s.surfel {
+                            None => ewa(s, x as f32, y as f32),
+                            Some(surfel) => ray_surfel(s, surfel, x as f32, y as f32, ray),
+                        };
+                        let Some((value, depth)) = footprint else {
                             continue;
                         };
                         let alpha = (s.opacity * value).min(MAX_ALPHA);
                         if alpha < MIN_ALPHA {
                             continue;
                         }
-                        let next = trans[p] * (1.0 - alpha);
-                        if next < MIN_TRANSMITTANCE {
-                            done[p] = true;
+                        if st.add(alpha, depth, &s.color, s.label) {
                             active -= 1;
-                            continue;
                         }
-                        let weight = alpha * trans[p];
-                        for (acc, c) in color[p].iter_mut().zip(s.color) {
-                            *acc += c * weight;
-                        }
-                        depth_sum[p] += depth * weight;
-                        weight_sum[p] += weight;
-                        if trans[p] > 0.5 && next <= 0.5 {
-                            median[p] = depth;
-                        }
-                        if weight > best[p] {
-                            best[p] = weight;
-                            label[p] = s.label;
-                        }
-                        trans[p] = next;
                     }
                 }
                 if active == 0 {
@@ -417,17 +457,17 @@ fn render_native(
             let mut out = Vec::with_capacity(TILE * TILE);
             for y in y0..y1 {
                 for x in x0..x1 {
-                    let p = (y - y0) * TILE + (x - x0);
-                    let mut c = color[p];
+                    let st = &px[(y - y0) * TILE + (x - x0)];
+                    let mut c = st.color;
                     for (acc, b) in c.iter_mut().zip(options.background) {
-                        *acc += trans[p] * b;
+                        *acc += st.trans * b;
                     }
-                    let expected = if weight_sum[p] > 0.0 {
-                        depth_sum[p] / weight_sum[p]
+                    let expected = if st.weight_sum > 0.0 {
+                        st.depth_sum / st.weight_sum
                     } else {
                         0.0
                     };
-                    out.push((c, 1.0 - trans[p], expected, median[p], label[p]));
+                    out.push((c, 1.0 - st.trans, expected, st.median, st.label));
                 }
             }
             (t, out)
