@@ -357,19 +357,24 @@ mod tests {
         }
     }
 
-    #[test]
-    fn a_plane_has_exact_depth_and_a_cube_its_footprint() {
-        let floor = RenderItem {
+    /// A grey floor slab (label 1) whose top is the plane z = 0, `half` metres each way.
+    fn floor(half: f64) -> RenderItem {
+        RenderItem {
             mesh: Arc::new(TriangleMesh::from_shape(
                 &Shape::Cuboid {
-                    half_extents: [2.0, 2.0, 0.01],
+                    half_extents: [half, half, 0.01],
                 },
                 8,
             )),
             pose: Pose::translation(0.0, 0.0, -0.01),
             color: [200, 200, 200],
             label: 1,
-        };
+        }
+    }
+
+    #[test]
+    fn a_plane_has_exact_depth_and_a_cube_its_footprint() {
+        let floor = floor(2.0);
         let cube = RenderItem {
             mesh: Arc::new(TriangleMesh::from_shape(
                 &Shape::Cuboid {
@@ -404,17 +409,7 @@ mod tests {
     #[test]
     fn triangles_through_the_near_plane_are_clipped_not_dropped() {
         // A floor seen by a camera tilted to look along it: the floor crosses the near plane.
-        let floor = RenderItem {
-            mesh: Arc::new(TriangleMesh::from_shape(
-                &Shape::Cuboid {
-                    half_extents: [5.0, 5.0, 0.01],
-                },
-                8,
-            )),
-            pose: Pose::translation(0.0, 0.0, -0.01),
-            color: [200, 200, 200],
-            label: 1,
-        };
+        let floor = floor(5.0);
         let mut cam = top_camera(0.2);
         cam.t_world_camera = Isometry3::from_parts(
             Translation3::new(0.0, 0.0, 0.2),
@@ -440,17 +435,7 @@ mod tests {
 
     #[test]
     fn depth_noise_is_seeded_and_grows_with_distance() {
-        let floor = RenderItem {
-            mesh: Arc::new(TriangleMesh::from_shape(
-                &Shape::Cuboid {
-                    half_extents: [2.0, 2.0, 0.01],
-                },
-                8,
-            )),
-            pose: Pose::translation(0.0, 0.0, -0.01),
-            color: [200, 200, 200],
-            label: 1,
-        };
+        let floor = floor(2.0);
         let noisy = RealityOptions {
             depth_noise: 0.01,
             seed: 3,
