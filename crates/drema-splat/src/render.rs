@@ -392,7 +392,7 @@ fn render_native(
     let k = &camera.intrinsics;
     let ray = (k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32);
     // Front to back, ties broken by index for determinism.
-    splats.sort_by(|a, b| a.depth.total_cmp(&b.depth));
+    splats.par_sort_by(|a, b| a.depth.total_cmp(&b.depth));
     let tiles_x = w.div_ceil(TILE);
     let tiles_y = h.div_ceil(TILE);
     let mut bins: Vec<Vec<u32>> = vec![Vec::new(); tiles_x * tiles_y];
@@ -601,8 +601,9 @@ pub fn render(
     options: &RenderOptions,
 ) -> Vec<RenderOutput> {
     let prepared = prepare(cloud);
+    // Views in parallel too: their sorting and binning are sequential within one view.
     cameras
-        .iter()
+        .par_iter()
         .map(|camera| {
             let k = options.supersample.max(1);
             if k == 1 {
