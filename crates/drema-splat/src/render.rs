@@ -115,7 +115,9 @@ struct Projected {
     opacity: f32,
     color: [f32; 3],
     label: u16,
-    radius: f32,
+    /// Half-extent (x, y) in pixels of the box outside which the splat contributes nothing:
+    /// for 3DGS the bounding box of the ellipse where alpha falls to 1/255.
+    half: [f32; 2],
     /// For 2DGS surfels: centre `p`, scaled tangents `a`, `b` and normal `a × b`, camera frame.
     surfel: Option<Surfel>,
     /// ln(1 / (255 · opacity)): exponents below it give alpha < 1/255.
@@ -244,14 +246,8 @@ fn project(
             if det <= 0.0 || !det.is_finite() {
                 return None;
             }
-            let mid = 0.5 * (cov2[(0, 0)] + cov2[(1, 1)]);
-            let lambda = mid + (mid * mid - det).max(0.1).sqrt();
-            let radius = (3.0 * lambda.sqrt()).ceil();
-            if u + radius < 0.0 || v + radius < 0.0 || u - radius >= width || v - radius >= height {
-                return None;
-            }
-            let dir = (m - eye).normalize();
-            let color = sh::eval_f32(cloud.sh_degree, cloud.sh_of(i), &dir);
+            let conic = [cov2[(1, 1)] / det, -cov2[(0, 1)] / det, cov2[(0, 0)] / det];
+            let log_cutoff = (MIN_ALPHA / pre.opacity).ln();
             let surfel = (cloud.kind == SplatKind::Surfel2d).then(|| {
                 let a = w * Vector3::from(pre.tangents[0]);
                 let b = w * Vector3::from(pre.tangents[1]);
@@ -262,22 +258,43 @@ fn project(
                     n: a.cross(&b),
                 }
             });
-            // A surfel's footprint is bounded by its 3σ disc (plus the low-pass filter).
-            let radius = if surfel.is_some() {
-                reach.max(radius)
+            let half = if surfel.is_some() {
+                // A surfel's footprint is bounded by its 3σ disc (plus the low-pass filter).
+                let mid = 0.5 * (cov2[(0, 0)] + cov2[(1, 1)]);
+                let lambda = mid + (mid * mid - det).max(0.1).sqrt();
+                let r = reach.max((3.0 * lambda.sqrt()).ceil());
+                [r, r]
             } else {
-                radius
+                // Exactly the pixels where alpha ≥ 1/255: they satisfy dᵀ A d ≤ q with A the
+                // conic and q = −2 ln(1/(255 o)), so |dx| ≤ √(q (A⁻¹)xx), |dy| ≤ √(q (A⁻¹)yy).
+                // For an opaque splat that is gsplat's 3.33σ box; faint ones get much smaller
+                // boxes. A⁻¹ is taken from the f32 conic `ewa` evaluates (in f64); the margin
+                // covers rounding.
+                let q = -2.0 * log_cutoff as f64;
+                let (a, b, c) = (conic[0] as f64, conic[1] as f64, conic[2] as f64);
+                let det_conic = a * c - b * b;
+                if q <= 0.0 || det_conic <= 0.0 || !det_conic.is_finite() {
+                    return None;
+                }
+                let bound = |m: f64| ((q * m / det_conic).sqrt() * 1.001 + 1e-2) as f32;
+                [bound(c), bound(a)]
             };
+            let [hx, hy] = half;
+            if u + hx < 0.0 || v + hy < 0.0 || u - hx >= width || v - hy >= height {
+                return None;
+            }
+            let dir = (m - eye).normalize();
+            let color = sh::eval_f32(cloud.sh_degree, cloud.sh_of(i), &dir);
             Some(Projected {
                 mean: [u, v],
-                conic: [cov2[(1, 1)] / det, -cov2[(0, 1)] / det, cov2[(0, 0)] / det],
+                conic,
                 depth: z,
                 opacity: pre.opacity,
                 color,
                 label: cloud.labels.as_ref().map_or(0, |l| l[i]),
-                radius,
+                half,
                 surfel,
-                log_cutoff: (MIN_ALPHA / pre.opacity).ln(),
+                log_cutoff,
             })
         })
         .collect()
@@ -397,10 +414,18 @@ fn render_native(
     let tiles_y = h.div_ceil(TILE);
     let mut bins: Vec<Vec<u32>> = vec![Vec::new(); tiles_x * tiles_y];
     for (i, s) in splats.iter().enumerate() {
-        let x0 = ((s.mean[0] - s.radius).floor().max(0.0) as usize) / TILE;
-        let y0 = ((s.mean[1] - s.radius).floor().max(0.0) as usize) / TILE;
-        let x1 = ((s.mean[0] + s.radius).ceil().min(w as f32 - 1.0).max(0.0) as usize) / TILE;
-        let y1 = ((s.mean[1] + s.radius).ceil().min(h as f32 - 1.0).max(0.0) as usize) / TILE;
+        let [hx, hy] = s.half;
+        if s.mean[0] + hx < 0.0
+            || s.mean[1] + hy < 0.0
+            || s.mean[0] - hx > w as f32 - 1.0
+            || s.mean[1] - hy > h as f32 - 1.0
+        {
+            continue;
+        }
+        let x0 = ((s.mean[0] - hx).floor().max(0.0) as usize) / TILE;
+        let y0 = ((s.mean[1] - hy).floor().max(0.0) as usize) / TILE;
+        let x1 = ((s.mean[0] + hx).ceil().min(w as f32 - 1.0).max(0.0) as usize) / TILE;
+        let y1 = ((s.mean[1] + hy).ceil().min(h as f32 - 1.0).max(0.0) as usize) / TILE;
         for ty in y0..=y1.min(tiles_y - 1) {
             for tx in x0..=x1.min(tiles_x - 1) {
                 bins[ty * tiles_x + tx].push(i as u32);
@@ -415,15 +440,16 @@ fn render_native(
             let (x0, y0) = (tx * TILE, ty * TILE);
             let (x1, y1) = ((x0 + TILE).min(w), (y0 + TILE).min(h));
             // Per-pixel compositing state of the tile; Gaussians are visited once each, front
-            // to back, over the tile pixels their 3σ box covers.
+            // to back, over the tile pixels their footprint box covers.
             let mut px = [PixelState::EMPTY; TILE * TILE];
             let mut active = (x1 - x0) * (y1 - y0);
             for &i in list {
                 let s = &splats[i as usize];
-                let gx0 = ((s.mean[0] - s.radius).ceil().max(x0 as f32)) as usize;
-                let gy0 = ((s.mean[1] - s.radius).ceil().max(y0 as f32)) as usize;
-                let gx1 = ((s.mean[0] + s.radius).floor() as i64).min(x1 as i64 - 1);
-                let gy1 = ((s.mean[1] + s.radius).floor() as i64).min(y1 as i64 - 1);
+                let [hx, hy] = s.half;
+                let gx0 = ((s.mean[0] - hx).ceil().max(x0 as f32)) as usize;
+                let gy0 = ((s.mean[1] - hy).ceil().max(y0 as f32)) as usize;
+                let gx1 = ((s.mean[0] + hx).floor() as i64).min(x1 as i64 - 1);
+                let gy1 = ((s.mean[1] + hy).floor() as i64).min(y1 as i64 - 1);
                 if gx1 < gx0 as i64 || gy1 < gy0 as i64 {
                     continue;
                 }
@@ -678,6 +704,50 @@ mod tests {
         );
         assert_eq!(out.labels[0], 0);
         assert_eq!(out.alpha[0], 0.0);
+    }
+
+    #[test]
+    fn the_footprint_ends_exactly_where_alpha_falls_below_one_in_255() {
+        // At 2 m with f = 100 px, 0.02 m is 1 px; dilation adds 0.3 px². An elongated splat
+        // (σx = 4 px) and a round one of σ = 3.95 px dilated, whose 1/255 contour (3.33σ =
+        // 13.1 px) lies beyond its 3σ square (11.9 → 12 px).
+        let round = (15.3f32).sqrt() * 0.02;
+        for (sx, sy) in [(0.08f32, 0.02f32), (round, round)] {
+            for opacity in [0.99f32, 0.1] {
+                let mut cloud = GaussianCloud::new(SplatKind::Gaussian3d, 0);
+                cloud.push(
+                    [0.0, 0.0, 2.0],
+                    [sx.ln(), sy.ln(), (0.02f32).ln()],
+                    [0.0, 0.0, 0.0, 1.0],
+                    logit(opacity),
+                    &[dc([1.0, 1.0, 1.0])],
+                    None,
+                );
+                let out = &render(
+                    &cloud,
+                    &[camera(64, 32, 32.0, 16.0)],
+                    &RenderOptions::native(),
+                )[0];
+                let var_x = (sx / 0.02).powi(2) + 0.3;
+                let var_y = (sy / 0.02).powi(2) + 0.3;
+                for y in 0..32 {
+                    for x in 0..64 {
+                        let (dx, dy) = (x as f32 - 32.0, y as f32 - 16.0);
+                        let want = opacity * (-0.5 * (dx * dx / var_x + dy * dy / var_y)).exp();
+                        let got = out.alpha[y * 64 + x];
+                        if want >= 1.0 / 255.0 + 1e-5 {
+                            assert!((got - want).abs() < 1e-4, "({x}, {y}): {got} vs {want}");
+                        } else if want < 1.0 / 255.0 - 1e-5 {
+                            assert_eq!(got, 0.0, "({x}, {y}) should be empty: {want}");
+                        }
+                    }
+                }
+                if opacity > 0.5 {
+                    // 13 px out along x and y: inside the 1/255 contour, outside 3σ.
+                    assert!(out.alpha[16 * 64 + 32 + 13] > 0.0);
+                }
+            }
+        }
     }
 
     #[test]
