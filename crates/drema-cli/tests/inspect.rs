@@ -3,13 +3,11 @@
 
 #![allow(clippy::unwrap_used)] // a failed unwrap is a failed test
 
-use std::process::Command;
+mod common;
+
+use common::{cli, run_ok};
 
 use drema_core::format::{WriteOptions, write_episode};
-
-fn cli() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_drema-cli"))
-}
 
 #[test]
 fn inspect_prints_topics_cameras_keyframes_task_and_duration() {
@@ -21,12 +19,7 @@ fn inspect_prints_topics_cameras_keyframes_task_and_duration() {
         &WriteOptions::default(),
     )
     .unwrap();
-    let out = cli().arg("inspect").arg(&path).output().unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let out = run_ok(cli().arg("inspect").arg(&path));
     let text = String::from_utf8(out.stdout).unwrap();
     for needle in [
         "format_reference",
@@ -89,15 +82,7 @@ fn inspect_fails_cleanly_on_bad_files() {
 
 #[test]
 fn bench_sim_runs_and_reports_json() {
-    let out = cli()
-        .args(["bench", "sim", "--runs", "1", "--json"])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let out = run_ok(cli().args(["bench", "sim", "--runs", "1", "--json"]));
     let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(json["waypoints_per_run"], 6);
     assert_eq!(json["all_reached"], true);

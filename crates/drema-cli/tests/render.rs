@@ -2,7 +2,9 @@
 
 #![allow(clippy::unwrap_used)] // a failed unwrap is a failed test
 
-use std::process::Command;
+mod common;
+
+use common::{cli, run_ok};
 
 use drema_splat::cloud::{GaussianCloud, SplatKind};
 use drema_splat::ply::write_ply;
@@ -25,27 +27,22 @@ fn render_writes_colour_depth_and_label_pngs() {
     }
     write_ply(&ply, &cloud).unwrap();
     let out = dir.path().join("views");
-    let run = Command::new(env!("CARGO_BIN_EXE_drema-cli"))
-        .args(["render"])
-        .arg(&ply)
-        .args(["--out"])
-        .arg(&out)
-        .args([
-            "--eye",
-            "0.8,0,0.6",
-            "--width",
-            "64",
-            "--height",
-            "48",
-            "--supersample",
-            "2",
-        ])
-        .output()
-        .unwrap();
-    assert!(
-        run.status.success(),
-        "{}",
-        String::from_utf8_lossy(&run.stderr)
+    run_ok(
+        cli()
+            .args(["render"])
+            .arg(&ply)
+            .args(["--out"])
+            .arg(&out)
+            .args([
+                "--eye",
+                "0.8,0,0.6",
+                "--width",
+                "64",
+                "--height",
+                "48",
+                "--supersample",
+                "2",
+            ]),
     );
     for kind in ["color", "depth", "labels"] {
         let png = std::fs::read(out.join(format!("view_000_{kind}.png"))).unwrap();
@@ -56,7 +53,7 @@ fn render_writes_colour_depth_and_label_pngs() {
         b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nend_header\n1\n",
     )
     .unwrap();
-    let bad = Command::new(env!("CARGO_BIN_EXE_drema-cli"))
+    let bad = cli()
         .arg("render")
         .arg(&ply)
         .arg("--out")

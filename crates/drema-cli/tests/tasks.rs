@@ -2,14 +2,12 @@
 
 #![allow(clippy::unwrap_used)] // a failed unwrap is a failed test
 
-use std::process::Command;
+mod common;
+
+use common::{cli, run_ok};
 
 use drema_core::episode::EpisodeKind;
 use drema_core::format::EpisodeReader;
-
-fn cli() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_drema-cli"))
-}
 
 #[test]
 fn list_names_every_task() {
@@ -31,27 +29,22 @@ fn list_names_every_task() {
 #[test]
 fn record_writes_demos_that_inspect_reads() {
     let dir = tempfile::tempdir().unwrap();
-    let out = cli()
-        .args([
-            "tasks",
-            "record",
-            "--task",
-            "slide_block",
-            "--episodes",
-            "2",
-            "--seed",
-            "4",
-            "--size",
-            "32",
-            "--out",
-        ])
-        .arg(dir.path())
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    run_ok(
+        cli()
+            .args([
+                "tasks",
+                "record",
+                "--task",
+                "slide_block",
+                "--episodes",
+                "2",
+                "--seed",
+                "4",
+                "--size",
+                "32",
+                "--out",
+            ])
+            .arg(dir.path()),
     );
     for seed in [4, 5] {
         let path = dir.path().join(format!("slide_block_{seed:06}.mcap"));
@@ -83,18 +76,13 @@ fn record_writes_demos_that_inspect_reads() {
 fn scan_and_sample_write_the_inputs_of_build() {
     let dir = tempfile::tempdir().unwrap();
     let scan = dir.path().join("scan.mcap");
-    let out = cli()
-        .args([
-            "tasks", "scan", "--task", "pick_cup", "--views", "6", "--width", "64", "--height",
-            "48", "--out",
-        ])
-        .arg(&scan)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    run_ok(
+        cli()
+            .args([
+                "tasks", "scan", "--task", "pick_cup", "--views", "6", "--width", "64", "--height",
+                "48", "--out",
+            ])
+            .arg(&scan),
     );
     let reader = EpisodeReader::open(&scan).unwrap();
     assert_eq!(reader.metadata().kind, EpisodeKind::Scan);
@@ -109,16 +97,7 @@ fn scan_and_sample_write_the_inputs_of_build() {
     assert!(!too_big.status.success());
 
     let sample = dir.path().join("sample");
-    let out = cli()
-        .args(["sample", "--out"])
-        .arg(&sample)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    run_ok(cli().args(["sample", "--out"]).arg(&sample));
     let scan = EpisodeReader::open(sample.join("scan.mcap")).unwrap();
     assert_eq!(scan.read_camera("scan").unwrap().len(), 120);
     let demo = EpisodeReader::open(sample.join("demos/slide_block_000000.mcap")).unwrap();
@@ -128,17 +107,12 @@ fn scan_and_sample_write_the_inputs_of_build() {
 #[test]
 fn pictures_are_png_files() {
     let dir = tempfile::tempdir().unwrap();
-    let out = cli()
-        .args([
-            "tasks", "pictures", "--width", "48", "--height", "32", "--out",
-        ])
-        .arg(dir.path())
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    run_ok(
+        cli()
+            .args([
+                "tasks", "pictures", "--width", "48", "--height", "32", "--out",
+            ])
+            .arg(dir.path()),
     );
     let png = std::fs::read(dir.path().join("lid_on_jar_goal.png")).unwrap();
     assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
