@@ -443,12 +443,10 @@ fn render_native(
             // to back, over the tile pixels their footprint box covers.
             let mut px = [PixelState::EMPTY; TILE * TILE];
             let mut active = (x1 - x0) * (y1 - y0);
-            // Per tile row, the span [lo, hi] (tile x) holding its unsaturated pixels; a row
-            // whose pixels are all saturated has lo > hi and is skipped.
+            // Per tile row, the span [lo, end) (tile x) holding its unsaturated pixels; a row
+            // whose pixels are all saturated has an empty span and is skipped.
             let mut span = [(0usize, 0usize); TILE];
-            span[..y1 - y0].fill((0, x1 - x0 - 1));
-            let mut row_active = [0usize; TILE];
-            row_active[..y1 - y0].fill(x1 - x0);
+            span[..y1 - y0].fill((0, x1 - x0));
             for &i in list {
                 let s = &splats[i as usize];
                 let [hx, hy] = s.half;
@@ -461,13 +459,13 @@ fn render_native(
                 }
                 for y in gy0..=gy1 as usize {
                     let r = y - y0;
-                    if row_active[r] == 0 {
+                    let (lo, end) = span[r];
+                    if lo >= end {
                         continue;
                     }
-                    let (lo, hi) = span[r];
-                    let (xa, xb) = (gx0.max(x0 + lo), (gx1 as usize).min(x0 + hi));
+                    let (xa, xb) = (gx0.max(x0 + lo), (gx1 as usize + 1).min(x0 + end));
                     let row = &mut px[r * TILE..(r + 1) * TILE];
-                    for x in xa..=xb {
+                    for x in xa..xb {
                         let st = &mut row[x - x0];
                         if st.done {
                             continue;
@@ -485,19 +483,16 @@ fn render_native(
                         }
                         if st.add(alpha, depth, &s.color, s.label) {
                             active -= 1;
-                            row_active[r] -= 1;
                         }
                     }
-                    if row_active[r] > 0 {
-                        let (mut lo, mut hi) = span[r];
-                        while row[lo].done {
-                            lo += 1;
-                        }
-                        while row[hi].done {
-                            hi -= 1;
-                        }
-                        span[r] = (lo, hi);
+                    let (mut lo, mut end) = span[r];
+                    while lo < end && row[lo].done {
+                        lo += 1;
                     }
+                    while end > lo && row[end - 1].done {
+                        end -= 1;
+                    }
+                    span[r] = (lo, end);
                 }
                 if active == 0 {
                     break;
