@@ -10,11 +10,13 @@ use std::time::Instant;
 use anyhow::Context;
 use clap::{Parser, Subcommand};
 use drema_core::format::{EpisodeReader, EpisodeSummary, WriteOptions, write_episode};
+use drema_sim::build::{BuildEvent, BuildOptions, build};
 use drema_sim::execute::{ExecutionOptions, execute_keyframes};
 use drema_sim::record::{
     CameraRig, RecordOptions, ScanOptions, SceneView, record_demo, record_scan,
 };
 use drema_sim::tasks::{Placement, TaskKind, expert_success};
+use drema_sim::world::WorldModel;
 use indicatif::{ProgressBar, ProgressStyle};
 
 /// drema turns a few robot demonstrations into many verified new ones.
@@ -27,13 +29,14 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Validate an episode MCAP file and print its task, topics, cameras, keyframes and duration.
+    /// Validate an episode MCAP file (or a world-model directory) and print a summary: task,
+    /// topics, cameras, keyframes and duration (objects, Gaussians, table, coverage).
     ///
     /// The whole file is decoded, so a zero exit status means the file is a valid drema
-    /// episode. On a bad file the message names the file and the problem, and the exit status
-    /// is 2.
+    /// episode (or world). On a bad file the message names the file and the problem, and the
+    /// exit status is 2.
     Inspect {
-        /// The episode (`.mcap`) to inspect.
+        /// The episode (`.mcap`) or world directory to inspect.
         file: PathBuf,
         /// Print the summary as JSON instead of text.
         #[arg(long)]
@@ -77,6 +80,42 @@ enum Command {
         /// Supersampling factor.
         #[arg(long, default_value_t = 4)]
         supersample: u32,
+    },
+    /// Build the world model of a scan (real2sim): table, objects with meshes, colliders and
+    /// Gaussians, background and robot Gaussians; prints the coverage of the policy cameras.
+    Build {
+        /// The scan (an episode MCAP with RGB-D views, camera poses, optional instance masks
+        /// and the robot's joint state).
+        scan: PathBuf,
+        /// Output world directory (written atomically; an existing world there is replaced).
+        #[arg(short, long)]
+        out: PathBuf,
+        /// Gaussians trained elsewhere (INRIA 3DGS or 2DGS PLY, world frame) to split into
+        /// objects by multi-view mask voting instead of initialising surfels.
+        #[arg(long)]
+        splats: Option<PathBuf>,
+        /// An episode whose cameras are the policy cameras to report coverage for (default: the
+        /// reference rig's front, left_shoulder and right_shoulder).
+        #[arg(long)]
+        cameras: Option<PathBuf>,
+        /// Ignore the scan's instance masks and find objects by clustering.
+        #[arg(long)]
+        no_masks: bool,
+        /// Object density, kg/m³ (mass = density × mesh volume).
+        #[arg(long, default_value_t = 700.0)]
+        density: f64,
+        /// Objects (by name) that never move; repeatable.
+        #[arg(long)]
+        fixed: Vec<String>,
+        /// TSDF voxel, metres.
+        #[arg(long, default_value_t = 0.002)]
+        voxel: f64,
+        /// Seed of the random steps (RANSAC).
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Print the manifest as JSON when done.
+        #[arg(long)]
+        json: bool,
     },
     /// Write the built-in sample: a scan and one demonstration of slide_block.
     Sample {
@@ -155,6 +194,33 @@ enum Tasks {
         #[arg(long)]
         task: Option<String>,
         /// Print the results as JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Scan a task's scene, build its world model and measure it against the ground truth:
+    /// object position error, mesh Chamfer distance, render PSNR and depth error at the policy
+    /// cameras, build time; writes the world and side-by-side previews.
+    Quality {
+        /// Task names (default: all).
+        #[arg(long)]
+        task: Vec<String>,
+        /// Seed of the scene.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Scan views.
+        #[arg(long, default_value_t = 120)]
+        views: usize,
+        /// Scan image width, pixels.
+        #[arg(long, default_value_t = 320)]
+        width: u32,
+        /// Scan image height, pixels.
+        #[arg(long, default_value_t = 240)]
+        height: u32,
+        /// Output folder (created): <task>/world/ and <task>_<camera>.png previews
+        /// (world model left, reality right).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Print the reports as JSON.
         #[arg(long)]
         json: bool,
     },
@@ -256,6 +322,52 @@ fn main() -> ExitCode {
             (width, height, fov, supersample),
         )),
         Command::Sample { out } => report(sample(&out)),
+        Command::Build {
+            scan,
+            out,
+            splats,
+            cameras,
+            no_masks,
+            density,
+            fixed,
+            voxel,
+            seed,
+            json,
+        } => {
+            let run = || -> anyhow::Result<()> {
+                let mut options = BuildOptions {
+                    use_masks: !no_masks,
+                    density,
+                    fixed_objects: fixed,
+                    tsdf_voxel: voxel,
+                    seed,
+                    ..BuildOptions::default()
+                };
+                anyhow::ensure!(
+                    density.is_finite() && density > 0.0,
+                    "--density must be positive"
+                );
+                anyhow::ensure!(
+                    voxel.is_finite() && voxel >= 0.0005,
+                    "--voxel must be at least 0.0005 m"
+                );
+                if let Some(path) = &splats {
+                    let cloud = drema_splat::ply::read_ply(path)?;
+                    options.splats = Some((path.display().to_string(), cloud));
+                }
+                if let Some(path) = &cameras {
+                    options.policy_cameras = policy_cameras(path)?;
+                }
+                build_world(&scan, &out, &options, json)
+            };
+            match run() {
+                Ok(()) => ExitCode::SUCCESS,
+                Err(e) => {
+                    eprintln!("error: {e:#}");
+                    ExitCode::from(2)
+                }
+            }
+        }
         Command::Schema => {
             for (name, schema) in drema_core::format::record_schemas() {
                 println!("// {name}\n{}\n", String::from_utf8_lossy(&schema));
@@ -266,6 +378,15 @@ fn main() -> ExitCode {
 }
 
 fn inspect(file: &PathBuf, json: bool) -> anyhow::Result<()> {
+    if file.is_dir() {
+        let world = WorldModel::load(file)?;
+        if json {
+            println!("{}", serde_json::to_string_pretty(&world.manifest)?);
+        } else {
+            print!("{}", world_summary(file, &world));
+        }
+        return Ok(());
+    }
     let reader = EpisodeReader::open(file)?;
     let summary = EpisodeSummary::of(&reader)?;
     if json {
@@ -442,6 +563,92 @@ fn tasks(command: Tasks) -> anyhow::Result<()> {
             }
             if json {
                 println!("{}", serde_json::to_string_pretty(&results)?);
+            }
+        }
+        Tasks::Quality {
+            task,
+            seed,
+            views,
+            width,
+            height,
+            out,
+            json,
+        } => {
+            let list = if task.is_empty() {
+                TaskKind::ALL.to_vec()
+            } else {
+                task.iter()
+                    .map(|t| task_named(t))
+                    .collect::<anyhow::Result<_>>()?
+            };
+            let mut reports = Vec::new();
+            for t in list {
+                let instance = t.instance(0, seed, Placement::InDistribution);
+                let scan = record_scan(
+                    &instance,
+                    &ScanOptions {
+                        views,
+                        width,
+                        height,
+                        ..Default::default()
+                    },
+                )?;
+                let options = BuildOptions::default();
+                let bar = progress(1, t.name());
+                let world = build(&scan, t.name(), &options, &mut |e: BuildEvent| {
+                    bar.set_length(e.total as u64);
+                    bar.set_position(e.done as u64);
+                })?;
+                bar.finish_and_clear();
+                let (report, previews) =
+                    drema_sim::quality::assess(&instance, &world, &options.policy_cameras)?;
+                if let Some(dir) = &out {
+                    std::fs::create_dir_all(dir)
+                        .with_context(|| format!("creating {}", dir.display()))?;
+                    world.save(&dir.join(t.name()).join("world"))?;
+                    for (camera, a, b) in &previews {
+                        write_atomically(
+                            &dir.join(format!("{}_{camera}.png", t.name())),
+                            &drema_sim::quality::side_by_side(a, b).to_png(),
+                        )?;
+                    }
+                }
+                if !json {
+                    println!(
+                        "{} (seed {seed}, {views} views {width}×{height}, build {:.1} s)",
+                        t.name(),
+                        world.manifest.build.seconds
+                    );
+                    for o in &report.objects {
+                        println!(
+                            "  {:<14} position {:6.2} mm  chamfer {:5.2} mm  volume {:7.1}/{:7.1} cm³  {:5.1} s",
+                            o.name,
+                            o.position_error * 1e3,
+                            o.chamfer * 1e3,
+                            o.volume_built * 1e6,
+                            o.volume_true * 1e6,
+                            o.build_seconds
+                        );
+                    }
+                    for c in &report.cameras {
+                        println!(
+                            "  camera {:<14} PSNR {:5.1} dB  depth error {:5.1} mm  within 1 cm {:5.1} %  coverage {:5.1} %",
+                            c.camera,
+                            c.psnr,
+                            c.depth_error * 1e3,
+                            c.depth_within_1cm * 100.0,
+                            c.coverage * 100.0
+                        );
+                    }
+                }
+                reports.push((report, world.manifest.build.seconds));
+            }
+            if json {
+                let v: Vec<_> = reports
+                    .iter()
+                    .map(|(r, s)| serde_json::json!({"report": r, "build_seconds": s}))
+                    .collect();
+                println!("{}", serde_json::to_string_pretty(&v)?);
             }
         }
         Tasks::Pictures { out, width, height } => {
@@ -756,4 +963,129 @@ fn render(s: &EpisodeSummary) -> String {
         );
     }
     out
+}
+
+/// The policy cameras of an episode: the first observation of each camera.
+fn policy_cameras(path: &Path) -> anyhow::Result<Vec<drema_core::camera::CameraFrame>> {
+    let reader = EpisodeReader::open(path)?;
+    let mut out = Vec::new();
+    for name in reader.camera_names() {
+        if let Some(o) = reader.read_camera(&name)?.into_iter().next() {
+            out.push(o.camera);
+        }
+    }
+    anyhow::ensure!(
+        !out.is_empty(),
+        "{}: the episode has no cameras",
+        path.display()
+    );
+    Ok(out)
+}
+
+fn build_world(scan: &Path, out: &Path, options: &BuildOptions, json: bool) -> anyhow::Result<()> {
+    let episode = EpisodeReader::open(scan)?.read_episode()?;
+    let bar = ProgressBar::new(1);
+    bar.set_style(
+        ProgressStyle::with_template("{prefix:>12} [{bar:30}] {pos}/{len} {msg}")
+            .expect("a valid template")
+            .progress_chars("=> "),
+    );
+    let source = scan.display().to_string();
+    let world = build(&episode, &source, options, &mut |e: BuildEvent| {
+        bar.set_prefix(format!("{:?}", e.stage).to_lowercase());
+        bar.set_length(e.total as u64);
+        bar.set_position(e.done as u64);
+        bar.set_message(e.message);
+    })?;
+    bar.finish_and_clear();
+    world.save(out)?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&world.manifest)?);
+    } else {
+        print!("{}", world_summary(out, &world));
+        println!(
+            "wrote {} in {:.1} s",
+            out.display(),
+            world.manifest.build.seconds
+        );
+    }
+    Ok(())
+}
+
+fn world_summary(dir: &Path, world: &WorldModel) -> String {
+    use std::fmt::Write;
+    let m = &world.manifest;
+    let mut s = String::new();
+    let _ = writeln!(s, "world      {}", dir.display());
+    let _ = writeln!(
+        s,
+        "source     {} (task {}, {} views, objects from {})",
+        m.source.scan,
+        m.source.task,
+        m.build.views,
+        if m.source.splats.is_some() {
+            "trained splats split by mask voting"
+        } else if m.build.from_masks {
+            "instance masks"
+        } else {
+            "clustering"
+        }
+    );
+    let p = m.table.plane;
+    let _ = writeln!(
+        s,
+        "table      plane {:.3}x {:+.3}y {:+.3}z {:+.4} = 0, {}-gon outline, {:.0} % inliers",
+        p[0],
+        p[1],
+        p[2],
+        p[3],
+        m.table.hull.len(),
+        m.table.inlier_fraction * 100.0
+    );
+    let _ = writeln!(s, "objects    {}", world.objects.len());
+    for o in &world.objects {
+        let t = o.pose.translation.vector;
+        let _ = writeln!(
+            s,
+            "  {:>2} {:<16} at ({:.3}, {:.3}, {:.3}) m  {:7.1} cm³  {:6.3} kg  {:>6} Gaussians  {:>5} triangles  {} collider parts{}",
+            o.record.label,
+            o.record.name,
+            t.x,
+            t.y,
+            t.z,
+            o.record.volume * 1e6,
+            o.record.mass,
+            o.gaussians.len(),
+            o.mesh.triangles.len(),
+            o.collider.len(),
+            match (o.record.fixed, o.record.collidable) {
+                (_, false) => ", flat marker (fixed, no contacts)",
+                (true, true) => ", fixed",
+                _ => "",
+            }
+        );
+    }
+    let _ = writeln!(s, "background {} Gaussians", world.background.len());
+    if let Some(r) = &world.robot {
+        let _ = writeln!(
+            s,
+            "robot      {} Gaussians on {} links",
+            r.gaussians.len(),
+            r.record.links.len()
+        );
+    } else {
+        let _ = writeln!(s, "robot      none");
+    }
+    for c in &m.coverage {
+        let _ = writeln!(
+            s,
+            "coverage   {:<16} {:5.1} %",
+            c.camera,
+            c.fraction * 100.0
+        );
+    }
+    for w in &m.build.warnings {
+        let _ = writeln!(s, "warning    {w}");
+    }
+    s
 }

@@ -13,14 +13,17 @@
 //! motion (there is no motion planner).
 
 pub mod bench;
+pub mod build;
 mod convert;
 pub mod evaluate;
 pub mod execute;
 pub mod physics;
+pub mod quality;
 pub mod reality;
 pub mod record;
 pub mod robot;
 pub mod tasks;
+pub mod world;
 
 use std::path::PathBuf;
 

@@ -516,6 +516,26 @@ impl Scene {
             .insert_with_parent(collider, body, &mut self.world.bodies);
     }
 
+    /// Adds a fixed, collidable convex solid that is not an object (not in
+    /// [`Scene::object_poses`]): a reconstructed table slab, say. `vertices` in the world frame,
+    /// metres; the collider is their convex hull.
+    pub fn add_fixed_hull(&mut self, vertices: &[[f64; 3]], friction: f64) -> Result<(), SimError> {
+        let points: Vec<rapier3d::math::Vector> = vertices
+            .iter()
+            .map(|v| vec_to_rapier(&Vector3::from(*v)))
+            .collect();
+        let shape = SharedShape::convex_hull(&points).ok_or_else(|| SimError::InvalidObject {
+            object: "table".into(),
+            problem: "the table hull is degenerate (flat or too few points)".into(),
+        })?;
+        let body = self.world.bodies.insert(RigidBodyBuilder::fixed());
+        let collider = ColliderBuilder::new(shape).friction(friction as f32);
+        self.world
+            .colliders
+            .insert_with_parent(collider, body, &mut self.world.bodies);
+        Ok(())
+    }
+
     /// Adds an object; names must be unique.
     pub fn add_object(&mut self, spec: &ObjectSpec) -> Result<(), SimError> {
         let bad = |problem: String| SimError::InvalidObject {

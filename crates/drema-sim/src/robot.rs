@@ -456,6 +456,27 @@ impl RobotModel {
         out
     }
 
+    /// `T_base_link` of every link of the URDF tree (not only the chain), with each movable
+    /// joint at its position in `joints` (by name; absent joints at 0, mimic joints follow their
+    /// own entry), in the robot's base frame, root first.
+    pub fn link_poses_for(
+        &self,
+        joints: &drema_core::episode::JointState,
+    ) -> Vec<(String, Isometry3<f64>)> {
+        let mut out = vec![(self.root_link.clone(), Isometry3::identity())];
+        let mut frontier = vec![(self.root_link.clone(), Isometry3::identity())];
+        while let Some((link, t)) = frontier.pop() {
+            for j in self.urdf.joints.iter().filter(|j| j.parent.link == link) {
+                let cj = chain_joint(j);
+                let q = joints.position(&j.name).unwrap_or(0.0);
+                let child = t * cj.origin * cj.motion(q);
+                out.push((cj.child_link.clone(), child));
+                frontier.push((cj.child_link, child));
+            }
+        }
+        out
+    }
+
     /// `T_base_tcp` for arm joint positions `q`.
     pub fn fk(&self, q: &[f64]) -> Isometry3<f64> {
         self.walk_chain(q, |_, _| {})

@@ -14,8 +14,10 @@ pub mod bench;
 pub mod cloud;
 pub mod filter;
 pub mod ply;
+pub mod recon;
 pub mod render;
 pub mod sh;
+pub mod tsdf;
 
 /// Everything that can be wrong with a Gaussian cloud or its file, naming the source.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

@@ -7,7 +7,9 @@ use nalgebra::{DMatrix, Matrix3, Vector3};
 /// Highest supported degree.
 pub const MAX_DEGREE: usize = 3;
 
-const C0: f64 = 0.282_094_791_773_878_14;
+/// The degree-0 SH basis constant 1/(2√π): colour = 0.5 + C0 · DC.
+pub const SH_C0: f64 = 0.282_094_791_773_878_14;
+const C0: f64 = SH_C0;
 const C1: f64 = 0.488_602_511_902_919_9;
 const C2: [f64; 5] = [
     1.092_548_430_592_079_2,
