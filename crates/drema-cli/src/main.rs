@@ -216,6 +216,9 @@ enum Tasks {
         /// Scan image height, pixels.
         #[arg(long, default_value_t = 240)]
         height: u32,
+        /// Scan depth noise coefficient: σ = k·z² metres.
+        #[arg(long, default_value_t = 0.0)]
+        depth_noise: f64,
         /// Output folder (created): <task>/world/ and <task>_<camera>.png previews
         /// (world model left, reality right).
         #[arg(long)]
@@ -571,6 +574,7 @@ fn tasks(command: Tasks) -> anyhow::Result<()> {
             views,
             width,
             height,
+            depth_noise,
             out,
             json,
         } => {
@@ -590,6 +594,7 @@ fn tasks(command: Tasks) -> anyhow::Result<()> {
                         views,
                         width,
                         height,
+                        depth_noise,
                         ..Default::default()
                     },
                 )?;

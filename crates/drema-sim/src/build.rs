@@ -28,7 +28,7 @@ use std::collections::{BTreeMap, HashMap, HashSet};
 use std::time::Instant;
 
 use drema_core::camera::CameraFrame;
-use drema_core::episode::{Episode, JointState};
+use drema_core::episode::{Episode, EpisodeKind, JointState};
 use drema_core::geometry::{Pose, PoseRecord};
 use drema_core::image::{DepthImage, RgbImage};
 use drema_splat::cloud::GaussianCloud;
@@ -437,6 +437,12 @@ pub fn build(
     };
 
     // 1. Views.
+    if scan.metadata.kind != EpisodeKind::Scan {
+        return Err(BuildError::Scan {
+            file,
+            problem: "this is a demonstration episode (kind = episode), not a scan of a static scene (kind = scan)".into(),
+        });
+    }
     let mut views = Vec::new();
     for (name, list) in &scan.observations {
         for (index, o) in list.iter().enumerate() {
@@ -1040,7 +1046,12 @@ fn segment_by_masks(
         }
         let mut map = HashMap::new();
         for (l, (pts, robot)) in segments {
-            if pts.len() < 10 || robot > pts.len() {
+            let named_robot = scan
+                .metadata
+                .mask_labels
+                .get(&l)
+                .is_some_and(|n| n == "robot");
+            if pts.len() < 10 || robot > pts.len() || named_robot {
                 continue; // too small, or the robot
             }
             let voxels: HashSet<[i32; 3]> = pts.iter().map(key).collect();

@@ -4,11 +4,12 @@
 //! rasterizer and a wgpu backend), depth post-filters, reconstruction from RGB-D and TSDF mesh
 //! extraction. It knows nothing about robots or tasks.
 //!
-//! Status: [`cloud`] (the cloud type and its rigid transforms), [`ply`] (3DGS/2DGS PLY read and
-//! write), [`sh`] (spherical harmonics and their rotation), [`render`] (the CPU renderer: 3DGS
-//! EWA and 2DGS ray–surfel) and [`filter`] (depth post-filters) exist (PLY reading includes
-//! SuperSplat's compressed.ply); parity tests against gsplat, the renderer's speed target, the wgpu backend
-//! and reconstruction are still to come (issues \[4\], \[5\], \[8\]).
+//! Modules: [`cloud`] (the cloud type and its rigid transforms), [`ply`] (3DGS/2DGS PLY read and
+//! write, SuperSplat's compressed.ply), [`sh`] (spherical harmonics and their rotation),
+//! [`render`] (the CPU renderer: 3DGS EWA and 2DGS ray–surfel), [`filter`] (depth post-filters),
+//! [`tsdf`] (TSDF fusion and closed marching-cubes meshes), [`recon`] (surfel Gaussians from
+//! RGB-D) and [`bench`](mod@bench). Still to come: the wgpu backend (issue \[8\]) and the renderer's speed
+//! target (issue \[4\]).
 
 pub mod bench;
 pub mod cloud;
