@@ -166,9 +166,12 @@ enum Tasks {
         /// Output file.
         #[arg(long)]
         out: PathBuf,
-        /// Number of views.
+        /// Number of views on the orbit around the table.
         #[arg(long, default_value_t = 120)]
         views: usize,
+        /// Extra views circling the robot, so that its whole arm is seen.
+        #[arg(long, default_value_t = 24)]
+        robot_views: usize,
         /// Image width, pixels (at most 1280).
         #[arg(long, default_value_t = 320)]
         width: u32,
@@ -272,6 +275,17 @@ enum Bench {
 }
 
 fn main() -> ExitCode {
+    // parry's VHACD can panic inside its convex hull; drema-sim catches it, retries and reports
+    // a warning, so its message would only alarm: keep it off the terminal.
+    let default_hook = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        let caught = info
+            .location()
+            .is_some_and(|l| l.file().contains("parry3d") && l.file().contains("convex_hull"));
+        if !caught {
+            default_hook(info);
+        }
+    }));
     let cli = Cli::parse();
     match cli.command {
         Command::Inspect { file, json } => match inspect(&file, json) {
@@ -512,6 +526,7 @@ fn tasks(command: Tasks) -> anyhow::Result<()> {
             variation,
             out,
             views,
+            robot_views,
             width,
             height,
             depth_noise,
@@ -520,6 +535,7 @@ fn tasks(command: Tasks) -> anyhow::Result<()> {
             let instance = task.instance(variation, seed, Placement::InDistribution);
             let options = ScanOptions {
                 views,
+                robot_views,
                 width,
                 height,
                 depth_noise,
@@ -528,7 +544,8 @@ fn tasks(command: Tasks) -> anyhow::Result<()> {
             let scan = record_scan(&instance, &options)?;
             write_episode(&out, &scan, &WriteOptions::default())?;
             println!(
-                "wrote a {views}-view {width}×{height} scan of {} to {}",
+                "wrote a {}-view {width}×{height} scan of {} to {}",
+                views + robot_views,
                 task.name(),
                 out.display()
             );

@@ -629,10 +629,13 @@ pub fn build(
         }
         let mut heights: Vec<f64> = pts.iter().map(|p| table.height(p)).collect();
         heights.sort_by(f64::total_cmp);
-        let top = heights[(heights.len() * 99 / 100).min(heights.len() - 1)];
-        let flat = top < options.flat_height;
+        // Robust to depth noise: a marker's 90th-percentile height stays near its top, and its
+        // median height is its top (only the top face is seen).
+        let p90 = heights[(heights.len() * 9 / 10).min(heights.len() - 1)];
+        let median = heights[heights.len() / 2];
+        let flat = p90 < options.flat_height;
         let (mesh, collider) = if flat {
-            let prism = flat_prism(&pts, &table, top.max(0.002));
+            let prism = flat_prism(&pts, &table, median.max(0.001));
             (prism.clone(), vec![prism])
         } else {
             let mesh = fuse_mesh(&views, &labels, label, &pts, &table, options)?;
@@ -640,7 +643,7 @@ pub fn build(
                 warnings.push(format!("object {name}: no closed surface; skipped"));
                 continue;
             }
-            let parts = convex_parts(&mesh, options.max_convex_parts);
+            let parts = convex_parts(&mesh, options.max_convex_parts, &mut warnings, name);
             (mesh, parts)
         };
         let c = mesh.volume_centroid();
@@ -1368,7 +1371,7 @@ fn flat_prism(pts: &[Point3<f64>], table: &Table, height: f64) -> Mesh {
 }
 
 /// Convex parts of a closed mesh (parry's VHACD, exact hulls), or its hull when that fails.
-fn convex_parts(mesh: &Mesh, max_parts: u32) -> Vec<Mesh> {
+fn convex_parts(mesh: &Mesh, max_parts: u32, warnings: &mut Vec<String>, name: &str) -> Vec<Mesh> {
     use rapier3d::math::Vector;
     use rapier3d::parry::transformation::vhacd::{VHACD, VHACDParameters};
     let points: Vec<Vector> = mesh
@@ -1381,9 +1384,28 @@ fn convex_parts(mesh: &Mesh, max_parts: u32) -> Vec<Mesh> {
         max_convex_hulls: max_parts.max(1),
         ..Default::default()
     };
-    let decomposition = VHACD::decompose(&params, &points, &mesh.triangles, true);
-    let parts: Vec<Mesh> = decomposition
-        .compute_exact_convex_hulls(&points, &mesh.triangles)
+    // parry's VHACD can panic inside its convex hull on degenerate voxel parts (seen on a 5 cm
+    // cube); that must not take the build down: retry at other resolutions, then fall back to
+    // the mesh's convex hull.
+    let hulls = [64u32, 48, 80].into_iter().find_map(|resolution| {
+        let params = VHACDParameters {
+            resolution,
+            ..params.clone()
+        };
+        std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            VHACD::decompose(&params, &points, &mesh.triangles, true)
+                .compute_exact_convex_hulls(&points, &mesh.triangles)
+        }))
+        .ok()
+        .or_else(|| {
+            warnings.push(format!(
+                "object {name}: parry's VHACD failed at resolution {resolution} (a caught panic in its convex hull); retried"
+            ));
+            None
+        })
+    });
+    let parts: Vec<Mesh> = hulls
+        .unwrap_or_default()
         .into_iter()
         .filter(|(v, t)| v.len() >= 4 && !t.is_empty())
         .map(|(v, t)| Mesh {
@@ -1397,14 +1419,16 @@ fn convex_parts(mesh: &Mesh, max_parts: u32) -> Vec<Mesh> {
     if !parts.is_empty() {
         return parts;
     }
-    let (v, t) = rapier3d::parry::transformation::convex_hull(&points);
-    vec![Mesh {
-        vertices: v
-            .iter()
-            .map(|p| [p.x as f64, p.y as f64, p.z as f64])
-            .collect(),
-        triangles: t,
-    }]
+    match rapier3d::parry::transformation::try_convex_hull(&points) {
+        Ok((v, t)) => vec![Mesh {
+            vertices: v
+                .iter()
+                .map(|p| [p.x as f64, p.y as f64, p.z as f64])
+                .collect(),
+            triangles: t,
+        }],
+        Err(_) => Vec::new(),
+    }
 }
 
 /// Which points lie within a margin of an object (its Gaussians, world frame).

@@ -375,6 +375,9 @@ pub struct ScanOptions {
     pub fov: f64,
     /// Depth noise (see [`RealityOptions::depth_noise`]).
     pub depth_noise: f64,
+    /// Extra views after the orbit that circle the robot (1 m from its base, 0.6–1.1 m high,
+    /// looking at its upper arm), so that its hand has Gaussians too (24 by default).
+    pub robot_views: usize,
 }
 
 impl Default for ScanOptions {
@@ -387,6 +390,7 @@ impl Default for ScanOptions {
             heights: [0.35, 0.8],
             fov: 55f64.to_radians(),
             depth_noise: 0.0,
+            robot_views: 24,
         }
     }
 }
@@ -418,8 +422,8 @@ pub fn record_scan(instance: &TaskInstance, options: &ScanOptions) -> Result<Epi
     });
     let center = Point3::new(0.45, 0.0, 0.0);
     let items = view.items(&scene);
-    let mut list = Vec::with_capacity(options.views);
-    for i in 0..options.views {
+    let mut list = Vec::with_capacity(options.views + options.robot_views);
+    let orbit = (0..options.views).map(|i| {
         let s = i as f64 / options.views.max(1) as f64;
         let angle = 2.0 * std::f64::consts::TAU * s;
         let z = options.heights[0] + (options.heights[1] - options.heights[0]) * s;
@@ -428,9 +432,19 @@ pub fn record_scan(instance: &TaskInstance, options: &ScanOptions) -> Result<Epi
             center.y + options.radius * angle.sin(),
             z,
         );
+        (eye, Point3::new(center.x, center.y, 0.05))
+    });
+    // Around the robot: from the table side (−100° … +100° about its base), rising.
+    let robot = (0..options.robot_views).map(|i| {
+        let s = i as f64 / (options.robot_views.max(2) - 1) as f64;
+        let angle = (-100.0 + 200.0 * s).to_radians();
+        let eye = Point3::new(angle.cos(), angle.sin(), 0.6 + 0.5 * s);
+        (eye, Point3::new(0.2, 0.0, 0.5))
+    });
+    for (i, (eye, target)) in orbit.chain(robot).enumerate() {
         let camera = CameraFrame {
             name: "scan".into(),
-            t_world_camera: look_at(eye, Point3::new(center.x, center.y, 0.05), Vector3::z()),
+            t_world_camera: look_at(eye, target, Vector3::z()),
             intrinsics: PinholeIntrinsics::from_vertical_fov(
                 options.fov,
                 options.width,

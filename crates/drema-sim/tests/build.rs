@@ -266,3 +266,53 @@ fn progress_covers_every_stage() {
         vec![Views, Segmentation, Objects, Background, Coverage]
     );
 }
+
+#[test]
+fn robot_gaussians_follow_their_links_and_objects_their_poses() {
+    let (_, _, world) = slide_block();
+    let links = world.initial_link_poses();
+    let objects = world.initial_object_poses();
+    let at_scan = world.compose(&objects, &links);
+    // Lift the hand's links and the fingers by 10 cm, and move the block 5 cm along y.
+    let lift = nalgebra::Translation3::new(0.0, 0.0, 0.1);
+    let moved_links: Vec<_> = links
+        .iter()
+        .map(|(n, p)| {
+            let hand = n.contains("hand") || n.contains("finger") || n.contains("tcp");
+            (n.clone(), if hand { lift * p } else { *p })
+        })
+        .collect();
+    let mut moved_objects = objects.clone();
+    let block = moved_objects.get_mut("block").expect("block");
+    *block = nalgebra::Translation3::new(0.0, 0.05, 0.0) * *block;
+    let moved = world.compose(&moved_objects, &moved_links);
+    assert_eq!(moved.len(), at_scan.len());
+    let labels = at_scan.labels.as_ref().expect("labels");
+    let block_label = world.objects[0].record.label;
+    let (mut lifted, mut robot) = (0, 0);
+    for i in 0..moved.len() {
+        let d: Vec<f32> = (0..3)
+            .map(|a| moved.means[i][a] - at_scan.means[i][a])
+            .collect();
+        match labels[i] {
+            0 => assert_eq!(d, vec![0.0; 3], "the background stays"),
+            1000 => {
+                robot += 1;
+                if (d[2] - 0.1).abs() < 1e-5 {
+                    lifted += 1;
+                } else {
+                    assert!(
+                        d.iter().all(|v| v.abs() < 1e-6),
+                        "only hand links moved: {d:?}"
+                    );
+                }
+            }
+            l if l == block_label => assert!((d[1] - 0.05).abs() < 1e-5 && d[0].abs() < 1e-5),
+            _ => assert!(d.iter().all(|v| v.abs() < 1e-6)),
+        }
+    }
+    assert!(
+        lifted > 100 && lifted < robot,
+        "{lifted} of {robot} robot Gaussians lifted"
+    );
+}
