@@ -1390,7 +1390,7 @@ fn convex_parts(mesh: &Mesh, max_parts: u32, warnings: &mut Vec<String>, name: &
     let hulls = [64u32, 48, 80].into_iter().find_map(|resolution| {
         let params = VHACDParameters {
             resolution,
-            ..params.clone()
+            ..params
         };
         std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
             VHACD::decompose(&params, &points, &mesh.triangles, true)
