@@ -290,11 +290,9 @@ fn robot_gaussians_follow_their_links_and_objects_their_poses() {
     let labels = at_scan.labels.as_ref().expect("labels");
     let block_label = world.objects[0].record.label;
     let (mut lifted, mut robot) = (0, 0);
-    for i in 0..moved.len() {
-        let d: Vec<f32> = (0..3)
-            .map(|a| moved.means[i][a] - at_scan.means[i][a])
-            .collect();
-        match labels[i] {
+    for ((m, s), label) in moved.means.iter().zip(&at_scan.means).zip(labels) {
+        let d: Vec<f32> = (0..3).map(|a| m[a] - s[a]).collect();
+        match *label {
             0 => assert_eq!(d, vec![0.0; 3], "the background stays"),
             1000 => {
                 robot += 1;
