@@ -12,6 +12,7 @@ use clap::{Parser, Subcommand};
 use drema_core::format::{EpisodeReader, EpisodeSummary, WriteOptions, write_episode};
 use drema_sim::build::{BuildEvent, BuildOptions, build};
 use drema_sim::execute::{ExecutionOptions, execute_keyframes};
+use drema_sim::imagine::{CandidateSource, GenerateEvent, GenerateOptions, generate, prepare_demo};
 use drema_sim::record::{
     CameraRig, RecordOptions, ScanOptions, SceneView, record_demo, record_scan,
 };
@@ -116,6 +117,39 @@ enum Command {
         /// Print the manifest as JSON when done.
         #[arg(long)]
         json: bool,
+    },
+    /// Imagine new demonstrations: every demo under every equivariant transform, executed in
+    /// the world model's physics, verified against the transformed goal (τ), rendered and
+    /// written as episodes with dataset.json and a report.
+    ///
+    /// With no arguments it runs the whole path on the built-in sample (sample → build →
+    /// generate) into ./drema-out. A run that is interrupted can be started again with the same
+    /// arguments: it skips what is done and ends with the same files.
+    Generate {
+        /// World model directory (from `drema-cli build`).
+        #[arg(long)]
+        world: Option<PathBuf>,
+        /// A demo episode, or a folder of them (`*.mcap`).
+        #[arg(long)]
+        demos: Option<PathBuf>,
+        /// Output dataset folder (default: dataset/, or ./drema-out with no --world/--demos).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Options file (TOML; the fields of GenerateOptions, see docs/generate.md).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Seeded random candidates per demo instead of the paper's grid.
+        #[arg(long)]
+        random: Option<usize>,
+        /// Seed (random candidates, augmentations).
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Run shard i of n: --shard 0/4.
+        #[arg(long)]
+        shard: Option<String>,
+        /// Skip rendering (physics and verification only).
+        #[arg(long)]
+        no_render: bool,
     },
     /// Write the built-in sample: a scan and one demonstration of slide_block.
     Sample {
@@ -339,6 +373,55 @@ fn main() -> ExitCode {
             (width, height, fov, supersample),
         )),
         Command::Sample { out } => report(sample(&out)),
+        Command::Generate {
+            world,
+            demos,
+            out,
+            config,
+            random,
+            seed,
+            shard,
+            no_render,
+        } => {
+            let run = || -> anyhow::Result<()> {
+                let mut options = match &config {
+                    Some(path) => {
+                        let text = std::fs::read_to_string(path)
+                            .with_context(|| format!("reading {}", path.display()))?;
+                        toml::from_str::<GenerateOptions>(&text)
+                            .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?
+                    }
+                    None => GenerateOptions::default(),
+                };
+                if let Some(n) = random {
+                    options.candidates = CandidateSource::Random { count: n };
+                }
+                if let Some(s) = seed {
+                    options.seed = s;
+                }
+                if no_render {
+                    options.render = false;
+                }
+                if let Some(text) = &shard {
+                    let (i, n) = text
+                        .split_once('/')
+                        .and_then(|(a, b)| Some((a.parse().ok()?, b.parse().ok()?)))
+                        .filter(|&(i, n): &(usize, usize)| n > 0 && i < n)
+                        .ok_or_else(|| {
+                            anyhow::anyhow!("--shard takes i/n with i < n, got {text:?}")
+                        })?;
+                    options.shard = (i, n);
+                }
+                generate_command(world, demos, out, &options)
+            };
+            match run() {
+                Ok(()) => ExitCode::SUCCESS,
+                Err(e) => {
+                    eprintln!("error: {e:#}");
+                    ExitCode::from(2)
+                }
+            }
+        }
         Command::Build {
             scan,
             out,
@@ -1110,4 +1193,104 @@ fn world_summary(dir: &Path, world: &WorldModel) -> String {
         let _ = writeln!(s, "warning    {w}");
     }
     s
+}
+
+/// The demo files of `path`: the file itself, or a folder's `*.mcap` files in name order.
+fn demo_files(path: &Path) -> anyhow::Result<Vec<PathBuf>> {
+    if path.is_file() {
+        return Ok(vec![path.to_path_buf()]);
+    }
+    let mut files: Vec<PathBuf> = std::fs::read_dir(path)
+        .with_context(|| format!("reading {}", path.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
+        .collect();
+    files.sort();
+    anyhow::ensure!(
+        !files.is_empty(),
+        "{}: no .mcap demos there",
+        path.display()
+    );
+    Ok(files)
+}
+
+fn generate_command(
+    world: Option<PathBuf>,
+    demos: Option<PathBuf>,
+    out: Option<PathBuf>,
+    options: &GenerateOptions,
+) -> anyhow::Result<()> {
+    let started = Instant::now();
+    let (world_dir, demos_path, out) = match (world, demos) {
+        (Some(w), Some(d)) => (w, d, out.unwrap_or_else(|| PathBuf::from("dataset"))),
+        (None, None) => {
+            // The whole path on the built-in sample.
+            let root = out.unwrap_or_else(|| PathBuf::from("drema-out"));
+            let sample_dir = root.join("sample");
+            if !sample_dir.join("scan.mcap").is_file() {
+                sample(&sample_dir)?;
+            }
+            let world_dir = root.join("world");
+            if !world_dir.join("world.json").is_file() {
+                build_world(
+                    &sample_dir.join("scan.mcap"),
+                    &world_dir,
+                    &BuildOptions::default(),
+                    false,
+                )?;
+            }
+            (world_dir, sample_dir.join("demos"), root.join("dataset"))
+        }
+        _ => {
+            anyhow::bail!("give both --world and --demos, or neither to run on the built-in sample")
+        }
+    };
+    let world = WorldModel::load(&world_dir)?;
+    let mut contexts = Vec::new();
+    for file in demo_files(&demos_path)? {
+        let episode = EpisodeReader::open(&file)?.read_episode()?;
+        let name = file.file_name().map_or_else(
+            || file.display().to_string(),
+            |n| n.to_string_lossy().into_owned(),
+        );
+        contexts.push(prepare_demo(&world, &name, episode, options)?);
+    }
+    let bar = ProgressBar::new(1);
+    bar.set_style(
+        ProgressStyle::with_template("{prefix:>10} [{bar:30}] {pos}/{len} {msg} {elapsed}")
+            .expect("a valid template")
+            .progress_chars("=> "),
+    );
+    bar.set_prefix("imagining");
+    let on_event = |e: GenerateEvent| {
+        bar.set_length(e.total as u64);
+        bar.set_position(e.done as u64);
+        bar.set_message(format!("{} accepted", e.accepted));
+    };
+    let manifest = generate(
+        &world,
+        &world_dir.display().to_string(),
+        &contexts,
+        options,
+        &out,
+        &on_event,
+    )?;
+    bar.finish_and_clear();
+    drema_sim::report::write_report(&manifest, &out)?;
+    let accepted = manifest.candidates.iter().filter(|r| r.accepted).count();
+    println!(
+        "{accepted} of {} candidates accepted ({} demo(s)) in {:.1} s",
+        manifest.candidates.len(),
+        contexts.len(),
+        started.elapsed().as_secs_f64()
+    );
+    for (kind, (n, a)) in &manifest.acceptance {
+        println!("  {kind:<22} {a:>4} of {n:<4}");
+    }
+    println!("world     {}", world_dir.display());
+    println!("demos     {}", demos_path.display());
+    println!("episodes  {}", out.join("episodes").display());
+    println!("dataset   {}", out.join("dataset.json").display());
+    println!("report    {}", out.join("report.md").display());
+    Ok(())
 }

@@ -646,6 +646,26 @@ pub fn build(
             let parts = convex_parts(&mesh, options.max_convex_parts, &mut warnings, name);
             (mesh, parts)
         };
+        // Collider parts (VHACD voxelises) may reach a little below the table top; an object
+        // that starts interpenetrating the table is pushed out and slides. Raise it clear.
+        let lowest = collider
+            .iter()
+            .flat_map(|m| m.vertices.iter())
+            .map(|v| table.height(&Point3::from(*v)))
+            .fold(f64::INFINITY, f64::min);
+        let (mesh, collider) = if lowest.is_finite() && lowest < 2e-4 && !flat {
+            let up = table.normal * (2e-4 - lowest);
+            let lift = [up.x, up.y, up.z];
+            (
+                mesh.translated(lift),
+                collider
+                    .iter()
+                    .map(|m| m.translated(lift))
+                    .collect::<Vec<_>>(),
+            )
+        } else {
+            (mesh, collider)
+        };
         let c = mesh.volume_centroid();
         let to_object = [-c[0], -c[1], -c[2]];
         let mesh_local = mesh.translated(to_object);

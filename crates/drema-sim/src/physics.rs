@@ -44,6 +44,9 @@ pub struct TableSpec {
     pub normal: [f64; 3],
     /// Half extents of the top face along the slab's own x and y, metres.
     pub half_extents: [f64; 2],
+    /// Rotation of the slab about its normal, radians (its x axis is the tilted world x turned
+    /// by this angle).
+    pub yaw: f64,
     /// Slab thickness, metres.
     pub thickness: f64,
     /// Coulomb friction coefficient.
@@ -57,6 +60,7 @@ impl TableSpec {
             top_center: [center_x, center_y, z],
             normal: [0.0, 0.0, 1.0],
             half_extents: [half_x, half_y],
+            yaw: 0.0,
             thickness: 0.05,
             friction: 0.5,
         }
@@ -497,7 +501,7 @@ impl Scene {
         let n = Vector3::from(table.normal).normalize();
         let rotation = UnitQuaternion::rotation_between(&Vector3::z(), &n).unwrap_or_else(|| {
             UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI)
-        });
+        }) * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), table.yaw);
         let top = Vector3::from(table.top_center);
         let center = top - n * (table.thickness / 2.0);
         let pose = Isometry3::from_parts(center.into(), rotation);
@@ -514,26 +518,6 @@ impl Scene {
         self.world
             .colliders
             .insert_with_parent(collider, body, &mut self.world.bodies);
-    }
-
-    /// Adds a fixed, collidable convex solid that is not an object (not in
-    /// [`Scene::object_poses`]): a reconstructed table slab, say. `vertices` in the world frame,
-    /// metres; the collider is their convex hull.
-    pub fn add_fixed_hull(&mut self, vertices: &[[f64; 3]], friction: f64) -> Result<(), SimError> {
-        let points: Vec<rapier3d::math::Vector> = vertices
-            .iter()
-            .map(|v| vec_to_rapier(&Vector3::from(*v)))
-            .collect();
-        let shape = SharedShape::convex_hull(&points).ok_or_else(|| SimError::InvalidObject {
-            object: "table".into(),
-            problem: "the table hull is degenerate (flat or too few points)".into(),
-        })?;
-        let body = self.world.bodies.insert(RigidBodyBuilder::fixed());
-        let collider = ColliderBuilder::new(shape).friction(friction as f32);
-        self.world
-            .colliders
-            .insert_with_parent(collider, body, &mut self.world.bodies);
-        Ok(())
     }
 
     /// Adds an object; names must be unique.
