@@ -853,6 +853,13 @@ pub fn generate(
     for sub in ["episodes", "records"] {
         let d = out.join(sub);
         std::fs::create_dir_all(&d).map_err(|e| io(&d, e))?;
+        // Temporary files a killed run left behind (their targets were never renamed into
+        // place, so those candidates run again).
+        for entry in std::fs::read_dir(&d).map_err(|e| io(&d, e))?.flatten() {
+            if entry.file_name().to_string_lossy().starts_with(".drema-") {
+                let _ = std::fs::remove_file(entry.path());
+            }
+        }
     }
     let (shard, shards) = (options.shard.0, options.shard.1.max(1));
     let mut jobs = Vec::new();

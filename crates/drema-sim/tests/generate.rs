@@ -1,0 +1,266 @@
+//! `generate` on a real world model built from a real scan, with a real recorded demo: what the
+//! imagined episodes hold, determinism, augmentations.
+
+use std::path::Path;
+use std::sync::OnceLock;
+
+use drema_core::format::EpisodeReader;
+use drema_core::transform::EquivariantTransform;
+use drema_sim::build::{BuildOptions, build};
+use drema_sim::imagine::{
+    Augmentations, CandidateSource, DemoContext, GenerateOptions, generate, prepare_demo,
+};
+use drema_sim::record::{RecordOptions, ScanOptions, record_demo, record_scan};
+use drema_sim::tasks::{Placement, TaskKind};
+use drema_sim::world::WorldModel;
+
+fn setup() -> &'static (WorldModel, DemoContext) {
+    static CELL: OnceLock<(WorldModel, DemoContext)> = OnceLock::new();
+    CELL.get_or_init(|| {
+        let instance = TaskKind::SlideBlock.instance(0, 3, Placement::InDistribution);
+        let scan = record_scan(
+            &instance,
+            &ScanOptions {
+                views: 60,
+                width: 240,
+                height: 180,
+                ..Default::default()
+            },
+        )
+        .expect("scan");
+        let world = build(&scan, "scan", &BuildOptions::default(), &mut |_| {}).expect("build");
+        let mut options = RecordOptions::default();
+        options.cameras.width = 48;
+        options.cameras.height = 48;
+        let demo = record_demo(&instance, &options).expect("demo");
+        assert!(demo.success.is_ok());
+        let context = prepare_demo(&world, "slide_block_000003.mcap", demo.episode, &small(0))
+            .expect("prepare");
+        (world, context)
+    })
+}
+
+fn small(count: usize) -> GenerateOptions {
+    GenerateOptions {
+        candidates: CandidateSource::Random { count },
+        supersample: 2,
+        ..Default::default()
+    }
+}
+
+fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut out = Vec::new();
+    for sub in ["episodes", "records"] {
+        let mut names: Vec<_> = std::fs::read_dir(dir.join(sub))
+            .expect("dir")
+            .map(|e| e.expect("entry").path())
+            .collect();
+        names.sort();
+        for p in names {
+            out.push((
+                p.strip_prefix(dir).expect("inside").display().to_string(),
+                std::fs::read(&p).expect("read"),
+            ));
+        }
+    }
+    out.push((
+        "dataset.json".into(),
+        std::fs::read(dir.join("dataset.json")).expect("read"),
+    ));
+    out
+}
+
+#[test]
+fn imagined_episodes_hold_what_the_imagined_robot_did() {
+    let (world, demo) = setup();
+    assert_eq!(demo.goal_source, "demo");
+    let dir = tempfile::tempdir().expect("tempdir");
+    let manifest = generate(
+        world,
+        "world",
+        std::slice::from_ref(demo),
+        &small(3),
+        dir.path(),
+        &|_| {},
+    )
+    .expect("generate");
+    assert_eq!(manifest.candidates.len(), 4);
+    let original = &manifest.candidates[0];
+    assert_eq!(original.transform, EquivariantTransform::Identity);
+    assert!(original.accepted, "{}", original.detail);
+    assert!(original.max_error.expect("ran to the end") < 0.015);
+    for r in &manifest.candidates {
+        assert_eq!(r.accepted, r.reason.is_none(), "{r:?}");
+        if !r.accepted {
+            continue;
+        }
+        let path = dir.path().join(r.file.as_ref().expect("a file"));
+        let episode = EpisodeReader::open(&path)
+            .expect("valid")
+            .read_episode()
+            .expect("reads");
+        assert_eq!(episode.metadata.transform, Some(r.transform));
+        assert_eq!(
+            episode.metadata.source_demo.as_deref(),
+            Some("slide_block_000003.mcap")
+        );
+        assert_eq!(episode.keyframes.len(), demo.episode.keyframes.len());
+        // Observations at the start and after every keyframe, from every demo camera.
+        assert_eq!(episode.observations.len(), demo.episode.observations.len());
+        for list in episode.observations.values() {
+            assert_eq!(list.len(), episode.keyframes.len() + 1);
+            assert!(
+                list.iter()
+                    .all(|o| o.rgb.is_some() && o.depth.is_some() && o.mask.is_some())
+            );
+        }
+        // The object states and the TCP targets moved with the transform.
+        let t = r.transform.isometry();
+        for (k, (ours, theirs)) in episode
+            .keyframes
+            .iter()
+            .zip(&demo.episode.keyframes)
+            .enumerate()
+        {
+            let want = t * theirs.action.t_world_tcp;
+            assert!(
+                (ours.action.t_world_tcp.translation.vector - want.translation.vector).norm()
+                    < 1e-9,
+                "keyframe {k}"
+            );
+        }
+        let block0 = episode.steps[0].objects["block"].translation.vector;
+        let want = (t * world.initial_object_poses()["block"])
+            .translation
+            .vector;
+        assert!((block0 - want).norm() < 2e-3, "{block0:?} vs {want:?}");
+        // The wrist camera rides on the imagined hand, not the original one.
+        let wrist = &episode.observations["wrist"];
+        let last = wrist.last().expect("frames");
+        let step = episode
+            .steps
+            .iter()
+            .min_by_key(|s| s.time_ns.abs_diff(last.time_ns))
+            .expect("steps");
+        let hand = step.links["panda_hand"];
+        let rel = hand.inverse() * last.camera.t_world_camera;
+        let first_rel =
+            episode.steps[0].links["panda_hand"].inverse() * wrist[0].camera.t_world_camera;
+        assert!((rel.translation.vector - first_rel.translation.vector).norm() < 1e-6);
+        if r.transform != EquivariantTransform::Identity {
+            // Joint states are the imagined robot's: they differ from the demo's.
+            let a = &episode.steps.last().expect("steps").joints.positions;
+            let b = &demo.episode.steps.last().expect("steps").joints.positions;
+            let diff: f64 = a.iter().zip(b).map(|(x, y)| (x - y).abs()).sum();
+            assert!(diff > 1e-3, "joint states were copied from the demo");
+        }
+    }
+}
+
+#[test]
+fn the_same_inputs_and_seed_give_byte_identical_files() {
+    let (world, demo) = setup();
+    let a = tempfile::tempdir().expect("tempdir");
+    let b = tempfile::tempdir().expect("tempdir");
+    let options = small(2);
+    generate(
+        world,
+        "world",
+        std::slice::from_ref(demo),
+        &options,
+        a.path(),
+        &|_| {},
+    )
+    .expect("a");
+    generate(
+        world,
+        "world",
+        std::slice::from_ref(demo),
+        &options,
+        b.path(),
+        &|_| {},
+    )
+    .expect("b");
+    let (fa, fb) = (files(a.path()), files(b.path()));
+    assert!(fa.iter().any(|(n, _)| n.starts_with("episodes/")));
+    assert_eq!(fa.len(), fb.len());
+    for ((na, ba), (nb, bb)) in fa.iter().zip(&fb) {
+        assert_eq!(na, nb);
+        assert!(ba == bb, "{na} differs between two runs");
+    }
+    // A run that finds some records done (as after a crash) ends with the same files.
+    std::fs::remove_file(a.path().join("records/000001.json")).expect("remove");
+    std::fs::remove_file(a.path().join("dataset.json")).expect("remove");
+    generate(
+        world,
+        "world",
+        std::slice::from_ref(demo),
+        &options,
+        a.path(),
+        &|_| {},
+    )
+    .expect("resume");
+    assert_eq!(files(a.path()), fb);
+}
+
+#[test]
+fn augmentations_add_distractors_and_recolour_the_table() {
+    let (world, demo) = setup();
+    let plain = tempfile::tempdir().expect("tempdir");
+    let aug = tempfile::tempdir().expect("tempdir");
+    let base = small(0);
+    let augmented = GenerateOptions {
+        augment: Augmentations {
+            patches: 3,
+            table_color: true,
+            distractors: 2,
+        },
+        ..base.clone()
+    };
+    let m0 = generate(
+        world,
+        "world",
+        std::slice::from_ref(demo),
+        &base,
+        plain.path(),
+        &|_| {},
+    )
+    .expect("plain");
+    let m1 = generate(
+        world,
+        "world",
+        std::slice::from_ref(demo),
+        &augmented,
+        aug.path(),
+        &|_| {},
+    )
+    .expect("augmented");
+    assert!(
+        m0.candidates[0].accepted && m1.candidates[0].accepted,
+        "{:?}",
+        m1.candidates[0]
+    );
+    // Distractors are simulated and recorded but not verified.
+    assert!(!m1.candidates[0].errors.contains_key("distractor_0"));
+    let read = |dir: &Path, m: &drema_sim::imagine::DatasetManifest| {
+        EpisodeReader::open(dir.join(m.candidates[0].file.as_ref().expect("file")))
+            .expect("open")
+            .read_episode()
+            .expect("read")
+    };
+    let (e0, e1) = (read(plain.path(), &m0), read(aug.path(), &m1));
+    let objects = &e1.keyframes[0].objects;
+    assert!(objects.contains_key("distractor_0") && objects.contains_key("distractor_1"));
+    let front0 = e0.observations["front"][0].rgb.as_ref().expect("rgb");
+    let front1 = e1.observations["front"][0].rgb.as_ref().expect("rgb");
+    let changed = front0
+        .data()
+        .chunks(3)
+        .zip(front1.data().chunks(3))
+        .filter(|(a, b)| a.iter().zip(*b).any(|(x, y)| x.abs_diff(*y) > 30))
+        .count();
+    assert!(
+        changed > front0.data().len() / 3 / 5,
+        "only {changed} pixels changed"
+    );
+}
