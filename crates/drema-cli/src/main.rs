@@ -290,6 +290,16 @@ enum Bench {
         #[arg(long)]
         json: bool,
     },
+    /// The generate pipeline on the sample's slide_block scene and demo (3 fixed cameras,
+    /// 128×128, 4× supersampling): accepted episodes per minute and peak memory.
+    Generate {
+        /// Seeded random candidates instead of the paper's 37-candidate grid.
+        #[arg(long)]
+        candidates: Option<usize>,
+        /// Print the measurement as JSON.
+        #[arg(long)]
+        json: bool,
+    },
     /// The CPU splat renderer: five 128×128 views of a seeded 200k-Gaussian scene at 4×
     /// supersampling; reports the median time of a call rendering all five.
     Render {
@@ -337,6 +347,21 @@ fn main() -> ExitCode {
             }
         },
         Command::Tasks(t) => report(tasks(t)),
+        Command::Bench(Bench::Generate { candidates, json }) => report((|| {
+            if cfg!(debug_assertions) {
+                eprintln!(
+                    "warning: this is a debug build; benchmark a release build (cargo run --release)"
+                );
+            }
+            let dir = tempfile::tempdir()?;
+            let b = drema_sim::bench::run_generate(candidates, dir.path())?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&b)?);
+            } else {
+                println!("{b}");
+            }
+            Ok(())
+        })()),
         Command::Bench(Bench::Render {
             gaussians,
             size,

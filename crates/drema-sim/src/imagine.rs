@@ -365,7 +365,7 @@ pub fn prepare_demo(
             id: 0,
             transform: EquivariantTransform::Identity,
         };
-        let (final_objects, _) = simulate(world, &context, &identity, options, None, 0)?;
+        let (final_objects, _, _) = simulate(world, &context, &identity, options, None, 0)?;
         context.goal = final_objects
             .ok_or_else(|| bad("the original demo cannot be replayed in the world model".into()))?;
         context.goal_source = "replay".into();
@@ -404,7 +404,7 @@ fn simulate(
     options: &GenerateOptions,
     mut episode: Option<&mut Episode>,
     index: usize,
-) -> Result<(Option<ObjectStates>, Outcome), GenerateError> {
+) -> Result<(Option<ObjectStates>, Outcome, Scenery), GenerateError> {
     let transform = candidate.transform;
     let t = transform.isometry();
     let t_env = if transform.moves_environment() {
@@ -433,57 +433,16 @@ fn simulate(
     let mut background = world.background.clone();
     augment_table(world, &mut background, &options.augment, &mut rng);
     background.transform(&t_env, None);
-    let base_label = world.objects.len() as u16 + 1;
-    let observe = |scene: &crate::physics::Scene, episode: &mut Episode| {
-        if !options.render {
-            return;
-        }
-        let objects = scene.object_poses();
-        let links = scene.link_poses();
-        let mut cloud = world.compose_with(&background, &objects, &links);
-        let sh = cloud.sh_degree;
-        for (k, d) in distractors.iter().enumerate() {
-            if let Some(p) = objects.get(&d.spec.name) {
-                let mut g = d.gaussians.clone();
-                g.transform(p, None);
-                g.labels = Some(vec![base_label + k as u16; g.len()]);
-                append(&mut cloud, &g, sh);
-            }
-        }
-        let link_map: BTreeMap<String, Pose> = links.into_iter().collect();
-        let frames: Vec<CameraFrame> = demo
-            .cameras
-            .iter()
-            .filter_map(|c| c.at(&link_map))
-            .collect();
-        let outs = render(
-            &cloud,
-            &frames,
-            &RenderOptions {
-                supersample: options.supersample.max(1),
-                ..RenderOptions::default()
-            },
-        );
-        for (frame, out) in frames.into_iter().zip(outs) {
-            let (rgb, depth, mask) = out.to_images();
-            let depth = match options.depth_filter {
-                DepthFilter::None => depth,
-                DepthFilter::Radius => radius_outlier_removal(&depth, &frame, 0.05, 16),
-                DepthFilter::Gradient => gradient_filter(&depth, 0.05),
-            };
-            episode
-                .observations
-                .entry(frame.name.clone())
-                .or_default()
-                .push(CameraObservation {
-                    time_ns: scene.time_ns(),
-                    camera: frame,
-                    rgb: Some(rgb),
-                    depth: Some(depth),
-                    mask: Some(mask),
-                });
-        }
+    let mut snapshots = Vec::new();
+    // Observations are rendered only once the candidate is accepted: here they are snapshots.
+    let mut observe = |scene: &crate::physics::Scene, _: &mut Episode| {
+        snapshots.push(Snapshot {
+            time_ns: scene.time_ns(),
+            objects: scene.object_poses(),
+            links: scene.link_poses(),
+        });
     };
+
     let execution = ExecutionOptions {
         record_stride: options.step_stride.max(1),
         ..ExecutionOptions::default()
@@ -518,7 +477,15 @@ fn simulate(
                     "keyframe {i} is out of reach (IK residual {:.1} mm)",
                     position_error * 1e3
                 );
-                return Ok((None, outcome));
+                return Ok((
+                    None,
+                    outcome,
+                    Scenery {
+                        background,
+                        distractors,
+                        snapshots,
+                    },
+                ));
             }
             crate::execute::KeyframeOutcome::Timeout { position_error, .. } => {
                 outcome.reason = Some("timeout".into());
@@ -526,7 +493,15 @@ fn simulate(
                     "keyframe {i} not reached in time ({:.1} mm away)",
                     position_error * 1e3
                 );
-                return Ok((None, outcome));
+                return Ok((
+                    None,
+                    outcome,
+                    Scenery {
+                        background,
+                        distractors,
+                        snapshots,
+                    },
+                ));
             }
         }
     }
@@ -552,7 +527,97 @@ fn simulate(
     if let Some(e) = episode {
         e.steps.dedup_by(|b, a| a.time_ns == b.time_ns);
     }
-    Ok((Some(final_objects), outcome))
+    Ok((
+        Some(final_objects),
+        outcome,
+        Scenery {
+            background,
+            distractors,
+            snapshots,
+        },
+    ))
+}
+
+/// The state of the imagined scene at an observation instant.
+struct Snapshot {
+    time_ns: u64,
+    objects: ObjectStates,
+    links: Vec<(String, Pose)>,
+}
+
+/// What rendering an imagined episode needs besides the world: its (transformed, augmented)
+/// background, distractors and the snapshots to render.
+struct Scenery {
+    background: GaussianCloud,
+    distractors: Vec<Distractor>,
+    snapshots: Vec<Snapshot>,
+}
+
+/// Renders every snapshot from the demo's cameras into `episode`'s observations.
+fn render_observations(
+    world: &WorldModel,
+    demo: &DemoContext,
+    scenery: &Scenery,
+    options: &GenerateOptions,
+    episode: &mut Episode,
+) {
+    let base_label = world.objects.len() as u16 + 1;
+    let rendered: Vec<Vec<CameraObservation>> = scenery
+        .snapshots
+        .par_iter()
+        .map(|snap| {
+            let mut cloud = world.compose_with(&scenery.background, &snap.objects, &snap.links);
+            let sh = cloud.sh_degree;
+            for (k, d) in scenery.distractors.iter().enumerate() {
+                if let Some(p) = snap.objects.get(&d.spec.name) {
+                    let mut g = d.gaussians.clone();
+                    g.transform(p, None);
+                    g.labels = Some(vec![base_label + k as u16; g.len()]);
+                    append(&mut cloud, &g, sh);
+                }
+            }
+            let link_map: BTreeMap<String, Pose> = snap.links.iter().cloned().collect();
+            let frames: Vec<CameraFrame> = demo
+                .cameras
+                .iter()
+                .filter_map(|c| c.at(&link_map))
+                .collect();
+            let outs = render(
+                &cloud,
+                &frames,
+                &RenderOptions {
+                    supersample: options.supersample.max(1),
+                    ..RenderOptions::default()
+                },
+            );
+            frames
+                .into_iter()
+                .zip(outs)
+                .map(|(frame, out)| {
+                    let (rgb, depth, mask) = out.to_images();
+                    let depth = match options.depth_filter {
+                        DepthFilter::None => depth,
+                        DepthFilter::Radius => radius_outlier_removal(&depth, &frame, 0.05, 16),
+                        DepthFilter::Gradient => gradient_filter(&depth, 0.05),
+                    };
+                    CameraObservation {
+                        time_ns: snap.time_ns,
+                        camera: frame,
+                        rgb: Some(rgb),
+                        depth: Some(depth),
+                        mask: Some(mask),
+                    }
+                })
+                .collect()
+        })
+        .collect();
+    for o in rendered.into_iter().flatten() {
+        episode
+            .observations
+            .entry(o.camera.name.clone())
+            .or_default()
+            .push(o);
+    }
 }
 
 #[derive(Debug, Clone, Default)]
@@ -583,7 +648,7 @@ pub fn imagine_candidate(
     metadata.mask_labels.insert(ROBOT_LABEL, "robot".into());
     let mut episode = Episode::new(metadata);
     episode.robot_urdf = world.robot.as_ref().map(|r| r.urdf.clone());
-    let (final_objects, mut outcome) =
+    let (final_objects, mut outcome, scenery) =
         simulate(world, demo, candidate, options, Some(&mut episode), index)?;
     let t = candidate.transform.isometry();
     let mut record = CandidateRecord {
@@ -650,6 +715,9 @@ pub fn imagine_candidate(
         if outcome.reason.is_none() {
             outcome.detail = format!("accepted: largest error {:.1} mm", v.max_error * 1e3);
             episode.metadata.verification_error = Some(v.max_error);
+            if options.render {
+                render_observations(world, demo, &scenery, options, &mut episode);
+            }
             let file = format!("episodes/{index:06}.mcap");
             write_episode(&out.join(&file), &episode, &WriteOptions::default())?;
             record.file = Some(file);

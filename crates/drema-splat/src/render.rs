@@ -405,11 +405,23 @@ fn render_native(
     options: &RenderOptions,
 ) -> RenderOutput {
     let (w, h) = (camera.width as usize, camera.height as usize);
-    let mut splats = project(cloud, prepared, camera, options);
+    let splats = project(cloud, prepared, camera, options);
     let k = &camera.intrinsics;
     let ray = (k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32);
-    // Front to back, ties broken by index for determinism.
-    splats.par_sort_by(|a, b| a.depth.total_cmp(&b.depth));
+    // Front to back, ties broken by index for determinism. Depths are positive (≥ the near
+    // plane), so their IEEE bits order like the values: sort 64-bit (depth, index) keys instead
+    // of moving the splats themselves.
+    let mut order: Vec<u64> = splats
+        .iter()
+        .enumerate()
+        .map(|(i, s)| ((s.depth.to_bits() as u64) << 32) | i as u64)
+        .collect();
+    order.par_sort_unstable();
+    // Gathered into that order, so that compositing walks memory front to back.
+    let splats: Vec<Projected> = order
+        .par_iter()
+        .map(|key| splats[(key & 0xFFFF_FFFF) as usize])
+        .collect();
     let tiles_x = w.div_ceil(TILE);
     let tiles_y = h.div_ceil(TILE);
     let mut bins: Vec<Vec<u32>> = vec![Vec::new(); tiles_x * tiles_y];
