@@ -2,17 +2,50 @@
 
 The heavy lifting is Rust (the ``drema._drema`` extension); this package re-exports it with
 Python-friendly types. Every error drema raises derives from :class:`DremaError`.
+
+Conventions (as everywhere in drema): metres, radians, seconds; world frame z up; poses are
+4×4 homogeneous matrices ``T_a_b`` mapping frame b to frame a (``t_world_camera`` is the
+camera's pose, OpenCV optical frame: x right, y down, z forward); intrinsics are
+``(fx, fy, cx, cy)`` in pixels; RGB is uint8 ``[H, W, 3]``, depth float32 z-depth in metres
+``[H, W]`` (0 or NaN = none), masks uint16 instance labels (0 = background).
 """
 
 from __future__ import annotations
 
 import json
 import os
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Any
 
-from drema._drema import FORMAT_VERSION, DremaError, FormatError, __version__, inspect_json
+import numpy as np
 
-__all__ = ["FORMAT_VERSION", "DremaError", "FormatError", "__version__", "inspect"]
+from drema import _drema
+from drema._drema import (
+    FORMAT_VERSION,
+    DremaError,
+    FormatError,
+    SimError,
+    WorldError,
+    __version__,
+    inspect_json,
+)
+
+__all__ = [
+    "FORMAT_VERSION",
+    "DremaError",
+    "FormatError",
+    "SimError",
+    "WorldError",
+    "__version__",
+    "inspect",
+    "read_episode",
+    "Episode",
+    "CameraStream",
+    "WorldModel",
+    "build",
+    "generate",
+]
 
 
 def inspect(path: str | os.PathLike[str]) -> dict[str, Any]:
@@ -29,3 +62,184 @@ def inspect(path: str | os.PathLike[str]) -> dict[str, Any]:
     episode.
     """
     return json.loads(inspect_json(os.fspath(path)))
+
+
+@dataclass(frozen=True)
+class CameraStream:
+    """One camera's observations, N of them, in time order.
+
+    ``rgb`` uint8 ``[N, H, W, 3]``; ``depth`` float32 ``[N, H, W]`` metres (NaN where absent);
+    ``mask`` uint16 ``[N, H, W]`` or None; ``intrinsics`` float64 ``[N, 4]`` (fx, fy, cx, cy,
+    pixels); ``t_world_camera`` float64 ``[N, 4, 4]``; ``time_ns`` uint64 ``[N]``.
+    """
+
+    rgb: np.ndarray
+    depth: np.ndarray
+    mask: np.ndarray | None
+    intrinsics: np.ndarray
+    t_world_camera: np.ndarray
+    time_ns: np.ndarray
+
+    def points_world(self, i: int) -> np.ndarray:
+        """Observation ``i``'s depth back-projected into the world frame: float32 ``[H, W, 3]``
+        metres (NaN where there is no depth)."""
+        return back_project(self.depth[i], self.intrinsics[i], self.t_world_camera[i])
+
+
+def back_project(
+    depth: np.ndarray, intrinsics: np.ndarray, t_world_camera: np.ndarray
+) -> np.ndarray:
+    """z-depth ``[H, W]`` (metres) seen with pinhole ``intrinsics`` (fx, fy, cx, cy) from
+    ``t_world_camera`` (4×4) → world points ``[H, W, 3]`` float32, NaN where depth is 0/NaN."""
+    fx, fy, cx, cy = intrinsics
+    h, w = depth.shape
+    u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+    z = depth.astype(np.float64)
+    z = np.where(z > 0, z, np.nan)
+    cam = np.stack([(u - cx) / fx * z, (v - cy) / fy * z, z], axis=-1)
+    world = cam @ t_world_camera[:3, :3].T + t_world_camera[:3, 3]
+    return world.astype(np.float32)
+
+
+@dataclass(frozen=True)
+class Episode:
+    """An episode (demo, imagined episode or scan) read by :func:`read_episode`.
+
+    ``metadata``: task, instruction, variation, source_demo, transform, verification_error, …
+    ``keyframe_t_world_tcp`` float64 ``[K, 4, 4]``; ``keyframe_gripper_open`` and
+    ``keyframe_ignore_collisions`` bool ``[K]``; ``keyframe_time_ns`` uint64 ``[K]``;
+    ``keyframe_objects`` name → float64 ``[K, 4, 4]`` (poses after each keyframe);
+    ``joint_names``; ``joint_positions`` float64 ``[S, J]`` at ``step_time_ns`` ``[S]``;
+    ``cameras`` name → :class:`CameraStream`; ``robot_urdf`` the URDF text, if attached.
+    """
+
+    metadata: dict[str, Any]
+    keyframe_t_world_tcp: np.ndarray
+    keyframe_gripper_open: np.ndarray
+    keyframe_ignore_collisions: np.ndarray
+    keyframe_time_ns: np.ndarray
+    keyframe_objects: dict[str, np.ndarray]
+    joint_names: list[str]
+    joint_positions: np.ndarray
+    step_time_ns: np.ndarray
+    cameras: dict[str, CameraStream]
+    robot_urdf: str | None
+
+    @property
+    def task(self) -> str:
+        return self.metadata["task"]
+
+    @property
+    def instruction(self) -> str:
+        return self.metadata["instruction"]
+
+
+def _stream(d: dict[str, Any]) -> CameraStream:
+    return CameraStream(
+        rgb=d["rgb"],
+        depth=d["depth"],
+        mask=d.get("mask"),
+        intrinsics=d["intrinsics"],
+        t_world_camera=d["t_world_camera"],
+        time_ns=d["time_ns"],
+    )
+
+
+def read_episode(path: str | os.PathLike[str]) -> Episode:
+    """Read a whole episode MCAP into numpy arrays (the arrays own the decoded buffers; no
+    copies). Raises :class:`FormatError` naming the file and the problem."""
+    raw = _drema.read_episode(os.fspath(path))
+    k = raw["keyframes"]
+    s = raw["steps"]
+    return Episode(
+        metadata=json.loads(raw["metadata"]),
+        keyframe_t_world_tcp=k["t_world_tcp"],
+        keyframe_gripper_open=k["gripper_open"],
+        keyframe_ignore_collisions=k["ignore_collisions"],
+        keyframe_time_ns=k["time_ns"],
+        keyframe_objects=dict(k["objects"]),
+        joint_names=list(s["joint_names"]),
+        joint_positions=s["joint_positions"],
+        step_time_ns=s["time_ns"],
+        cameras={name: _stream(c) for name, c in raw["cameras"].items()},
+        robot_urdf=raw["robot_urdf"],
+    )
+
+
+class WorldModel:
+    """A world model directory written by ``drema-cli build`` / :func:`build`."""
+
+    def __init__(self, inner: Any) -> None:
+        self._inner = inner
+        self.manifest: dict[str, Any] = json.loads(inner.manifest_json())
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> WorldModel:
+        """Load ``path/world.json`` and everything it names; raises :class:`WorldError`."""
+        return cls(_drema.WorldModel.load(os.fspath(path)))
+
+    @property
+    def objects(self) -> list[str]:
+        """Object names, in label order (labels 1, 2, …)."""
+        return [o["name"] for o in self.manifest["objects"]]
+
+    def render(
+        self, cameras: Sequence[dict[str, Any]], scale: int = 4
+    ) -> list[dict[str, np.ndarray]]:
+        """Render the scan-time state from ``cameras`` (dicts: ``t_world_camera`` 4×4,
+        ``intrinsics`` (fx, fy, cx, cy), ``width``, ``height``, optional ``name``) with
+        ``scale``× supersampling. Returns per camera ``rgb`` uint8 [H, W, 3], ``depth`` float32
+        [H, W] metres (0 = none), ``alpha`` float32 [H, W], ``labels`` uint16 [H, W]."""
+        prepared = [
+            {
+                **c,
+                "t_world_camera": np.ascontiguousarray(c["t_world_camera"], dtype=np.float64),
+                "intrinsics": [float(v) for v in c["intrinsics"]],
+            }
+            for c in cameras
+        ]
+        return self._inner.render(prepared, scale)
+
+
+def build(
+    scan: str | os.PathLike[str],
+    out: str | os.PathLike[str],
+    *,
+    use_masks: bool = True,
+    density: float = 700.0,
+    progress: Callable[[str, int, int, str], None] | None = None,
+) -> WorldModel:
+    """Build the world model of ``scan`` into ``out`` (docs/world.md) and load it.
+
+    ``progress(stage, done, total, message)`` is called as the build goes. The GIL is released
+    while it runs. Raises :class:`WorldError` naming the file and the problem."""
+    _drema.build(
+        os.fspath(scan), os.fspath(out), use_masks=use_masks, density=density, progress=progress
+    )
+    return WorldModel.load(out)
+
+
+def generate(
+    world: str | os.PathLike[str],
+    demos: str | os.PathLike[str] | Sequence[str | os.PathLike[str]],
+    out: str | os.PathLike[str],
+    *,
+    options: str = "",
+    progress: Callable[[int, int, int], None] | None = None,
+) -> dict[str, Any]:
+    """Imagine every demo under every candidate transform (docs/generate.md) into ``out``.
+
+    ``demos``: a demo file, a folder of ``*.mcap`` demos, or a list of files. ``options``: the
+    text of a gen.toml (empty: the defaults). ``progress(done, total, accepted)`` is called after
+    each candidate. Returns dataset.json as a dict. Raises :class:`DremaError` subclasses."""
+    if isinstance(demos, (str, os.PathLike)):
+        p = os.fspath(demos)
+        files = (
+            sorted(os.path.join(p, f) for f in os.listdir(p) if f.endswith(".mcap"))
+            if os.path.isdir(p)
+            else [p]
+        )
+    else:
+        files = [os.fspath(d) for d in demos]
+    text = _drema.generate(os.fspath(world), files, os.fspath(out), options, progress)
+    return json.loads(text)

@@ -264,6 +264,26 @@ enum Tasks {
         #[arg(long)]
         json: bool,
     },
+    /// Fidelity of imagination: record expert demos, scan and build their scenes, imagine every
+    /// candidate, and replay the accepted ones in the reference scene with the objects at the
+    /// transformed poses; reports the success rate per task.
+    Fidelity {
+        /// Task names (default: all).
+        #[arg(long)]
+        task: Vec<String>,
+        /// Demos per task (seeds seed, seed+1, …).
+        #[arg(long, default_value_t = 2)]
+        demos: usize,
+        /// First seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Seeded random candidates per demo instead of the paper's grid.
+        #[arg(long)]
+        random: Option<usize>,
+        /// Print the reports as JSON.
+        #[arg(long)]
+        json: bool,
+    },
     /// Render each task's start and goal (front camera) as PNG files.
     Pictures {
         /// Output folder (created).
@@ -779,6 +799,48 @@ fn tasks(command: Tasks) -> anyhow::Result<()> {
                     .map(|(r, s)| serde_json::json!({"report": r, "build_seconds": s}))
                     .collect();
                 println!("{}", serde_json::to_string_pretty(&v)?);
+            }
+        }
+        Tasks::Fidelity {
+            task,
+            demos,
+            seed,
+            random,
+            json,
+        } => {
+            let list = if task.is_empty() {
+                TaskKind::ALL.to_vec()
+            } else {
+                task.iter()
+                    .map(|t| task_named(t))
+                    .collect::<anyhow::Result<_>>()?
+            };
+            let mut reports = Vec::new();
+            for t in list {
+                let source = random.map_or(CandidateSource::Grid, |count| {
+                    CandidateSource::Random { count }
+                });
+                let start = Instant::now();
+                let r = drema_sim::quality::fidelity(t, demos, seed, source)?;
+                if !json {
+                    println!(
+                        "{:<14} {} demos, {} candidates, {} accepted, {} succeed in reality: {:5.1} %  ({:.0} s)",
+                        r.task,
+                        r.demos,
+                        r.candidates,
+                        r.accepted,
+                        r.succeeded,
+                        r.rate * 100.0,
+                        start.elapsed().as_secs_f64()
+                    );
+                    for (s, c, why) in &r.failures {
+                        println!("    seed {s}, candidate {c}: {why}");
+                    }
+                }
+                reports.push(r);
+            }
+            if json {
+                println!("{}", serde_json::to_string_pretty(&reports)?);
             }
         }
         Tasks::Pictures { out, width, height } => {

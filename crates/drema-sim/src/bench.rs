@@ -193,8 +193,11 @@ pub struct GenerateBenchmark {
     pub size: u32,
     /// Observations per accepted episode (the start and one per keyframe).
     pub observations: usize,
-    /// Peak resident memory of the process, MiB (Linux `VmHWM`; 0 where unknown).
+    /// Peak resident memory while generating, MiB (Linux `VmHWM`, reset after the build; 0
+    /// where unknown).
     pub peak_rss_mib: f64,
+    /// Peak resident memory of the scan and build before it, MiB.
+    pub build_peak_rss_mib: f64,
     /// Gaussians in the world model.
     pub gaussians: usize,
 }
@@ -204,7 +207,8 @@ impl std::fmt::Display for GenerateBenchmark {
         write!(
             f,
             "  {} candidates, {} accepted in {:.1} s: {:.1} accepted episodes per minute\n  \
-             ({} cameras {}×{}, {} observations each, {} Gaussians); peak RSS {:.0} MiB",
+             ({} cameras {}×{}, {} observations each, {} Gaussians); peak RSS while generating \
+             {:.0} MiB (scan and build before it: {:.0} MiB)",
             self.candidates,
             self.accepted,
             self.seconds,
@@ -214,7 +218,8 @@ impl std::fmt::Display for GenerateBenchmark {
             self.size,
             self.observations,
             self.gaussians,
-            self.peak_rss_mib
+            self.peak_rss_mib,
+            self.build_peak_rss_mib
         )
     }
 }
@@ -279,6 +284,10 @@ pub fn run_generate(
             .map(|o| o.gaussians.len())
             .sum::<usize>()
         + world.robot.as_ref().map_or(0, |r| r.gaussians.len());
+    // Measure the generation's peak, not the scan and build before it: Linux resets VmHWM on
+    // this write (ignored elsewhere).
+    let build_peak = peak_rss_mib();
+    let _ = std::fs::write("/proc/self/clear_refs", "5");
     let start = Instant::now();
     let manifest = generate(
         &world,
@@ -299,6 +308,7 @@ pub fn run_generate(
         size,
         observations,
         peak_rss_mib: peak_rss_mib(),
+        build_peak_rss_mib: build_peak,
         gaussians,
     })
 }

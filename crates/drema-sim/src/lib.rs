@@ -1,14 +1,15 @@
 //! drema-sim: the Rapier world — table, objects from primitives or meshes, a URDF robot as a
 //! multibody, IK, keyframe execution and grasping by friction — the world model (physics plus
-//! bound Gaussians) and its `build` from a scan, the reference task suite and the independent
-//! triangle-mesh renderer of the reference scenes (the `generate` pipeline is to come). It
+//! bound Gaussians), its `build` from a scan and the `generate` pipeline, the reference task
+//! suite and the independent triangle-mesh renderer of the reference scenes. It
 //! converts between drema-core's f64 nalgebra geometry and rapier's f32 glam types, and nowhere
 //! else does. It parses no CLI flags and touches no Python.
 //!
 //! Modules: [`robot`] (URDF, kinematic chain, IK), [`physics`] (the rapier scene),
 //! [`execute`] (keyframe execution and trajectory recording), [`world`] (the world model and its
-//! directory), [`build`] (scan → world model), [`quality`] (a world model against a reference
-//! task's ground truth), [`tasks`], [`record`], [`reality`], [`evaluate`], [`bench`](mod@bench).
+//! directory), [`build`] (scan → world model), [`imagine`] (`generate`), [`report`] (the
+//! dataset report), [`quality`] (world models and imagined episodes against a reference task's
+//! ground truth), [`tasks`], [`record`], [`reality`], [`evaluate`], [`bench`](mod@bench).
 //!
 //! Limitations: URDF `mimic` is not simulated by rapier, so gripper joints are driven
 //! together by drema; `ignore_collisions` does not change the straight-line Cartesian

@@ -222,3 +222,143 @@ pub fn side_by_side(a: &RgbImage, b: &RgbImage) -> RgbImage {
     }
     out
 }
+
+/// Imagined episodes against reality for one task.
+#[derive(Debug, Clone, Serialize)]
+pub struct FidelityReport {
+    /// Task name.
+    pub task: String,
+    /// Demos used (expert runs that succeeded).
+    pub demos: usize,
+    /// Candidates imagined.
+    pub candidates: usize,
+    /// Accepted by verification in the world model.
+    pub accepted: usize,
+    /// Of the accepted, those whose keyframes also solve the task in the reference scene.
+    pub succeeded: usize,
+    /// `succeeded / accepted`.
+    pub rate: f64,
+    /// Accepted episodes that failed in reality: (demo seed, candidate id, why).
+    pub failures: Vec<(u64, u32, String)>,
+}
+
+/// Replays `actions` (an imagined episode's keyframes) in the reference scene of `instance`
+/// with every object moved by `transform`, and checks the task's success condition in the
+/// transformed frame (object poses mapped back by the inverse transform).
+pub fn replay_in_reality(
+    instance: &TaskInstance,
+    transform: &drema_core::transform::EquivariantTransform,
+    actions: &[drema_core::episode::KeyframeAction],
+) -> Result<Result<(), String>, SimError> {
+    use crate::execute::{ExecutionOptions, execute_keyframes};
+    let t = transform.isometry();
+    let mut moved = instance.clone();
+    for o in &mut moved.objects {
+        o.spec.pose = t * o.spec.pose;
+    }
+    let mut scene = moved.build_scene()?;
+    for (i, a) in actions.iter().enumerate() {
+        let run = execute_keyframes(
+            &mut scene,
+            std::slice::from_ref(a),
+            &ExecutionOptions::default(),
+        )?;
+        if !run.all_reached() {
+            return Ok(Err(format!(
+                "keyframe {i} not reached: {:?}",
+                run.keyframes[0].outcome
+            )));
+        }
+    }
+    scene.step_n((crate::tasks::SETTLE_S / scene.timestep()).round() as usize);
+    let back = t.inverse();
+    let objects = scene
+        .object_poses()
+        .into_iter()
+        .map(|(n, p)| (n, back * p))
+        .collect();
+    Ok(instance.success.check(&objects))
+}
+
+/// For `demos` seeds from `seed`: record the expert demo, scan its scene, build the world model,
+/// imagine every candidate (physics and verification; no rendering) and replay the accepted
+/// ones in the reference scene.
+pub fn fidelity(
+    task: crate::tasks::TaskKind,
+    demos: usize,
+    seed: u64,
+    candidates: crate::imagine::CandidateSource,
+) -> Result<FidelityReport, crate::imagine::GenerateError> {
+    use crate::imagine::{GenerateOptions, generate, prepare_demo};
+    use crate::record::{RecordOptions, ScanOptions, record_demo, record_scan};
+    let options = GenerateOptions {
+        candidates,
+        render: false,
+        ..GenerateOptions::default()
+    };
+    let mut report = FidelityReport {
+        task: task.name().into(),
+        demos: 0,
+        candidates: 0,
+        accepted: 0,
+        succeeded: 0,
+        rate: 0.0,
+        failures: Vec::new(),
+    };
+    let mut record_options = RecordOptions::default();
+    record_options.cameras.width = 32;
+    record_options.cameras.height = 32;
+    for s in seed..seed + demos as u64 {
+        let instance = task.instance(
+            s as u32 % task.variations(),
+            s,
+            crate::tasks::Placement::InDistribution,
+        );
+        let demo = record_demo(&instance, &record_options)?;
+        if demo.success.is_err() {
+            continue;
+        }
+        report.demos += 1;
+        let scan = record_scan(&instance, &ScanOptions::default())?;
+        let world = crate::build::build(
+            &scan,
+            "scan",
+            &crate::build::BuildOptions::default(),
+            &mut |_| {},
+        )
+        .map_err(|e| crate::imagine::GenerateError::Demo {
+            file: format!("{} seed {s} scan", task.name()),
+            problem: e.to_string(),
+        })?;
+        let name = format!("{}_{s:06}.mcap", task.name());
+        let context = prepare_demo(&world, &name, demo.episode, &options)?;
+        let dir = tempfile::tempdir().map_err(|e| crate::imagine::GenerateError::Io {
+            path: std::env::temp_dir(),
+            problem: e.to_string(),
+        })?;
+        let manifest = generate(
+            &world,
+            "world",
+            std::slice::from_ref(&context),
+            &options,
+            dir.path(),
+            &|_| {},
+        )?;
+        for r in &manifest.candidates {
+            report.candidates += 1;
+            if !r.accepted {
+                continue;
+            }
+            report.accepted += 1;
+            let path = dir.path().join(r.file.as_deref().unwrap_or_default());
+            let episode = drema_core::format::EpisodeReader::open(&path)?.read_episode()?;
+            let actions: Vec<_> = episode.keyframes.iter().map(|k| k.action.clone()).collect();
+            match replay_in_reality(&instance, &r.transform, &actions)? {
+                Ok(()) => report.succeeded += 1,
+                Err(why) => report.failures.push((s, r.candidate, why)),
+            }
+        }
+    }
+    report.rate = report.succeeded as f64 / report.accepted.max(1) as f64;
+    Ok(report)
+}
