@@ -559,6 +559,14 @@ fn task_named(name: &str) -> anyhow::Result<TaskKind> {
     })
 }
 
+/// The named tasks, or all of them when none is named.
+fn tasks_named(names: &[String]) -> anyhow::Result<Vec<TaskKind>> {
+    if names.is_empty() {
+        return Ok(TaskKind::ALL.to_vec());
+    }
+    names.iter().map(|t| task_named(t)).collect()
+}
+
 fn progress(len: usize, what: &str) -> ProgressBar {
     let bar = ProgressBar::new(len as u64);
     bar.set_style(
@@ -723,13 +731,7 @@ fn tasks(command: Tasks) -> anyhow::Result<()> {
             out,
             json,
         } => {
-            let list = if task.is_empty() {
-                TaskKind::ALL.to_vec()
-            } else {
-                task.iter()
-                    .map(|t| task_named(t))
-                    .collect::<anyhow::Result<_>>()?
-            };
+            let list = tasks_named(&task)?;
             let mut reports = Vec::new();
             for t in list {
                 let instance = t.instance(0, seed, Placement::InDistribution);
@@ -808,13 +810,7 @@ fn tasks(command: Tasks) -> anyhow::Result<()> {
             random,
             json,
         } => {
-            let list = if task.is_empty() {
-                TaskKind::ALL.to_vec()
-            } else {
-                task.iter()
-                    .map(|t| task_named(t))
-                    .collect::<anyhow::Result<_>>()?
-            };
+            let list = tasks_named(&task)?;
             let mut reports = Vec::new();
             for t in list {
                 let source = random.map_or(CandidateSource::Grid, |count| {

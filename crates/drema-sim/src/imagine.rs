@@ -477,15 +477,6 @@ fn simulate(
                     "keyframe {i} is out of reach (IK residual {:.1} mm)",
                     position_error * 1e3
                 );
-                return Ok((
-                    None,
-                    outcome,
-                    Scenery {
-                        background,
-                        distractors,
-                        snapshots,
-                    },
-                ));
             }
             crate::execute::KeyframeOutcome::Timeout { position_error, .. } => {
                 outcome.reason = Some("timeout".into());
@@ -493,16 +484,15 @@ fn simulate(
                     "keyframe {i} not reached in time ({:.1} mm away)",
                     position_error * 1e3
                 );
-                return Ok((
-                    None,
-                    outcome,
-                    Scenery {
-                        background,
-                        distractors,
-                        snapshots,
-                    },
-                ));
             }
+        }
+        if outcome.reason.is_some() {
+            let scenery = Scenery {
+                background,
+                distractors,
+                snapshots,
+            };
+            return Ok((None, outcome, scenery));
         }
     }
     scene.step_n((SETTLE_S / scene.timestep()).round() as usize);
