@@ -79,14 +79,25 @@ fn scan_and_sample_write_the_inputs_of_build() {
     run_ok(
         cli()
             .args([
-                "tasks", "scan", "--task", "pick_cup", "--views", "6", "--width", "64", "--height",
-                "48", "--out",
+                "tasks",
+                "scan",
+                "--task",
+                "pick_cup",
+                "--views",
+                "6",
+                "--robot-views",
+                "2",
+                "--width",
+                "64",
+                "--height",
+                "48",
+                "--out",
             ])
             .arg(&scan),
     );
     let reader = EpisodeReader::open(&scan).unwrap();
     assert_eq!(reader.metadata().kind, EpisodeKind::Scan);
-    assert_eq!(reader.read_camera("scan").unwrap().len(), 6);
+    assert_eq!(reader.read_camera("scan").unwrap().len(), 8);
     let too_big = cli()
         .args([
             "tasks", "scan", "--task", "pick_cup", "--width", "4000", "--out",
@@ -99,7 +110,8 @@ fn scan_and_sample_write_the_inputs_of_build() {
     let sample = dir.path().join("sample");
     run_ok(cli().args(["sample", "--out"]).arg(&sample));
     let scan = EpisodeReader::open(sample.join("scan.mcap")).unwrap();
-    assert_eq!(scan.read_camera("scan").unwrap().len(), 120);
+    // 120 views around the table and 24 around the robot.
+    assert_eq!(scan.read_camera("scan").unwrap().len(), 144);
     let demo = EpisodeReader::open(sample.join("demos/slide_block_000000.mcap")).unwrap();
     assert_eq!(demo.read_keyframes().unwrap().len(), 4);
 }

@@ -168,14 +168,21 @@ fn a_scan_orbits_the_scene() {
         width: 64,
         height: 48,
         depth_noise: 0.002,
+        robot_views: 3,
         ..Default::default()
     };
     let scan = record_scan(&instance, &options).unwrap();
     assert_eq!(scan.metadata.kind, EpisodeKind::Scan);
     assert!(scan.keyframes.is_empty());
-    let views = &scan.observations["scan"];
+    let all = &scan.observations["scan"];
+    assert_eq!(all.len(), 11);
+    // The last three circle the robot, 1 m from its base.
+    for v in &all[8..] {
+        let r = v.camera.t_world_camera.translation.vector.xy().norm();
+        assert!((r - 1.0).abs() < 1e-9);
+    }
+    let views = &all[..8];
     let mut sees_block = 0;
-    assert_eq!(views.len(), 8);
     let centre = nalgebra::Vector3::new(0.45, 0.0, 0.0);
     for v in views {
         let r = (v.camera.t_world_camera.translation.vector - centre)
@@ -191,7 +198,7 @@ fn a_scan_orbits_the_scene() {
     write_episode(&path, &scan, &WriteOptions::default()).unwrap();
     let reader = EpisodeReader::open(&path).unwrap();
     assert_eq!(reader.metadata().kind, EpisodeKind::Scan);
-    assert_eq!(reader.read_camera("scan").unwrap().len(), 8);
+    assert_eq!(reader.read_camera("scan").unwrap().len(), 11);
     assert_eq!(reader.read_steps().unwrap()[0].joints.names.len(), 9);
     assert!(
         record_scan(
