@@ -23,7 +23,7 @@ use drema_core::transform::{Candidate, CandidateGrid, EquivariantTransform, Tran
 use drema_core::verify::{DEFAULT_TAU, transformed_goal, verify_final_positions};
 use drema_splat::cloud::{GaussianCloud, SplatKind};
 use drema_splat::filter::{gradient_filter, radius_outlier_removal};
-use drema_splat::render::{RenderOptions, render};
+use drema_splat::render::{RenderOptions, StaticLayer, render_layered};
 use nalgebra::{Point3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -552,11 +552,15 @@ fn render_observations(
     episode: &mut Episode,
 ) {
     let base_label = world.objects.len() as u16 + 1;
+    // The background does not move during an episode: its projection into each fixed camera
+    // is computed once (the images are the same as rendering everything together).
+    let layer = StaticLayer::new(scenery.background.clone());
+    let empty = GaussianCloud::new(scenery.background.kind, scenery.background.sh_degree);
     let rendered: Vec<Vec<CameraObservation>> = scenery
         .snapshots
-        .par_iter()
+        .iter()
         .map(|snap| {
-            let mut cloud = world.compose_with(&scenery.background, &snap.objects, &snap.links);
+            let mut cloud = world.compose_with(&empty, &snap.objects, &snap.links);
             let sh = cloud.sh_degree;
             for (k, d) in scenery.distractors.iter().enumerate() {
                 if let Some(p) = snap.objects.get(&d.spec.name) {
@@ -567,12 +571,10 @@ fn render_observations(
                 }
             }
             let link_map: BTreeMap<String, Pose> = snap.links.iter().cloned().collect();
-            let frames: Vec<CameraFrame> = demo
-                .cameras
-                .iter()
-                .filter_map(|c| c.at(&link_map))
-                .collect();
-            let outs = render(
+            let frames: Vec<CameraFrame> =
+                demo.cameras.iter().filter_map(|c| c.at(&link_map)).collect();
+            let outs = render_layered(
+                &layer,
                 &cloud,
                 &frames,
                 &RenderOptions {

@@ -404,24 +404,42 @@ fn render_native(
     camera: &CameraFrame,
     options: &RenderOptions,
 ) -> RenderOutput {
-    let (w, h) = (camera.width as usize, camera.height as usize);
+    let sorted = project_sorted(cloud, prepared, camera, options, 0);
+    composite(sorted.into_iter().map(|(_, s)| s).collect(), camera, options)
+}
+
+/// The cloud projected into `camera`, front to back: each splat with its sort key (depth bits,
+/// then `index_offset` + its index in the cloud). Depths are positive (≥ the near plane), so
+/// their IEEE bits order like the values; ties go to the lower index, for determinism.
+fn project_sorted(
+    cloud: &GaussianCloud,
+    prepared: &[Prepared],
+    camera: &CameraFrame,
+    options: &RenderOptions,
+    index_offset: u32,
+) -> Vec<(u64, Projected)> {
     let splats = project(cloud, prepared, camera, options);
-    let k = &camera.intrinsics;
-    let ray = (k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32);
-    // Front to back, ties broken by index for determinism. Depths are positive (≥ the near
-    // plane), so their IEEE bits order like the values: sort 64-bit (depth, index) keys instead
-    // of moving the splats themselves.
+    // Sorting 64-bit keys and gathering beats moving the splats themselves.
     let mut order: Vec<u64> = splats
         .iter()
         .enumerate()
-        .map(|(i, s)| ((s.depth.to_bits() as u64) << 32) | i as u64)
+        .map(|(i, s)| ((s.depth.to_bits() as u64) << 32) | (index_offset as u64 + i as u64))
         .collect();
     order.par_sort_unstable();
-    // Gathered into that order, so that compositing walks memory front to back.
-    let splats: Vec<Projected> = order
+    order
         .par_iter()
-        .map(|key| splats[(key & 0xFFFF_FFFF) as usize])
-        .collect();
+        .map(|key| {
+            let i = (key & 0xFFFF_FFFF) as u32 - index_offset;
+            (*key, splats[i as usize])
+        })
+        .collect()
+}
+
+/// Bins front-to-back `splats` into tiles and composites them.
+fn composite(splats: Vec<Projected>, camera: &CameraFrame, options: &RenderOptions) -> RenderOutput {
+    let (w, h) = (camera.width as usize, camera.height as usize);
+    let k = &camera.intrinsics;
+    let ray = (k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32);
     let tiles_x = w.div_ceil(TILE);
     let tiles_y = h.div_ceil(TILE);
     let mut bins: Vec<Vec<u32>> = vec![Vec::new(); tiles_x * tiles_y];
@@ -672,6 +690,102 @@ pub fn render(
         .collect()
 }
 
+/// Gaussians that stay put across many renders (a scene's background while its objects and
+/// robot move): each camera's projection and depth order are computed once and reused, and
+/// [`render_layered`] merges them with the moving Gaussians' — the same images as rendering
+/// the concatenated cloud (static first), at a fraction of the projection cost.
+pub struct StaticLayer {
+    cloud: GaussianCloud,
+    prepared: Vec<Prepared>,
+    cache: std::sync::Mutex<Vec<(CameraFrame, std::sync::Arc<Vec<(u64, Projected)>>)>>,
+}
+
+impl StaticLayer {
+    /// A layer of `cloud` (world frame). The cache keeps the last `8` cameras.
+    pub fn new(cloud: GaussianCloud) -> Self {
+        let prepared = prepare(&cloud);
+        Self {
+            cloud,
+            prepared,
+            cache: std::sync::Mutex::new(Vec::new()),
+        }
+    }
+
+    /// Gaussians in the layer.
+    pub fn len(&self) -> usize {
+        self.cloud.len()
+    }
+
+    /// Whether the layer is empty.
+    pub fn is_empty(&self) -> bool {
+        self.cloud.is_empty()
+    }
+
+    fn projected(
+        &self,
+        camera: &CameraFrame,
+        options: &RenderOptions,
+    ) -> std::sync::Arc<Vec<(u64, Projected)>> {
+        if let Some((_, p)) = self
+            .cache
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .iter()
+            .find(|(c, _)| c == camera)
+        {
+            return p.clone();
+        }
+        let p = std::sync::Arc::new(project_sorted(&self.cloud, &self.prepared, camera, options, 0));
+        let mut cache = self.cache.lock().unwrap_or_else(|e| e.into_inner());
+        if cache.len() >= 8 {
+            cache.remove(0);
+        }
+        cache.push((camera.clone(), p.clone()));
+        p
+    }
+}
+
+/// Renders `layer` and `moving` together (as if `moving` were appended to the layer's cloud)
+/// from every camera; same outputs as [`render`] of the concatenation. `moving` must have the
+/// layer's SH degree and kind.
+pub fn render_layered(
+    layer: &StaticLayer,
+    moving: &GaussianCloud,
+    cameras: &[CameraFrame],
+    options: &RenderOptions,
+) -> Vec<RenderOutput> {
+    let prepared = prepare(moving);
+    let offset = layer.cloud.len() as u32;
+    cameras
+        .par_iter()
+        .map(|camera| {
+            let k = options.supersample.max(1);
+            let big = if k == 1 { camera.clone() } else { scaled(camera, k) };
+            let fixed = layer.projected(&big, options);
+            let dynamic = project_sorted(moving, &prepared, &big, options, offset);
+            // Merge the two front-to-back lists by key.
+            let mut merged = Vec::with_capacity(fixed.len() + dynamic.len());
+            let (mut i, mut j) = (0, 0);
+            while i < fixed.len() || j < dynamic.len() {
+                let take_fixed = j >= dynamic.len() || (i < fixed.len() && fixed[i].0 < dynamic[j].0);
+                if take_fixed {
+                    merged.push(fixed[i].1);
+                    i += 1;
+                } else {
+                    merged.push(dynamic[j].1);
+                    j += 1;
+                }
+            }
+            let out = composite(merged, &big, options);
+            if k == 1 {
+                out
+            } else {
+                downsample(&out, k as usize, camera.width, camera.height)
+            }
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -696,6 +810,45 @@ mod tests {
 
     fn logit(p: f32) -> f32 {
         (p / (1.0 - p)).ln()
+    }
+
+    #[test]
+    fn a_static_layer_plus_moving_gaussians_renders_exactly_like_the_whole_cloud() {
+        let all = crate::bench::random_scene(6000, 3);
+        let split = 4000;
+        let part = |range: std::ops::Range<usize>| {
+            let mut c = GaussianCloud::new(all.kind, all.sh_degree);
+            for i in range {
+                c.push(
+                    all.means[i],
+                    all.log_scales[i],
+                    all.rotations[i],
+                    all.opacity_logits[i],
+                    all.sh_of(i),
+                    all.labels.as_ref().map(|l| l[i]),
+                );
+            }
+            c
+        };
+        let layer = StaticLayer::new(part(0..split));
+        let moving = part(split..all.len());
+        let cameras = crate::bench::cameras(32);
+        let options = RenderOptions {
+            supersample: 2,
+            ..RenderOptions::default()
+        };
+        let whole = render(&all, &cameras, &options);
+        // Twice: the second call takes the layer's projections from its cache.
+        for _ in 0..2 {
+            let layered = render_layered(&layer, &moving, &cameras, &options);
+            for (a, b) in whole.iter().zip(&layered) {
+                assert_eq!(a.color, b.color);
+                assert_eq!(a.alpha, b.alpha);
+                assert_eq!(a.depth_expected, b.depth_expected);
+                assert_eq!(a.depth_median, b.depth_median);
+                assert_eq!(a.labels, b.labels);
+            }
+        }
     }
 
     #[test]
