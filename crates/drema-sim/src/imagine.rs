@@ -571,8 +571,11 @@ fn render_observations(
                 }
             }
             let link_map: BTreeMap<String, Pose> = snap.links.iter().cloned().collect();
-            let frames: Vec<CameraFrame> =
-                demo.cameras.iter().filter_map(|c| c.at(&link_map)).collect();
+            let frames: Vec<CameraFrame> = demo
+                .cameras
+                .iter()
+                .filter_map(|c| c.at(&link_map))
+                .collect();
             let outs = render_layered(
                 &layer,
                 &cloud,

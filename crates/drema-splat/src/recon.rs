@@ -35,7 +35,7 @@ impl Default for SurfelOptions {
     fn default() -> Self {
         Self {
             voxel: 0.002,
-            size_factor: 0.75,
+            size_factor: 0.65,
             flatness: 0.1,
             opacity: 0.95,
             max_relative_jump: 0.03,

@@ -405,7 +405,11 @@ fn render_native(
     options: &RenderOptions,
 ) -> RenderOutput {
     let sorted = project_sorted(cloud, prepared, camera, options, 0);
-    composite(sorted.into_iter().map(|(_, s)| s).collect(), camera, options)
+    composite(
+        sorted.into_iter().map(|(_, s)| s).collect(),
+        camera,
+        options,
+    )
 }
 
 /// The cloud projected into `camera`, front to back: each splat with its sort key (depth bits,
@@ -436,7 +440,11 @@ fn project_sorted(
 }
 
 /// Bins front-to-back `splats` into tiles and composites them.
-fn composite(splats: Vec<Projected>, camera: &CameraFrame, options: &RenderOptions) -> RenderOutput {
+fn composite(
+    splats: Vec<Projected>,
+    camera: &CameraFrame,
+    options: &RenderOptions,
+) -> RenderOutput {
     let (w, h) = (camera.width as usize, camera.height as usize);
     let k = &camera.intrinsics;
     let ray = (k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32);
@@ -735,7 +743,13 @@ impl StaticLayer {
         {
             return p.clone();
         }
-        let p = std::sync::Arc::new(project_sorted(&self.cloud, &self.prepared, camera, options, 0));
+        let p = std::sync::Arc::new(project_sorted(
+            &self.cloud,
+            &self.prepared,
+            camera,
+            options,
+            0,
+        ));
         let mut cache = self.cache.lock().unwrap_or_else(|e| e.into_inner());
         if cache.len() >= 8 {
             cache.remove(0);
@@ -760,14 +774,19 @@ pub fn render_layered(
         .par_iter()
         .map(|camera| {
             let k = options.supersample.max(1);
-            let big = if k == 1 { camera.clone() } else { scaled(camera, k) };
+            let big = if k == 1 {
+                camera.clone()
+            } else {
+                scaled(camera, k)
+            };
             let fixed = layer.projected(&big, options);
             let dynamic = project_sorted(moving, &prepared, &big, options, offset);
             // Merge the two front-to-back lists by key.
             let mut merged = Vec::with_capacity(fixed.len() + dynamic.len());
             let (mut i, mut j) = (0, 0);
             while i < fixed.len() || j < dynamic.len() {
-                let take_fixed = j >= dynamic.len() || (i < fixed.len() && fixed[i].0 < dynamic[j].0);
+                let take_fixed =
+                    j >= dynamic.len() || (i < fixed.len() && fixed[i].0 < dynamic[j].0);
                 if take_fixed {
                     merged.push(fixed[i].1);
                     i += 1;
