@@ -705,8 +705,11 @@ pub fn render(
 pub struct StaticLayer {
     cloud: GaussianCloud,
     prepared: Vec<Prepared>,
-    cache: std::sync::Mutex<Vec<(CameraFrame, std::sync::Arc<Vec<(u64, Projected)>>)>>,
+    cache: std::sync::Mutex<Vec<(CameraFrame, SortedSplats)>>,
 }
+
+/// A camera's front-to-back projected splats with their sort keys, shared between renders.
+type SortedSplats = std::sync::Arc<Vec<(u64, Projected)>>;
 
 impl StaticLayer {
     /// A layer of `cloud` (world frame). The cache keeps the last `8` cameras.
@@ -729,11 +732,7 @@ impl StaticLayer {
         self.cloud.is_empty()
     }
 
-    fn projected(
-        &self,
-        camera: &CameraFrame,
-        options: &RenderOptions,
-    ) -> std::sync::Arc<Vec<(u64, Projected)>> {
+    fn projected(&self, camera: &CameraFrame, options: &RenderOptions) -> SortedSplats {
         if let Some((_, p)) = self
             .cache
             .lock()
