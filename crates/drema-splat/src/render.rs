@@ -132,6 +132,74 @@ struct Surfel {
     n: Vector3<f32>,
 }
 
+/// What compositing reads of a projected splat, in one cache line: tiles visit their splats in
+/// depth order, scattered over the sorted array, so the size of this is what memory traffic
+/// costs.
+#[derive(Debug, Clone, Copy)]
+#[repr(C, align(64))]
+struct Hot {
+    mean: [f32; 2],
+    conic: [f32; 3],
+    depth: f32,
+    opacity: f32,
+    color: [f32; 3],
+    log_cutoff: f32,
+    /// 1 / conic a.
+    inv_a: f32,
+    /// The footprint box in whole pixels: x0, y0, x1, y1 (inclusive), clamped to ±32767.
+    bounds: [i16; 4],
+    label: u16,
+    surfel: bool,
+}
+
+impl Hot {
+    fn new(s: &Projected) -> Self {
+        let [hx, hy] = s.half;
+        Self {
+            mean: s.mean,
+            conic: s.conic,
+            depth: s.depth,
+            opacity: s.opacity,
+            color: s.color,
+            log_cutoff: s.log_cutoff,
+            inv_a: 1.0 / s.conic[0],
+            bounds: [
+                ceil_i32(s.mean[0] - hx),
+                ceil_i32(s.mean[1] - hy),
+                floor_i32(s.mean[0] + hx),
+                floor_i32(s.mean[1] + hy),
+            ]
+            .map(|v| v.clamp(-i16::MAX as i32, i16::MAX as i32) as i16),
+            label: s.label,
+            surfel: s.surfel.is_some(),
+        }
+    }
+}
+
+const _: () = assert!(std::mem::size_of::<Hot>() == 64);
+
+/// ⌈x⌉ as an integer (saturating), without a libm call.
+#[inline]
+fn ceil_i32(x: f32) -> i32 {
+    let t = x as i32;
+    if (t as f32) < x {
+        t.saturating_add(1)
+    } else {
+        t
+    }
+}
+
+/// ⌊x⌋ as an integer (saturating), without a libm call.
+#[inline]
+fn floor_i32(x: f32) -> i32 {
+    let t = x as i32;
+    if (t as f32) > x {
+        t.saturating_sub(1)
+    } else {
+        t
+    }
+}
+
 fn sigmoid(x: f32) -> f32 {
     1.0 / (1.0 + (-x).exp())
 }
@@ -352,17 +420,51 @@ impl PixelState {
     }
 }
 
-/// A 3DGS splat's Gaussian value at pixel (px, py) and its depth, or `None` when it would give
-/// alpha < 1/255 there.
+/// Composites a 3DGS splat over the pixels `xa..xb` of image row `py` (`row` holds the tile
+/// row's pixel states, the first at image x `x0`); returns how many pixels became saturated.
+///
+/// The Gaussian's exponent `power(dx) = −½(a dx² + c dy²) − b dx dy` is quadratic in x, so
+/// along a row only the interval where `power ≥ ln(1/(255 o))` (alpha ≥ 1/255) is visited —
+/// solved once per row — and `exp(power)` is stepped by two multiplications per pixel:
+/// `g(x+1) = g(x)·r(x)`, `r(x+1) = r(x)·e^(−a)`. Each pixel still checks alpha ≥ 1/255 itself.
 #[inline]
-fn ewa(s: &Projected, px: f32, py: f32) -> Option<(f32, f32)> {
-    let (dx, dy) = (px - s.mean[0], py - s.mean[1]);
-    let power = -0.5 * (s.conic[0] * dx * dx + s.conic[2] * dy * dy) - s.conic[1] * dx * dy;
-    // Below the cutoff, alpha would be < 1/255: skip before exp().
-    if power > 0.0 || power < s.log_cutoff {
-        return None;
+fn ewa_row(s: &Hot, py: f32, xa: usize, xb: usize, row: &mut [PixelState], x0: usize) -> usize {
+    let [a, b, c] = s.conic;
+    let dy = py - s.mean[1];
+    // power ≥ L ⇔ a dx² + 2 b dy dx + (c dy² + 2 L) ≤ 0, with L = log_cutoff (< 0).
+    let half_b = b * dy;
+    let disc = half_b * half_b - a * (c * dy * dy + 2.0 * s.log_cutoff);
+    if disc < 0.0 || a <= 0.0 {
+        return 0;
     }
-    Some((power.exp(), s.depth))
+    let root = disc.sqrt();
+    // A small margin keeps the interval conservative; the per-pixel alpha test decides.
+    let lo = s.mean[0] + (-half_b - root) * s.inv_a - 1e-3;
+    let hi = s.mean[0] + (-half_b + root) * s.inv_a + 1e-3;
+    let xs = ceil_i32(lo).max(xa as i32);
+    let xe = floor_i32(hi).saturating_add(1).min(xb as i32);
+    if xs >= xe {
+        return 0;
+    }
+    let (xs, xe) = (xs as usize, xe as usize);
+    let dx = xs as f32 - s.mean[0];
+    let power = -0.5 * (a * dx * dx + c * dy * dy) - b * dx * dy;
+    let mut g = power.min(0.0).exp();
+    // power(dx + 1) − power(dx) = −a dx − a/2 − b dy; its own step is −a.
+    let mut r = (-a * dx - 0.5 * a - half_b).exp();
+    let q = (-a).exp();
+    let mut saturated = 0;
+    for st in &mut row[xs - x0..xe - x0] {
+        if !st.done {
+            let alpha = (s.opacity * g).min(MAX_ALPHA);
+            if alpha >= MIN_ALPHA && st.add(alpha, s.depth, &s.color, s.label) {
+                saturated += 1;
+            }
+        }
+        g *= r;
+        r *= q;
+    }
+    saturated
 }
 
 /// A 2DGS surfel's value where pixel (px, py)'s ray meets its plane (or the screen-space
@@ -450,22 +552,20 @@ fn composite(
     let ray = (k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32);
     let tiles_x = w.div_ceil(TILE);
     let tiles_y = h.div_ceil(TILE);
+    let hot: Vec<Hot> = splats.par_iter().map(Hot::new).collect();
     let mut bins: Vec<Vec<u32>> = vec![Vec::new(); tiles_x * tiles_y];
-    for (i, s) in splats.iter().enumerate() {
-        let [hx, hy] = s.half;
-        if s.mean[0] + hx < 0.0
-            || s.mean[1] + hy < 0.0
-            || s.mean[0] - hx > w as f32 - 1.0
-            || s.mean[1] - hy > h as f32 - 1.0
-        {
+    let (wi, hi) = (w as i32, h as i32);
+    for (i, s) in hot.iter().enumerate() {
+        let [bx0, by0, bx1, by1] = s.bounds.map(i32::from);
+        if bx1 < 0 || by1 < 0 || bx0 > wi - 1 || by0 > hi - 1 || bx1 < bx0 || by1 < by0 {
             continue;
         }
-        let x0 = ((s.mean[0] - hx).floor().max(0.0) as usize) / TILE;
-        let y0 = ((s.mean[1] - hy).floor().max(0.0) as usize) / TILE;
-        let x1 = ((s.mean[0] + hx).ceil().min(w as f32 - 1.0).max(0.0) as usize) / TILE;
-        let y1 = ((s.mean[1] + hy).ceil().min(h as f32 - 1.0).max(0.0) as usize) / TILE;
-        for ty in y0..=y1.min(tiles_y - 1) {
-            for tx in x0..=x1.min(tiles_x - 1) {
+        let x0 = bx0.max(0) as usize / TILE;
+        let y0 = by0.max(0) as usize / TILE;
+        let x1 = bx1.min(wi - 1) as usize / TILE;
+        let y1 = by1.min(hi - 1) as usize / TILE;
+        for ty in y0..=y1 {
+            for tx in x0..=x1 {
                 bins[ty * tiles_x + tx].push(i as u32);
             }
         }
@@ -485,13 +585,19 @@ fn composite(
             // whose pixels are all saturated has an empty span and is skipped.
             let mut span = [(0usize, 0usize); TILE];
             span[..y1 - y0].fill((0, x1 - x0));
-            for &i in list {
-                let s = &splats[i as usize];
-                let [hx, hy] = s.half;
-                let gx0 = ((s.mean[0] - hx).ceil().max(x0 as f32)) as usize;
-                let gy0 = ((s.mean[1] - hy).ceil().max(y0 as f32)) as usize;
-                let gx1 = ((s.mean[0] + hx).floor() as i64).min(x1 as i64 - 1);
-                let gy1 = ((s.mean[1] + hy).floor() as i64).min(y1 as i64 - 1);
+            // Reading a splat a few places ahead starts its cache-line load early (the tile's
+            // splats are scattered over the depth-sorted array): a prefetch without `unsafe`.
+            let mut touched = 0u16;
+            for (j, &i) in list.iter().enumerate() {
+                if let Some(&ahead) = list.get(j + 6) {
+                    touched ^= hot[ahead as usize].label;
+                }
+                let s = &hot[i as usize];
+                let [bx0, by0, bx1, by1] = s.bounds.map(i32::from);
+                let gx0 = bx0.max(x0 as i32) as usize;
+                let gy0 = by0.max(y0 as i32) as usize;
+                let gx1 = bx1.min(x1 as i32 - 1) as i64;
+                let gy1 = by1.min(y1 as i32 - 1) as i64;
                 if gx1 < gx0 as i64 || gy1 < gy0 as i64 {
                     continue;
                 }
@@ -503,24 +609,39 @@ fn composite(
                     }
                     let (xa, xb) = (gx0.max(x0 + lo), (gx1 as usize + 1).min(x0 + end));
                     let row = &mut px[r * TILE..(r + 1) * TILE];
-                    for x in xa..xb {
-                        let st = &mut row[x - x0];
-                        if st.done {
-                            continue;
+                    // Only surfels read the full splat (a second cache line).
+                    let surfel = if s.surfel {
+                        splats[i as usize].surfel.as_ref()
+                    } else {
+                        None
+                    };
+                    match surfel {
+                        Some(surfel) => {
+                            for x in xa..xb {
+                                let st = &mut row[x - x0];
+                                if st.done {
+                                    continue;
+                                }
+                                let Some((value, depth)) = ray_surfel(
+                                    &splats[i as usize],
+                                    surfel,
+                                    x as f32,
+                                    y as f32,
+                                    ray,
+                                ) else {
+                                    continue;
+                                };
+                                let alpha = (s.opacity * value).min(MAX_ALPHA);
+                                if alpha < MIN_ALPHA {
+                                    continue;
+                                }
+                                if st.add(alpha, depth, &s.color, s.label) {
+                                    active -= 1;
+                                }
+                            }
                         }
-                        let footprint = match &s.surfel {
-                            None => ewa(s, x as f32, y as f32),
-                            Some(surfel) => ray_surfel(s, surfel, x as f32, y as f32, ray),
-                        };
-                        let Some((value, depth)) = footprint else {
-                            continue;
-                        };
-                        let alpha = (s.opacity * value).min(MAX_ALPHA);
-                        if alpha < MIN_ALPHA {
-                            continue;
-                        }
-                        if st.add(alpha, depth, &s.color, s.label) {
-                            active -= 1;
+                        None => {
+                            active -= ewa_row(s, y as f32, xa, xb, &mut row[..], x0);
                         }
                     }
                     let (mut lo, mut end) = span[r];
@@ -536,6 +657,7 @@ fn composite(
                     break;
                 }
             }
+            std::hint::black_box(touched);
             let mut out = Vec::with_capacity(TILE * TILE);
             for y in y0..y1 {
                 for x in x0..x1 {
