@@ -428,7 +428,15 @@ impl PixelState {
 /// solved once per row — and `exp(power)` is stepped by two multiplications per pixel:
 /// `g(x+1) = g(x)·r(x)`, `r(x+1) = r(x)·e^(−a)`. Each pixel still checks alpha ≥ 1/255 itself.
 #[inline]
-fn ewa_row(s: &Hot, py: f32, xa: usize, xb: usize, row: &mut [PixelState], x0: usize) -> usize {
+fn ewa_row(
+    s: &Hot,
+    q: f32,
+    py: f32,
+    xa: usize,
+    xb: usize,
+    row: &mut [PixelState],
+    x0: usize,
+) -> usize {
     let [a, b, c] = s.conic;
     let dy = py - s.mean[1];
     // power ≥ L ⇔ a dx² + 2 b dy dx + (c dy² + 2 L) ≤ 0, with L = log_cutoff (< 0).
@@ -450,9 +458,12 @@ fn ewa_row(s: &Hot, py: f32, xa: usize, xb: usize, row: &mut [PixelState], x0: u
     let dx = xs as f32 - s.mean[0];
     let power = -0.5 * (a * dx * dx + c * dy * dy) - b * dx * dy;
     let mut g = power.min(0.0).exp();
-    // power(dx + 1) − power(dx) = −a dx − a/2 − b dy; its own step is −a.
-    let mut r = (-a * dx - 0.5 * a - half_b).exp();
-    let q = (-a).exp();
+    // power(dx + 1) − power(dx) = −a dx − a/2 − b dy; its own step is −a (q = e^(−a)).
+    let mut r = if xe - xs > 1 {
+        (-a * dx - 0.5 * a - half_b).exp()
+    } else {
+        1.0
+    };
     let mut saturated = 0;
     for st in &mut row[xs - x0..xe - x0] {
         if !st.done {
@@ -601,6 +612,8 @@ fn composite(
                 if gx1 < gx0 as i64 || gy1 < gy0 as i64 {
                     continue;
                 }
+                // e^(−a): the per-pixel step of a 3DGS row's exponent ratio (see `ewa_row`).
+                let q = if s.surfel { 1.0 } else { (-s.conic[0]).exp() };
                 for y in gy0..=gy1 as usize {
                     let r = y - y0;
                     let (lo, end) = span[r];
@@ -641,7 +654,7 @@ fn composite(
                             }
                         }
                         None => {
-                            active -= ewa_row(s, y as f32, xa, xb, &mut row[..], x0);
+                            active -= ewa_row(s, q, y as f32, xa, xb, &mut row[..], x0);
                         }
                     }
                     let (mut lo, mut end) = span[r];
