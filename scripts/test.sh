@@ -9,9 +9,9 @@ ROOT=$(pwd)
 
 step() { printf '\n==> %s\n' "$*"; }
 
-# System packages the tests need. Nothing yet beyond Python's venv module; the wgpu backend will
-# add mesa-vulkan-drivers and libvulkan1 (lavapipe) here.
-APT_PACKAGES=()
+# System packages the tests need: Python's venv module, and Mesa's lavapipe (Vulkan on the CPU)
+# so that the wgpu renderer's parity tests really run on machines without a GPU.
+APT_PACKAGES=(mesa-vulkan-drivers libvulkan1)
 if ! python3 -c 'import venv, ensurepip' 2>/dev/null; then APT_PACKAGES+=(python3-venv); fi
 missing=()
 for p in "${APT_PACKAGES[@]}"; do dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p"); done
@@ -44,6 +44,12 @@ if [ ! -x .venv/npm/node_modules/.bin/splat-transform ]; then
   npm install --silent --no-audit --no-fund --prefix .venv/npm @playcanvas/splat-transform@2.7.1
 fi
 export DREMA_SPLAT_TRANSFORM="$ROOT/.venv/npm/node_modules/.bin/splat-transform"
+
+# Mesa wants a private runtime directory; without one it warns on every wgpu test.
+if [ -z "${XDG_RUNTIME_DIR:-}" ] || [ ! -d "${XDG_RUNTIME_DIR}" ]; then
+  export XDG_RUNTIME_DIR="$ROOT/.venv/xdg-runtime"
+  mkdir -p -m 700 "$XDG_RUNTIME_DIR"
+fi
 
 step "cargo fmt --check"
 cargo fmt --all -- --check

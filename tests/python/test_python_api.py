@@ -117,6 +117,13 @@ def test_build_and_generate_from_python_on_the_sample(sample_dataset):
     assert out["rgb"].shape == (32, 32, 3) and out["rgb"].dtype == np.uint8
     assert out["labels"].dtype == np.uint16 and (out["labels"] == 1).any()
     assert 0.5 < out["alpha"].mean() <= 1.0
+    # The wgpu backend (lavapipe on CI) renders the same world within rounding.
+    gpu = world.render([cam], scale=1, backend="wgpu")[0]
+    assert (gpu["labels"] == out["labels"]).mean() > 0.999
+    assert np.abs(gpu["alpha"] - out["alpha"]).max() < 1e-3
+    assert np.abs(gpu["rgb"].astype(int) - out["rgb"]).max() <= 1
+    with pytest.raises(drema.DremaError, match="unknown render backend"):
+        world.render([cam], backend="vulkan")
 
 
 def test_keyframe_dataset_batches_with_two_workers(sample_dataset):

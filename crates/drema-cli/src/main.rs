@@ -81,6 +81,9 @@ enum Command {
         /// Supersampling factor.
         #[arg(long, default_value_t = 4)]
         supersample: u32,
+        /// Renderer: cpu, wgpu (any adapter, lavapipe included) or auto (a GPU, else the CPU).
+        #[arg(long, default_value = "auto")]
+        backend: drema_splat::render::Backend,
     },
     /// Build the world model of a scan (real2sim): table, objects with meshes, colliders and
     /// Gaussians, background and robot Gaussians; prints the coverage of the policy cameras.
@@ -320,7 +323,7 @@ enum Bench {
         #[arg(long)]
         json: bool,
     },
-    /// The CPU splat renderer: five 128×128 views of a seeded 200k-Gaussian scene at 4×
+    /// The splat renderer: five 128×128 views of a seeded 200k-Gaussian scene at 4×
     /// supersampling; reports the median time of a call rendering all five.
     Render {
         /// Gaussians in the scene.
@@ -335,6 +338,9 @@ enum Bench {
         /// Runs (the median is reported).
         #[arg(long, default_value_t = 5)]
         runs: usize,
+        /// Renderer: cpu (the reference), wgpu (any adapter, lavapipe included) or auto.
+        #[arg(long, default_value = "cpu")]
+        backend: drema_splat::render::Backend,
     },
 }
 
@@ -387,18 +393,29 @@ fn main() -> ExitCode {
             size,
             supersample,
             runs,
-        }) => {
+            backend,
+        }) => report((|| {
             if cfg!(debug_assertions) {
                 eprintln!(
                     "warning: this is a debug build; benchmark a release build (cargo run --release)"
                 );
             }
+            let (renderer, reason) = drema_splat::render::open(backend)?;
+            if let Some(reason) = reason {
+                eprintln!("note: {reason}");
+            }
             println!(
                 "{}",
-                drema_splat::bench::run(gaussians, size, supersample, runs)
+                drema_splat::bench::run_with(
+                    renderer.as_ref(),
+                    gaussians,
+                    size,
+                    supersample,
+                    runs
+                )?
             );
-            ExitCode::SUCCESS
-        }
+            Ok(())
+        })()),
         Command::Render {
             file,
             out,
@@ -409,6 +426,7 @@ fn main() -> ExitCode {
             height,
             fov,
             supersample,
+            backend,
         } => report(render_ply(
             &file,
             &out,
@@ -416,6 +434,7 @@ fn main() -> ExitCode {
             eye,
             target,
             (width, height, fov, supersample),
+            backend,
         )),
         Command::Sample { out } => report(sample(&out)),
         Command::Generate {
@@ -910,6 +929,7 @@ fn render_ply(
     eye: Option<Vec<f64>>,
     target: Option<Vec<f64>>,
     (width, height, fov, supersample): (u32, u32, f64, u32),
+    backend: drema_splat::render::Backend,
 ) -> anyhow::Result<()> {
     use drema_core::camera::{CameraFrame, PinholeIntrinsics};
     use drema_core::image::RgbImage;
@@ -972,7 +992,11 @@ fn render_ply(
         supersample,
         ..Default::default()
     };
-    let outputs = drema_splat::render::render(&cloud, &cameras, &options);
+    let (renderer, reason) = drema_splat::render::open(backend)?;
+    if let Some(reason) = reason {
+        eprintln!("note: {reason}");
+    }
+    let outputs = renderer.render(&cloud, &cameras, &options)?;
     for (i, o) in outputs.iter().enumerate() {
         let (rgb, depth, labels) = o.to_images();
         let valid: Vec<f32> = depth.data().iter().copied().filter(|d| *d > 0.0).collect();

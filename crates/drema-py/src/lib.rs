@@ -286,14 +286,17 @@ impl WorldModel {
     /// Renders the scan-time state from `cameras` (dicts with `t_world_camera` 4×4,
     /// `intrinsics` (fx, fy, cx, cy), `width`, `height`, optional `name`) at `scale`×
     /// supersampling; returns per camera a dict of `rgb` [H, W, 3] uint8, `depth` [H, W] float32
-    /// metres (0 = none), `alpha` [H, W] float32 and `labels` [H, W] uint16.
-    #[pyo3(signature = (cameras, scale = 4))]
+    /// metres (0 = none), `alpha` [H, W] float32 and `labels` [H, W] uint16. `backend` is
+    /// "cpu", "wgpu" (any adapter, lavapipe included) or "auto" (a GPU, else the CPU).
+    #[pyo3(signature = (cameras, scale = 4, backend = "auto"))]
     fn render<'py>(
         &self,
         py: Python<'py>,
         cameras: Vec<Bound<'py, PyDict>>,
         scale: u32,
+        backend: &str,
     ) -> PyResult<Vec<Bound<'py, PyDict>>> {
+        let backend: drema_splat::render::Backend = backend.parse().map_err(DremaError::new_err)?;
         let frames = cameras
             .iter()
             .enumerate()
@@ -303,7 +306,12 @@ impl WorldModel {
             supersample: scale.max(1),
             ..Default::default()
         };
-        let outs = py.detach(|| self.inner.render(&frames, &options));
+        let outs = py
+            .detach(|| {
+                let (renderer, _) = drema_splat::render::open(backend)?;
+                self.inner.render_with(renderer.as_ref(), &frames, &options)
+            })
+            .map_err(|e| DremaError::new_err(e.to_string()))?;
         outs.into_iter()
             .map(|o| {
                 let (h, w) = (o.height as usize, o.width as usize);

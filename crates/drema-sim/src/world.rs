@@ -559,10 +559,21 @@ impl WorldModel {
         out
     }
 
-    /// Renders the scan-time state from `cameras`.
+    /// Renders the scan-time state from `cameras` on the CPU reference renderer.
     pub fn render(&self, cameras: &[CameraFrame], options: &RenderOptions) -> Vec<RenderOutput> {
         let cloud = self.compose(&self.initial_object_poses(), &self.initial_link_poses());
         render(&cloud, cameras, options)
+    }
+
+    /// Renders the scan-time state from `cameras` with `renderer` (any backend).
+    pub fn render_with(
+        &self,
+        renderer: &dyn drema_splat::render::Renderer,
+        cameras: &[CameraFrame],
+        options: &RenderOptions,
+    ) -> Result<Vec<RenderOutput>, drema_splat::SplatError> {
+        let cloud = self.compose(&self.initial_object_poses(), &self.initial_link_poses());
+        renderer.render(&cloud, cameras, options)
     }
 
     /// A physics scene of the model at scan time: the table slab, the objects (convex collider

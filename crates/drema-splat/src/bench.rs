@@ -9,8 +9,9 @@ use drema_core::geometry::Pose;
 use nalgebra::{Isometry3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use serde::Serialize;
 
+use crate::SplatError;
 use crate::cloud::{GaussianCloud, SplatKind};
-use crate::render::{RenderOptions, render};
+use crate::render::{CpuRenderer, RenderOptions, Renderer};
 
 /// A deterministic pseudo-random table-top cloud of `n` Gaussians (degree-3 SH).
 pub fn random_scene(n: usize, seed: u64) -> GaussianCloud {
@@ -123,27 +124,40 @@ pub struct RenderBenchmark {
     pub runs: usize,
     /// rayon worker threads.
     pub threads: usize,
+    /// The renderer that ran (backend and adapter).
+    pub backend: String,
 }
 
-/// Renders the five views `runs` times and reports the median.
+/// Renders the five views `runs` times on the CPU reference renderer and reports the median.
 pub fn run(gaussians: usize, size: u32, supersample: u32, runs: usize) -> RenderBenchmark {
+    run_with(&CpuRenderer, gaussians, size, supersample, runs).expect("the CPU renderer")
+}
+
+/// Renders the five views `runs` times with `renderer` and reports the median (the GPU
+/// backend's times include uploading the cloud and reading the images back).
+pub fn run_with(
+    renderer: &dyn Renderer,
+    gaussians: usize,
+    size: u32,
+    supersample: u32,
+    runs: usize,
+) -> Result<RenderBenchmark, SplatError> {
     let cloud = random_scene(gaussians, 1);
     let cams = cameras(size);
     let options = RenderOptions {
         supersample,
         ..Default::default()
     };
-    let _warm = render(&cloud, &cams, &options);
-    let mut times: Vec<f64> = (0..runs.max(1))
-        .map(|_| {
-            let t = Instant::now();
-            let out = render(&cloud, &cams, &options);
-            std::hint::black_box(out);
-            t.elapsed().as_secs_f64()
-        })
-        .collect();
+    let _warm = renderer.render(&cloud, &cams, &options)?;
+    let mut times = Vec::with_capacity(runs.max(1));
+    for _ in 0..runs.max(1) {
+        let t = Instant::now();
+        let out = renderer.render(&cloud, &cams, &options)?;
+        std::hint::black_box(out);
+        times.push(t.elapsed().as_secs_f64());
+    }
     times.sort_by(f64::total_cmp);
-    RenderBenchmark {
+    Ok(RenderBenchmark {
         gaussians,
         size,
         supersample,
@@ -151,14 +165,15 @@ pub fn run(gaussians: usize, size: u32, supersample: u32, runs: usize) -> Render
         median_s: times[times.len() / 2],
         runs: times.len(),
         threads: rayon::current_num_threads(),
-    }
+        backend: renderer.describe(),
+    })
 }
 
 impl std::fmt::Display for RenderBenchmark {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "{:>8} Gaussians, {} views {}×{} at {}× supersampling: {:8.1} ms (median of {}, {} threads)",
+            "{:>8} Gaussians, {} views {}×{} at {}× supersampling: {:8.1} ms (median of {}; {})",
             self.gaussians,
             self.views,
             self.size,
@@ -166,7 +181,7 @@ impl std::fmt::Display for RenderBenchmark {
             self.supersample,
             self.median_s * 1e3,
             self.runs,
-            self.threads
+            self.backend
         )
     }
 }

@@ -14,6 +14,7 @@
 pub mod bench;
 pub mod cloud;
 pub mod filter;
+pub mod gpu;
 pub mod ply;
 pub mod recon;
 pub mod render;
@@ -66,6 +67,12 @@ pub enum SplatError {
         expected: usize,
         /// Present.
         actual: usize,
+    },
+    /// The wgpu backend has no adapter, or the device failed.
+    #[error("wgpu renderer: {problem}")]
+    Gpu {
+        /// What went wrong.
+        problem: String,
     },
     /// A value is unusable (NaN, infinite, zero quaternion, inconsistent lengths).
     #[error("{file}: {problem}")]

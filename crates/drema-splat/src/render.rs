@@ -16,12 +16,13 @@ use drema_core::image::{DepthImage, MaskImage, RgbImage};
 use nalgebra::{Matrix2, Matrix3, Point3, Quaternion, UnitQuaternion, Vector3};
 use rayon::prelude::*;
 
+use crate::SplatError;
 use crate::cloud::{GaussianCloud, SplatKind};
 use crate::sh;
 
 /// Screen tile size, pixels (as in 3DGS; with Gaussian-major tile loops 8, 16 and 32 measured
 /// the same).
-const TILE: usize = 16;
+pub(crate) const TILE: usize = 16;
 /// Contributions below this alpha are skipped (as in 3DGS).
 const MIN_ALPHA: f32 = 1.0 / 255.0;
 /// Alpha is capped so that no single Gaussian is fully opaque (as in 3DGS).
@@ -205,17 +206,17 @@ fn sigmoid(x: f32) -> f32 {
 }
 
 /// What does not depend on the camera: the 3D covariance, opacity and a bounding radius.
-struct Prepared {
+pub(crate) struct Prepared {
     /// Upper triangle of Σ: xx, xy, xz, yy, yz, zz (m²).
-    cov: [f32; 6],
+    pub(crate) cov: [f32; 6],
     /// World-frame tangent axes scaled by σ (2DGS surfels only).
-    tangents: [[f32; 3]; 2],
+    pub(crate) tangents: [[f32; 3]; 2],
     /// 3·σ_max, metres: no pixel farther than this (projected) from the centre is touched.
-    extent: f32,
-    opacity: f32,
+    pub(crate) extent: f32,
+    pub(crate) opacity: f32,
 }
 
-fn prepare(cloud: &GaussianCloud) -> Vec<Prepared> {
+pub(crate) fn prepare(cloud: &GaussianCloud) -> Vec<Prepared> {
     (0..cloud.len())
         .into_par_iter()
         .map(|i| {
@@ -718,7 +719,7 @@ fn composite(
 }
 
 /// The camera at `k ×` the resolution: same field of view and principal point in image terms.
-fn scaled(camera: &CameraFrame, k: u32) -> CameraFrame {
+pub(crate) fn scaled(camera: &CameraFrame, k: u32) -> CameraFrame {
     let f = k as f64;
     let mut c = camera.clone();
     c.width *= k;
@@ -731,7 +732,7 @@ fn scaled(camera: &CameraFrame, k: u32) -> CameraFrame {
     c
 }
 
-fn downsample(big: &RenderOutput, k: usize, width: u32, height: u32) -> RenderOutput {
+pub(crate) fn downsample(big: &RenderOutput, k: usize, width: u32, height: u32) -> RenderOutput {
     let (w, h) = (width as usize, height as usize);
     let bw = big.width as usize;
     let n = (k * k) as f32;
@@ -784,16 +785,20 @@ fn downsample(big: &RenderOutput, k: usize, width: u32, height: u32) -> RenderOu
     out
 }
 
-/// One interface for every splat backend (the CPU reference here; wgpu later), so callers and
-/// parity tests do not care which one runs.
-pub trait Renderer {
-    /// Renders `cloud` (world frame) from every camera (`T_world_camera`).
+/// One interface for every splat backend (the CPU reference here, [`crate::gpu::WgpuRenderer`]),
+/// so callers and parity tests do not care which one runs.
+pub trait Renderer: Send + Sync {
+    /// Renders `cloud` (world frame) from every camera (`T_world_camera`); one output per
+    /// camera at the camera's resolution.
     fn render(
         &self,
         cloud: &GaussianCloud,
         cameras: &[CameraFrame],
         options: &RenderOptions,
-    ) -> Vec<RenderOutput>;
+    ) -> Result<Vec<RenderOutput>, SplatError>;
+
+    /// The backend in words (for logs and benchmark reports).
+    fn describe(&self) -> String;
 }
 
 /// The CPU reference renderer (see the module docs).
@@ -806,8 +811,61 @@ impl Renderer for CpuRenderer {
         cloud: &GaussianCloud,
         cameras: &[CameraFrame],
         options: &RenderOptions,
-    ) -> Vec<RenderOutput> {
-        render(cloud, cameras, options)
+    ) -> Result<Vec<RenderOutput>, SplatError> {
+        Ok(render(cloud, cameras, options))
+    }
+
+    fn describe(&self) -> String {
+        format!("cpu ({} threads)", rayon::current_num_threads())
+    }
+}
+
+/// Which renderer runs: the CPU reference, wgpu on whatever adapter it finds (a GPU, or a CPU
+/// Vulkan driver such as lavapipe), or `Auto`: wgpu on a real GPU, else the CPU reference.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Backend {
+    /// The CPU reference renderer.
+    Cpu,
+    /// The wgpu renderer on the first adapter (an error when there is none).
+    Wgpu,
+    /// wgpu when a GPU adapter exists, otherwise the CPU renderer (the reason is logged).
+    #[default]
+    Auto,
+}
+
+impl std::str::FromStr for Backend {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s.to_ascii_lowercase().as_str() {
+            "cpu" => Ok(Self::Cpu),
+            "wgpu" | "gpu" => Ok(Self::Wgpu),
+            "auto" => Ok(Self::Auto),
+            other => Err(format!(
+                "unknown render backend {other:?} (cpu, wgpu or auto)"
+            )),
+        }
+    }
+}
+
+/// Opens the renderer for `backend`. Returns it and, for `Auto` falling back to the CPU, the
+/// reason (also logged with `log::warn!`).
+pub fn open(backend: Backend) -> Result<(Box<dyn Renderer>, Option<String>), SplatError> {
+    match backend {
+        Backend::Cpu => Ok((Box::new(CpuRenderer), None)),
+        Backend::Wgpu => Ok((Box::new(crate::gpu::WgpuRenderer::new()?), None)),
+        Backend::Auto => {
+            let reason = match crate::gpu::WgpuRenderer::new() {
+                Ok(r) if !r.is_cpu_adapter() => return Ok((Box::new(r), None)),
+                Ok(r) => format!(
+                    "only a CPU adapter ({}); the CPU reference renderer is faster there",
+                    r.adapter()
+                ),
+                Err(e) => e.to_string(),
+            };
+            let reason = format!("rendering on the CPU: {reason}");
+            log::warn!("{reason}");
+            Ok((Box::new(CpuRenderer), Some(reason)))
+        }
     }
 }
 
