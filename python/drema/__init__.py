@@ -184,12 +184,14 @@ class WorldModel:
         return [o["name"] for o in self.manifest["objects"]]
 
     def render(
-        self, cameras: Sequence[dict[str, Any]], scale: int = 4
+        self, cameras: Sequence[dict[str, Any]], scale: int = 4, backend: str = "auto"
     ) -> list[dict[str, np.ndarray]]:
         """Render the scan-time state from ``cameras`` (dicts: ``t_world_camera`` 4×4,
         ``intrinsics`` (fx, fy, cx, cy), ``width``, ``height``, optional ``name``) with
         ``scale``× supersampling. Returns per camera ``rgb`` uint8 [H, W, 3], ``depth`` float32
-        [H, W] metres (0 = none), ``alpha`` float32 [H, W], ``labels`` uint16 [H, W]."""
+        [H, W] metres (0 = none), ``alpha`` float32 [H, W], ``labels`` uint16 [H, W].
+        ``backend``: ``"cpu"``, ``"wgpu"`` (any adapter, lavapipe included) or ``"auto"`` (a
+        GPU when there is one, else the CPU renderer)."""
         prepared = [
             {
                 **c,
@@ -198,7 +200,7 @@ class WorldModel:
             }
             for c in cameras
         ]
-        return self._inner.render(prepared, scale)
+        return self._inner.render(prepared, scale, backend)
 
 
 def build(

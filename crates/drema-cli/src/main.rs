@@ -52,6 +52,9 @@ enum Command {
     /// The reference task suite: list, record demos and scans, check the experts, pictures.
     #[command(subcommand)]
     Tasks(Tasks),
+    /// Convert recordings made with other tools into drema episodes.
+    #[command(subcommand)]
+    Import(Import),
     /// Render a Gaussian PLY from orbiting cameras (or one given camera) to PNG files: colour,
     /// depth (colour-mapped) and labels.
     Render {
@@ -159,6 +162,25 @@ enum Command {
         /// Output folder (created): scan.mcap and demos/slide_block_000000.mcap.
         #[arg(long, default_value = "sample")]
         out: PathBuf,
+    },
+}
+
+#[derive(Subcommand)]
+enum Import {
+    /// A ROS 2 bag (MCAP storage plugin, CDR messages) → one drema episode in OUT/<bag>.mcap;
+    /// the mapping names the topics, the TCP, the gripper and the keyframes (docs/ros2.md).
+    Ros2 {
+        /// The bag (`.mcap`, profile `ros2`).
+        bag: PathBuf,
+        /// The mapping (TOML): cameras, joint states, TCP frame or topic, gripper, keyframes.
+        #[arg(long)]
+        map: PathBuf,
+        /// Output folder (created).
+        #[arg(short, long)]
+        out: PathBuf,
+        /// The robot's URDF to attach to the episode (default: the bundled Franka Panda).
+        #[arg(long)]
+        urdf: Option<PathBuf>,
     },
 }
 
@@ -373,6 +395,18 @@ fn main() -> ExitCode {
             }
         },
         Command::Tasks(t) => report(tasks(t)),
+        Command::Import(Import::Ros2 {
+            bag,
+            map,
+            out,
+            urdf,
+        }) => match import_ros2(&bag, &map, &out, urdf.as_deref()) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("error: {e:#}");
+                ExitCode::from(2)
+            }
+        },
         Command::Bench(Bench::Generate { candidates, json }) => report((|| {
             if cfg!(debug_assertions) {
                 eprintln!(
@@ -558,6 +592,47 @@ fn inspect(file: &PathBuf, json: bool) -> anyhow::Result<()> {
     } else {
         print!("{}", render(&summary));
     }
+    Ok(())
+}
+
+fn import_ros2(bag: &Path, map: &Path, out: &Path, urdf: Option<&Path>) -> anyhow::Result<()> {
+    use drema_core::format::ros2::{Ros2Mapping, import_ros2};
+    let mapping = Ros2Mapping::load(map)?;
+    let (mut episode, report) = import_ros2(bag, &mapping)?;
+    episode.robot_urdf = Some(match urdf {
+        Some(p) => std::fs::read_to_string(p)
+            .with_context(|| format!("reading the URDF {}", p.display()))?,
+        None => drema_sim::robot::PANDA_URDF.to_string(),
+    });
+    for (ty, n) in &report.skipped_types {
+        eprintln!("warning: skipped {n} message(s) of type {ty} (not read by the importer)");
+    }
+    for (_, camera, what) in &report.unmatched {
+        eprintln!("warning: camera {camera}, {what}: no observation written there");
+    }
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let stem = bag
+        .file_stem()
+        .map_or("episode".into(), |s| s.to_string_lossy().into_owned());
+    let path = out.join(format!("{stem}.mcap"));
+    drema_core::format::write_episode(&path, &episode, &Default::default())?;
+    println!(
+        "{}: {} keyframes ({}), {} joint states, cameras: {}",
+        path.display(),
+        episode.keyframes.len(),
+        if report.explicit_keyframes {
+            "from the keyframe topic"
+        } else {
+            "discovered from gripper changes and rests"
+        },
+        episode.steps.len(),
+        episode
+            .observations
+            .iter()
+            .map(|(c, o)| format!("{c} ({} observations)", o.len()))
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
     Ok(())
 }
 

@@ -4,6 +4,7 @@
 
 mod read;
 mod records;
+pub mod ros2;
 mod summary;
 mod write;
 

@@ -68,6 +68,8 @@ struct ChannelRef {
 }
 
 enum Item<'a> {
+    /// The file header's profile (`ros2`, `""`, …).
+    Profile(String),
     Metadata(mcap::records::Metadata),
     Attachment {
         name: String,
@@ -144,6 +146,7 @@ fn scan(
                         data: &data,
                     })?;
                 }
+                Record::Header(h) => visit(Item::Profile(h.profile))?,
                 Record::Metadata(m) => visit(Item::Metadata(m))?,
                 Record::Attachment { header, data, .. } => visit(Item::Attachment {
                     name: header.name,
@@ -154,6 +157,43 @@ fn scan(
         }
     }
     Ok(())
+}
+
+/// One message as the ROS 2 importer sees it.
+pub(crate) struct MessageView<'a> {
+    pub topic: &'a str,
+    pub schema_name: &'a str,
+    pub message_encoding: &'a str,
+    pub log_time: u64,
+    pub data: &'a [u8],
+}
+
+/// Every message of an in-memory MCAP file in file order, with the same damage checks as the
+/// episode reader; `profile` gets the header's profile.
+pub(crate) fn scan_messages(
+    path: &Path,
+    bytes: &[u8],
+    mut profile: impl FnMut(&str),
+    mut message: impl FnMut(MessageView<'_>),
+) -> Result<(), FormatError> {
+    scan(path, bytes, |item| {
+        match item {
+            Item::Profile(p) => profile(&p),
+            Item::Message {
+                channel,
+                log_time,
+                data,
+            } => message(MessageView {
+                topic: &channel.topic,
+                schema_name: &channel.schema_name,
+                message_encoding: &channel.message_encoding,
+                log_time,
+                data,
+            }),
+            _ => {}
+        }
+        Ok(())
+    })
 }
 
 impl EpisodeReader {
@@ -179,7 +219,7 @@ impl EpisodeReader {
         scan(&path, &bytes, |item| {
             match item {
                 Item::Metadata(m) if m.name == METADATA_NAME => metadata_map = Some(m.metadata),
-                Item::Metadata(_) => {}
+                Item::Metadata(_) | Item::Profile(_) => {}
                 Item::Attachment { name, data } if name == URDF_ATTACHMENT => {
                     let text = String::from_utf8(data.to_vec()).map_err(|_| {
                         FormatError::InvalidMetadata {

@@ -1,0 +1,320 @@
+"""`drema-cli import ros2` on bags drema did not write: written here by `mcap-ros2-support`
+(profile ros2, CDR, ros2msg schemas) with the real ROS 2 message definitions — JPEG and raw
+colour, depth in millimetres (16UC1) and in metres (32FC1), a static camera transform, joint
+states with a gripper joint, a keyframe-less recording and one with a keyframe topic."""
+
+from __future__ import annotations
+
+import io
+
+import drema
+import numpy as np
+import pytest
+from conftest import drema_cli
+from mcap_ros2.writer import Writer
+from PIL import Image
+
+SEP = "\n" + "=" * 80 + "\n"
+
+# The ROS 2 (Humble) message definitions, in the concatenated form rosbag2 stores.
+DEFS = {
+    "builtin_interfaces/Time": "int32 sec\nuint32 nanosec",
+    "std_msgs/Header": "builtin_interfaces/Time stamp\nstring frame_id",
+    "sensor_msgs/Image": "std_msgs/Header header\nuint32 height\nuint32 width\nstring encoding\n"
+    "uint8 is_bigendian\nuint32 step\nuint8[] data",
+    "sensor_msgs/CompressedImage": "std_msgs/Header header\nstring format\nuint8[] data",
+    "sensor_msgs/RegionOfInterest": "uint32 x_offset\nuint32 y_offset\nuint32 height\n"
+    "uint32 width\nbool do_rectify",
+    "sensor_msgs/CameraInfo": "std_msgs/Header header\nuint32 height\nuint32 width\n"
+    "string distortion_model\nfloat64[] d\nfloat64[9] k\nfloat64[9] r\nfloat64[12] p\n"
+    "uint32 binning_x\nuint32 binning_y\nsensor_msgs/RegionOfInterest roi",
+    "sensor_msgs/JointState": "std_msgs/Header header\nstring[] name\nfloat64[] position\n"
+    "float64[] velocity\nfloat64[] effort",
+    "geometry_msgs/Vector3": "float64 x\nfloat64 y\nfloat64 z",
+    "geometry_msgs/Quaternion": "float64 x 0\nfloat64 y 0\nfloat64 z 0\nfloat64 w 1",
+    "geometry_msgs/Transform": "Vector3 translation\nQuaternion rotation",
+    "geometry_msgs/TransformStamped": "std_msgs/Header header\nstring child_frame_id\n"
+    "Transform transform",
+    "tf2_msgs/TFMessage": "geometry_msgs/TransformStamped[] transforms",
+    "std_msgs/Empty": "",
+    "diagnostic_msgs/KeyValue": "string key\nstring value",
+}
+DEPS = {
+    "sensor_msgs/Image": ["std_msgs/Header", "builtin_interfaces/Time"],
+    "sensor_msgs/CompressedImage": ["std_msgs/Header", "builtin_interfaces/Time"],
+    "sensor_msgs/CameraInfo": [
+        "std_msgs/Header",
+        "builtin_interfaces/Time",
+        "sensor_msgs/RegionOfInterest",
+    ],
+    "sensor_msgs/JointState": ["std_msgs/Header", "builtin_interfaces/Time"],
+    "tf2_msgs/TFMessage": [
+        "geometry_msgs/TransformStamped",
+        "std_msgs/Header",
+        "builtin_interfaces/Time",
+        "geometry_msgs/Transform",
+        "geometry_msgs/Vector3",
+        "geometry_msgs/Quaternion",
+    ],
+    "std_msgs/Empty": [],
+    "diagnostic_msgs/KeyValue": [],
+}
+
+
+def msgdef(name: str) -> str:
+    text = DEFS[name]
+    for dep in DEPS[name]:
+        text += SEP + f"MSG: {dep}\n" + DEFS[dep]
+    return text
+
+
+def stamp(t_ns: int) -> dict:
+    return {"stamp": {"sec": t_ns // 10**9, "nanosec": t_ns % 10**9}}
+
+
+JOINTS = [f"panda_joint{i}" for i in range(1, 8)] + ["panda_finger_joint1"]
+FX, FY, CX, CY, W, H = 40.0, 41.0, 15.5, 11.0, 32, 24
+# The camera's optical frame in the world (static transform): 1 m up, looking down.
+CAM_T = (0.5, 0.1, 1.0)
+CAM_Q = (1.0, 0.0, 0.0, 0.0)  # x, y, z, w: 180° about x
+
+
+def tcp_at(t: float) -> tuple[float, float, float]:
+    return (0.4 + 0.1 * t, 0.0, 0.3 - 0.05 * t)
+
+
+def write_bag(path, *, keyframe_topic: bool, skipped: bool = True) -> dict:
+    """A 4 s recording at 50 Hz: the arm moves, rests at 1.5 s, the gripper closes at 2 s, it
+    moves again and rests at the end. Returns the ground truth."""
+    truth = {"images": {}, "depths": {}}
+    with open(path, "wb") as f:
+        w = Writer(f)
+        s = {n: w.register_msgdef(n.replace("/", "/msg/"), msgdef(n)) for n in DEPS}
+        static = {
+            "transforms": [
+                {
+                    "header": {**stamp(0), "frame_id": "world"},
+                    "child_frame_id": "cam_optical",
+                    "transform": {
+                        "translation": dict(zip("xyz", CAM_T)),
+                        "rotation": dict(zip("xyzw", CAM_Q)),
+                    },
+                }
+            ]
+        }
+        w.write_message("/tf_static", s["tf2_msgs/TFMessage"], static, log_time=1)
+        for i in range(201):
+            t = i * 0.02
+            t_ns = int(round(t * 1e9)) + 10**9
+            # Joint 1 moves in [0, 1.5) s and [2.5, 3.5) s, at rest otherwise.
+            moving = t < 1.5 or 2.5 <= t < 3.5
+            q1 = min(t, 1.5) + max(0.0, min(t, 3.5) - 2.5)
+            finger = 0.04 if t < 2.0 else 0.01
+            js = {
+                "header": {**stamp(t_ns), "frame_id": ""},
+                "name": JOINTS,
+                "position": [q1] + [0.0] * 6 + [finger],
+                "velocity": [1.0 if moving else 0.0] + [0.0] * 7,
+                "effort": [],
+            }
+            w.write_message("/joint_states", s["sensor_msgs/JointState"], js, log_time=t_ns)
+            x, y, z = tcp_at(t)
+            tf = {
+                "transforms": [
+                    {
+                        "header": {**stamp(t_ns), "frame_id": "world"},
+                        "child_frame_id": "panda_hand_tcp",
+                        "transform": {
+                            "translation": {"x": x, "y": y, "z": z},
+                            "rotation": {"x": 0.0, "y": 1.0, "z": 0.0, "w": 0.0},
+                        },
+                    }
+                ]
+            }
+            w.write_message("/tf", s["tf2_msgs/TFMessage"], tf, log_time=t_ns)
+            if i % 5 == 0:  # camera at 10 Hz, 3 ms after the joint state
+                ct = t_ns + 3_000_000
+                rgb = np.zeros((H, W, 3), np.uint8)
+                rgb[..., 0] = i % 256
+                rgb[..., 1] = np.arange(W)[None, :] * 7 % 256
+                rgb[..., 2] = np.arange(H)[:, None] * 9 % 256
+                buf = io.BytesIO()
+                Image.fromarray(rgb).save(buf, format="JPEG", quality=95)
+                w.write_message(
+                    "/cam/color/compressed",
+                    s["sensor_msgs/CompressedImage"],
+                    {
+                        "header": {**stamp(ct), "frame_id": "cam_optical"},
+                        "format": "rgb8; jpeg compressed bgr8",
+                        "data": list(buf.getvalue()),
+                    },
+                    log_time=ct,
+                )
+                depth_mm = (800 + np.arange(W * H, dtype=np.uint16).reshape(H, W) + i).astype("<u2")
+                w.write_message(
+                    "/cam/depth/image_rect_raw",
+                    s["sensor_msgs/Image"],
+                    {
+                        "header": {**stamp(ct), "frame_id": "cam_optical"},
+                        "height": H,
+                        "width": W,
+                        "encoding": "16UC1",
+                        "is_bigendian": 0,
+                        "step": 2 * W,
+                        "data": list(depth_mm.tobytes()),
+                    },
+                    log_time=ct,
+                )
+                truth["images"][ct] = rgb
+                truth["depths"][ct] = depth_mm.astype(np.float64) / 1000.0
+                info = {
+                    "header": {**stamp(ct), "frame_id": "cam_optical"},
+                    "height": H,
+                    "width": W,
+                    "distortion_model": "plumb_bob",
+                    "d": [0.0] * 5,
+                    "k": [FX, 0, CX, 0, FY, CY, 0, 0, 1],
+                    "r": [1, 0, 0, 0, 1, 0, 0, 0, 1],
+                    "p": [FX, 0, CX, 0, 0, FY, CY, 0, 0, 0, 1, 0],
+                    "binning_x": 0,
+                    "binning_y": 0,
+                    "roi": {
+                        "x_offset": 0,
+                        "y_offset": 0,
+                        "height": 0,
+                        "width": 0,
+                        "do_rectify": False,
+                    },
+                }
+                w.write_message(
+                    "/cam/color/camera_info", s["sensor_msgs/CameraInfo"], info, log_time=ct
+                )
+        if keyframe_topic:
+            for t in (1.0, 3.0, 4.0):
+                t_ns = int(round(t * 1e9)) + 10**9
+                w.write_message("/keyframes", s["std_msgs/Empty"], {}, log_time=t_ns)
+        if skipped:
+            for i in range(3):
+                w.write_message(
+                    "/diagnostics_kv",
+                    s["diagnostic_msgs/KeyValue"],
+                    {"key": "k", "value": str(i)},
+                    log_time=10**9 + i,
+                )
+        w.finish()
+    return truth
+
+
+MAP = """
+task = "slide_block"
+instruction = "slide the block to the target"
+world_frame = "world"
+tolerance_s = 0.02
+joint_states = "/joint_states"
+
+[tcp]
+frame = "panda_hand_tcp"
+
+[gripper]
+joint = "panda_finger_joint1"
+open_above = 0.03
+
+[keyframes]
+velocity_threshold = 0.05
+min_gap_s = 0.3
+{extra}
+
+[[cameras]]
+name = "front"
+image = "/cam/color/compressed"
+depth = "/cam/depth/image_rect_raw"
+camera_info = "/cam/color/camera_info"
+"""
+
+
+def run_import(tmp_path, bag, mapping: str, out: str = "demos"):
+    (tmp_path / "map.toml").write_text(mapping)
+    return drema_cli(
+        "import", "ros2", str(bag), "--map", str(tmp_path / "map.toml"), "-o", str(tmp_path / out)
+    )
+
+
+def test_a_keyframe_less_bag_becomes_an_episode_with_discovered_keyframes(tmp_path):
+    bag = tmp_path / "demo.mcap"
+    truth = write_bag(bag, keyframe_topic=False)
+    r = run_import(tmp_path, bag, MAP.replace("{extra}", ""))
+    assert r.returncode == 0, r.stderr
+    assert "skipped 3 message(s) of type diagnostic_msgs/msg/KeyValue" in r.stderr
+    ep = drema.read_episode(tmp_path / "demos" / "demo.mcap")
+    assert ep.task == "slide_block" and ep.robot_urdf and "panda" in ep.robot_urdf
+    secs = [(int(t) - 10**9) / 1e9 for t in ep.keyframe_time_ns]
+    # Rest at 1.5 s, the gripper closes at 2.0 s, rest at 3.5 s, the end at 4.0 s.
+    assert [round(x, 2) for x in secs] == [1.5, 2.0, 3.5, 4.0], secs
+    assert list(ep.keyframe_gripper_open) == [True, False, False, False]
+    # Each keyframe's TCP pose is /tf's panda_hand_tcp at that time (180° about y).
+    for x, pose in zip(secs, ep.keyframe_t_world_tcp):
+        assert np.allclose(pose[:3, 3], tcp_at(x), atol=1e-9)
+        assert np.allclose(pose[:3, :3], np.diag([-1.0, 1.0, -1.0]), atol=1e-9)
+    # Every joint state is a step, with its values.
+    assert len(ep.step_time_ns) == 201 and ep.joint_names == JOINTS
+    assert np.isclose(ep.joint_positions[-1, 0], 2.5)
+    assert np.isclose(ep.joint_positions[-1, 7], 0.01)
+    # The camera: the start and 4 keyframes, each paired with the frame 3 ms later.
+    front = ep.cameras["front"]
+    assert len(front.time_ns) == 5
+    for t, rgb, depth in zip(front.time_ns, front.rgb, front.depth):
+        match = min(truth["depths"], key=lambda c: abs(c - int(t)))
+        assert abs(match - int(t)) <= 3_000_000
+        assert np.allclose(depth, truth["depths"][match], atol=1e-6)  # millimetres → metres
+        assert np.abs(rgb.astype(int) - truth["images"][match]).mean() < 3.0  # JPEG
+    k = np.asarray(front.intrinsics).reshape(len(front.time_ns), -1)[0]
+    assert np.allclose(k[:4], [FX, FY, CX, CY])
+    cam = np.asarray(front.t_world_camera)[0]
+    assert np.allclose(cam[:3, 3], CAM_T) and np.allclose(cam[:3, :3], np.diag([1.0, -1.0, -1.0]))
+
+
+def test_a_keyframe_topic_overrides_discovery(tmp_path):
+    bag = tmp_path / "explicit.mcap"
+    write_bag(bag, keyframe_topic=True)
+    r = run_import(tmp_path, bag, MAP.replace("{extra}", 'topic = "/keyframes"'))
+    assert r.returncode == 0, r.stderr
+    assert "from the keyframe topic" in r.stdout
+    ep = drema.read_episode(tmp_path / "demos" / "explicit.mcap")
+    secs = [(int(t) - 10**9) / 1e9 for t in ep.keyframe_time_ns]
+    assert [round(x, 2) for x in secs] == [1.0, 3.0, 4.0]
+
+
+def test_frames_without_a_match_are_reported_not_paired(tmp_path):
+    bag = tmp_path / "tight.mcap"
+    write_bag(bag, keyframe_topic=False)
+    # 2 ms is tighter than the camera's 3 ms offset: nothing may be paired.
+    r = run_import(tmp_path, bag, MAP.replace("{extra}", "").replace("0.02\n", "0.002\n"))
+    assert r.returncode == 0, r.stderr
+    assert r.stderr.count("no colour frame within 0.002 s") == 5, r.stderr
+    ep = drema.read_episode(tmp_path / "demos" / "tight.mcap")
+    assert "front" not in ep.cameras or len(ep.cameras["front"].time_ns) == 0
+
+
+@pytest.mark.parametrize(
+    "change, to",
+    [
+        ('joint_states = "/joint_states"', 'joint_states = "/nope"'),
+        ('frame = "panda_hand_tcp"', 'frame = "panda_hand_tcp"\ntopic = "/x"'),
+        ('frame = "panda_hand_tcp"', 'frame = "not_a_frame"'),
+    ],
+)
+def test_bad_mappings_are_refused_naming_the_file(tmp_path, change, to):
+    bag = tmp_path / "demo.mcap"
+    write_bag(bag, keyframe_topic=False, skipped=False)
+    r = run_import(tmp_path, bag, MAP.replace("{extra}", "").replace(change, to), out="x")
+    assert r.returncode == 2, r.stderr
+    assert "error:" in r.stderr and ("map.toml" in r.stderr or "demo.mcap" in r.stderr), r.stderr
+    assert not (tmp_path / "x" / "demo.mcap").exists()
+
+
+def test_an_mcap_that_is_not_a_ros2_bag_is_refused(tmp_path):
+    sample = tmp_path / "sample"
+    assert drema_cli("sample", "--out", str(sample)).returncode == 0
+    demo = sorted(sample.glob("**/*.mcap"))[0]
+    r = run_import(tmp_path, demo, MAP.replace("{extra}", ""), out="y")
+    assert r.returncode == 2 and 'not "ros2"' in r.stderr, r.stderr
