@@ -172,7 +172,7 @@ impl Ros2Mapping {
                 "[gripper] needs exactly one of `joint` or `topic`".into()
             ));
         }
-        if !(m.tolerance_s > 0.0) {
+        if m.tolerance_s.is_nan() || m.tolerance_s <= 0.0 {
             return Err(bad("tolerance_s must be positive".into()));
         }
         for c in &m.cameras {
@@ -352,7 +352,7 @@ struct PoseStamped {
 fn pose_of(t: &Vector3, q: &QuaternionMsg) -> Option<Pose> {
     let quat = Quaternion::new(q.w, q.x, q.y, q.z);
     let n = quat.norm();
-    if !(n > 1e-9) || ![t.x, t.y, t.z].iter().all(|v| v.is_finite()) || !n.is_finite() {
+    if !n.is_finite() || n <= 1e-9 || ![t.x, t.y, t.z].iter().all(|v| v.is_finite()) {
         return None;
     }
     Some(Isometry3::from_parts(
