@@ -184,14 +184,17 @@ class WorldModel:
         return [o["name"] for o in self.manifest["objects"]]
 
     def render(
-        self, cameras: Sequence[dict[str, Any]], scale: int = 4, backend: str = "auto"
+        self, cameras: Sequence[dict[str, Any]], scale: int = 4, backend: str = "cpu"
     ) -> list[dict[str, np.ndarray]]:
         """Render the scan-time state from ``cameras`` (dicts: ``t_world_camera`` 4×4,
         ``intrinsics`` (fx, fy, cx, cy), ``width``, ``height``, optional ``name``) with
         ``scale``× supersampling. Returns per camera ``rgb`` uint8 [H, W, 3], ``depth`` float32
         [H, W] metres (0 = none), ``alpha`` float32 [H, W], ``labels`` uint16 [H, W].
-        ``backend``: ``"cpu"``, ``"wgpu"`` (any adapter, lavapipe included) or ``"auto"`` (a
-        GPU when there is one, else the CPU renderer)."""
+        ``backend``: ``"cpu"`` (default), ``"wgpu"`` (any adapter, lavapipe included) or
+        ``"auto"`` (a GPU when there is one, else the CPU renderer). Probing for an adapter
+        loads the Vulkan drivers into the process; Mesa's lavapipe brings its own LLVM, which
+        crashes a later ``import triton`` (torch.compile) in the same process — keep wgpu
+        renders on CPU-only machines in a separate process from training."""
         prepared = [
             {
                 **c,

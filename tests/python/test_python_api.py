@@ -117,13 +117,29 @@ def test_build_and_generate_from_python_on_the_sample(sample_dataset):
     assert out["rgb"].shape == (32, 32, 3) and out["rgb"].dtype == np.uint8
     assert out["labels"].dtype == np.uint16 and (out["labels"] == 1).any()
     assert 0.5 < out["alpha"].mean() <= 1.0
-    # The wgpu backend (lavapipe on CI) renders the same world within rounding.
-    gpu = world.render([cam], scale=1, backend="wgpu")[0]
-    assert (gpu["labels"] == out["labels"]).mean() > 0.999
-    assert np.abs(gpu["alpha"] - out["alpha"]).max() < 1e-3
-    assert np.abs(gpu["rgb"].astype(int) - out["rgb"]).max() <= 1
     with pytest.raises(drema.DremaError, match="unknown render backend"):
         world.render([cam], backend="vulkan")
+    # The wgpu backend (lavapipe on CI) renders the same world within rounding. In a child
+    # process: lavapipe's LLVM in this one would crash torch's triton import later on.
+    script = (
+        "import sys, numpy as np, drema\n"
+        "w = drema.WorldModel.load(sys.argv[1])\n"
+        "cam = dict(t_world_camera=np.load(sys.argv[2]), intrinsics=[float(v) for v in "
+        "sys.argv[3].split(',')], width=32, height=32)\n"
+        "cpu = w.render([cam], scale=1, backend='cpu')[0]\n"
+        "gpu = w.render([cam], scale=1, backend='wgpu')[0]\n"
+        "assert (gpu['labels'] == cpu['labels']).mean() > 0.999\n"
+        "assert np.abs(gpu['alpha'] - cpu['alpha']).max() < 1e-3\n"
+        "assert np.abs(gpu['rgb'].astype(int) - cpu['rgb']).max() <= 1\n"
+    )
+    np.save(root / "cam.npy", np.asarray(cam["t_world_camera"]))
+    k = ",".join(str(float(v)) for v in cam["intrinsics"])
+    run = subprocess.run(
+        [sys.executable, "-c", script, str(root / "world"), str(root / "cam.npy"), k],
+        capture_output=True,
+        text=True,
+    )
+    assert run.returncode == 0, run.stderr
 
 
 def test_keyframe_dataset_batches_with_two_workers(sample_dataset):

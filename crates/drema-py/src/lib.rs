@@ -287,8 +287,8 @@ impl WorldModel {
     /// `intrinsics` (fx, fy, cx, cy), `width`, `height`, optional `name`) at `scale`×
     /// supersampling; returns per camera a dict of `rgb` [H, W, 3] uint8, `depth` [H, W] float32
     /// metres (0 = none), `alpha` [H, W] float32 and `labels` [H, W] uint16. `backend` is
-    /// "cpu", "wgpu" (any adapter, lavapipe included) or "auto" (a GPU, else the CPU).
-    #[pyo3(signature = (cameras, scale = 4, backend = "auto"))]
+    /// "cpu" (default), "wgpu" (any adapter, lavapipe included) or "auto" (a GPU, else the CPU).
+    #[pyo3(signature = (cameras, scale = 4, backend = "cpu"))]
     fn render<'py>(
         &self,
         py: Python<'py>,
