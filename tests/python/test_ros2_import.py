@@ -36,6 +36,9 @@ DEFS = {
     "geometry_msgs/TransformStamped": "std_msgs/Header header\nstring child_frame_id\n"
     "Transform transform",
     "tf2_msgs/TFMessage": "geometry_msgs/TransformStamped[] transforms",
+    "geometry_msgs/Point": "float64 x\nfloat64 y\nfloat64 z",
+    "geometry_msgs/Pose": "Point position\nQuaternion orientation",
+    "geometry_msgs/PoseStamped": "std_msgs/Header header\nPose pose",
     "std_msgs/Empty": "",
     "diagnostic_msgs/KeyValue": "string key\nstring value",
 }
@@ -54,6 +57,13 @@ DEPS = {
         "builtin_interfaces/Time",
         "geometry_msgs/Transform",
         "geometry_msgs/Vector3",
+        "geometry_msgs/Quaternion",
+    ],
+    "geometry_msgs/PoseStamped": [
+        "std_msgs/Header",
+        "builtin_interfaces/Time",
+        "geometry_msgs/Pose",
+        "geometry_msgs/Point",
         "geometry_msgs/Quaternion",
     ],
     "std_msgs/Empty": [],
@@ -132,6 +142,16 @@ def write_bag(path, *, keyframe_topic: bool, skipped: bool = True) -> dict:
                 ]
             }
             w.write_message("/tf", s["tf2_msgs/TFMessage"], tf, log_time=t_ns)
+            # The same TCP as a PoseStamped in the camera frame (resolved through /tf_static).
+            cx, cy, cz = x - CAM_T[0], -(y - CAM_T[1]), -(z - CAM_T[2])
+            pose = {
+                "header": {**stamp(t_ns), "frame_id": "cam_optical"},
+                "pose": {
+                    "position": {"x": cx, "y": cy, "z": cz},
+                    "orientation": {"x": 0.0, "y": 0.0, "z": 1.0, "w": 0.0},
+                },
+            }
+            w.write_message("/tcp_pose", s["geometry_msgs/PoseStamped"], pose, log_time=t_ns)
             if i % 5 == 0:  # camera at 10 Hz, 3 ms after the joint state
                 ct = t_ns + 3_000_000
                 rgb = np.zeros((H, W, 3), np.uint8)
@@ -282,6 +302,20 @@ def test_a_keyframe_topic_overrides_discovery(tmp_path):
     ep = drema.read_episode(tmp_path / "demos" / "explicit.mcap")
     secs = [(int(t) - 10**9) / 1e9 for t in ep.keyframe_time_ns]
     assert [round(x, 2) for x in secs] == [1.0, 3.0, 4.0]
+
+
+def test_a_tcp_pose_topic_in_another_frame_is_resolved_through_tf(tmp_path):
+    bag = tmp_path / "pose.mcap"
+    write_bag(bag, keyframe_topic=False)
+    mapping = MAP.replace("{extra}", "").replace('frame = "panda_hand_tcp"', 'topic = "/tcp_pose"')
+    r = run_import(tmp_path, bag, mapping)
+    assert r.returncode == 0, r.stderr
+    ep = drema.read_episode(tmp_path / "demos" / "pose.mcap")
+    secs = [(int(t) - 10**9) / 1e9 for t in ep.keyframe_time_ns]
+    for x, pose in zip(secs, ep.keyframe_t_world_tcp):
+        assert np.allclose(pose[:3, 3], tcp_at(x), atol=1e-9)
+        # 180° about x (the camera) after 180° about z (the pose): 180° about y.
+        assert np.allclose(pose[:3, :3], np.diag([-1.0, 1.0, -1.0]), atol=1e-9)
 
 
 def test_frames_without_a_match_are_reported_not_paired(tmp_path):

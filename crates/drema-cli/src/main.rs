@@ -605,7 +605,9 @@ fn import_ros2(bag: &Path, map: &Path, out: &Path, urdf: Option<&Path>) -> anyho
         None => drema_sim::robot::PANDA_URDF.to_string(),
     });
     for (ty, n) in &report.skipped_types {
-        eprintln!("warning: skipped {n} message(s) of type {ty} (not read by the importer)");
+        eprintln!(
+            "warning: skipped {n} message(s) of type {ty} (a type or topic the mapping does not use)"
+        );
     }
     for (_, camera, what) in &report.unmatched {
         eprintln!("warning: camera {camera}, {what}: no observation written there");
