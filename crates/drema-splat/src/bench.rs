@@ -81,30 +81,47 @@ pub fn cameras(size: u32) -> Vec<CameraFrame> {
     ]
     .iter()
     .map(|&(x, y, z)| {
-        let eye = Point3::new(x, y, z);
-        let forward = (target - eye).normalize();
-        let up = if forward.cross(&Vector3::z()).norm() < 1e-6 {
-            Vector3::x()
-        } else {
-            Vector3::z()
-        };
-        let right = forward.cross(&up).normalize();
-        let down = forward.cross(&right);
-        let pose: Pose = Isometry3::from_parts(
-            Translation3::from(eye.coords),
-            UnitQuaternion::from_rotation_matrix(&Rotation3::from_basis_unchecked(&[
-                right, down, forward,
-            ])),
-        );
-        CameraFrame {
-            name: "bench".into(),
-            t_world_camera: pose,
-            intrinsics: PinholeIntrinsics::from_vertical_fov(60f64.to_radians(), size, size),
-            width: size,
-            height: size,
-        }
+        look_at(
+            Point3::new(x, y, z),
+            target,
+            PinholeIntrinsics::from_vertical_fov(60f64.to_radians(), size, size),
+            size,
+            size,
+        )
     })
     .collect()
+}
+
+/// A camera at `eye` (world frame, metres) looking at `target`, image x to the right and y down
+/// with the world z axis up (x when looking straight down).
+pub fn look_at(
+    eye: Point3<f64>,
+    target: Point3<f64>,
+    intrinsics: PinholeIntrinsics,
+    width: u32,
+    height: u32,
+) -> CameraFrame {
+    let forward = (target - eye).normalize();
+    let up = if forward.cross(&Vector3::z()).norm() < 1e-6 {
+        Vector3::x()
+    } else {
+        Vector3::z()
+    };
+    let right = forward.cross(&up).normalize();
+    let down = forward.cross(&right);
+    let pose: Pose = Isometry3::from_parts(
+        Translation3::from(eye.coords),
+        UnitQuaternion::from_rotation_matrix(&Rotation3::from_basis_unchecked(&[
+            right, down, forward,
+        ])),
+    );
+    CameraFrame {
+        name: "bench".into(),
+        t_world_camera: pose,
+        intrinsics,
+        width,
+        height,
+    }
 }
 
 /// One measurement.

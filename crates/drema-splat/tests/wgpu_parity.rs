@@ -5,11 +5,10 @@
 //! `DREMA_SKIP_WGPU=1` says to skip them.
 
 use drema_core::camera::{CameraFrame, PinholeIntrinsics};
-use drema_core::geometry::Pose;
 use drema_splat::cloud::{GaussianCloud, SplatKind};
 use drema_splat::gpu::WgpuRenderer;
 use drema_splat::render::{Backend, RenderOptions, RenderOutput, render};
-use nalgebra::{Isometry3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::Point3;
 
 fn gpu() -> Option<WgpuRenderer> {
     match WgpuRenderer::new() {
@@ -26,27 +25,12 @@ fn gpu() -> Option<WgpuRenderer> {
 }
 
 fn look(eye: [f64; 3], target: [f64; 3], k: PinholeIntrinsics, w: u32, h: u32) -> CameraFrame {
-    let eye = Point3::from(eye);
-    let forward = (Point3::from(target) - eye).normalize();
-    let right = forward.cross(&Vector3::z()).normalize();
-    let down = forward.cross(&right);
-    let pose: Pose = Isometry3::from_parts(
-        Translation3::from(eye.coords),
-        UnitQuaternion::from_rotation_matrix(&Rotation3::from_basis_unchecked(&[
-            right, down, forward,
-        ])),
-    );
-    CameraFrame {
-        name: "parity".into(),
-        t_world_camera: pose,
-        intrinsics: k,
-        width: w,
-        height: h,
-    }
+    drema_splat::bench::look_at(Point3::from(eye), Point3::from(target), k, w, h)
 }
 
-/// Six cameras: the benchmark's five plus an off-centre one, all 64×48 with principal points
-/// away from the centre, and one close enough that the near plane cuts the blobs.
+/// Seven cameras: the benchmark's five (64², principal points moved off centre), a 72×48 one
+/// with its principal point far off centre, and one close enough that the near plane cuts
+/// the blobs.
 fn cameras() -> Vec<CameraFrame> {
     let mut cams: Vec<CameraFrame> = drema_splat::bench::cameras(64)
         .into_iter()
