@@ -87,6 +87,8 @@ FX, FY, CX, CY, W, H = 40.0, 41.0, 15.5, 11.0, 32, 24
 # The camera's optical frame in the world (static transform): 1 m up, looking down.
 CAM_T = (0.5, 0.1, 1.0)
 CAM_Q = (1.0, 0.0, 0.0, 0.0)  # x, y, z, w: 180° about x
+# The robot's base (the URDF root, panda_link0) in the world.
+BASE_T = (0.1, 0.2, 0.0)
 
 
 def tcp_at(t: float) -> tuple[float, float, float]:
@@ -109,7 +111,15 @@ def write_bag(path, *, keyframe_topic: bool, skipped: bool = True) -> dict:
                         "translation": dict(zip("xyz", CAM_T)),
                         "rotation": dict(zip("xyzw", CAM_Q)),
                     },
-                }
+                },
+                {
+                    "header": {**stamp(0), "frame_id": "world"},
+                    "child_frame_id": "panda_link0",
+                    "transform": {
+                        "translation": dict(zip("xyz", BASE_T)),
+                        "rotation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0},
+                    },
+                },
             ]
         }
         w.write_message("/tf_static", s["tf2_msgs/TFMessage"], static, log_time=1)
@@ -316,6 +326,49 @@ def test_a_tcp_pose_topic_in_another_frame_is_resolved_through_tf(tmp_path):
         assert np.allclose(pose[:3, 3], tcp_at(x), atol=1e-9)
         # 180° about x (the camera) after 180° about z (the pose): 180° about y.
         assert np.allclose(pose[:3, :3], np.diag([-1.0, 1.0, -1.0]), atol=1e-9)
+
+
+def test_a_tcp_link_is_placed_by_forward_kinematics_through_the_urdf(tmp_path):
+    import pybullet as pb
+
+    bag = tmp_path / "fk.mcap"
+    write_bag(bag, keyframe_topic=False)
+    mapping = MAP.replace("{extra}", "").replace('frame = "panda_hand_tcp"', 'link = "panda_tcp"')
+    r = run_import(tmp_path, bag, mapping)
+    assert r.returncode == 0, r.stderr
+    ep = drema.read_episode(tmp_path / "demos" / "fk.mcap")
+    # PyBullet's FK of the same URDF at the same joint states, base at BASE_T.
+    (tmp_path / "robot.urdf").write_text(ep.robot_urdf)
+    client = pb.connect(pb.DIRECT)
+    try:
+        robot = pb.loadURDF(
+            str(tmp_path / "robot.urdf"),
+            basePosition=BASE_T,
+            useFixedBase=True,
+            physicsClientId=client,
+        )
+        joints = {
+            pb.getJointInfo(robot, j, physicsClientId=client)[1].decode(): j
+            for j in range(pb.getNumJoints(robot, physicsClientId=client))
+        }
+        tcp = next(
+            j
+            for j in range(pb.getNumJoints(robot, physicsClientId=client))
+            if pb.getJointInfo(robot, j, physicsClientId=client)[12].decode() == "panda_tcp"
+        )
+        steps = list(ep.step_time_ns)
+        for t, pose in zip(ep.keyframe_time_ns, ep.keyframe_t_world_tcp):
+            q = ep.joint_positions[steps.index(t)]
+            for name, v in zip(ep.joint_names, q):
+                pb.resetJointState(robot, joints[name], v, physicsClientId=client)
+            state = pb.getLinkState(
+                robot, tcp, computeForwardKinematics=True, physicsClientId=client
+            )
+            assert np.allclose(pose[:3, 3], state[4], atol=1e-6), (pose[:3, 3], state[4])
+            rot = np.asarray(pb.getMatrixFromQuaternion(state[5])).reshape(3, 3)
+            assert np.allclose(pose[:3, :3], rot, atol=1e-6)
+    finally:
+        pb.disconnect(client)
 
 
 def test_frames_without_a_match_are_reported_not_paired(tmp_path):

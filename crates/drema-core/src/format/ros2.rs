@@ -59,8 +59,9 @@ fn default_tolerance() -> f64 {
     0.05
 }
 
-/// The TCP pose: a tf frame (`frame`) or a `geometry_msgs/PoseStamped` topic (`topic`, its
-/// header frame must be the world frame or resolvable in tf).
+/// The TCP pose: a tf frame (`frame`), a `geometry_msgs/PoseStamped` topic (`topic`, its
+/// header frame must be the world frame or resolvable in tf), or a URDF link (`link`) placed by
+/// forward kinematics of the bag's joint states, its URDF root located in tf.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TcpSource {
@@ -68,7 +69,13 @@ pub struct TcpSource {
     pub frame: Option<String>,
     /// PoseStamped topic of the TCP.
     pub topic: Option<String>,
+    /// URDF link of the TCP, computed from the joint states through the URDF.
+    pub link: Option<String>,
 }
+
+/// Forward kinematics for `[tcp] link`: for a link name and a joint state, the URDF root link's
+/// name and `T_root_link`.
+pub type TcpKinematics<'a> = &'a dyn Fn(&str, &JointState) -> Result<(String, Pose), String>;
 
 /// The gripper state: a joint of the joint states (open when its position is above
 /// `open_above`, m or rad) or a topic (`std_msgs/Bool`: true = open; `std_msgs/Float64`: open
@@ -164,8 +171,11 @@ impl Ros2Mapping {
             path: path.to_path_buf(),
             problem,
         };
-        if m.tcp.frame.is_some() == m.tcp.topic.is_some() {
-            return Err(bad("[tcp] needs exactly one of `frame` or `topic`".into()));
+        let sources = [&m.tcp.frame, &m.tcp.topic, &m.tcp.link];
+        if sources.iter().filter(|s| s.is_some()).count() != 1 {
+            return Err(bad(
+                "[tcp] needs exactly one of `frame`, `topic` or `link`".into()
+            ));
         }
         if m.gripper.joint.is_some() == m.gripper.topic.is_some() {
             return Err(bad(
@@ -642,7 +652,13 @@ pub fn discover_keyframes(
 }
 
 /// Converts the bag at `bag` with `mapping` into one episode (URDF not attached) and a report.
-pub fn import_ros2(bag: &Path, mapping: &Ros2Mapping) -> Result<(Episode, Ros2Report), Ros2Error> {
+/// `kinematics` places a `[tcp] link` (the CLI passes the robot's URDF); without it such a
+/// mapping is refused.
+pub fn import_ros2(
+    bag: &Path,
+    mapping: &Ros2Mapping,
+    kinematics: Option<TcpKinematics<'_>>,
+) -> Result<(Episode, Ros2Report), Ros2Error> {
     let bag_err = |problem: String| Ros2Error::Bag {
         path: bag.to_path_buf(),
         problem,
@@ -886,9 +902,23 @@ pub fn import_ros2(bag: &Path, mapping: &Ros2Mapping) -> Result<(Episode, Ros2Re
         return Err(bag_err("no keyframes found".into()));
     }
     let world = mapping.world_frame.as_str();
-    let tcp_at = |t: u64| -> Result<Pose, String> {
+    let tcp_at = |i: usize, t: u64| -> Result<Pose, String> {
         if let Some(frame) = &mapping.tcp.frame {
             tf.lookup(world, frame, t, tol)
+        } else if let Some(link) = &mapping.tcp.link {
+            let fk = kinematics.ok_or("[tcp] link needs the robot's URDF")?;
+            let js = &joints[i].1;
+            let (root, t_root_link) = fk(
+                link,
+                &JointState::from_positions(js.name.clone(), js.position.clone()),
+            )?;
+            let base = if root == world {
+                Pose::identity()
+            } else {
+                tf.lookup(world, &root, t, tol)
+                    .map_err(|e| format!("the URDF root {root:?}: {e}"))?
+            };
+            Ok(base * t_root_link)
         } else {
             let (pt, (frame, pose)) = nearest(&tcp_poses, t).ok_or("no TCP poses")?;
             if pt.abs_diff(t) > tol {
@@ -929,7 +959,7 @@ pub fn import_ros2(bag: &Path, mapping: &Ros2Mapping) -> Result<(Episode, Ros2Re
     for (k, &i) in key_idx.iter().enumerate() {
         let t = times[i];
         let action = KeyframeAction {
-            t_world_tcp: tcp_at(t).map_err(|e| bag_err(format!("keyframe {k}: TCP: {e}")))?,
+            t_world_tcp: tcp_at(i, t).map_err(|e| bag_err(format!("keyframe {k}: TCP: {e}")))?,
             gripper_open: open[i],
             ignore_collisions: false,
         };
