@@ -338,10 +338,7 @@ impl WgpuRenderer {
             }
             return Ok(crate::render::render(cloud, cameras, options));
         }
-        let big: Vec<CameraFrame> = cameras
-            .iter()
-            .map(|c| if k == 1 { c.clone() } else { scaled(c, k) })
-            .collect();
+        let big: Vec<CameraFrame> = cameras.iter().map(|c| scaled(c, k)).collect();
         // wgpu reports validation and memory errors to an error scope; without one they would
         // panic in wgpu's default handler.
         let oom = self.device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
@@ -358,13 +355,7 @@ impl WgpuRenderer {
         Ok(outs
             .into_iter()
             .zip(cameras)
-            .map(|(o, c)| {
-                if k == 1 {
-                    o
-                } else {
-                    downsample(&o, k as usize, c.width, c.height)
-                }
-            })
+            .map(|(o, c)| downsample(o, k as usize, c.width, c.height))
             .collect())
     }
 
@@ -413,7 +404,6 @@ impl WgpuRenderer {
         }
         let mut encoder = self.device.create_command_encoder(&Default::default());
         let mut views = Vec::with_capacity(cameras.len());
-        let mut keep = Vec::new();
         for (ci, camera) in cameras.iter().enumerate() {
             let params = camera_params(camera, options, n, cloud.sh_degree, surfel, coeffs);
             let splats = self.empty("splats", 64 * n as u64);
@@ -426,13 +416,7 @@ impl WgpuRenderer {
                 &[&cam, &gauss_buf, &sh_buf, &splats, &surfels, &counts],
                 &[],
             );
-            {
-                let mut pass = encoder.begin_compute_pass(&Default::default());
-                pass.set_pipeline(&self.pipelines.project);
-                pass.set_bind_group(0, &bg, &[]);
-                let (x, y) = groups(n);
-                pass.dispatch_workgroups(x, y, 1);
-            }
+            dispatch(&mut encoder, &self.pipelines.project, &bg, groups(n));
             encoder.copy_buffer_to_buffer(&counts, 0, &offsets, 0, 4 * n as u64);
             let scan = self.uniform(&ScanParams {
                 len: n as u32,
@@ -441,13 +425,7 @@ impl WgpuRenderer {
                 pad1: 0,
             });
             let sg = self.bind(&self.pipelines.scan, &[&scan, &offsets, &totals], &[]);
-            {
-                let mut pass = encoder.begin_compute_pass(&Default::default());
-                pass.set_pipeline(&self.pipelines.scan);
-                pass.set_bind_group(0, &sg, &[]);
-                pass.dispatch_workgroups(1, 1, 1);
-            }
-            keep.push((cam, scan));
+            dispatch(&mut encoder, &self.pipelines.scan, &sg, (1, 1));
             views.push(View {
                 splats,
                 surfels,
@@ -509,13 +487,7 @@ impl WgpuRenderer {
                     ],
                     &[7],
                 );
-                {
-                    let mut pass = encoder.begin_compute_pass(&Default::default());
-                    pass.set_pipeline(&self.pipelines.emit);
-                    pass.set_bind_group(0, &bg, &[]);
-                    let (x, y) = groups(n);
-                    pass.dispatch_workgroups(x, y, 1);
-                }
+                dispatch(&mut encoder, &self.pipelines.emit, &bg, groups(n));
                 // Depth (key_lo) in four 8-bit digits, then the tile index in as many as needed.
                 let blocks = total.div_ceil(256) as u32;
                 let hist = self.empty("block_hist", 4 * 256 * blocks as u64);
@@ -558,18 +530,9 @@ impl WgpuRenderer {
                         ],
                         &[],
                     );
-                    let mut pass = encoder.begin_compute_pass(&Default::default());
-                    let (x, y) = groups(total);
-                    pass.set_pipeline(&self.pipelines.histogram);
-                    pass.set_bind_group(0, &hg, &[]);
-                    pass.dispatch_workgroups(x, y, 1);
-                    pass.set_pipeline(&self.pipelines.scan);
-                    pass.set_bind_group(0, &sg, &[]);
-                    pass.dispatch_workgroups(1, 1, 1);
-                    pass.set_pipeline(&self.pipelines.scatter);
-                    pass.set_bind_group(0, &xg, &[]);
-                    pass.dispatch_workgroups(x, y, 1);
-                    drop(pass);
+                    dispatch(&mut encoder, &self.pipelines.histogram, &hg, groups(total));
+                    dispatch(&mut encoder, &self.pipelines.scan, &sg, (1, 1));
+                    dispatch(&mut encoder, &self.pipelines.scatter, &xg, groups(total));
                     sorted = 1 - sorted;
                 }
                 let rg = self.bind(
@@ -586,11 +549,7 @@ impl WgpuRenderer {
                     ],
                     &[1, 2, 3, 5, 6],
                 );
-                let mut pass = encoder.begin_compute_pass(&Default::default());
-                pass.set_pipeline(&self.pipelines.ranges);
-                pass.set_bind_group(0, &rg, &[]);
-                let (x, y) = groups(total);
-                pass.dispatch_workgroups(x, y, 1);
+                dispatch(&mut encoder, &self.pipelines.ranges, &rg, groups(total));
             }
             let k = &camera.intrinsics;
             let raster = self.uniform(&RasterParams {
@@ -615,16 +574,16 @@ impl WgpuRenderer {
                 ],
                 &[],
             );
-            {
-                let mut pass = encoder.begin_compute_pass(&Default::default());
-                pass.set_pipeline(&self.pipelines.raster);
-                pass.set_bind_group(0, &rg, &[]);
-                pass.dispatch_workgroups(tiles_x, tiles_y, 1);
-            }
-            images.push((image, 32 * (w * h) as u64, keys, ranges, bin, raster));
+            dispatch(
+                &mut encoder,
+                &self.pipelines.raster,
+                &rg,
+                (tiles_x, tiles_y),
+            );
+            images.push((image, 32 * (w * h) as u64));
         }
         self.queue.submit([encoder.finish()]);
-        let reads: Vec<(&wgpu::Buffer, u64)> = images.iter().map(|i| (&i.0, i.1)).collect();
+        let reads: Vec<(&wgpu::Buffer, u64)> = images.iter().map(|(b, n)| (b, *n)).collect();
         let data = self.read(&reads)?;
         Ok(cameras
             .iter()
@@ -652,6 +611,19 @@ impl WgpuRenderer {
             })
             .collect())
     }
+}
+
+/// Records one compute pass: `pipeline` with `bind_group` over (x, y) workgroups.
+fn dispatch(
+    encoder: &mut wgpu::CommandEncoder,
+    pipeline: &wgpu::ComputePipeline,
+    bind_group: &wgpu::BindGroup,
+    (x, y): (u32, u32),
+) {
+    let mut pass = encoder.begin_compute_pass(&Default::default());
+    pass.set_pipeline(pipeline);
+    pass.set_bind_group(0, bind_group, &[]);
+    pass.dispatch_workgroups(x, y, 1);
 }
 
 fn camera_params(

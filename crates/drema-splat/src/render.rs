@@ -718,8 +718,12 @@ fn composite(
     result
 }
 
-/// The camera at `k ×` the resolution: same field of view and principal point in image terms.
+/// The camera at `k ×` the resolution: same field of view and principal point in image terms
+/// (the camera itself for k = 1).
 pub(crate) fn scaled(camera: &CameraFrame, k: u32) -> CameraFrame {
+    if k <= 1 {
+        return camera.clone();
+    }
     let f = k as f64;
     let mut c = camera.clone();
     c.width *= k;
@@ -732,7 +736,11 @@ pub(crate) fn scaled(camera: &CameraFrame, k: u32) -> CameraFrame {
     c
 }
 
-pub(crate) fn downsample(big: &RenderOutput, k: usize, width: u32, height: u32) -> RenderOutput {
+/// `big` (rendered at `k ×`) area-averaged down to `width × height`; `big` itself for k = 1.
+pub(crate) fn downsample(big: RenderOutput, k: usize, width: u32, height: u32) -> RenderOutput {
+    if k <= 1 {
+        return big;
+    }
     let (w, h) = (width as usize, height as usize);
     let bw = big.width as usize;
     let n = (k * k) as f32;
@@ -881,12 +889,8 @@ pub fn render(
         .par_iter()
         .map(|camera| {
             let k = options.supersample.max(1);
-            if k == 1 {
-                render_native(cloud, &prepared, camera, options)
-            } else {
-                let big = render_native(cloud, &prepared, &scaled(camera, k), options);
-                downsample(&big, k as usize, camera.width, camera.height)
-            }
+            let big = render_native(cloud, &prepared, &scaled(camera, k), options);
+            downsample(big, k as usize, camera.width, camera.height)
         })
         .collect()
 }
@@ -966,11 +970,7 @@ pub fn render_layered(
         .par_iter()
         .map(|camera| {
             let k = options.supersample.max(1);
-            let big = if k == 1 {
-                camera.clone()
-            } else {
-                scaled(camera, k)
-            };
+            let big = scaled(camera, k);
             let fixed = layer.projected(&big, options);
             let dynamic = project_sorted(moving, &prepared, &big, options, offset);
             // Merge the two front-to-back lists by key.
@@ -987,12 +987,12 @@ pub fn render_layered(
                     j += 1;
                 }
             }
-            let out = composite(merged, &big, options);
-            if k == 1 {
-                out
-            } else {
-                downsample(&out, k as usize, camera.width, camera.height)
-            }
+            downsample(
+                composite(merged, &big, options),
+                k as usize,
+                camera.width,
+                camera.height,
+            )
         })
         .collect()
 }

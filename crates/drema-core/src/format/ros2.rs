@@ -448,6 +448,13 @@ fn nearest<T>(list: &[(u64, T)], time: u64) -> Option<(u64, &T)> {
     }
 }
 
+/// The sample of a time-sorted list nearest to `time`, if it is within `tolerance` ns.
+fn within<T>(list: &[(u64, T)], time: u64, tolerance: u64) -> Option<&T> {
+    nearest(list, time)
+        .filter(|(t, _)| t.abs_diff(time) <= tolerance)
+        .map(|(_, v)| v)
+}
+
 /// One decoded camera frame.
 #[derive(Debug, Clone)]
 enum Frame {
@@ -920,13 +927,8 @@ pub fn import_ros2(
             };
             Ok(base * t_root_link)
         } else {
-            let (pt, (frame, pose)) = nearest(&tcp_poses, t).ok_or("no TCP poses")?;
-            if pt.abs_diff(t) > tol {
-                return Err(format!(
-                    "no TCP pose within {} s of {t} ns",
-                    mapping.tolerance_s
-                ));
-            }
+            let (frame, pose) = within(&tcp_poses, t, tol)
+                .ok_or_else(|| format!("no TCP pose within {} s of {t} ns", mapping.tolerance_s))?;
             let base = if frame.is_empty() || frame == world {
                 Pose::identity()
             } else {
@@ -936,9 +938,11 @@ pub fn import_ros2(
         }
     };
 
-    let mut metadata = EpisodeMetadata::new(&mapping.task, &mapping.instruction, mapping.variation);
-    metadata.source_demo = None;
-    let mut episode = Episode::new(metadata);
+    let mut episode = Episode::new(EpisodeMetadata::new(
+        &mapping.task,
+        &mapping.instruction,
+        mapping.variation,
+    ));
     for (t, js) in &joints {
         let mut joint = JointState::from_positions(js.name.clone(), js.position.clone());
         if js.velocity.len() == js.name.len() {
@@ -974,30 +978,20 @@ pub fn import_ros2(
     }
     for c in &mapping.cameras {
         let list = frames.get(&c.name).map(Vec::as_slice).unwrap_or(&[]);
-        let rgbs: Vec<(u64, &RgbImage, &str)> = list
+        let rgbs: Vec<(u64, (&RgbImage, &str))> = list
             .iter()
             .filter_map(|(t, f)| match f {
-                Frame::Rgb(i, fr) => Some((*t, i, fr.as_str())),
+                Frame::Rgb(i, fr) => Some((*t, (i, fr.as_str()))),
                 _ => None,
             })
             .collect();
-        let depths: Vec<(u64, &DepthImage, &str)> = list
+        let depths: Vec<(u64, (&DepthImage, &str))> = list
             .iter()
             .filter_map(|(t, f)| match f {
-                Frame::Depth(i, fr) => Some((*t, i, fr.as_str())),
+                Frame::Depth(i, fr) => Some((*t, (i, fr.as_str()))),
                 _ => None,
             })
             .collect();
-        let pick = |xs: &[(u64, &'_ str)], t: u64| -> Option<usize> {
-            let i = xs.partition_point(|(x, _)| *x < t);
-            [i.checked_sub(1), Some(i)]
-                .into_iter()
-                .flatten()
-                .filter(|&j| j < xs.len() && xs[j].0.abs_diff(t) <= tol)
-                .min_by_key(|&j| xs[j].0.abs_diff(t))
-        };
-        let rgb_t: Vec<(u64, &str)> = rgbs.iter().map(|(t, _, f)| (*t, *f)).collect();
-        let depth_t: Vec<(u64, &str)> = depths.iter().map(|(t, _, f)| (*t, *f)).collect();
         let info_list = infos.get(&c.name).map(Vec::as_slice).unwrap_or(&[]);
         let mut observations = Vec::new();
         for &(k, t) in &obs_times {
@@ -1009,8 +1003,8 @@ pub fn import_ros2(
                     format!("{label}: {what}"),
                 ));
             };
-            let rgb = c.image.as_ref().and_then(|_| pick(&rgb_t, t));
-            let depth = c.depth.as_ref().and_then(|_| pick(&depth_t, t));
+            let rgb = c.image.as_ref().and_then(|_| within(&rgbs, t, tol));
+            let depth = c.depth.as_ref().and_then(|_| within(&depths, t, tol));
             if c.image.is_some() && rgb.is_none() {
                 missing(format!("no colour frame within {} s", mapping.tolerance_s));
             }
@@ -1021,12 +1015,11 @@ pub fn import_ros2(
             if (c.image.is_some() && rgb.is_none()) || (c.depth.is_some() && depth.is_none()) {
                 continue;
             }
-            let Some((_, info)) = nearest(info_list, t).filter(|(it, _)| it.abs_diff(t) <= tol)
-            else {
+            let Some(info) = within(info_list, t, tol) else {
                 missing(format!("no camera_info within {} s", mapping.tolerance_s));
                 continue;
             };
-            let header_frame = rgb.map(|i| rgb_t[i].1).or(depth.map(|i| depth_t[i].1));
+            let header_frame = rgb.map(|(_, f)| *f).or(depth.map(|(_, f)| *f));
             let frame = c
                 .frame
                 .as_deref()
@@ -1051,8 +1044,8 @@ pub fn import_ros2(
                 width: info.width,
                 height: info.height,
             };
-            let rgb = rgb.map(|i| rgbs[i].1.clone());
-            let depth = depth.map(|i| depths[i].1.clone());
+            let rgb = rgb.map(|(i, _)| (*i).clone());
+            let depth = depth.map(|(i, _)| (*i).clone());
             for (what, size) in [
                 ("colour", rgb.as_ref().map(|i| (i.width(), i.height()))),
                 ("depth", depth.as_ref().map(|i| (i.width(), i.height()))),
