@@ -1159,6 +1159,80 @@ mod tests {
     }
 
     #[test]
+    fn colour_encodings_and_compressed_png_decode_to_rgb() {
+        let header = Header {
+            stamp: Time { sec: 0, nanosec: 0 },
+            frame_id: "cam".into(),
+        };
+        // Two pixels, red then blue, with 2 bytes of row padding.
+        let rgb8 = Image {
+            header: header.clone(),
+            height: 1,
+            width: 2,
+            encoding: "rgb8".into(),
+            is_bigendian: 0,
+            step: 8,
+            data: vec![255, 0, 0, 0, 0, 255, 9, 9],
+        };
+        let bgr8 = Image {
+            encoding: "bgr8".into(),
+            data: vec![0, 0, 255, 255, 0, 0, 9, 9],
+            ..rgb8.clone()
+        };
+        for img in [&rgb8, &bgr8] {
+            let Frame::Rgb(i, frame) = decode_image(img, 0.001).unwrap() else {
+                panic!("colour expected")
+            };
+            assert_eq!(i.data(), &[255, 0, 0, 0, 0, 255], "{}", img.encoding);
+            assert_eq!(frame, "cam");
+        }
+        let unknown = Image {
+            encoding: "yuv422".into(),
+            ..rgb8
+        };
+        assert!(
+            decode_image(&unknown, 0.001)
+                .unwrap_err()
+                .contains("yuv422")
+        );
+        // A 16-bit PNG depth frame and an 8-bit PNG colour frame.
+        let mut png16 = Vec::new();
+        image::ImageBuffer::<image::Luma<u16>, _>::from_raw(2, 1, vec![1234u16, 0])
+            .unwrap()
+            .write_to(
+                &mut std::io::Cursor::new(&mut png16),
+                image::ImageFormat::Png,
+            )
+            .unwrap();
+        let depth = CompressedImage {
+            header: header.clone(),
+            format: "16UC1; png compressed".into(),
+            data: png16,
+        };
+        let Frame::Depth(d, _) = decode_compressed(&depth, true, 0.001).unwrap() else {
+            panic!("depth expected")
+        };
+        assert_eq!(d.data(), &[1.234, 0.0]);
+        let mut png8 = Vec::new();
+        image::RgbImage::from_raw(1, 1, vec![10, 20, 30])
+            .unwrap()
+            .write_to(
+                &mut std::io::Cursor::new(&mut png8),
+                image::ImageFormat::Png,
+            )
+            .unwrap();
+        let colour = CompressedImage {
+            header,
+            format: "png".into(),
+            data: png8,
+        };
+        let Frame::Rgb(c, _) = decode_compressed(&colour, false, 0.001).unwrap() else {
+            panic!("colour expected")
+        };
+        assert_eq!(c.data(), &[10, 20, 30]);
+    }
+
+    #[test]
     fn depth_images_scale_millimetres_and_drop_invalid_floats() {
         let header = Header {
             stamp: Time { sec: 0, nanosec: 0 },
