@@ -121,8 +121,6 @@ struct Projected {
     half: [f32; 2],
     /// For 2DGS surfels: centre `p`, scaled tangents `a`, `b` and normal `a × b`, camera frame.
     surfel: Option<Surfel>,
-    /// ln(1 / (255 · opacity)): exponents below it give alpha < 1/255.
-    log_cutoff: f32,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -140,13 +138,14 @@ struct Surfel {
 #[repr(C, align(64))]
 struct Hot {
     mean: [f32; 2],
-    conic: [f32; 3],
+    /// The exponent in base 2 with the opacity folded in, as a quadratic in (dx, dy):
+    /// `log2(alpha) = ka dx² + kb dx dy + kc dy² + log2 o`, i.e. `ka = −½ a log2 e`,
+    /// `kb = −b log2 e`, `kc = −½ c log2 e` of the conic (a, b, c).
+    k: [f32; 3],
+    log2_opacity: f32,
     depth: f32,
     opacity: f32,
     color: [f32; 3],
-    log_cutoff: f32,
-    /// 1 / conic a.
-    inv_a: f32,
     /// The footprint box in whole pixels: x0, y0, x1, y1 (inclusive), clamped to ±32767.
     bounds: [i16; 4],
     label: u16,
@@ -156,14 +155,15 @@ struct Hot {
 impl Hot {
     fn new(s: &Projected) -> Self {
         let [hx, hy] = s.half;
+        let [a, b, c] = s.conic;
+        let l = std::f32::consts::LOG2_E;
         Self {
             mean: s.mean,
-            conic: s.conic,
+            k: [-0.5 * a * l, -b * l, -0.5 * c * l],
+            log2_opacity: s.opacity.log2(),
             depth: s.depth,
             opacity: s.opacity,
             color: s.color,
-            log_cutoff: s.log_cutoff,
-            inv_a: 1.0 / s.conic[0],
             bounds: [
                 ceil_i32(s.mean[0] - hx),
                 ceil_i32(s.mean[1] - hy),
@@ -363,120 +363,153 @@ fn project(
                 label: cloud.labels.as_ref().map_or(0, |l| l[i]),
                 half,
                 surfel,
-                log_cutoff,
             })
         })
         .collect()
 }
 
-/// Compositing state of one pixel.
+/// `[f32; TILE]`: one value per pixel of a tile row.
+type Lanes = [f32; TILE];
+
+/// Compositing state of one tile row, a lane per pixel. All updates are element-wise over the
+/// 16 lanes, with no branches, so the compiler turns them into one to four vector instructions
+/// each (AVX-512, AVX2 or SSE2: see [`composite`]); every lane computes exactly what a scalar
+/// loop over the pixel would, in the same order, so the result does not depend on the width.
 #[derive(Clone, Copy)]
-struct PixelState {
-    trans: f32,
-    color: [f32; 3],
-    depth_sum: f32,
-    weight_sum: f32,
-    median: f32,
-    best: f32,
-    label: u16,
-    done: bool,
+struct RowState {
+    trans: Lanes,
+    color: [Lanes; 3],
+    depth_sum: Lanes,
+    weight_sum: Lanes,
+    median: Lanes,
+    best: Lanes,
+    label: [u32; TILE],
+    /// All bits set once the pixel is saturated.
+    done: [u32; TILE],
 }
 
-impl PixelState {
+impl RowState {
     const EMPTY: Self = Self {
-        trans: 1.0,
-        color: [0.0; 3],
-        depth_sum: 0.0,
-        weight_sum: 0.0,
-        median: 0.0,
-        best: 0.0,
-        label: 0,
-        done: false,
+        trans: [1.0; TILE],
+        color: [[0.0; TILE]; 3],
+        depth_sum: [0.0; TILE],
+        weight_sum: [0.0; TILE],
+        median: [0.0; TILE],
+        best: [0.0; TILE],
+        label: [0; TILE],
+        done: [0; TILE],
     };
 
-    /// Composites one contribution behind what is there; returns true when the pixel becomes
-    /// saturated (the contribution is then not added, as in 3DGS).
-    #[inline]
-    fn add(&mut self, alpha: f32, depth: f32, color: &[f32; 3], label: u16) -> bool {
-        let next = self.trans * (1.0 - alpha);
-        if next < MIN_TRANSMITTANCE {
-            self.done = true;
-            return true;
+    /// Composites one splat behind what is there: `alpha` and `depth` per lane. A lane takes
+    /// the contribution when alpha ≥ 1/255 and it is not saturated; a contribution that would
+    /// take transmittance below [`MIN_TRANSMITTANCE`] saturates the lane instead of being added
+    /// (as in 3DGS).
+    #[inline(always)]
+    fn blend(&mut self, alpha: &Lanes, depth: &Lanes, color: &[f32; 3], label: u16) {
+        let label = label as u32;
+        for i in 0..TILE {
+            let t = self.trans[i];
+            let a = alpha[i];
+            let next = (-t).mul_add(a, t);
+            // `&`, not `&&`: no branches, so the loop vectorizes.
+            let valid = (a >= MIN_ALPHA) & (self.done[i] == 0);
+            let saturate = valid & (next < MIN_TRANSMITTANCE);
+            let take = valid & !saturate;
+            let weight = if take { a * t } else { 0.0 };
+            self.color[0][i] = color[0].mul_add(weight, self.color[0][i]);
+            self.color[1][i] = color[1].mul_add(weight, self.color[1][i]);
+            self.color[2][i] = color[2].mul_add(weight, self.color[2][i]);
+            self.depth_sum[i] = depth[i].mul_add(weight, self.depth_sum[i]);
+            self.weight_sum[i] += weight;
+            self.median[i] = if take & (t > 0.5) & (next <= 0.5) {
+                depth[i]
+            } else {
+                self.median[i]
+            };
+            let better = weight > self.best[i];
+            self.best[i] = if better { weight } else { self.best[i] };
+            self.label[i] = if better { label } else { self.label[i] };
+            self.trans[i] = if take { next } else { t };
+            self.done[i] |= if saturate { u32::MAX } else { 0 };
         }
-        let weight = alpha * self.trans;
-        for (acc, c) in self.color.iter_mut().zip(color) {
-            *acc += c * weight;
-        }
-        self.depth_sum += depth * weight;
-        self.weight_sum += weight;
-        if self.trans > 0.5 && next <= 0.5 {
-            self.median = depth;
-        }
-        if weight > self.best {
-            self.best = weight;
-            self.label = label;
-        }
-        self.trans = next;
-        false
+    }
+
+    /// True when every lane is saturated.
+    #[inline(always)]
+    fn saturated(&self) -> bool {
+        self.done.iter().fold(u32::MAX, |acc, &d| acc & d) != 0
     }
 }
 
-/// Composites a 3DGS splat over the pixels `xa..xb` of image row `py` (`row` holds the tile
-/// row's pixel states, the first at image x `x0`); returns how many pixels became saturated.
-///
-/// The Gaussian's exponent `power(dx) = −½(a dx² + c dy²) − b dx dy` is quadratic in x, so
-/// along a row only the interval where `power ≥ ln(1/(255 o))` (alpha ≥ 1/255) is visited —
-/// solved once per row — and `exp(power)` is stepped by two multiplications per pixel:
-/// `g(x+1) = g(x)·r(x)`, `r(x+1) = r(x)·e^(−a)`. Each pixel still checks alpha ≥ 1/255 itself.
-#[inline]
-fn ewa_row(
-    s: &Hot,
-    q: f32,
-    py: f32,
-    xa: usize,
-    xb: usize,
-    row: &mut [PixelState],
-    x0: usize,
-) -> usize {
-    let [a, b, c] = s.conic;
+/// `2^x` per lane for x ≤ 0: x = n + f with n an integer and |f| ≤ ½, a degree-5 polynomial
+/// for 2^f (a least-squares fit on Chebyshev nodes, relative error 2.2e−7, i.e. 2 ulp), 2ⁿ
+/// put into the exponent bits. Values below −126 are taken at −126 (2^−126 ≈ 1.2e−38, far
+/// below any alpha that counts).
+#[inline(always)]
+fn exp2_lanes(x: &Lanes) -> Lanes {
+    // 1.5 · 2²³: adding it rounds to an integer held in the low mantissa bits.
+    const MAGIC: f32 = 12_582_912.0;
+    const C: [f32; 6] = [
+        1.000_000_1,
+        0.693_146_94,
+        0.240_221_22,
+        0.055_507_425,
+        0.009_675_46,
+        0.001_326_697,
+    ];
+    let mut out = [0.0; TILE];
+    for i in 0..TILE {
+        let v = if x[i] < -126.0 { -126.0 } else { x[i] };
+        let m = v + MAGIC;
+        let f = v - (m - MAGIC);
+        let p = C[5]
+            .mul_add(f, C[4])
+            .mul_add(f, C[3])
+            .mul_add(f, C[2])
+            .mul_add(f, C[1])
+            .mul_add(f, C[0]);
+        // bits(m) − bits(MAGIC) = n; 2ⁿ has the biased exponent n + 127.
+        let scale = f32::from_bits(
+            m.to_bits()
+                .wrapping_sub(MAGIC.to_bits() - 127)
+                .wrapping_shl(23),
+        );
+        out[i] = p * scale;
+    }
+    out
+}
+
+/// Lane i's x offset in its tile row.
+const IOTA: Lanes = {
+    let mut v = [0.0; TILE];
+    let mut i = 0;
+    while i < TILE {
+        v[i] = i as f32;
+        i += 1;
+    }
+    v
+};
+
+/// Alpha of a 3DGS splat at the 16 pixels of image row `py` that start at image x `x0`:
+/// `min(0.99, o · exp(−½(a dx² + c dy²) − b dx dy))`, evaluated as a power of two.
+#[inline(always)]
+fn ewa_lanes(s: &Hot, x0: f32, py: f32) -> Lanes {
+    let [ka, kb, kc] = s.k;
     let dy = py - s.mean[1];
-    // power ≥ L ⇔ a dx² + 2 b dy dx + (c dy² + 2 L) ≤ 0, with L = log_cutoff (< 0).
-    let half_b = b * dy;
-    let disc = half_b * half_b - a * (c * dy * dy + 2.0 * s.log_cutoff);
-    if disc < 0.0 || a <= 0.0 {
-        return 0;
+    // log2 alpha = (ka dx + kb dy) dx + kc dy² + log2 o, with dx = lane − (mean x − x0).
+    let (qb, qc) = (kb * dy, (kc * dy).mul_add(dy, s.log2_opacity));
+    let mx = s.mean[0] - x0;
+    let mut power = [0.0; TILE];
+    for (p, lane) in power.iter_mut().zip(IOTA) {
+        let dx = lane - mx;
+        let v = ka.mul_add(dx, qb).mul_add(dx, qc);
+        *p = if v > 0.0 { 0.0 } else { v };
     }
-    let root = disc.sqrt();
-    // A small margin keeps the interval conservative; the per-pixel alpha test decides.
-    let lo = s.mean[0] + (-half_b - root) * s.inv_a - 1e-3;
-    let hi = s.mean[0] + (-half_b + root) * s.inv_a + 1e-3;
-    let xs = ceil_i32(lo).max(xa as i32);
-    let xe = floor_i32(hi).saturating_add(1).min(xb as i32);
-    if xs >= xe {
-        return 0;
+    let mut g = exp2_lanes(&power);
+    for v in &mut g {
+        *v = if *v > MAX_ALPHA { MAX_ALPHA } else { *v };
     }
-    let (xs, xe) = (xs as usize, xe as usize);
-    let dx = xs as f32 - s.mean[0];
-    let power = -0.5 * (a * dx * dx + c * dy * dy) - b * dx * dy;
-    let mut g = power.min(0.0).exp();
-    // power(dx + 1) − power(dx) = −a dx − a/2 − b dy; its own step is −a (q = e^(−a)).
-    let mut r = if xe - xs > 1 {
-        (-a * dx - 0.5 * a - half_b).exp()
-    } else {
-        1.0
-    };
-    let mut saturated = 0;
-    for st in &mut row[xs - x0..xe - x0] {
-        if !st.done {
-            let alpha = (s.opacity * g).min(MAX_ALPHA);
-            if alpha >= MIN_ALPHA && st.add(alpha, s.depth, &s.color, s.label) {
-                saturated += 1;
-            }
-        }
-        g *= r;
-        r *= q;
-    }
-    saturated
+    g
 }
 
 /// A 2DGS surfel's value where pixel (px, py)'s ray meets its plane (or the screen-space
@@ -582,113 +615,35 @@ fn composite(
             }
         }
     }
+    // Runtime dispatch: the tile loop is compiled for AVX-512, AVX2 and the baseline, and
+    // runs the widest this CPU has. The results are the same on each: the lane code is
+    // element-wise, and its multiply-adds are `mul_add`, rounded once on every instruction set
+    // (a libm call where the CPU has no FMA).
+    let arch = pulp::Arch::new();
+    let background = options.background;
     let tile_results: Vec<(usize, Vec<Pixel>)> = bins
         .par_iter()
         .enumerate()
-        .map(|(t, list)| {
+        .map_init(TileScratch::default, |scratch, (t, list)| {
             let (tx, ty) = (t % tiles_x, t / tiles_x);
             let (x0, y0) = (tx * TILE, ty * TILE);
             let (x1, y1) = ((x0 + TILE).min(w), (y0 + TILE).min(h));
-            // Per-pixel compositing state of the tile; Gaussians are visited once each, front
-            // to back, over the tile pixels their footprint box covers.
-            let mut px = [PixelState::EMPTY; TILE * TILE];
-            let mut active = (x1 - x0) * (y1 - y0);
-            // Per tile row, the span [lo, end) (tile x) holding its unsaturated pixels; a row
-            // whose pixels are all saturated has an empty span and is skipped.
-            let mut span = [(0usize, 0usize); TILE];
-            span[..y1 - y0].fill((0, x1 - x0));
-            // Reading a splat a few places ahead starts its cache-line load early (the tile's
-            // splats are scattered over the depth-sorted array): a prefetch without `unsafe`.
-            let mut touched = 0u16;
-            for (j, &i) in list.iter().enumerate() {
-                if let Some(&ahead) = list.get(j + 6) {
-                    touched ^= hot[ahead as usize].label;
-                }
-                let s = &hot[i as usize];
-                let [bx0, by0, bx1, by1] = s.bounds.map(i32::from);
-                let gx0 = bx0.max(x0 as i32) as usize;
-                let gy0 = by0.max(y0 as i32) as usize;
-                let gx1 = bx1.min(x1 as i32 - 1) as i64;
-                let gy1 = by1.min(y1 as i32 - 1) as i64;
-                if gx1 < gx0 as i64 || gy1 < gy0 as i64 {
-                    continue;
-                }
-                // e^(−a): the per-pixel step of a 3DGS row's exponent ratio (see `ewa_row`).
-                let q = if s.surfel { 1.0 } else { (-s.conic[0]).exp() };
-                for y in gy0..=gy1 as usize {
-                    let r = y - y0;
-                    let (lo, end) = span[r];
-                    if lo >= end {
-                        continue;
-                    }
-                    let (xa, xb) = (gx0.max(x0 + lo), (gx1 as usize + 1).min(x0 + end));
-                    let row = &mut px[r * TILE..(r + 1) * TILE];
-                    // Only surfels read the full splat (a second cache line).
-                    let surfel = if s.surfel {
-                        splats[i as usize].surfel.as_ref()
-                    } else {
-                        None
-                    };
-                    match surfel {
-                        Some(surfel) => {
-                            for x in xa..xb {
-                                let st = &mut row[x - x0];
-                                if st.done {
-                                    continue;
-                                }
-                                let Some((value, depth)) = ray_surfel(
-                                    &splats[i as usize],
-                                    surfel,
-                                    x as f32,
-                                    y as f32,
-                                    ray,
-                                ) else {
-                                    continue;
-                                };
-                                let alpha = (s.opacity * value).min(MAX_ALPHA);
-                                if alpha < MIN_ALPHA {
-                                    continue;
-                                }
-                                if st.add(alpha, depth, &s.color, s.label) {
-                                    active -= 1;
-                                }
-                            }
-                        }
-                        None => {
-                            active -= ewa_row(s, q, y as f32, xa, xb, &mut row[..], x0);
-                        }
-                    }
-                    let (mut lo, mut end) = span[r];
-                    while lo < end && row[lo].done {
-                        lo += 1;
-                    }
-                    while end > lo && row[end - 1].done {
-                        end -= 1;
-                    }
-                    span[r] = (lo, end);
-                }
-                if active == 0 {
-                    break;
-                }
-            }
-            std::hint::black_box(touched);
-            let mut out = Vec::with_capacity(TILE * TILE);
-            for y in y0..y1 {
-                for x in x0..x1 {
-                    let st = &px[(y - y0) * TILE + (x - x0)];
-                    let mut c = st.color;
-                    for (acc, b) in c.iter_mut().zip(options.background) {
-                        *acc += st.trans * b;
-                    }
-                    let expected = if st.weight_sum > 0.0 {
-                        st.depth_sum / st.weight_sum
-                    } else {
-                        0.0
-                    };
-                    out.push((c, 1.0 - st.trans, expected, st.median, st.label));
-                }
-            }
-            (t, out)
+            let tile = Tile {
+                x0,
+                y0,
+                x1,
+                y1,
+                ray,
+                background,
+            };
+            let pixels = arch.dispatch(TileJob {
+                tile: &tile,
+                list,
+                hot: &hot,
+                splats: &splats,
+                scratch,
+            });
+            (t, pixels)
         })
         .collect();
     let mut result = RenderOutput {
@@ -716,6 +671,154 @@ fn composite(
         }
     }
     result
+}
+
+/// One screen tile: its pixel range `[x0, x1) × [y0, y1)` (image pixels), the camera's
+/// (fx, fy, cx, cy) for surfel rays and the background colour.
+struct Tile {
+    x0: usize,
+    y0: usize,
+    x1: usize,
+    y1: usize,
+    ray: (f32, f32, f32, f32),
+    background: [f32; 3],
+}
+
+/// [`composite_tile`] as a [`pulp::WithSimd`] operation: `with_simd` is compiled once per
+/// instruction set, with the tile loop inlined into each.
+struct TileJob<'a> {
+    tile: &'a Tile,
+    list: &'a [u32],
+    hot: &'a [Hot],
+    splats: &'a [Projected],
+    scratch: &'a mut TileScratch,
+}
+
+impl pulp::WithSimd for TileJob<'_> {
+    type Output = Vec<Pixel>;
+
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _simd: S) -> Vec<Pixel> {
+        composite_tile(self.tile, self.list, self.hot, self.splats, self.scratch)
+    }
+}
+
+/// Per-worker buffers of [`composite_tile`], reused from tile to tile.
+#[derive(Default)]
+struct TileScratch {
+    /// The tile's splats, copied in depth order (sequential reads in the row loops).
+    splats: Vec<Hot>,
+    /// Per tile row, the positions in `splats` of those that reach it, front to back.
+    rows: Vec<u32>,
+}
+
+/// The tile rows `r0..=r1` (0 = the tile's first row) that splat `s`'s footprint box reaches,
+/// for a tile of image rows `[y0, y1)` that the box meets.
+#[inline(always)]
+fn tile_rows(s: &Hot, y0: usize, y1: usize) -> (usize, usize) {
+    let r0 = (s.bounds[1] as i32).clamp(y0 as i32, y1 as i32 - 1) as usize - y0;
+    let r1 = (s.bounds[3] as i32).clamp(y0 as i32, y1 as i32 - 1) as usize - y0;
+    (r0, r1.max(r0))
+}
+
+/// Composites one tile, row by row: each row's 16 pixels are a [`RowState`] that visits, front
+/// to back, the splats whose footprint reaches the row, until all 16 are saturated. Returns the
+/// tile's pixels in row-major order.
+#[inline(always)]
+fn composite_tile(
+    tile: &Tile,
+    list: &[u32],
+    hot: &[Hot],
+    splats: &[Projected],
+    scratch: &mut TileScratch,
+) -> Vec<Pixel> {
+    let Tile {
+        x0,
+        y0,
+        x1,
+        y1,
+        ray,
+        background,
+    } = *tile;
+    let n_rows = y1 - y0;
+    // One tight gather of the tile's splats (they are scattered over the depth-sorted array,
+    // so this is where the cache misses are; independent loads overlap), then everything reads
+    // the tile's own copy.
+    scratch.splats.clear();
+    scratch.splats.extend(list.iter().map(|&i| hot[i as usize]));
+    // Row ranges (tile rows) of each splat, and how many splats reach each row. Binning put a
+    // splat in this tile because its footprint box meets it, so the range is never empty.
+    let mut start = [0usize; TILE + 1];
+    for s in &scratch.splats {
+        let (r0, r1) = tile_rows(s, y0, y1);
+        for n in &mut start[r0 + 1..=r1 + 1] {
+            *n += 1;
+        }
+    }
+    for r in 0..n_rows {
+        start[r + 1] += start[r];
+    }
+    scratch.rows.clear();
+    scratch.rows.resize(start[n_rows], 0);
+    let mut fill = start;
+    for (j, s) in scratch.splats.iter().enumerate() {
+        let (r0, r1) = tile_rows(s, y0, y1);
+        for f in &mut fill[r0..=r1] {
+            scratch.rows[*f] = j as u32;
+            *f += 1;
+        }
+    }
+    let mut out = Vec::with_capacity(TILE * TILE);
+    let x0f = x0 as f32;
+    for r in 0..n_rows {
+        let py = (y0 + r) as f32;
+        let mut st = RowState::EMPTY;
+        for (n, &j) in scratch.rows[start[r]..start[r + 1]].iter().enumerate() {
+            let s = &scratch.splats[j as usize];
+            if s.surfel {
+                // Ray–surfel intersection per pixel (scalar), then the same lane blend.
+                let full = &splats[list[j as usize] as usize];
+                let Some(surfel) = full.surfel.as_ref() else {
+                    continue;
+                };
+                let mut alpha = [0.0; TILE];
+                let mut depth = [s.depth; TILE];
+                // Only inside its footprint box: at grazing angles the plane intersection
+                // can be close to the centre for rays far outside it.
+                let (bx0, bx1) = (s.bounds[0] as i32, s.bounds[2] as i32);
+                for (lane, (a, d)) in alpha.iter_mut().zip(&mut depth).enumerate() {
+                    let x = (x0 + lane) as i32;
+                    if x < bx0 || x > bx1 {
+                        continue;
+                    }
+                    if let Some((value, z)) = ray_surfel(full, surfel, x as f32, py, ray) {
+                        *a = (s.opacity * value).min(MAX_ALPHA);
+                        *d = z;
+                    }
+                }
+                st.blend(&alpha, &depth, &s.color, s.label);
+            } else {
+                st.blend(&ewa_lanes(s, x0f, py), &[s.depth; TILE], &s.color, s.label);
+            }
+            if n % 8 == 7 && st.saturated() {
+                break;
+            }
+        }
+        for i in 0..x1 - x0 {
+            let trans = st.trans[i];
+            let mut c = [st.color[0][i], st.color[1][i], st.color[2][i]];
+            for (acc, b) in c.iter_mut().zip(background) {
+                *acc += trans * b;
+            }
+            let expected = if st.weight_sum[i] > 0.0 {
+                st.depth_sum[i] / st.weight_sum[i]
+            } else {
+                0.0
+            };
+            out.push((c, 1.0 - trans, expected, st.median[i], st.label[i] as u16));
+        }
+    }
+    out
 }
 
 /// The camera at `k ×` the resolution: same field of view and principal point in image terms
