@@ -516,7 +516,7 @@ fn ewa_lanes(s: &Hot, x0: f32, py: f32) -> Lanes {
 /// low-pass value, whichever is larger) and the depth of that point. `ray` is (fx, fy, cx, cy).
 #[inline]
 fn ray_surfel(
-    s: &Projected,
+    s: &Hot,
     surfel: &Surfel,
     px: f32,
     py: f32,
@@ -551,70 +551,144 @@ fn render_native(
     camera: &CameraFrame,
     options: &RenderOptions,
 ) -> RenderOutput {
-    let sorted = project_sorted(cloud, prepared, camera, options, 0);
     composite(
-        sorted.into_iter().map(|(_, s)| s).collect(),
+        &project_sorted(cloud, prepared, camera, options, 0),
         camera,
         options,
     )
 }
 
-/// The cloud projected into `camera`, front to back: each splat with its sort key (depth bits,
-/// then `index_offset` + its index in the cloud). Depths are positive (≥ the near plane), so
-/// their IEEE bits order like the values; ties go to the lower index, for determinism.
+/// Splats projected into one camera, front to back, in what compositing reads.
+#[derive(Default)]
+struct Sorted {
+    /// Sort keys: depth bits, then the splat's index (plus the layer's offset) in its cloud.
+    keys: Vec<u64>,
+    hot: Vec<Hot>,
+    /// For 2DGS clouds, each splat's surfel (camera frame); empty for 3DGS.
+    surfels: Vec<Surfel>,
+}
+
+impl Sorted {
+    /// The union of two front-to-back lists, front to back (by key).
+    fn merge(a: &Sorted, b: &Sorted) -> Sorted {
+        let n = a.keys.len() + b.keys.len();
+        let mut out = Sorted {
+            keys: Vec::with_capacity(n),
+            hot: Vec::with_capacity(n),
+            surfels: Vec::with_capacity(a.surfels.len() + b.surfels.len()),
+        };
+        let (mut i, mut j) = (0, 0);
+        while i < a.keys.len() || j < b.keys.len() {
+            let (src, k) = if j >= b.keys.len() || (i < a.keys.len() && a.keys[i] < b.keys[j]) {
+                i += 1;
+                (a, i - 1)
+            } else {
+                j += 1;
+                (b, j - 1)
+            };
+            out.keys.push(src.keys[k]);
+            out.hot.push(src.hot[k]);
+            if let Some(s) = src.surfels.get(k) {
+                out.surfels.push(*s);
+            }
+        }
+        out
+    }
+}
+
+/// The cloud projected into `camera`, front to back. Keys are the depth bits, then
+/// `index_offset` + the index in the cloud; depths are positive (≥ the near plane), so their
+/// IEEE bits order like the values, and the stable radix sort on them keeps ties in index
+/// order, for determinism.
 fn project_sorted(
     cloud: &GaussianCloud,
     prepared: &[Prepared],
     camera: &CameraFrame,
     options: &RenderOptions,
     index_offset: u32,
-) -> Vec<(u64, Projected)> {
+) -> Sorted {
     let splats = project(cloud, prepared, camera, options);
-    // Sorting 64-bit keys and gathering beats moving the splats themselves.
-    let mut order: Vec<u64> = splats
+    // What compositing reads, built in projection order; the sort then gathers one cache line
+    // per splat (gathering the larger `Projected` was the slow part: a TLB and cache miss each).
+    let unsorted: Vec<Hot> = splats.par_iter().map(Hot::new).collect();
+    let mut order: Vec<(u32, u32)> = unsorted
         .iter()
         .enumerate()
-        .map(|(i, s)| ((s.depth.to_bits() as u64) << 32) | (index_offset as u64 + i as u64))
+        .map(|(i, s)| (s.depth.to_bits(), i as u32))
         .collect();
-    order.par_sort_unstable();
-    order
-        .par_iter()
-        .map(|key| {
-            let i = (key & 0xFFFF_FFFF) as u32 - index_offset;
-            (*key, splats[i as usize])
-        })
-        .collect()
+    radsort::sort_by_key(&mut order, |&(depth, _)| depth);
+    Sorted {
+        keys: order
+            .iter()
+            .map(|&(d, i)| ((d as u64) << 32) | (index_offset + i) as u64)
+            .collect(),
+        hot: order
+            .par_iter()
+            .map(|&(_, i)| unsorted[i as usize])
+            .collect(),
+        surfels: if cloud.kind == SplatKind::Surfel2d {
+            order
+                .iter()
+                .filter_map(|&(_, i)| splats[i as usize].surfel)
+                .collect()
+        } else {
+            Vec::new()
+        },
+    }
 }
 
-/// Bins front-to-back `splats` into tiles and composites them.
-fn composite(
-    splats: Vec<Projected>,
-    camera: &CameraFrame,
-    options: &RenderOptions,
-) -> RenderOutput {
+/// Bins the front-to-back `sorted` splats into tiles and composites them.
+fn composite(sorted: &Sorted, camera: &CameraFrame, options: &RenderOptions) -> RenderOutput {
     let (w, h) = (camera.width as usize, camera.height as usize);
     let k = &camera.intrinsics;
     let ray = (k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32);
     let tiles_x = w.div_ceil(TILE);
     let tiles_y = h.div_ceil(TILE);
-    let hot: Vec<Hot> = splats.par_iter().map(Hot::new).collect();
-    let mut bins: Vec<Vec<u32>> = vec![Vec::new(); tiles_x * tiles_y];
+    let hot = &sorted.hot;
+    // The tile range of each splat's footprint box (none when it misses the image).
     let (wi, hi) = (w as i32, h as i32);
-    for (i, s) in hot.iter().enumerate() {
+    let tile_range = |s: &Hot| {
         let [bx0, by0, bx1, by1] = s.bounds.map(i32::from);
         if bx1 < 0 || by1 < 0 || bx0 > wi - 1 || by0 > hi - 1 || bx1 < bx0 || by1 < by0 {
-            continue;
+            return None;
         }
-        let x0 = bx0.max(0) as usize / TILE;
-        let y0 = by0.max(0) as usize / TILE;
-        let x1 = bx1.min(wi - 1) as usize / TILE;
-        let y1 = by1.min(hi - 1) as usize / TILE;
-        for ty in y0..=y1 {
-            for tx in x0..=x1 {
-                bins[ty * tiles_x + tx].push(i as u32);
+        Some((
+            bx0.max(0) as usize / TILE,
+            by0.max(0) as usize / TILE,
+            bx1.min(wi - 1) as usize / TILE,
+            by1.min(hi - 1) as usize / TILE,
+        ))
+    };
+    // Bins as one flat array: count per tile, prefix sums, then fill front to back.
+    let mut start = vec![0usize; tiles_x * tiles_y + 1];
+    for s in hot {
+        if let Some((x0, y0, x1, y1)) = tile_range(s) {
+            for ty in y0..=y1 {
+                for tx in x0..=x1 {
+                    start[ty * tiles_x + tx + 1] += 1;
+                }
             }
         }
     }
+    for t in 0..tiles_x * tiles_y {
+        start[t + 1] += start[t];
+    }
+    let mut binned = vec![0u32; start[tiles_x * tiles_y]];
+    let mut fill = start.clone();
+    for (i, s) in hot.iter().enumerate() {
+        if let Some((x0, y0, x1, y1)) = tile_range(s) {
+            for ty in y0..=y1 {
+                for tx in x0..=x1 {
+                    let f = &mut fill[ty * tiles_x + tx];
+                    binned[*f] = i as u32;
+                    *f += 1;
+                }
+            }
+        }
+    }
+    let bins: Vec<&[u32]> = (0..tiles_x * tiles_y)
+        .map(|t| &binned[start[t]..start[t + 1]])
+        .collect();
     // Runtime dispatch: the tile loop is compiled for AVX-512, AVX2 and the baseline, and
     // runs the widest this CPU has. The results are the same on each: the lane code is
     // element-wise, and its multiply-adds are `mul_add`, rounded once on every instruction set
@@ -639,8 +713,8 @@ fn composite(
             let pixels = arch.dispatch(TileJob {
                 tile: &tile,
                 list,
-                hot: &hot,
-                splats: &splats,
+                hot,
+                surfels: &sorted.surfels,
                 scratch,
             });
             (t, pixels)
@@ -690,7 +764,7 @@ struct TileJob<'a> {
     tile: &'a Tile,
     list: &'a [u32],
     hot: &'a [Hot],
-    splats: &'a [Projected],
+    surfels: &'a [Surfel],
     scratch: &'a mut TileScratch,
 }
 
@@ -699,7 +773,7 @@ impl pulp::WithSimd for TileJob<'_> {
 
     #[inline(always)]
     fn with_simd<S: pulp::Simd>(self, _simd: S) -> Vec<Pixel> {
-        composite_tile(self.tile, self.list, self.hot, self.splats, self.scratch)
+        composite_tile(self.tile, self.list, self.hot, self.surfels, self.scratch)
     }
 }
 
@@ -729,7 +803,7 @@ fn composite_tile(
     tile: &Tile,
     list: &[u32],
     hot: &[Hot],
-    splats: &[Projected],
+    surfels: &[Surfel],
     scratch: &mut TileScratch,
 ) -> Vec<Pixel> {
     let Tile {
@@ -777,10 +851,7 @@ fn composite_tile(
             let s = &scratch.splats[j as usize];
             if s.surfel {
                 // Ray–surfel intersection per pixel (scalar), then the same lane blend.
-                let full = &splats[list[j as usize] as usize];
-                let Some(surfel) = full.surfel.as_ref() else {
-                    continue;
-                };
+                let surfel = &surfels[list[j as usize] as usize];
                 let mut alpha = [0.0; TILE];
                 let mut depth = [s.depth; TILE];
                 // Only inside its footprint box: at grazing angles the plane intersection
@@ -791,7 +862,7 @@ fn composite_tile(
                     if x < bx0 || x > bx1 {
                         continue;
                     }
-                    if let Some((value, z)) = ray_surfel(full, surfel, x as f32, py, ray) {
+                    if let Some((value, z)) = ray_surfel(s, surfel, x as f32, py, ray) {
                         *a = (s.opacity * value).min(MAX_ALPHA);
                         *d = z;
                     }
@@ -1009,7 +1080,7 @@ pub struct StaticLayer {
 }
 
 /// A camera's front-to-back projected splats with their sort keys, shared between renders.
-type SortedSplats = std::sync::Arc<Vec<(u64, Projected)>>;
+type SortedSplats = std::sync::Arc<Sorted>;
 
 impl StaticLayer {
     /// A layer of `cloud` (world frame). The cache keeps the last `8` cameras.
@@ -1076,22 +1147,9 @@ pub fn render_layered(
             let big = scaled(camera, k);
             let fixed = layer.projected(&big, options);
             let dynamic = project_sorted(moving, &prepared, &big, options, offset);
-            // Merge the two front-to-back lists by key.
-            let mut merged = Vec::with_capacity(fixed.len() + dynamic.len());
-            let (mut i, mut j) = (0, 0);
-            while i < fixed.len() || j < dynamic.len() {
-                let take_fixed =
-                    j >= dynamic.len() || (i < fixed.len() && fixed[i].0 < dynamic[j].0);
-                if take_fixed {
-                    merged.push(fixed[i].1);
-                    i += 1;
-                } else {
-                    merged.push(dynamic[j].1);
-                    j += 1;
-                }
-            }
+            let merged = Sorted::merge(&fixed, &dynamic);
             downsample(
-                composite(merged, &big, options),
+                composite(&merged, &big, options),
                 k as usize,
                 camera.width,
                 camera.height,
