@@ -4,6 +4,12 @@
 //! Outputs colour, alpha, expected and median depth and a per-pixel label. It is the
 //! specification the wgpu backend is tested against: clear before clever.
 //!
+//! Speed comes from layout, not from shortcuts: splats are radix-sorted by depth once per
+//! view, binned into tiles, and each tile row's 16 pixels are composited together as SIMD
+//! lanes (element-wise code that the compiler vectorizes, run on the widest instruction set
+//! the CPU has through `pulp`'s runtime dispatch; the same bits on every one, tested), each row
+//! visiting only the splats whose footprint reaches it until all 16 pixels saturate.
+//!
 //! 2DGS surfels are rendered by ray–surfel intersection (the exact Gaussian value where the
 //! pixel's ray meets the surfel's plane, with 2DGS's screen-space low-pass filter for surfels
 //! seen edge-on), and their depth is that of the intersection point.
@@ -639,6 +645,16 @@ fn project_sorted(
 
 /// Bins the front-to-back `sorted` splats into tiles and composites them.
 fn composite(sorted: &Sorted, camera: &CameraFrame, options: &RenderOptions) -> RenderOutput {
+    composite_with(pulp::Arch::new(), sorted, camera, options)
+}
+
+/// [`composite`] on the instruction set `arch` (tests compare them).
+fn composite_with(
+    arch: pulp::Arch,
+    sorted: &Sorted,
+    camera: &CameraFrame,
+    options: &RenderOptions,
+) -> RenderOutput {
     let (w, h) = (camera.width as usize, camera.height as usize);
     let k = &camera.intrinsics;
     let ray = (k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32);
@@ -690,10 +706,9 @@ fn composite(sorted: &Sorted, camera: &CameraFrame, options: &RenderOptions) -> 
         .map(|t| &binned[start[t]..start[t + 1]])
         .collect();
     // Runtime dispatch: the tile loop is compiled for AVX-512, AVX2 and the baseline, and
-    // runs the widest this CPU has. The results are the same on each: the lane code is
-    // element-wise, and its multiply-adds are `mul_add`, rounded once on every instruction set
-    // (a libm call where the CPU has no FMA).
-    let arch = pulp::Arch::new();
+    // runs on `arch` (the widest this CPU has). The results are the same on each: the lane
+    // code is element-wise, and its multiply-adds are `mul_add`, rounded once on every
+    // instruction set (a libm call where the CPU has no FMA).
     let background = options.background;
     let tile_results: Vec<(usize, Vec<Pixel>)> = bins
         .par_iter()
@@ -1220,6 +1235,60 @@ mod tests {
                 assert_eq!(a.depth_median, b.depth_median);
                 assert_eq!(a.labels, b.labels);
             }
+        }
+    }
+
+    #[test]
+    fn the_lane_exponential_is_within_3_ulp_of_the_exact_value() {
+        let mut worst = 0.0f64;
+        for k in 0..200_000 {
+            let x0 = -(k as f32) * 125.0 / 200_000.0;
+            let mut x = [0.0; TILE];
+            for (i, v) in x.iter_mut().enumerate() {
+                *v = x0 - i as f32 * 1e-6;
+            }
+            let got = exp2_lanes(&x);
+            for (g, v) in got.iter().zip(x) {
+                let want = (v as f64).exp2();
+                worst = worst.max(((*g as f64) - want).abs() / want);
+            }
+        }
+        assert!(worst < 3.0 * f32::EPSILON as f64, "relative error {worst}");
+        // Far below the floor: clamped at 2^−126, never a denormal, infinity or NaN.
+        let tiny = exp2_lanes(&[-1000.0; TILE]);
+        assert!(
+            tiny.iter()
+                .all(|&v| v.is_normal() && v < 1.001 * f32::MIN_POSITIVE)
+        );
+    }
+
+    #[test]
+    fn every_instruction_set_composites_the_same_bits() {
+        let cloud = crate::bench::random_scene(20_000, 3);
+        let cameras = crate::bench::cameras(96);
+        let options = RenderOptions::default();
+        let prepared = prepare(&cloud);
+        for camera in &cameras {
+            let sorted = project_sorted(&cloud, &prepared, camera, &options, 0);
+            let wide = composite_with(pulp::Arch::new(), &sorted, camera, &options);
+            let scalar = composite_with(pulp::Arch::Scalar, &sorted, camera, &options);
+            assert!(
+                wide.alpha.iter().any(|&a| a > 0.5),
+                "the view sees the scene"
+            );
+            let bits = |o: &RenderOutput| {
+                let mut v: Vec<u32> = o.color.iter().flatten().map(|c| c.to_bits()).collect();
+                v.extend(o.alpha.iter().map(|a| a.to_bits()));
+                v.extend(o.depth_expected.iter().map(|a| a.to_bits()));
+                v.extend(o.depth_median.iter().map(|a| a.to_bits()));
+                v.extend(o.labels.iter().map(|&l| l as u32));
+                v
+            };
+            assert!(
+                bits(&wide) == bits(&scalar),
+                "{:?} differs from the baseline",
+                pulp::Arch::new()
+            );
         }
     }
 
