@@ -94,6 +94,29 @@ pub struct RenderOutput {
 }
 
 impl RenderOutput {
+    /// A `width × height` output with every value zero.
+    fn blank(width: u32, height: u32) -> Self {
+        let n = width as usize * height as usize;
+        Self {
+            width,
+            height,
+            color: vec![[0.0; 3]; n],
+            alpha: vec![0.0; n],
+            depth_expected: vec![0.0; n],
+            depth_median: vec![0.0; n],
+            labels: vec![0; n],
+        }
+    }
+
+    /// Sets pixel `i` (row-major).
+    fn set(&mut self, i: usize, (c, a, de, dm, l): Pixel) {
+        self.color[i] = c;
+        self.alpha[i] = a;
+        self.depth_expected[i] = de;
+        self.depth_median[i] = dm;
+        self.labels[i] = l;
+    }
+
     /// RGB (8-bit), median depth (metres, 0 = none) and labels as drema images.
     pub fn to_images(&self) -> (RgbImage, DepthImage, MaskImage) {
         let rgb = self
@@ -260,12 +283,13 @@ pub(crate) fn prepare(cloud: &GaussianCloud) -> Vec<Prepared> {
         .collect()
 }
 
-fn project(
+fn project<T: Send>(
     cloud: &GaussianCloud,
     prepared: &[Prepared],
     camera: &CameraFrame,
     options: &RenderOptions,
-) -> Vec<Projected> {
+    keep: impl Fn(&Projected) -> T + Sync,
+) -> Vec<T> {
     let k = &camera.intrinsics;
     let world_to_camera = camera.t_world_camera.inverse();
     let w: Matrix3<f32> = world_to_camera
@@ -360,7 +384,7 @@ fn project(
             }
             let dir = (m - eye).normalize();
             let color = sh::eval_f32(cloud.sh_degree, cloud.sh_of(i), &dir);
-            Some(Projected {
+            Some(keep(&Projected {
                 mean: [u, v],
                 conic,
                 depth: z,
@@ -369,7 +393,7 @@ fn project(
                 label: cloud.labels.as_ref().map_or(0, |l| l[i]),
                 half,
                 surfel,
-            })
+            }))
         })
         .collect()
 }
@@ -550,20 +574,6 @@ fn ray_surfel(
     })
 }
 
-/// Renders one view at the camera's own resolution (no supersampling).
-fn render_native(
-    cloud: &GaussianCloud,
-    prepared: &[Prepared],
-    camera: &CameraFrame,
-    options: &RenderOptions,
-) -> RenderOutput {
-    composite(
-        &project_sorted(cloud, prepared, camera, options, 0),
-        camera,
-        options,
-    )
-}
-
 /// Splats projected into one camera, front to back, in what compositing reads.
 #[derive(Default)]
 struct Sorted {
@@ -613,10 +623,19 @@ fn project_sorted(
     options: &RenderOptions,
     index_offset: u32,
 ) -> Sorted {
-    let splats = project(cloud, prepared, camera, options);
-    // What compositing reads, built in projection order; the sort then gathers one cache line
-    // per splat (gathering the larger `Projected` was the slow part: a TLB and cache miss each).
-    let unsorted: Vec<Hot> = splats.par_iter().map(Hot::new).collect();
+    // What compositing reads, kept straight from the projection (in cloud order); the sort
+    // then gathers one cache line per splat.
+    let (unsorted, unsorted_surfels): (Vec<Hot>, Vec<Surfel>) = if cloud.kind == SplatKind::Surfel2d
+    {
+        project(cloud, prepared, camera, options, |p| {
+            (Hot::new(p), p.surfel.expect("a 2DGS splat has its surfel"))
+        })
+        .into_iter()
+        .unzip()
+    } else {
+        let hot = project(cloud, prepared, camera, options, Hot::new);
+        (hot, Vec::new())
+    };
     let mut order: Vec<(u32, u32)> = unsorted
         .iter()
         .enumerate()
@@ -632,20 +651,26 @@ fn project_sorted(
             .par_iter()
             .map(|&(_, i)| unsorted[i as usize])
             .collect(),
-        surfels: if cloud.kind == SplatKind::Surfel2d {
+        surfels: if unsorted_surfels.is_empty() {
+            Vec::new()
+        } else {
             order
                 .iter()
-                .filter_map(|&(_, i)| splats[i as usize].surfel)
+                .map(|&(_, i)| unsorted_surfels[i as usize])
                 .collect()
-        } else {
-            Vec::new()
         },
     }
 }
 
-/// Bins the front-to-back `sorted` splats into tiles and composites them.
-fn composite(sorted: &Sorted, camera: &CameraFrame, options: &RenderOptions) -> RenderOutput {
-    composite_with(pulp::Arch::new(), sorted, camera, options)
+/// Bins the front-to-back `sorted` splats into tiles of `camera` (the view at `k ×` its
+/// resolution) and composites them; returns the view area-averaged down by `k`.
+fn composite(
+    sorted: &Sorted,
+    camera: &CameraFrame,
+    options: &RenderOptions,
+    k: usize,
+) -> RenderOutput {
+    composite_with(pulp::Arch::new(), sorted, camera, options, k)
 }
 
 /// [`composite`] on the instruction set `arch` (tests compare them).
@@ -654,10 +679,23 @@ fn composite_with(
     sorted: &Sorted,
     camera: &CameraFrame,
     options: &RenderOptions,
+    k: usize,
 ) -> RenderOutput {
+    let k = k.max(1);
+    if TILE % k != 0 {
+        // Tiles do not split into whole output pixels: downsample the full image.
+        let big = composite_with(arch, sorted, camera, options, 1);
+        let (w, h) = (camera.width / k as u32, camera.height / k as u32);
+        return downsample(big, k, w, h);
+    }
     let (w, h) = (camera.width as usize, camera.height as usize);
-    let k = &camera.intrinsics;
-    let ray = (k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32);
+    let intr = &camera.intrinsics;
+    let ray = (
+        intr.fx as f32,
+        intr.fy as f32,
+        intr.cx as f32,
+        intr.cy as f32,
+    );
     let tiles_x = w.div_ceil(TILE);
     let tiles_y = h.div_ceil(TILE);
     let hot = &sorted.hot;
@@ -732,30 +770,31 @@ fn composite_with(
                 surfels: &sorted.surfels,
                 scratch,
             });
-            (t, pixels)
+            if k == 1 {
+                return (t, pixels);
+            }
+            // Each k × k block of the tile is one output pixel.
+            let tw = x1 - x0;
+            let (ow, oh) = (tw / k, (y1 - y0) / k);
+            let mut reduced = Vec::with_capacity(ow * oh);
+            for oy in 0..oh {
+                for ox in 0..ow {
+                    let block = (0..k * k).map(|s| pixels[(oy * k + s / k) * tw + ox * k + s % k]);
+                    reduced.push(reduce_block(block, k * k, &mut scratch.counts));
+                }
+            }
+            (t, reduced)
         })
         .collect();
-    let mut result = RenderOutput {
-        width: camera.width,
-        height: camera.height,
-        color: vec![[0.0; 3]; w * h],
-        alpha: vec![0.0; w * h],
-        depth_expected: vec![0.0; w * h],
-        depth_median: vec![0.0; w * h],
-        labels: vec![0; w * h],
-    };
+    let (w, h) = (w / k, h / k);
+    let mut result = RenderOutput::blank(w as u32, h as u32);
+    let tile = TILE / k;
     for (t, pixels) in tile_results {
         let (tx, ty) = (t % tiles_x, t / tiles_x);
         let mut it = pixels.into_iter();
-        for y in ty * TILE..((ty + 1) * TILE).min(h) {
-            for x in tx * TILE..((tx + 1) * TILE).min(w) {
-                let (c, a, de, dm, l) = it.next().expect("one value per pixel");
-                let i = y * w + x;
-                result.color[i] = c;
-                result.alpha[i] = a;
-                result.depth_expected[i] = de;
-                result.depth_median[i] = dm;
-                result.labels[i] = l;
+        for y in ty * tile..((ty + 1) * tile).min(h) {
+            for x in tx * tile..((tx + 1) * tile).min(w) {
+                result.set(y * w + x, it.next().expect("one value per pixel"));
             }
         }
     }
@@ -799,6 +838,8 @@ struct TileScratch {
     splats: Vec<Hot>,
     /// Per tile row, the positions in `splats` of those that reach it, front to back.
     rows: Vec<u32>,
+    /// Label counts of the supersampling reduction.
+    counts: Vec<(u16, usize)>,
 }
 
 /// The tile rows `r0..=r1` (0 = the tile's first row) that splat `s`'s footprint box reaches,
@@ -932,54 +973,65 @@ pub(crate) fn downsample(big: RenderOutput, k: usize, width: u32, height: u32) -
     }
     let (w, h) = (width as usize, height as usize);
     let bw = big.width as usize;
-    let n = (k * k) as f32;
-    let mut out = RenderOutput {
-        width,
-        height,
-        color: vec![[0.0; 3]; w * h],
-        alpha: vec![0.0; w * h],
-        depth_expected: vec![0.0; w * h],
-        depth_median: vec![0.0; w * h],
-        labels: vec![0; w * h],
-    };
+    let mut out = RenderOutput::blank(width, height);
+    let mut counts = Vec::new();
     for y in 0..h {
         for x in 0..w {
-            let i = y * w + x;
-            let mut counts: Vec<(u16, usize)> = Vec::new();
-            let (mut de, mut dm, mut dm_n, mut a) = (0.0f32, 0.0f32, 0usize, 0.0f32);
-            for sy in 0..k {
-                for sx in 0..k {
-                    let j = (y * k + sy) * bw + x * k + sx;
-                    for c in 0..3 {
-                        out.color[i][c] += big.color[j][c] / n;
-                    }
-                    a += big.alpha[j];
-                    de += big.depth_expected[j] * big.alpha[j];
-                    if big.depth_median[j] > 0.0 {
-                        dm += big.depth_median[j];
-                        dm_n += 1;
-                    }
-                    match counts.iter_mut().find(|(l, _)| *l == big.labels[j]) {
-                        Some(e) => e.1 += 1,
-                        None => counts.push((big.labels[j], 1)),
-                    }
-                }
-            }
-            out.alpha[i] = a / n;
-            out.depth_expected[i] = if a > 0.0 { de / a } else { 0.0 };
-            // A sub-pixel majority decides whether the pixel has a median depth.
-            out.depth_median[i] = if 2 * dm_n >= k * k {
-                dm / dm_n as f32
-            } else {
-                0.0
-            };
-            out.labels[i] = counts
-                .iter()
-                .max_by_key(|(l, c)| (*c, *l))
-                .map_or(0, |e| e.0);
+            let block = (0..k * k).map(|s| {
+                let j = (y * k + s / k) * bw + x * k + s % k;
+                (
+                    big.color[j],
+                    big.alpha[j],
+                    big.depth_expected[j],
+                    big.depth_median[j],
+                    big.labels[j],
+                )
+            });
+            out.set(y * w + x, reduce_block(block, k * k, &mut counts));
         }
     }
     out
+}
+
+/// One output pixel from the `n` sub-pixels of its block (row-major): mean colour and alpha,
+/// alpha-weighted expected depth, the mean median depth when a majority of sub-pixels has one
+/// (else 0), the majority label (ties to the larger). `counts` is scratch.
+#[inline]
+fn reduce_block(
+    block: impl Iterator<Item = Pixel>,
+    n: usize,
+    counts: &mut Vec<(u16, usize)>,
+) -> Pixel {
+    counts.clear();
+    let nf = n as f32;
+    let mut color = [0.0f32; 3];
+    let (mut de, mut dm, mut dm_n, mut a) = (0.0f32, 0.0f32, 0usize, 0.0f32);
+    for (c, alpha, expected, median, label) in block {
+        for (acc, v) in color.iter_mut().zip(c) {
+            *acc += v / nf;
+        }
+        a += alpha;
+        de += expected * alpha;
+        if median > 0.0 {
+            dm += median;
+            dm_n += 1;
+        }
+        match counts.iter_mut().find(|(l, _)| *l == label) {
+            Some(e) => e.1 += 1,
+            None => counts.push((label, 1)),
+        }
+    }
+    (
+        color,
+        a / nf,
+        if a > 0.0 { de / a } else { 0.0 },
+        // A sub-pixel majority decides whether the pixel has a median depth.
+        if 2 * dm_n >= n { dm / dm_n as f32 } else { 0.0 },
+        counts
+            .iter()
+            .max_by_key(|(l, c)| (*c, *l))
+            .map_or(0, |e| e.0),
+    )
 }
 
 /// One interface for every splat backend (the CPU reference here, [`crate::gpu::WgpuRenderer`]),
@@ -1078,8 +1130,9 @@ pub fn render(
         .par_iter()
         .map(|camera| {
             let k = options.supersample.max(1);
-            let big = render_native(cloud, &prepared, &scaled(camera, k), options);
-            downsample(big, k as usize, camera.width, camera.height)
+            let big = scaled(camera, k);
+            let sorted = project_sorted(cloud, &prepared, &big, options, 0);
+            composite(&sorted, &big, options, k as usize)
         })
         .collect()
 }
@@ -1163,12 +1216,7 @@ pub fn render_layered(
             let fixed = layer.projected(&big, options);
             let dynamic = project_sorted(moving, &prepared, &big, options, offset);
             let merged = Sorted::merge(&fixed, &dynamic);
-            downsample(
-                composite(&merged, &big, options),
-                k as usize,
-                camera.width,
-                camera.height,
-            )
+            composite(&merged, &big, options, k as usize)
         })
         .collect()
 }
@@ -1263,32 +1311,46 @@ mod tests {
     }
 
     #[test]
-    fn every_instruction_set_composites_the_same_bits() {
+    fn every_instruction_set_gives_the_same_bits_and_tiles_reduce_supersampling_exactly() {
         let cloud = crate::bench::random_scene(20_000, 3);
         let cameras = crate::bench::cameras(96);
         let options = RenderOptions::default();
         let prepared = prepare(&cloud);
+        let bits = |o: &RenderOutput| {
+            let mut v: Vec<u32> = o.color.iter().flatten().map(|c| c.to_bits()).collect();
+            v.extend(o.alpha.iter().map(|a| a.to_bits()));
+            v.extend(o.depth_expected.iter().map(|a| a.to_bits()));
+            v.extend(o.depth_median.iter().map(|a| a.to_bits()));
+            v.extend(o.labels.iter().map(|&l| l as u32));
+            v
+        };
         for camera in &cameras {
             let sorted = project_sorted(&cloud, &prepared, camera, &options, 0);
-            let wide = composite_with(pulp::Arch::new(), &sorted, camera, &options);
-            let scalar = composite_with(pulp::Arch::Scalar, &sorted, camera, &options);
+            let wide = composite_with(pulp::Arch::new(), &sorted, camera, &options, 1);
+            let scalar = composite_with(pulp::Arch::Scalar, &sorted, camera, &options, 1);
             assert!(
                 wide.alpha.iter().any(|&a| a > 0.5),
                 "the view sees the scene"
             );
-            let bits = |o: &RenderOutput| {
-                let mut v: Vec<u32> = o.color.iter().flatten().map(|c| c.to_bits()).collect();
-                v.extend(o.alpha.iter().map(|a| a.to_bits()));
-                v.extend(o.depth_expected.iter().map(|a| a.to_bits()));
-                v.extend(o.depth_median.iter().map(|a| a.to_bits()));
-                v.extend(o.labels.iter().map(|&l| l as u32));
-                v
-            };
             assert!(
                 bits(&wide) == bits(&scalar),
                 "{:?} differs from the baseline",
                 pulp::Arch::new()
             );
+            // Supersampling reduced inside the tiles is downsampling the full image.
+            for k in [2, 4] {
+                let big = scaled(camera, k);
+                let sorted = project_sorted(&cloud, &prepared, &big, &options, 0);
+                let fused = composite(&sorted, &big, &options, k as usize);
+                let full = downsample(
+                    composite(&sorted, &big, &options, 1),
+                    k as usize,
+                    camera.width,
+                    camera.height,
+                );
+                assert_eq!((fused.width, fused.height), (camera.width, camera.height));
+                assert!(bits(&fused) == bits(&full), "k = {k}");
+            }
         }
     }
 
