@@ -172,6 +172,8 @@ struct Hot {
     /// `kb = −b log2 e`, `kc = −½ c log2 e` of the conic (a, b, c).
     k: [f32; 3],
     log2_opacity: f32,
+    /// Where along a row the exponent peaks: at dx = `vertex` · dy (−kb / 2ka).
+    vertex: f32,
     depth: f32,
     opacity: f32,
     color: [f32; 3],
@@ -190,6 +192,7 @@ impl Hot {
             mean: s.mean,
             k: [-0.5 * a * l, -b * l, -0.5 * c * l],
             log2_opacity: s.opacity.log2(),
+            vertex: -b / a,
             depth: s.depth,
             opacity: s.opacity,
             color: s.color,
@@ -836,6 +839,8 @@ impl pulp::WithSimd for TileJob<'_> {
 struct TileScratch {
     /// The tile's splats, copied in depth order (sequential reads in the row loops).
     splats: Vec<Hot>,
+    /// Per splat, the tile rows it reaches (bit r: row r).
+    masks: Vec<u16>,
     /// Per tile row, the positions in `splats` of those that reach it, front to back.
     rows: Vec<u32>,
     /// Label counts of the supersampling reduction.
@@ -849,6 +854,34 @@ fn tile_rows(s: &Hot, y0: usize, y1: usize) -> (usize, usize) {
     let r0 = (s.bounds[1] as i32).clamp(y0 as i32, y1 as i32 - 1) as usize - y0;
     let r1 = (s.bounds[3] as i32).clamp(y0 as i32, y1 as i32 - 1) as usize - y0;
     (r0, r1.max(r0))
+}
+
+/// The rows of the tile `[x0, x1) × [y0, y0 + 16)` (bit r: row r) where 3DGS splat `s` has a
+/// pixel with alpha ≥ 1/255: along a row the exponent is a concave quadratic in x, so its
+/// largest value over the tile's x range is at the peak `vertex · dy` clamped to that range.
+/// Conservative by 1e−3 in log2 alpha (the per-pixel test decides exactly); 16 rows at once,
+/// as lanes.
+#[inline(always)]
+fn row_mask(s: &Hot, x0: usize, x1: usize, y0: usize) -> u32 {
+    let [ka, kb, kc] = s.k;
+    let (lo, hi) = (x0 as f32 - s.mean[0], (x1 - 1) as f32 - s.mean[0]);
+    let floor = MIN_ALPHA.log2() - 1e-3 - s.log2_opacity;
+    let dy0 = y0 as f32 - s.mean[1];
+    let mut hit = [0u32; TILE];
+    for (h, lane) in hit.iter_mut().zip(IOTA) {
+        let dy = dy0 + lane;
+        let peak = s.vertex * dy;
+        let dx = if peak < lo {
+            lo
+        } else if peak > hi {
+            hi
+        } else {
+            peak
+        };
+        let v = ka.mul_add(dx, kb * dy).mul_add(dx, kc * dy * dy);
+        *h = (v >= floor) as u32;
+    }
+    hit.iter().enumerate().fold(0, |m, (r, &h)| m | (h << r))
 }
 
 /// Composites one tile, row by row: each row's 16 pixels are a [`RowState`] that visits, front
@@ -876,26 +909,36 @@ fn composite_tile(
     // the tile's own copy.
     scratch.splats.clear();
     scratch.splats.extend(list.iter().map(|&i| hot[i as usize]));
-    // Row ranges (tile rows) of each splat, and how many splats reach each row. Binning put a
-    // splat in this tile because its footprint box meets it, so the range is never empty.
-    let mut start = [0usize; TILE + 1];
+    // Which tile rows each splat reaches (a bit per row), and how many splats reach each row.
+    scratch.masks.clear();
+    let live = (1u32 << n_rows) - 1;
+    let mut count = [0u32; TILE];
     for s in &scratch.splats {
-        let (r0, r1) = tile_rows(s, y0, y1);
-        for n in &mut start[r0 + 1..=r1 + 1] {
-            *n += 1;
+        let mask = if s.surfel {
+            let (r0, r1) = tile_rows(s, y0, y1);
+            ((1u32 << (r1 + 1)) - 1) & !((1u32 << r0) - 1)
+        } else {
+            row_mask(s, x0, x1, y0)
+        } & live;
+        for (r, c) in count.iter_mut().enumerate() {
+            *c += (mask >> r) & 1;
         }
+        scratch.masks.push(mask as u16);
     }
+    let mut start = [0usize; TILE + 1];
     for r in 0..n_rows {
-        start[r + 1] += start[r];
+        start[r + 1] = start[r] + count[r] as usize;
     }
     scratch.rows.clear();
     scratch.rows.resize(start[n_rows], 0);
     let mut fill = start;
-    for (j, s) in scratch.splats.iter().enumerate() {
-        let (r0, r1) = tile_rows(s, y0, y1);
-        for f in &mut fill[r0..=r1] {
-            scratch.rows[*f] = j as u32;
-            *f += 1;
+    for (j, &mask) in scratch.masks.iter().enumerate() {
+        let mut m = mask as u32;
+        while m != 0 {
+            let r = m.trailing_zeros() as usize;
+            scratch.rows[fill[r]] = j as u32;
+            fill[r] += 1;
+            m &= m - 1;
         }
     }
     let mut out = Vec::with_capacity(TILE * TILE);
@@ -903,7 +946,7 @@ fn composite_tile(
     for r in 0..n_rows {
         let py = (y0 + r) as f32;
         let mut st = RowState::EMPTY;
-        for (n, &j) in scratch.rows[start[r]..start[r + 1]].iter().enumerate() {
+        for &j in &scratch.rows[start[r]..start[r + 1]] {
             let s = &scratch.splats[j as usize];
             if s.surfel {
                 // Ray–surfel intersection per pixel (scalar), then the same lane blend.
@@ -927,7 +970,7 @@ fn composite_tile(
             } else {
                 st.blend(&ewa_lanes(s, x0f, py), &[s.depth; TILE], &s.color, s.label);
             }
-            if n % 8 == 7 && st.saturated() {
+            if st.saturated() {
                 break;
             }
         }
