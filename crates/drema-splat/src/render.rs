@@ -5,7 +5,7 @@
 //! specification the wgpu backend is tested against: clear before clever.
 //!
 //! Speed comes from layout, not from shortcuts: splats are radix-sorted by depth once per
-//! view, binned into tiles, and each tile row's 16 pixels are composited together as SIMD
+//! view, binned into tiles, and each 4×4 block's 16 pixels are composited together as SIMD
 //! lanes (element-wise code that the compiler vectorizes, run on the widest instruction set
 //! the CPU has through `pulp`'s runtime dispatch; the same bits on every one, tested), each row
 //! visiting only the splats whose footprint reaches it until all 16 pixels saturate.
@@ -172,8 +172,9 @@ struct Hot {
     /// `kb = −b log2 e`, `kc = −½ c log2 e` of the conic (a, b, c).
     k: [f32; 3],
     log2_opacity: f32,
-    /// Where along a row the exponent peaks: at dx = `vertex` · dy (−kb / 2ka).
-    vertex: f32,
+    /// Where along a row the exponent peaks: at dx = `vertex[0]` · dy (−kb / 2ka); along a
+    /// column at dy = `vertex[1]` · dx (−kb / 2kc).
+    vertex: [f32; 2],
     depth: f32,
     opacity: f32,
     color: [f32; 3],
@@ -192,7 +193,7 @@ impl Hot {
             mean: s.mean,
             k: [-0.5 * a * l, -b * l, -0.5 * c * l],
             log2_opacity: s.opacity.log2(),
-            vertex: -b / a,
+            vertex: [-b / a, -b / c],
             depth: s.depth,
             opacity: s.opacity,
             color: s.color,
@@ -401,15 +402,15 @@ fn project<T: Send>(
         .collect()
 }
 
-/// `[f32; TILE]`: one value per pixel of a tile row.
+/// `[f32; TILE]`: one value per pixel of a 4×4 block (or per row of a tile).
 type Lanes = [f32; TILE];
 
-/// Compositing state of one tile row, a lane per pixel. All updates are element-wise over the
+/// Compositing state of one 4×4 pixel block, a lane per pixel. All updates are element-wise over the
 /// 16 lanes, with no branches, so the compiler turns them into one to four vector instructions
 /// each (AVX-512, AVX2 or SSE2: see [`composite`]); every lane computes exactly what a scalar
 /// loop over the pixel would, in the same order, so the result does not depend on the width.
 #[derive(Clone, Copy)]
-struct RowState {
+struct BlockState {
     trans: Lanes,
     color: [Lanes; 3],
     depth_sum: Lanes,
@@ -421,7 +422,7 @@ struct RowState {
     done: [u32; TILE],
 }
 
-impl RowState {
+impl BlockState {
     const EMPTY: Self = Self {
         trans: [1.0; TILE],
         color: [[0.0; TILE]; 3],
@@ -512,31 +513,41 @@ fn exp2_lanes(x: &Lanes) -> Lanes {
     out
 }
 
-/// Lane i's x offset in its tile row.
-const IOTA: Lanes = {
+/// Side of the square pixel blocks whose 16 pixels are composited together as lanes.
+const BLOCK: usize = 4;
+/// Blocks per tile side.
+const BLOCKS: usize = TILE / BLOCK;
+const _: () = assert!(BLOCK * BLOCK == TILE && BLOCKS * BLOCKS == TILE);
+
+/// `[i / div mod m]` for the lanes i = 0…15.
+const fn lanes_of(div: usize, m: usize) -> Lanes {
     let mut v = [0.0; TILE];
     let mut i = 0;
     while i < TILE {
-        v[i] = i as f32;
+        v[i] = (i / div % m) as f32;
         i += 1;
     }
     v
-};
+}
 
-/// Alpha of a 3DGS splat at the 16 pixels of image row `py` that start at image x `x0`:
-/// `min(0.99, o · exp(−½(a dx² + c dy²) − b dx dy))`, evaluated as a power of two.
+/// Lane i's pixel offset in its block: x = i mod 4, y = i div 4.
+const LANE_X: Lanes = lanes_of(1, BLOCK);
+const LANE_Y: Lanes = lanes_of(BLOCK, BLOCK);
+
+/// Alpha of a 3DGS splat at the 16 pixels of the 4×4 block whose top-left pixel is image
+/// (bx, by): `min(0.99, o · exp(−½(a dx² + c dy²) − b dx dy))`, evaluated as a power of two.
 #[inline(always)]
-fn ewa_lanes(s: &Hot, x0: f32, py: f32) -> Lanes {
+fn ewa_lanes(s: &Hot, bx: f32, by: f32) -> Lanes {
     let [ka, kb, kc] = s.k;
-    let dy = py - s.mean[1];
-    // log2 alpha = (ka dx + kb dy) dx + kc dy² + log2 o, with dx = lane − (mean x − x0).
-    let (qb, qc) = (kb * dy, (kc * dy).mul_add(dy, s.log2_opacity));
-    let mx = s.mean[0] - x0;
+    let (mx, my) = (s.mean[0] - bx, s.mean[1] - by);
     let mut power = [0.0; TILE];
-    for (p, lane) in power.iter_mut().zip(IOTA) {
-        let dx = lane - mx;
-        let v = ka.mul_add(dx, qb).mul_add(dx, qc);
-        *p = if v > 0.0 { 0.0 } else { v };
+    for i in 0..TILE {
+        // log2 alpha = (ka dx + kb dy) dx + kc dy² + log2 o.
+        let (dx, dy) = (LANE_X[i] - mx, LANE_Y[i] - my);
+        let v = ka
+            .mul_add(dx, kb * dy)
+            .mul_add(dx, (kc * dy).mul_add(dy, s.log2_opacity));
+        power[i] = if v > 0.0 { 0.0 } else { v };
     }
     let mut g = exp2_lanes(&power);
     for v in &mut g {
@@ -839,54 +850,95 @@ impl pulp::WithSimd for TileJob<'_> {
 struct TileScratch {
     /// The tile's splats, copied in depth order (sequential reads in the row loops).
     splats: Vec<Hot>,
-    /// Per splat, the tile rows it reaches (bit r: row r).
+    /// Per splat, the blocks it reaches (bit 4·by + bx).
     masks: Vec<u16>,
-    /// Per tile row, the positions in `splats` of those that reach it, front to back.
-    rows: Vec<u32>,
+    /// Per block, the positions in `splats` of those that reach it, front to back.
+    blocks: Vec<u32>,
     /// Label counts of the supersampling reduction.
     counts: Vec<(u16, usize)>,
 }
 
-/// The tile rows `r0..=r1` (0 = the tile's first row) that splat `s`'s footprint box reaches,
-/// for a tile of image rows `[y0, y1)` that the box meets.
-#[inline(always)]
-fn tile_rows(s: &Hot, y0: usize, y1: usize) -> (usize, usize) {
-    let r0 = (s.bounds[1] as i32).clamp(y0 as i32, y1 as i32 - 1) as usize - y0;
-    let r1 = (s.bounds[3] as i32).clamp(y0 as i32, y1 as i32 - 1) as usize - y0;
-    (r0, r1.max(r0))
+/// Lane b: the pixel offset (x, y) of block b's top-left pixel in its tile.
+const BLOCK_X: Lanes = lanes_of_blocks(true);
+const BLOCK_Y: Lanes = lanes_of_blocks(false);
+
+const fn lanes_of_blocks(x: bool) -> Lanes {
+    let mut v = [0.0; TILE];
+    let mut b = 0;
+    while b < TILE {
+        v[b] = (if x { b % BLOCKS } else { b / BLOCKS } * BLOCK) as f32;
+        b += 1;
+    }
+    v
 }
 
-/// The rows of the tile `[x0, x1) × [y0, y0 + 16)` (bit r: row r) where 3DGS splat `s` has a
-/// pixel with alpha ≥ 1/255: along a row the exponent is a concave quadratic in x, so its
-/// largest value over the tile's x range is at the peak `vertex · dy` clamped to that range.
-/// Conservative by 1e−3 in log2 alpha (the per-pixel test decides exactly); 16 rows at once,
-/// as lanes.
+/// Lane b: bit b.
+const BITS: [u32; TILE] = {
+    let mut v = [0; TILE];
+    let mut b = 0;
+    while b < TILE {
+        v[b] = 1 << b;
+        b += 1;
+    }
+    v
+};
+
+/// The 4×4 blocks of the tile at image (x0, y0) (bit 4·by + bx) where 3DGS splat `s` has a
+/// pixel with alpha ≥ 1/255, all 16 blocks at once as lanes. The exponent is a concave
+/// quadratic, so over a block's pixel-centre box it peaks at the splat's centre when that is
+/// inside, and otherwise on an edge, at the edge's own peak clamped to the edge. Conservative
+/// by 1e−3 in log2 alpha (the per-pixel test decides exactly).
 #[inline(always)]
-fn row_mask(s: &Hot, x0: usize, x1: usize, y0: usize) -> u32 {
+fn ellipse_blocks(s: &Hot, x0: usize, y0: usize) -> u32 {
     let [ka, kb, kc] = s.k;
-    let (lo, hi) = (x0 as f32 - s.mean[0], (x1 - 1) as f32 - s.mean[0]);
+    let [vx, vy] = s.vertex;
     let floor = MIN_ALPHA.log2() - 1e-3 - s.log2_opacity;
-    let dy0 = y0 as f32 - s.mean[1];
-    let mut hit = [0u32; TILE];
-    for (h, lane) in hit.iter_mut().zip(IOTA) {
-        let dy = dy0 + lane;
-        let peak = s.vertex * dy;
-        let dx = if peak < lo {
+    let (mx, my) = (s.mean[0] - x0 as f32, s.mean[1] - y0 as f32);
+    let f = |dx: f32, dy: f32| ka.mul_add(dx, kb * dy).mul_add(dx, kc * dy * dy);
+    let clamp = |v: f32, lo: f32, hi: f32| {
+        if v < lo {
             lo
-        } else if peak > hi {
+        } else if v > hi {
             hi
         } else {
-            peak
-        };
-        let v = ka.mul_add(dx, kb * dy).mul_add(dx, kc * dy * dy);
-        *h = (v >= floor) as u32;
+            v
+        }
+    };
+    let mut mask = 0;
+    for b in 0..TILE {
+        let (xa, ya) = (BLOCK_X[b] - mx, BLOCK_Y[b] - my);
+        let (xb, yb) = (xa + (BLOCK - 1) as f32, ya + (BLOCK - 1) as f32);
+        let inside = (xa <= 0.0) & (xb >= 0.0) & (ya <= 0.0) & (yb >= 0.0);
+        let top = f(clamp(vx * ya, xa, xb), ya);
+        let bottom = f(clamp(vx * yb, xa, xb), yb);
+        let left = f(xa, clamp(vy * xa, ya, yb));
+        let right = f(xb, clamp(vy * xb, ya, yb));
+        let peak = top.max(bottom).max(left.max(right));
+        let hit = inside | (peak >= floor);
+        mask |= if hit { BITS[b] } else { 0 };
     }
-    hit.iter().enumerate().fold(0, |m, (r, &h)| m | (h << r))
+    mask
 }
 
-/// Composites one tile, row by row: each row's 16 pixels are a [`RowState`] that visits, front
-/// to back, the splats whose footprint reaches the row, until all 16 are saturated. Returns the
-/// tile's pixels in row-major order.
+/// The 4×4 blocks of the tile at image (x0, y0) that splat `s`'s footprint box meets.
+#[inline(always)]
+fn box_blocks(s: &Hot, x0: usize, y0: usize) -> u32 {
+    let [bx0, by0, bx1, by1] = s.bounds.map(i32::from);
+    let mut mask = 0;
+    for b in 0..TILE {
+        let x = (x0 + (b % BLOCKS) * BLOCK) as i32;
+        let y = (y0 + (b / BLOCKS) * BLOCK) as i32;
+        let w = BLOCK as i32 - 1;
+        if x <= bx1 && x + w >= bx0 && y <= by1 && y + w >= by0 {
+            mask |= 1 << b;
+        }
+    }
+    mask
+}
+
+/// Composites one tile, block by block: each 4×4 block's 16 pixels are a [`BlockState`] that
+/// visits, front to back, the splats whose footprint reaches the block, until all 16 are
+/// saturated. Returns the tile's pixels in row-major order.
 #[inline(always)]
 fn composite_tile(
     tile: &Tile,
@@ -903,78 +955,83 @@ fn composite_tile(
         ray,
         background,
     } = *tile;
-    let n_rows = y1 - y0;
     // One tight gather of the tile's splats (they are scattered over the depth-sorted array,
     // so this is where the cache misses are; independent loads overlap), then everything reads
     // the tile's own copy.
     scratch.splats.clear();
     scratch.splats.extend(list.iter().map(|&i| hot[i as usize]));
-    // Which tile rows each splat reaches (a bit per row), and how many splats reach each row.
+    // Which 4×4 blocks each splat reaches (bit 4·by + bx), and how many splats reach each.
+    let (tw, th) = (x1 - x0, y1 - y0);
+    let live = (0..TILE)
+        .filter(|b| (b % BLOCKS) * BLOCK < tw && (b / BLOCKS) * BLOCK < th)
+        .fold(0u32, |m, b| m | (1 << b));
     scratch.masks.clear();
-    let live = (1u32 << n_rows) - 1;
     let mut count = [0u32; TILE];
     for s in &scratch.splats {
         let mask = if s.surfel {
-            let (r0, r1) = tile_rows(s, y0, y1);
-            ((1u32 << (r1 + 1)) - 1) & !((1u32 << r0) - 1)
+            box_blocks(s, x0, y0)
         } else {
-            row_mask(s, x0, x1, y0)
+            ellipse_blocks(s, x0, y0)
         } & live;
-        for (r, c) in count.iter_mut().enumerate() {
-            *c += (mask >> r) & 1;
+        for (b, c) in count.iter_mut().enumerate() {
+            *c += (mask >> b) & 1;
         }
         scratch.masks.push(mask as u16);
     }
     let mut start = [0usize; TILE + 1];
-    for r in 0..n_rows {
-        start[r + 1] = start[r] + count[r] as usize;
+    for b in 0..TILE {
+        start[b + 1] = start[b] + count[b] as usize;
     }
-    scratch.rows.clear();
-    scratch.rows.resize(start[n_rows], 0);
+    scratch.blocks.clear();
+    scratch.blocks.resize(start[TILE], 0);
     let mut fill = start;
     for (j, &mask) in scratch.masks.iter().enumerate() {
         let mut m = mask as u32;
         while m != 0 {
-            let r = m.trailing_zeros() as usize;
-            scratch.rows[fill[r]] = j as u32;
-            fill[r] += 1;
+            let b = m.trailing_zeros() as usize;
+            scratch.blocks[fill[b]] = j as u32;
+            fill[b] += 1;
             m &= m - 1;
         }
     }
-    let mut out = Vec::with_capacity(TILE * TILE);
-    let x0f = x0 as f32;
-    for r in 0..n_rows {
-        let py = (y0 + r) as f32;
-        let mut st = RowState::EMPTY;
-        for &j in &scratch.rows[start[r]..start[r + 1]] {
+    let mut out = vec![([0.0; 3], 0.0, 0.0, 0.0, 0); tw * th];
+    for b in (0..TILE).filter(|b| live >> b & 1 == 1) {
+        let (bx, by) = ((b % BLOCKS) * BLOCK, (b / BLOCKS) * BLOCK);
+        let (px, py) = ((x0 + bx) as f32, (y0 + by) as f32);
+        let mut st = BlockState::EMPTY;
+        for &j in &scratch.blocks[start[b]..start[b + 1]] {
             let s = &scratch.splats[j as usize];
             if s.surfel {
-                // Ray–surfel intersection per pixel (scalar), then the same lane blend.
+                // Ray–surfel intersection per pixel (scalar), then the same lane blend; only
+                // inside the footprint box (at grazing angles the plane intersection can be
+                // close to the centre for rays far outside it).
                 let surfel = &surfels[list[j as usize] as usize];
                 let mut alpha = [0.0; TILE];
                 let mut depth = [s.depth; TILE];
-                // Only inside its footprint box: at grazing angles the plane intersection
-                // can be close to the centre for rays far outside it.
-                let (bx0, bx1) = (s.bounds[0] as i32, s.bounds[2] as i32);
-                for (lane, (a, d)) in alpha.iter_mut().zip(&mut depth).enumerate() {
-                    let x = (x0 + lane) as i32;
-                    if x < bx0 || x > bx1 {
+                let [bx0, by0, bx1, by1] = s.bounds.map(i32::from);
+                for (i, (a, d)) in alpha.iter_mut().zip(&mut depth).enumerate() {
+                    let (x, y) = ((px + LANE_X[i]) as i32, (py + LANE_Y[i]) as i32);
+                    if x < bx0 || x > bx1 || y < by0 || y > by1 {
                         continue;
                     }
-                    if let Some((value, z)) = ray_surfel(s, surfel, x as f32, py, ray) {
+                    if let Some((value, z)) = ray_surfel(s, surfel, x as f32, y as f32, ray) {
                         *a = (s.opacity * value).min(MAX_ALPHA);
                         *d = z;
                     }
                 }
                 st.blend(&alpha, &depth, &s.color, s.label);
             } else {
-                st.blend(&ewa_lanes(s, x0f, py), &[s.depth; TILE], &s.color, s.label);
+                st.blend(&ewa_lanes(s, px, py), &[s.depth; TILE], &s.color, s.label);
             }
             if st.saturated() {
                 break;
             }
         }
-        for i in 0..x1 - x0 {
+        for i in 0..TILE {
+            let (x, y) = (bx + i % BLOCK, by + i / BLOCK);
+            if x >= tw || y >= th {
+                continue;
+            }
             let trans = st.trans[i];
             let mut c = [st.color[0][i], st.color[1][i], st.color[2][i]];
             for (acc, b) in c.iter_mut().zip(background) {
@@ -985,7 +1042,7 @@ fn composite_tile(
             } else {
                 0.0
             };
-            out.push((c, 1.0 - trans, expected, st.median[i], st.label[i] as u16));
+            out[y * tw + x] = (c, 1.0 - trans, expected, st.median[i], st.label[i] as u16);
         }
     }
     out
@@ -1395,6 +1452,65 @@ mod tests {
                 assert!(bits(&fused) == bits(&full), "k = {k}");
             }
         }
+    }
+
+    #[test]
+    fn block_culling_keeps_every_pixel_a_splat_reaches() {
+        // Seeded random splats (elongated, rotated, any opacity) around one tile: every pixel
+        // whose alpha reaches 1/255 must be in a block `ellipse_blocks` keeps, and it should
+        // drop most of the others.
+        let mut state = 0x9E37_79B9_7F4A_7C15u64;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 40) as f32 / (1u64 << 24) as f32
+        };
+        let (x0, y0) = (32usize, 48usize);
+        let (mut kept, mut needed, mut total) = (0u32, 0u32, 0u32);
+        for _ in 0..5000 {
+            let (sx, sy) = (0.3 + 6.0 * next(), 0.3 + 6.0 * next());
+            let t = 3.0 * next();
+            let (c, s_) = (t.cos(), t.sin());
+            // Σ = R diag(sx², sy²) Rᵀ, conic = Σ⁻¹.
+            let (xx, xy, yy) = (
+                c * c * sx * sx + s_ * s_ * sy * sy,
+                c * s_ * (sx * sx - sy * sy),
+                s_ * s_ * sx * sx + c * c * sy * sy,
+            );
+            let det = xx * yy - xy * xy;
+            let projected = Projected {
+                mean: [
+                    x0 as f32 - 12.0 + 40.0 * next(),
+                    y0 as f32 - 12.0 + 40.0 * next(),
+                ],
+                conic: [yy / det, -xy / det, xx / det],
+                depth: 1.0,
+                opacity: 0.005 + 0.99 * next(),
+                color: [1.0; 3],
+                label: 0,
+                half: [40.0, 40.0],
+                surfel: None,
+            };
+            let h = Hot::new(&projected);
+            let mask = ellipse_blocks(&h, x0, y0);
+            for b in 0..TILE {
+                let (bx, by) = (x0 + (b % BLOCKS) * BLOCK, y0 + (b / BLOCKS) * BLOCK);
+                let reached = ewa_lanes(&h, bx as f32, by as f32)
+                    .iter()
+                    .any(|&a| a >= MIN_ALPHA);
+                let keep = mask >> b & 1 == 1;
+                assert!(keep || !reached, "{projected:?}: block {b} dropped");
+                total += 1;
+                kept += keep as u32;
+                needed += reached as u32;
+            }
+        }
+        assert!(needed > 1000, "the test splats reach the tile");
+        assert!(
+            kept < needed + needed / 10,
+            "culling keeps {kept} blocks for {needed} reached (of {total})"
+        );
     }
 
     #[test]
