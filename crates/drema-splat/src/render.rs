@@ -7,8 +7,8 @@
 //! Speed comes from layout, not from shortcuts: splats are radix-sorted by depth once per
 //! view, binned into tiles, and each 4×4 block's 16 pixels are composited together as SIMD
 //! lanes (element-wise code that the compiler vectorizes, run on the widest instruction set
-//! the CPU has through `pulp`'s runtime dispatch; the same bits on every one, tested), each row
-//! visiting only the splats whose footprint reaches it until all 16 pixels saturate.
+//! the CPU has through `pulp`'s runtime dispatch; the same bits on every one, tested), each
+//! block visiting only the splats whose footprint reaches it until all 16 pixels saturate.
 //!
 //! 2DGS surfels are rendered by ray–surfel intersection (the exact Gaussian value where the
 //! pixel's ray meets the surfel's plane, with 2DGS's screen-space low-pass filter for surfels
