@@ -1388,6 +1388,8 @@ mod tests {
 
     #[test]
     fn the_lane_exponential_is_within_3_ulp_of_the_exact_value() {
+        // 3.2M arguments over [−125, 0]; `black_box` keeps LLVM 22's loop vectorizer (which
+        // crashes on this test loop at opt-level 2) away from the f64 reference loop.
         let mut worst = 0.0f64;
         for k in 0..200_000 {
             let x0 = -(k as f32) * 125.0 / 200_000.0;
@@ -1395,10 +1397,10 @@ mod tests {
             for (i, v) in x.iter_mut().enumerate() {
                 *v = x0 - i as f32 * 1e-6;
             }
-            let got = exp2_lanes(&x);
-            for (g, v) in got.iter().zip(x) {
-                let want = (v as f64).exp2();
-                worst = worst.max(((*g as f64) - want).abs() / want);
+            let got = std::hint::black_box(exp2_lanes(&x));
+            for i in 0..TILE {
+                let want = std::hint::black_box(x[i] as f64).exp2();
+                worst = worst.max(((got[i] as f64) - want).abs() / want);
             }
         }
         assert!(worst < 3.0 * f32::EPSILON as f64, "relative error {worst}");
