@@ -26,8 +26,8 @@ use crate::SplatError;
 use crate::cloud::{GaussianCloud, SplatKind};
 use crate::sh;
 
-/// Screen tile size, pixels (as in 3DGS; with Gaussian-major tile loops 8, 16 and 32 measured
-/// the same).
+/// Screen tile size, pixels (as in 3DGS): 4 × 4 blocks of 4 × 4 pixels, a block's 16 pixels
+/// being the 16 lanes of the compositing loop.
 pub(crate) const TILE: usize = 16;
 /// Contributions below this alpha are skipped (as in 3DGS).
 const MIN_ALPHA: f32 = 1.0 / 255.0;
@@ -402,7 +402,7 @@ fn project<T: Send>(
         .collect()
 }
 
-/// `[f32; TILE]`: one value per pixel of a 4×4 block (or per row of a tile).
+/// `[f32; TILE]`: one value per pixel of a 4×4 block (or per block of a tile).
 type Lanes = [f32; TILE];
 
 /// Compositing state of one 4×4 pixel block, a lane per pixel. All updates are element-wise over the
@@ -848,7 +848,7 @@ impl pulp::WithSimd for TileJob<'_> {
 /// Per-worker buffers of [`composite_tile`], reused from tile to tile.
 #[derive(Default)]
 struct TileScratch {
-    /// The tile's splats, copied in depth order (sequential reads in the row loops).
+    /// The tile's splats, copied in depth order (sequential reads in the block loops).
     splats: Vec<Hot>,
     /// Per splat, the blocks it reaches (bit 4·by + bx).
     masks: Vec<u16>,

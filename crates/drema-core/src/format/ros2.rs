@@ -1158,12 +1158,17 @@ mod tests {
         );
     }
 
-    #[test]
-    fn colour_encodings_and_compressed_png_decode_to_rgb() {
-        let header = Header {
+    /// A message header at t = 0 in frame `cam`.
+    fn cam_header() -> Header {
+        Header {
             stamp: Time { sec: 0, nanosec: 0 },
             frame_id: "cam".into(),
-        };
+        }
+    }
+
+    #[test]
+    fn colour_encodings_and_compressed_png_decode_to_rgb() {
+        let header = cam_header();
         // Two pixels, red then blue, with 2 bytes of row padding.
         let rgb8 = Image {
             header: header.clone(),
@@ -1234,10 +1239,7 @@ mod tests {
 
     #[test]
     fn depth_images_scale_millimetres_and_drop_invalid_floats() {
-        let header = Header {
-            stamp: Time { sec: 0, nanosec: 0 },
-            frame_id: "cam".into(),
-        };
+        let header = cam_header();
         let mm = Image {
             header: header.clone(),
             height: 1,
