@@ -16,6 +16,7 @@ pub mod cloud;
 pub mod filter;
 pub mod gpu;
 pub mod ply;
+mod project;
 pub mod recon;
 pub mod render;
 pub mod sh;

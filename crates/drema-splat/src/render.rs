@@ -19,24 +19,25 @@
 
 use drema_core::camera::CameraFrame;
 use drema_core::image::{DepthImage, MaskImage, RgbImage};
-use nalgebra::{Matrix2, Matrix3, Point3, Quaternion, UnitQuaternion, Vector3};
+use nalgebra::Vector3;
 use rayon::prelude::*;
 
 use crate::SplatError;
-use crate::cloud::{GaussianCloud, SplatKind};
-use crate::sh;
+use crate::cloud::GaussianCloud;
+pub(crate) use crate::project::prepare;
+use crate::project::{Entry, Hot, Prepared, Sorted, Splats, Surfel, project_sorted};
 
 /// Screen tile size, pixels (as in 3DGS): 4 × 4 blocks of 4 × 4 pixels, a block's 16 pixels
 /// being the 16 lanes of the compositing loop.
 pub(crate) const TILE: usize = 16;
 /// Contributions below this alpha are skipped (as in 3DGS).
-const MIN_ALPHA: f32 = 1.0 / 255.0;
+pub(crate) const MIN_ALPHA: f32 = 1.0 / 255.0;
 /// Alpha is capped so that no single Gaussian is fully opaque (as in 3DGS).
 const MAX_ALPHA: f32 = 0.99;
 /// Compositing stops once transmittance falls below this.
 const MIN_TRANSMITTANCE: f32 = 1e-4;
 /// Screen-space low-pass dilation added to every 2D covariance, px².
-const DILATION: f64 = 0.3;
+pub(crate) const DILATION: f64 = 0.3;
 
 /// Rendering settings.
 #[derive(Debug, Clone)]
@@ -134,273 +135,6 @@ impl RenderOutput {
 
 /// One composited pixel: colour, alpha, expected depth, median depth, label.
 type Pixel = ([f32; 3], f32, f32, f32, u16);
-
-/// A Gaussian projected into one camera.
-#[derive(Debug, Clone, Copy)]
-struct Projected {
-    mean: [f32; 2],
-    /// Inverse of the dilated 2D covariance (a, b, c) of `a x² + 2 b x y + c y²`.
-    conic: [f32; 3],
-    depth: f32,
-    opacity: f32,
-    color: [f32; 3],
-    label: u16,
-    /// Half-extent (x, y) in pixels of the box outside which the splat contributes nothing:
-    /// for 3DGS the bounding box of the ellipse where alpha falls to 1/255.
-    half: [f32; 2],
-    /// For 2DGS surfels: centre `p`, scaled tangents `a`, `b` and normal `a × b`, camera frame.
-    surfel: Option<Surfel>,
-}
-
-#[derive(Debug, Clone, Copy)]
-struct Surfel {
-    p: Vector3<f32>,
-    a: Vector3<f32>,
-    b: Vector3<f32>,
-    n: Vector3<f32>,
-}
-
-/// What compositing reads of a projected splat, in one cache line: tiles visit their splats in
-/// depth order, scattered over the sorted array, so the size of this is what memory traffic
-/// costs.
-#[derive(Debug, Clone, Copy)]
-#[repr(C, align(64))]
-struct Hot {
-    mean: [f32; 2],
-    /// The exponent in base 2 with the opacity folded in, as a quadratic in (dx, dy):
-    /// `log2(alpha) = ka dx² + kb dx dy + kc dy² + log2 o`, i.e. `ka = −½ a log2 e`,
-    /// `kb = −b log2 e`, `kc = −½ c log2 e` of the conic (a, b, c).
-    k: [f32; 3],
-    log2_opacity: f32,
-    /// Where along a row the exponent peaks: at dx = `vertex[0]` · dy (−kb / 2ka); along a
-    /// column at dy = `vertex[1]` · dx (−kb / 2kc).
-    vertex: [f32; 2],
-    depth: f32,
-    opacity: f32,
-    color: [f32; 3],
-    /// The footprint box in whole pixels: x0, y0, x1, y1 (inclusive), clamped to ±32767.
-    bounds: [i16; 4],
-    label: u16,
-    surfel: bool,
-}
-
-impl Hot {
-    fn new(s: &Projected) -> Self {
-        let [hx, hy] = s.half;
-        let [a, b, c] = s.conic;
-        let l = std::f32::consts::LOG2_E;
-        Self {
-            mean: s.mean,
-            k: [-0.5 * a * l, -b * l, -0.5 * c * l],
-            log2_opacity: s.opacity.log2(),
-            vertex: [-b / a, -b / c],
-            depth: s.depth,
-            opacity: s.opacity,
-            color: s.color,
-            bounds: [
-                ceil_i32(s.mean[0] - hx),
-                ceil_i32(s.mean[1] - hy),
-                floor_i32(s.mean[0] + hx),
-                floor_i32(s.mean[1] + hy),
-            ]
-            .map(|v| v.clamp(-i16::MAX as i32, i16::MAX as i32) as i16),
-            label: s.label,
-            surfel: s.surfel.is_some(),
-        }
-    }
-}
-
-const _: () = assert!(std::mem::size_of::<Hot>() == 64);
-
-/// ⌈x⌉ as an integer (saturating), without a libm call.
-#[inline]
-fn ceil_i32(x: f32) -> i32 {
-    let t = x as i32;
-    if (t as f32) < x {
-        t.saturating_add(1)
-    } else {
-        t
-    }
-}
-
-/// ⌊x⌋ as an integer (saturating), without a libm call.
-#[inline]
-fn floor_i32(x: f32) -> i32 {
-    let t = x as i32;
-    if (t as f32) > x {
-        t.saturating_sub(1)
-    } else {
-        t
-    }
-}
-
-fn sigmoid(x: f32) -> f32 {
-    1.0 / (1.0 + (-x).exp())
-}
-
-/// What does not depend on the camera: the 3D covariance, opacity and a bounding radius.
-pub(crate) struct Prepared {
-    /// Upper triangle of Σ: xx, xy, xz, yy, yz, zz (m²).
-    pub(crate) cov: [f32; 6],
-    /// World-frame tangent axes scaled by σ (2DGS surfels only).
-    pub(crate) tangents: [[f32; 3]; 2],
-    /// 3·σ_max, metres: no pixel farther than this (projected) from the centre is touched.
-    pub(crate) extent: f32,
-    pub(crate) opacity: f32,
-}
-
-pub(crate) fn prepare(cloud: &GaussianCloud) -> Vec<Prepared> {
-    (0..cloud.len())
-        .into_par_iter()
-        .map(|i| {
-            let [qx, qy, qz, qw] = cloud.rotations[i].map(|v| v as f64);
-            let r = UnitQuaternion::new_normalize(Quaternion::new(qw, qx, qy, qz))
-                .to_rotation_matrix()
-                .into_inner();
-            let s = cloud.log_scales[i].map(|v| (v as f64).exp());
-            let s3 = if cloud.kind == SplatKind::Surfel2d {
-                [s[0], s[1], 0.0]
-            } else {
-                s
-            };
-            let rs = r * Matrix3::from_diagonal(&Vector3::from(s3));
-            let c = rs * rs.transpose();
-            let axis = |k: usize| {
-                let v = rs.column(k);
-                [v[0] as f32, v[1] as f32, v[2] as f32]
-            };
-            Prepared {
-                tangents: [axis(0), axis(1)],
-                cov: [
-                    c[(0, 0)],
-                    c[(0, 1)],
-                    c[(0, 2)],
-                    c[(1, 1)],
-                    c[(1, 2)],
-                    c[(2, 2)],
-                ]
-                .map(|v| v as f32),
-                extent: 3.0 * s3.iter().fold(0.0f64, |m, v| m.max(*v)) as f32,
-                opacity: sigmoid(cloud.opacity_logits[i]),
-            }
-        })
-        .collect()
-}
-
-fn project<T: Send>(
-    cloud: &GaussianCloud,
-    prepared: &[Prepared],
-    camera: &CameraFrame,
-    options: &RenderOptions,
-    keep: impl Fn(&Projected) -> T + Sync,
-) -> Vec<T> {
-    let k = &camera.intrinsics;
-    let world_to_camera = camera.t_world_camera.inverse();
-    let w: Matrix3<f32> = world_to_camera
-        .rotation
-        .to_rotation_matrix()
-        .into_inner()
-        .cast();
-    let t: Vector3<f32> = world_to_camera.translation.vector.cast();
-    let eye: Vector3<f32> = camera.t_world_camera.translation.vector.cast();
-    let (fx, fy, cx, cy) = (k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32);
-    let (width, height) = (camera.width as f32, camera.height as f32);
-    let (near, far) = (options.near as f32, options.far as f32);
-    // As in 3DGS/gsplat, the Jacobian is evaluated with x/z, y/z clamped to 1.3× the field of
-    // view, which keeps Gaussians far outside the image from exploding.
-    let (lx0, lx1) = ((-cx - 0.3 * width) / fx, (width - cx + 0.3 * width) / fx);
-    let (ly0, ly1) = ((-cy - 0.3 * height) / fy, (height - cy + 0.3 * height) / fy);
-    let distorted = !matches!(k.distortion, drema_core::camera::Distortion::None);
-    (0..cloud.len())
-        .into_par_iter()
-        .filter_map(|i| {
-            let pre = &prepared[i];
-            let m = Vector3::from(cloud.means[i]);
-            let p = w * m + t;
-            let z = p.z;
-            if z < near || z > far {
-                return None;
-            }
-            let (u, v) = if distorted {
-                let uv = k.project(&Point3::new(p.x as f64, p.y as f64, p.z as f64))?;
-                (uv.x as f32, uv.y as f32)
-            } else {
-                (fx * p.x / z + cx, fy * p.y / z + cy)
-            };
-            // Cheap conservative cull before the 2D covariance and the colour.
-            let reach = fx.max(fy) * pre.extent / z + 2.0;
-            if u + reach < 0.0 || v + reach < 0.0 || u - reach >= width || v - reach >= height {
-                return None;
-            }
-            let c = &pre.cov;
-            let cov = Matrix3::new(c[0], c[1], c[2], c[1], c[3], c[4], c[2], c[4], c[5]);
-            let cov_cam = w * cov * w.transpose();
-            let (tx, ty) = ((p.x / z).clamp(lx0, lx1) * z, (p.y / z).clamp(ly0, ly1) * z);
-            let j = nalgebra::Matrix2x3::new(
-                fx / z,
-                0.0,
-                -fx * tx / (z * z),
-                0.0,
-                fy / z,
-                -fy * ty / (z * z),
-            );
-            let cov2 = j * cov_cam * j.transpose() + Matrix2::identity() * DILATION as f32;
-            let det = cov2[(0, 0)] * cov2[(1, 1)] - cov2[(0, 1)] * cov2[(1, 0)];
-            if det <= 0.0 || !det.is_finite() {
-                return None;
-            }
-            let conic = [cov2[(1, 1)] / det, -cov2[(0, 1)] / det, cov2[(0, 0)] / det];
-            let log_cutoff = (MIN_ALPHA / pre.opacity).ln();
-            let surfel = (cloud.kind == SplatKind::Surfel2d).then(|| {
-                let a = w * Vector3::from(pre.tangents[0]);
-                let b = w * Vector3::from(pre.tangents[1]);
-                Surfel {
-                    p,
-                    a,
-                    b,
-                    n: a.cross(&b),
-                }
-            });
-            let half = if surfel.is_some() {
-                // A surfel's footprint is bounded by its 3σ disc (plus the low-pass filter).
-                let mid = 0.5 * (cov2[(0, 0)] + cov2[(1, 1)]);
-                let lambda = mid + (mid * mid - det).max(0.1).sqrt();
-                let r = reach.max((3.0 * lambda.sqrt()).ceil());
-                [r, r]
-            } else {
-                // Exactly the pixels where alpha ≥ 1/255: they satisfy dᵀ A d ≤ q with A the
-                // conic and q = −2 ln(1/(255 o)), so |dx| ≤ √(q (A⁻¹)xx), |dy| ≤ √(q (A⁻¹)yy).
-                // For an opaque splat that is gsplat's 3.33σ box; faint ones get much smaller
-                // boxes. A⁻¹ is taken from the f32 conic `ewa` evaluates (in f64); the margin
-                // covers rounding.
-                let q = -2.0 * log_cutoff as f64;
-                let (a, b, c) = (conic[0] as f64, conic[1] as f64, conic[2] as f64);
-                let det_conic = a * c - b * b;
-                if q <= 0.0 || det_conic <= 0.0 || !det_conic.is_finite() {
-                    return None;
-                }
-                let bound = |m: f64| ((q * m / det_conic).sqrt() * 1.001 + 1e-2) as f32;
-                [bound(c), bound(a)]
-            };
-            let [hx, hy] = half;
-            if u + hx < 0.0 || v + hy < 0.0 || u - hx >= width || v - hy >= height {
-                return None;
-            }
-            let dir = (m - eye).normalize();
-            let color = sh::eval_f32(cloud.sh_degree, cloud.sh_of(i), &dir);
-            Some(keep(&Projected {
-                mean: [u, v],
-                conic,
-                depth: z,
-                opacity: pre.opacity,
-                color,
-                label: cloud.labels.as_ref().map_or(0, |l| l[i]),
-                half,
-                surfel,
-            }))
-        })
-        .collect()
-}
 
 /// `[f32; TILE]`: one value per pixel of a 4×4 block (or per block of a tile).
 type Lanes = [f32; TILE];
@@ -588,94 +322,6 @@ fn ray_surfel(
     })
 }
 
-/// Splats projected into one camera, front to back, in what compositing reads.
-#[derive(Default)]
-struct Sorted {
-    /// Sort keys: depth bits, then the splat's index (plus the layer's offset) in its cloud.
-    keys: Vec<u64>,
-    hot: Vec<Hot>,
-    /// For 2DGS clouds, each splat's surfel (camera frame); empty for 3DGS.
-    surfels: Vec<Surfel>,
-}
-
-impl Sorted {
-    /// The union of two front-to-back lists, front to back (by key).
-    fn merge(a: &Sorted, b: &Sorted) -> Sorted {
-        let n = a.keys.len() + b.keys.len();
-        let mut out = Sorted {
-            keys: Vec::with_capacity(n),
-            hot: Vec::with_capacity(n),
-            surfels: Vec::with_capacity(a.surfels.len() + b.surfels.len()),
-        };
-        let (mut i, mut j) = (0, 0);
-        while i < a.keys.len() || j < b.keys.len() {
-            let (src, k) = if j >= b.keys.len() || (i < a.keys.len() && a.keys[i] < b.keys[j]) {
-                i += 1;
-                (a, i - 1)
-            } else {
-                j += 1;
-                (b, j - 1)
-            };
-            out.keys.push(src.keys[k]);
-            out.hot.push(src.hot[k]);
-            if let Some(s) = src.surfels.get(k) {
-                out.surfels.push(*s);
-            }
-        }
-        out
-    }
-}
-
-/// The cloud projected into `camera`, front to back. Keys are the depth bits, then
-/// `index_offset` + the index in the cloud; depths are positive (≥ the near plane), so their
-/// IEEE bits order like the values, and the stable radix sort on them keeps ties in index
-/// order, for determinism.
-fn project_sorted(
-    cloud: &GaussianCloud,
-    prepared: &[Prepared],
-    camera: &CameraFrame,
-    options: &RenderOptions,
-    index_offset: u32,
-) -> Sorted {
-    // What compositing reads, kept straight from the projection (in cloud order); the sort
-    // then gathers one cache line per splat.
-    let (unsorted, unsorted_surfels): (Vec<Hot>, Vec<Surfel>) = if cloud.kind == SplatKind::Surfel2d
-    {
-        project(cloud, prepared, camera, options, |p| {
-            (Hot::new(p), p.surfel.expect("a 2DGS splat has its surfel"))
-        })
-        .into_iter()
-        .unzip()
-    } else {
-        let hot = project(cloud, prepared, camera, options, Hot::new);
-        (hot, Vec::new())
-    };
-    let mut order: Vec<(u32, u32)> = unsorted
-        .iter()
-        .enumerate()
-        .map(|(i, s)| (s.depth.to_bits(), i as u32))
-        .collect();
-    radsort::sort_by_key(&mut order, |&(depth, _)| depth);
-    Sorted {
-        keys: order
-            .iter()
-            .map(|&(d, i)| ((d as u64) << 32) | (index_offset + i) as u64)
-            .collect(),
-        hot: order
-            .par_iter()
-            .map(|&(_, i)| unsorted[i as usize])
-            .collect(),
-        surfels: if unsorted_surfels.is_empty() {
-            Vec::new()
-        } else {
-            order
-                .iter()
-                .map(|&(_, i)| unsorted_surfels[i as usize])
-                .collect()
-        },
-    }
-}
-
 /// Bins the front-to-back `sorted` splats into tiles of `camera` (the view at `k ×` its
 /// resolution) and composites them; returns the view area-averaged down by `k`.
 fn composite(
@@ -712,10 +358,10 @@ fn composite_with(
     );
     let tiles_x = w.div_ceil(TILE);
     let tiles_y = h.div_ceil(TILE);
-    let hot = &sorted.hot;
+    let splats = sorted.splats();
     // The tile range of each splat's footprint box (none when it misses the image).
     let (wi, hi) = (w as i32, h as i32);
-    let tile_range = |s: &Hot| {
+    let tile_range = |s: &Entry| {
         let [bx0, by0, bx1, by1] = s.bounds.map(i32::from);
         if bx1 < 0 || by1 < 0 || bx0 > wi - 1 || by0 > hi - 1 || bx1 < bx0 || by1 < by0 {
             return None;
@@ -729,7 +375,7 @@ fn composite_with(
     };
     // Bins as one flat array: count per tile, prefix sums, then fill front to back.
     let mut start = vec![0usize; tiles_x * tiles_y + 1];
-    for s in hot {
+    for s in &sorted.entries {
         if let Some((x0, y0, x1, y1)) = tile_range(s) {
             for ty in y0..=y1 {
                 for tx in x0..=x1 {
@@ -743,12 +389,12 @@ fn composite_with(
     }
     let mut binned = vec![0u32; start[tiles_x * tiles_y]];
     let mut fill = start.clone();
-    for (i, s) in hot.iter().enumerate() {
+    for s in &sorted.entries {
         if let Some((x0, y0, x1, y1)) = tile_range(s) {
             for ty in y0..=y1 {
                 for tx in x0..=x1 {
                     let f = &mut fill[ty * tiles_x + tx];
-                    binned[*f] = i as u32;
+                    binned[*f] = s.at();
                     *f += 1;
                 }
             }
@@ -780,8 +426,7 @@ fn composite_with(
             let pixels = arch.dispatch(TileJob {
                 tile: &tile,
                 list,
-                hot,
-                surfels: &sorted.surfels,
+                splats: &splats,
                 scratch,
             });
             if k == 1 {
@@ -830,9 +475,9 @@ struct Tile {
 /// instruction set, with the tile loop inlined into each.
 struct TileJob<'a> {
     tile: &'a Tile,
+    /// The tile's splats front to back, as [`Entry::at`].
     list: &'a [u32],
-    hot: &'a [Hot],
-    surfels: &'a [Surfel],
+    splats: &'a Splats<'a>,
     scratch: &'a mut TileScratch,
 }
 
@@ -841,7 +486,7 @@ impl pulp::WithSimd for TileJob<'_> {
 
     #[inline(always)]
     fn with_simd<S: pulp::Simd>(self, _simd: S) -> Vec<Pixel> {
-        composite_tile(self.tile, self.list, self.hot, self.surfels, self.scratch)
+        composite_tile(self.tile, self.list, self.splats, self.scratch)
     }
 }
 
@@ -943,8 +588,7 @@ fn box_blocks(s: &Hot, x0: usize, y0: usize) -> u32 {
 fn composite_tile(
     tile: &Tile,
     list: &[u32],
-    hot: &[Hot],
-    surfels: &[Surfel],
+    splats: &Splats,
     scratch: &mut TileScratch,
 ) -> Vec<Pixel> {
     let Tile {
@@ -959,7 +603,9 @@ fn composite_tile(
     // so this is where the cache misses are; independent loads overlap), then everything reads
     // the tile's own copy.
     scratch.splats.clear();
-    scratch.splats.extend(list.iter().map(|&i| hot[i as usize]));
+    scratch
+        .splats
+        .extend(list.iter().map(|&at| *splats.hot(at)));
     // Which 4×4 blocks each splat reaches (bit 4·by + bx), and how many splats reach each.
     let (tw, th) = (x1 - x0, y1 - y0);
     let live = (0..TILE)
@@ -1005,7 +651,7 @@ fn composite_tile(
                 // Ray–surfel intersection per pixel (scalar), then the same lane blend; only
                 // inside the footprint box (at grazing angles the plane intersection can be
                 // close to the centre for rays far outside it).
-                let surfel = &surfels[list[j as usize] as usize];
+                let surfel = splats.surfel(list[j as usize]);
                 let mut alpha = [0.0; TILE];
                 let mut depth = [s.depth; TILE];
                 let [bx0, by0, bx1, by1] = s.bounds.map(i32::from);
@@ -1225,15 +871,14 @@ pub fn render(
     options: &RenderOptions,
 ) -> Vec<RenderOutput> {
     let prepared = prepare(cloud);
-    // Views in parallel too: their sorting and binning are sequential within one view.
-    cameras
+    let k = options.supersample.max(1);
+    let big: Vec<CameraFrame> = cameras.iter().map(|c| scaled(c, k)).collect();
+    // All views projected in one pass over the cloud, then composited in parallel (and
+    // each view's tiles in parallel too).
+    project_sorted(cloud, &prepared, &big, options)
         .par_iter()
-        .map(|camera| {
-            let k = options.supersample.max(1);
-            let big = scaled(camera, k);
-            let sorted = project_sorted(cloud, &prepared, &big, options, 0);
-            composite(&sorted, &big, options, k as usize)
-        })
+        .zip(&big)
+        .map(|(sorted, camera)| composite(sorted, camera, options, k as usize))
         .collect()
 }
 
@@ -1247,7 +892,7 @@ pub struct StaticLayer {
     cache: std::sync::Mutex<Vec<(CameraFrame, SortedSplats)>>,
 }
 
-/// A camera's front-to-back projected splats with their sort keys, shared between renders.
+/// A camera's front-to-back projected splats, shared between renders.
 type SortedSplats = std::sync::Arc<Sorted>;
 
 impl StaticLayer {
@@ -1281,13 +926,16 @@ impl StaticLayer {
         {
             return p.clone();
         }
-        let p = std::sync::Arc::new(project_sorted(
-            &self.cloud,
-            &self.prepared,
-            camera,
-            options,
-            0,
-        ));
+        let p = std::sync::Arc::new(
+            project_sorted(
+                &self.cloud,
+                &self.prepared,
+                std::slice::from_ref(camera),
+                options,
+            )
+            .pop()
+            .unwrap_or_default(),
+        );
         let mut cache = self.cache.lock().unwrap_or_else(|e| e.into_inner());
         if cache.len() >= 8 {
             cache.remove(0);
@@ -1307,16 +955,15 @@ pub fn render_layered(
     options: &RenderOptions,
 ) -> Vec<RenderOutput> {
     let prepared = prepare(moving);
-    let offset = layer.cloud.len() as u32;
-    cameras
+    let k = options.supersample.max(1);
+    let big: Vec<CameraFrame> = cameras.iter().map(|c| scaled(c, k)).collect();
+    project_sorted(moving, &prepared, &big, options)
         .par_iter()
-        .map(|camera| {
-            let k = options.supersample.max(1);
-            let big = scaled(camera, k);
-            let fixed = layer.projected(&big, options);
-            let dynamic = project_sorted(moving, &prepared, &big, options, offset);
-            let merged = Sorted::merge(&fixed, &dynamic);
-            composite(&merged, &big, options, k as usize)
+        .zip(&big)
+        .map(|(dynamic, camera)| {
+            let fixed = layer.projected(camera, options);
+            let merged = Sorted::merge(&fixed, dynamic);
+            composite(&merged, camera, options, k as usize)
         })
         .collect()
 }
@@ -1324,8 +971,10 @@ pub fn render_layered(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::cloud::SplatKind;
     use drema_core::camera::PinholeIntrinsics;
     use drema_core::geometry::Pose;
+    use nalgebra::UnitQuaternion;
     use nalgebra::{Isometry3, Translation3};
 
     /// A camera at the origin looking along +z (world = optical frame).
@@ -1427,7 +1076,8 @@ mod tests {
             v
         };
         for camera in &cameras {
-            let sorted = project_sorted(&cloud, &prepared, camera, &options, 0);
+            let sorted =
+                project_sorted(&cloud, &prepared, std::slice::from_ref(camera), &options).remove(0);
             let wide = composite_with(pulp::Arch::new(), &sorted, camera, &options, 1);
             let scalar = composite_with(pulp::Arch::Scalar, &sorted, camera, &options, 1);
             assert!(
@@ -1442,7 +1092,9 @@ mod tests {
             // Supersampling reduced inside the tiles is downsampling the full image.
             for k in [2, 4] {
                 let big = scaled(camera, k);
-                let sorted = project_sorted(&cloud, &prepared, &big, &options, 0);
+                let sorted =
+                    project_sorted(&cloud, &prepared, std::slice::from_ref(&big), &options)
+                        .remove(0);
                 let fused = composite(&sorted, &big, &options, k as usize);
                 let full = downsample(
                     composite(&sorted, &big, &options, 1),
@@ -1481,20 +1133,21 @@ mod tests {
                 s_ * s_ * sx * sx + c * c * sy * sy,
             );
             let det = xx * yy - xy * xy;
-            let projected = Projected {
-                mean: [
+            let opacity = 0.005 + 0.99 * next();
+            let h = Hot::new(
+                [
                     x0 as f32 - 12.0 + 40.0 * next(),
                     y0 as f32 - 12.0 + 40.0 * next(),
                 ],
-                conic: [yy / det, -xy / det, xx / det],
-                depth: 1.0,
-                opacity: 0.005 + 0.99 * next(),
-                color: [1.0; 3],
-                label: 0,
-                half: [40.0, 40.0],
-                surfel: None,
-            };
-            let h = Hot::new(&projected);
+                [yy / det, -xy / det, xx / det],
+                [40.0, 40.0],
+                1.0,
+                opacity,
+                opacity.log2(),
+                [1.0; 3],
+                0,
+                false,
+            );
             let mask = ellipse_blocks(&h, x0, y0);
             for b in 0..TILE {
                 let (bx, by) = (x0 + (b % BLOCKS) * BLOCK, y0 + (b / BLOCKS) * BLOCK);
@@ -1502,7 +1155,7 @@ mod tests {
                     .iter()
                     .any(|&a| a >= MIN_ALPHA);
                 let keep = mask >> b & 1 == 1;
-                assert!(keep || !reached, "{projected:?}: block {b} dropped");
+                assert!(keep || !reached, "{h:?}: block {b} dropped");
                 total += 1;
                 kept += keep as u32;
                 needed += reached as u32;

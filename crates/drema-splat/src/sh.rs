@@ -82,42 +82,50 @@ pub fn eval(degree: usize, sh: &[[f32; 3]], d: &Vector3<f64>) -> [f64; 3] {
     c.map(|v| v.max(0.0))
 }
 
-/// [`eval`] in f32 without allocation, for the renderer's inner loop.
-pub fn eval_f32(degree: usize, sh: &[[f32; 3]], d: &Vector3<f32>) -> [f32; 3] {
-    let (x, y, z) = (d.x, d.y, d.z);
-    let mut b = [0.0f32; 16];
-    b[0] = C0 as f32;
-    if degree >= 1 {
+/// [`eval`] in f32 for 16 Gaussians at once, one per lane, as the renderer's projection runs
+/// it: `sh[k][channel][lane]` the coefficients (k-major, the first `(degree + 1)²` used),
+/// `(x, y, z)[lane]` unit directions from the camera to each Gaussian. Element-wise code that
+/// the compiler vectorizes; multiply-adds are `mul_add`, rounded once on every instruction set.
+#[inline(always)]
+pub(crate) fn eval_lanes(
+    degree: usize,
+    sh: &[[[f32; 16]; 3]; 16],
+    x: &[f32; 16],
+    y: &[f32; 16],
+    z: &[f32; 16],
+) -> [[f32; 16]; 3] {
+    let n = coefficient_count(degree.min(MAX_DEGREE));
+    let mut c = [[0.5f32; 16]; 3];
+    for i in 0..16 {
+        let (x, y, z) = (x[i], y[i], z[i]);
+        let mut b = [0.0f32; 16];
+        b[0] = C0 as f32;
         let c1 = C1 as f32;
         b[1] = -c1 * y;
         b[2] = c1 * z;
         b[3] = -c1 * x;
-    }
-    if degree >= 2 {
         let (xx, yy, zz, xy, yz, xz) = (x * x, y * y, z * z, x * y, y * z, x * z);
         b[4] = C2[0] as f32 * xy;
         b[5] = C2[1] as f32 * yz;
         b[6] = C2[2] as f32 * (2.0 * zz - xx - yy);
         b[7] = C2[3] as f32 * xz;
         b[8] = C2[4] as f32 * (xx - yy);
-        if degree >= 3 {
-            b[9] = C3[0] as f32 * y * (3.0 * xx - yy);
-            b[10] = C3[1] as f32 * xy * z;
-            b[11] = C3[2] as f32 * y * (4.0 * zz - xx - yy);
-            b[12] = C3[3] as f32 * z * (2.0 * zz - 3.0 * xx - 3.0 * yy);
-            b[13] = C3[4] as f32 * x * (4.0 * zz - xx - yy);
-            b[14] = C3[5] as f32 * z * (xx - yy);
-            b[15] = C3[6] as f32 * x * (xx - 3.0 * yy);
-        }
-    }
-    let n = coefficient_count(degree.min(MAX_DEGREE)).min(sh.len());
-    let mut c = [0.5f32; 3];
-    for k in 0..n {
+        b[9] = C3[0] as f32 * y * (3.0 * xx - yy);
+        b[10] = C3[1] as f32 * xy * z;
+        b[11] = C3[2] as f32 * y * (4.0 * zz - xx - yy);
+        b[12] = C3[3] as f32 * z * (2.0 * zz - 3.0 * xx - 3.0 * yy);
+        b[13] = C3[4] as f32 * x * (4.0 * zz - xx - yy);
+        b[14] = C3[5] as f32 * z * (xx - yy);
+        b[15] = C3[6] as f32 * x * (xx - 3.0 * yy);
         for ch in 0..3 {
-            c[ch] += b[k] * sh[k][ch];
+            let mut acc = c[ch][i];
+            for k in 0..n {
+                acc = b[k].mul_add(sh[k][ch][i], acc);
+            }
+            c[ch][i] = acc.max(0.0);
         }
     }
-    c.map(|v| v.max(0.0))
+    c
 }
 
 /// Per-band rotation matrices that map SH coefficients of a function `f` to those of
@@ -194,15 +202,33 @@ mod tests {
     use nalgebra::Rotation3;
 
     #[test]
-    fn the_f32_evaluation_matches_the_f64_one() {
+    fn the_f32_lane_evaluation_matches_the_f64_one() {
         let sh: Vec<[f32; 3]> = (0..16)
             .map(|k| [0.1 * k as f32 - 0.5, 0.2, -0.03 * k as f32])
             .collect();
         let d = Vector3::new(0.3, -0.5, 0.81).normalize();
-        let a = eval(3, &sh, &d);
-        let b = eval_f32(3, &sh, &d.cast());
-        for c in 0..3 {
-            assert!((a[c] - b[c] as f64).abs() < 1e-5);
+        // Every degree, the same Gaussian in all 16 lanes but for a scale per lane.
+        for degree in 0..=MAX_DEGREE {
+            let mut lanes = [[[0.0f32; 16]; 3]; 16];
+            for (k, coeff) in sh.iter().enumerate() {
+                for ch in 0..3 {
+                    for (i, v) in lanes[k][ch].iter_mut().enumerate() {
+                        *v = coeff[ch] * (1.0 + i as f32 / 16.0);
+                    }
+                }
+            }
+            let d32 = d.cast::<f32>();
+            let b = eval_lanes(degree, &lanes, &[d32.x; 16], &[d32.y; 16], &[d32.z; 16]);
+            for (i, _) in b[0].iter().enumerate() {
+                let scaled: Vec<[f32; 3]> = sh
+                    .iter()
+                    .map(|c| c.map(|v| v * (1.0 + i as f32 / 16.0)))
+                    .collect();
+                let a = eval(degree, &scaled, &d);
+                for c in 0..3 {
+                    assert!((a[c] - b[c][i] as f64).abs() < 1e-5, "degree {degree}");
+                }
+            }
         }
     }
 
