@@ -493,15 +493,17 @@ impl pulp::WithSimd for TileJob<'_> {
 /// Per-worker buffers of [`composite_tile`], reused from tile to tile.
 #[derive(Default)]
 struct TileScratch {
-    /// The tile's splats, copied in depth order (sequential reads in the block loops).
+    /// The current segment's splats, copied in depth order (sequential reads in the block
+    /// loops).
     splats: Vec<Hot>,
-    /// Per splat, the blocks it reaches (bit 4·by + bx).
-    masks: Vec<u16>,
-    /// Per block, the positions in `splats` of those that reach it, front to back.
-    blocks: Vec<u32>,
     /// Label counts of the supersampling reduction.
     counts: Vec<(u16, usize)>,
 }
+
+/// Splats a tile takes at a time: each segment's splats are culled against the blocks that
+/// are not yet saturated, then every such block composites the ones that reach it. A tile
+/// stops reading its list once all its blocks are saturated.
+const SEGMENT: usize = 64;
 
 /// Lane b: the pixel offset (x, y) of block b's top-left pixel in its tile.
 const BLOCK_X: Lanes = lanes_of_blocks(true);
@@ -581,9 +583,10 @@ fn box_blocks(s: &Hot, x0: usize, y0: usize) -> u32 {
     mask
 }
 
-/// Composites one tile, block by block: each 4×4 block's 16 pixels are a [`BlockState`] that
-/// visits, front to back, the splats whose footprint reaches the block, until all 16 are
-/// saturated. Returns the tile's pixels in row-major order.
+/// Composites one tile: its splats (front to back) in segments of [`SEGMENT`]; each 4×4
+/// block's 16 pixels are a [`BlockState`] that takes, in order, the splats of the segment
+/// whose footprint reaches the block, until all 16 are saturated. Returns the tile's pixels
+/// in row-major order.
 #[inline(always)]
 fn composite_tile(
     tile: &Tile,
@@ -599,80 +602,88 @@ fn composite_tile(
         ray,
         background,
     } = *tile;
-    // One tight gather of the tile's splats (they are scattered over the depth-sorted array,
-    // so this is where the cache misses are; independent loads overlap), then everything reads
-    // the tile's own copy.
-    scratch.splats.clear();
-    scratch
-        .splats
-        .extend(list.iter().map(|&at| *splats.hot(at)));
-    // Which 4×4 blocks each splat reaches (bit 4·by + bx), and how many splats reach each.
     let (tw, th) = (x1 - x0, y1 - y0);
-    let live = (0..TILE)
+    // Blocks inside the image and not yet saturated (bit 4·by + bx).
+    let mut live = (0..TILE)
         .filter(|b| (b % BLOCKS) * BLOCK < tw && (b / BLOCKS) * BLOCK < th)
         .fold(0u32, |m, b| m | (1 << b));
-    scratch.masks.clear();
-    let mut count = [0u32; TILE];
-    for s in &scratch.splats {
-        let mask = if s.surfel {
-            box_blocks(s, x0, y0)
-        } else {
-            ellipse_blocks(s, x0, y0)
-        } & live;
-        for (b, c) in count.iter_mut().enumerate() {
-            *c += (mask >> b) & 1;
+    let inside = live;
+    let mut states = [BlockState::EMPTY; TILE];
+    for segment in list.chunks(SEGMENT) {
+        if live == 0 {
+            break;
         }
-        scratch.masks.push(mask as u16);
-    }
-    let mut start = [0usize; TILE + 1];
-    for b in 0..TILE {
-        start[b + 1] = start[b] + count[b] as usize;
-    }
-    scratch.blocks.clear();
-    scratch.blocks.resize(start[TILE], 0);
-    let mut fill = start;
-    for (j, &mask) in scratch.masks.iter().enumerate() {
-        let mut m = mask as u32;
-        while m != 0 {
-            let b = m.trailing_zeros() as usize;
-            scratch.blocks[fill[b]] = j as u32;
-            fill[b] += 1;
-            m &= m - 1;
+        // One tight gather of the segment's splats (they are scattered in memory, so this is
+        // where the cache misses are; independent loads overlap), then everything reads the
+        // copy.
+        scratch.splats.clear();
+        scratch.splats.extend(segment.iter().map(|&at| *splats.hot(at)));
+        // Per block, the segment's splats that reach it (bit j for splat j).
+        let mut reach = [0u64; TILE];
+        for (j, s) in scratch.splats.iter().enumerate() {
+            let mask = if s.surfel {
+                box_blocks(s, x0, y0)
+            } else {
+                ellipse_blocks(s, x0, y0)
+            } & live;
+            for (b, r) in reach.iter_mut().enumerate() {
+                *r |= (((mask >> b) & 1) as u64) << j;
+            }
+        }
+        let mut blocks = live;
+        while blocks != 0 {
+            let b = blocks.trailing_zeros() as usize;
+            blocks &= blocks - 1;
+            let (px, py) = (
+                (x0 + (b % BLOCKS) * BLOCK) as f32,
+                (y0 + (b / BLOCKS) * BLOCK) as f32,
+            );
+            let mut st = states[b];
+            let mut todo = reach[b];
+            while todo != 0 {
+                let j = todo.trailing_zeros() as usize;
+                todo &= todo - 1;
+                let s = &scratch.splats[j];
+                if s.surfel {
+                    // Ray–surfel intersection per pixel (scalar), then the same lane blend;
+                    // only inside the footprint box (at grazing angles the plane intersection
+                    // can be close to the centre for rays far outside it).
+                    let surfel = splats.surfel(segment[j]);
+                    let mut alpha = [0.0; TILE];
+                    let mut depth = [s.depth; TILE];
+                    let [bx0, by0, bx1, by1] = s.bounds.map(i32::from);
+                    for (i, (a, d)) in alpha.iter_mut().zip(&mut depth).enumerate() {
+                        let (x, y) = ((px + LANE_X[i]) as i32, (py + LANE_Y[i]) as i32);
+                        if x < bx0 || x > bx1 || y < by0 || y > by1 {
+                            continue;
+                        }
+                        if let Some((value, z)) = ray_surfel(s, surfel, x as f32, y as f32, ray)
+                        {
+                            *a = (s.opacity * value).min(MAX_ALPHA);
+                            *d = z;
+                        }
+                    }
+                    st.blend(&alpha, &depth, &s.color, s.label);
+                } else {
+                    st.blend(&ewa_lanes(s, px, py), &[s.depth; TILE], &s.color, s.label);
+                }
+                // Checked every fourth splat: a saturated lane takes nothing more, so a late
+                // check changes only the work, never the result.
+                if todo.count_ones() % 4 == 0 && st.saturated() {
+                    live &= !(1 << b);
+                    break;
+                }
+            }
+            if live >> b & 1 == 1 && st.saturated() {
+                live &= !(1 << b);
+            }
+            states[b] = st;
         }
     }
     let mut out = vec![([0.0; 3], 0.0, 0.0, 0.0, 0); tw * th];
-    for b in (0..TILE).filter(|b| live >> b & 1 == 1) {
+    for b in (0..TILE).filter(|b| inside >> b & 1 == 1) {
+        let st = &states[b];
         let (bx, by) = ((b % BLOCKS) * BLOCK, (b / BLOCKS) * BLOCK);
-        let (px, py) = ((x0 + bx) as f32, (y0 + by) as f32);
-        let mut st = BlockState::EMPTY;
-        for &j in &scratch.blocks[start[b]..start[b + 1]] {
-            let s = &scratch.splats[j as usize];
-            if s.surfel {
-                // Ray–surfel intersection per pixel (scalar), then the same lane blend; only
-                // inside the footprint box (at grazing angles the plane intersection can be
-                // close to the centre for rays far outside it).
-                let surfel = splats.surfel(list[j as usize]);
-                let mut alpha = [0.0; TILE];
-                let mut depth = [s.depth; TILE];
-                let [bx0, by0, bx1, by1] = s.bounds.map(i32::from);
-                for (i, (a, d)) in alpha.iter_mut().zip(&mut depth).enumerate() {
-                    let (x, y) = ((px + LANE_X[i]) as i32, (py + LANE_Y[i]) as i32);
-                    if x < bx0 || x > bx1 || y < by0 || y > by1 {
-                        continue;
-                    }
-                    if let Some((value, z)) = ray_surfel(s, surfel, x as f32, y as f32, ray) {
-                        *a = (s.opacity * value).min(MAX_ALPHA);
-                        *d = z;
-                    }
-                }
-                st.blend(&alpha, &depth, &s.color, s.label);
-            } else {
-                st.blend(&ewa_lanes(s, px, py), &[s.depth; TILE], &s.color, s.label);
-            }
-            if st.saturated() {
-                break;
-            }
-        }
         for i in 0..TILE {
             let (x, y) = (bx + i % BLOCK, by + i / BLOCK);
             if x >= tw || y >= th {
