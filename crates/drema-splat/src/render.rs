@@ -519,68 +519,60 @@ const fn lanes_of_blocks(x: bool) -> Lanes {
     v
 }
 
-/// Lane b: bit b.
-const BITS: [u32; TILE] = {
-    let mut v = [0; TILE];
-    let mut b = 0;
-    while b < TILE {
-        v[b] = 1 << b;
-        b += 1;
-    }
-    v
-};
-
-/// The 4×4 blocks of the tile at image (x0, y0) (bit 4·by + bx) where 3DGS splat `s` has a
-/// pixel with alpha ≥ 1/255, all 16 blocks at once as lanes. The exponent is a concave
-/// quadratic, so over a block's pixel-centre box it peaks at the splat's centre when that is
-/// inside, and otherwise on an edge, at the edge's own peak clamped to the edge. Conservative
-/// by 1e−3 in log2 alpha (the per-pixel test decides exactly).
+/// `max(a, b)` and `min(a, b)` as single instructions (`f32::max` and `f32::min` also handle
+/// NaN, which costs two more per lane; no value here is NaN).
 #[inline(always)]
-fn ellipse_blocks(s: &Hot, x0: usize, y0: usize) -> u32 {
+fn max(a: f32, b: f32) -> f32 {
+    if a > b { a } else { b }
+}
+
+#[inline(always)]
+fn min(a: f32, b: f32) -> f32 {
+    if a < b { a } else { b }
+}
+
+/// Which 4×4 blocks of the tile at image (x0, y0) (lane 4·by + bx) 3DGS splat `s` reaches
+/// with alpha ≥ 1/255 at some pixel, all 16 blocks at once as lanes. The exponent is a
+/// concave quadratic, so over a block's pixel-centre box it peaks at the splat's centre when
+/// that is inside, and otherwise on an edge that faces the centre (on the segment from any
+/// other point to the centre the exponent only grows, and that segment crosses such an
+/// edge), at that edge's own peak clamped to the edge. Both candidate edges pass through the
+/// box point nearest the centre, so two evaluations cover every case. Conservative by 1e−3
+/// in log2 alpha (the per-pixel test decides exactly).
+#[inline(always)]
+fn ellipse_blocks(s: &Hot, x0: usize, y0: usize) -> [bool; TILE] {
     let [ka, kb, kc] = s.k;
     let [vx, vy] = s.vertex;
     let floor = MIN_ALPHA.log2() - 1e-3 - s.log2_opacity;
     let (mx, my) = (s.mean[0] - x0 as f32, s.mean[1] - y0 as f32);
     let f = |dx: f32, dy: f32| ka.mul_add(dx, kb * dy).mul_add(dx, kc * dy * dy);
-    let clamp = |v: f32, lo: f32, hi: f32| {
-        if v < lo {
-            lo
-        } else if v > hi {
-            hi
-        } else {
-            v
-        }
-    };
-    let mut mask = 0;
+    let clamp = |v: f32, lo: f32, hi: f32| min(max(v, lo), hi);
+    let mut hit = [false; TILE];
     for b in 0..TILE {
         let (xa, ya) = (BLOCK_X[b] - mx, BLOCK_Y[b] - my);
         let (xb, yb) = (xa + (BLOCK - 1) as f32, ya + (BLOCK - 1) as f32);
-        let inside = (xa <= 0.0) & (xb >= 0.0) & (ya <= 0.0) & (yb >= 0.0);
-        let top = f(clamp(vx * ya, xa, xb), ya);
-        let bottom = f(clamp(vx * yb, xa, xb), yb);
-        let left = f(xa, clamp(vy * xa, ya, yb));
-        let right = f(xb, clamp(vy * xb, ya, yb));
-        let peak = top.max(bottom).max(left.max(right));
-        let hit = inside | (peak >= floor);
-        mask |= if hit { BITS[b] } else { 0 };
+        // The box point nearest the centre, then the peak along its column and its row.
+        let (xe, ye) = (clamp(0.0, xa, xb), clamp(0.0, ya, yb));
+        let column = f(xe, clamp(vy * xe, ya, yb));
+        let row = f(clamp(vx * ye, xa, xb), ye);
+        hit[b] = max(column, row) >= floor;
     }
-    mask
+    hit
 }
 
-/// The 4×4 blocks of the tile at image (x0, y0) that splat `s`'s footprint box meets.
+/// Which 4×4 blocks of the tile at image (x0, y0) splat `s`'s footprint box meets (lanes as
+/// in [`ellipse_blocks`]).
 #[inline(always)]
-fn box_blocks(s: &Hot, x0: usize, y0: usize) -> u32 {
+fn box_blocks(s: &Hot, x0: usize, y0: usize) -> [bool; TILE] {
     let [bx0, by0, bx1, by1] = s.bounds.map(i32::from);
-    let mut mask = 0;
-    for b in 0..TILE {
+    let mut hit = [false; TILE];
+    for (b, h) in hit.iter_mut().enumerate() {
         let x = (x0 + (b % BLOCKS) * BLOCK) as i32;
         let y = (y0 + (b / BLOCKS) * BLOCK) as i32;
         let w = BLOCK as i32 - 1;
-        if x <= bx1 && x + w >= bx0 && y <= by1 && y + w >= by0 {
-            mask |= 1 << b;
-        }
+        *h = x <= bx1 && x + w >= bx0 && y <= by1 && y + w >= by0;
     }
-    mask
+    hit
 }
 
 /// Composites one tile: its splats (front to back) in segments of [`SEGMENT`]; each 4×4
@@ -620,14 +612,16 @@ fn composite_tile(
         scratch.splats.extend(segment.iter().map(|&at| *splats.hot(at)));
         // Per block, the segment's splats that reach it (bit j for splat j).
         let mut reach = [0u64; TILE];
+        let open: [bool; TILE] = std::array::from_fn(|b| live >> b & 1 == 1);
         for (j, s) in scratch.splats.iter().enumerate() {
-            let mask = if s.surfel {
+            let hit = if s.surfel {
                 box_blocks(s, x0, y0)
             } else {
                 ellipse_blocks(s, x0, y0)
-            } & live;
-            for (b, r) in reach.iter_mut().enumerate() {
-                *r |= (((mask >> b) & 1) as u64) << j;
+            };
+            let bit = 1u64 << j;
+            for b in 0..TILE {
+                reach[b] |= if hit[b] & open[b] { bit } else { 0 };
             }
         }
         let mut blocks = live;
@@ -1159,13 +1153,13 @@ mod tests {
                 0,
                 false,
             );
-            let mask = ellipse_blocks(&h, x0, y0);
+            let hit = ellipse_blocks(&h, x0, y0);
             for b in 0..TILE {
                 let (bx, by) = (x0 + (b % BLOCKS) * BLOCK, y0 + (b / BLOCKS) * BLOCK);
                 let reached = ewa_lanes(&h, bx as f32, by as f32)
                     .iter()
                     .any(|&a| a >= MIN_ALPHA);
-                let keep = mask >> b & 1 == 1;
+                let keep = hit[b];
                 assert!(keep || !reached, "{h:?}: block {b} dropped");
                 total += 1;
                 kept += keep as u32;
