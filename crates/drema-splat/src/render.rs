@@ -139,21 +139,20 @@ type Pixel = ([f32; 3], f32, f32, f32, u16);
 /// `[f32; TILE]`: one value per pixel of a 4×4 block (or per block of a tile).
 type Lanes = [f32; TILE];
 
-/// Compositing state of one 4×4 pixel block, a lane per pixel. All updates are element-wise over the
-/// 16 lanes, with no branches, so the compiler turns them into one to four vector instructions
-/// each (AVX-512, AVX2 or SSE2: see [`composite`]); every lane computes exactly what a scalar
-/// loop over the pixel would, in the same order, so the result does not depend on the width.
+/// Compositing state of one 4×4 pixel block, a lane per pixel. All updates are element-wise
+/// over the 16 lanes, with no branches, so the compiler turns them into one to four vector
+/// instructions each (AVX-512, AVX2 or SSE2: see [`composite`]); every lane computes exactly
+/// what a scalar loop over the pixel would, in the same order, so the result does not depend
+/// on the width.
 #[derive(Clone, Copy)]
 struct BlockState {
+    /// Transmittance, stored negated (−T) once the lane is saturated: the sign is the flag.
     trans: Lanes,
     color: [Lanes; 3],
     depth_sum: Lanes,
-    weight_sum: Lanes,
     median: Lanes,
     best: Lanes,
     label: [u32; TILE],
-    /// All bits set once the pixel is saturated.
-    done: [u32; TILE],
 }
 
 impl BlockState {
@@ -161,11 +160,9 @@ impl BlockState {
         trans: [1.0; TILE],
         color: [[0.0; TILE]; 3],
         depth_sum: [0.0; TILE],
-        weight_sum: [0.0; TILE],
         median: [0.0; TILE],
         best: [0.0; TILE],
         label: [0; TILE],
-        done: [0; TILE],
     };
 
     /// Composites one splat behind what is there: `alpha` and `depth` per lane. A lane takes
@@ -180,7 +177,7 @@ impl BlockState {
             let a = alpha[i];
             let next = (-t).mul_add(a, t);
             // `&`, not `&&`: no branches, so the loop vectorizes.
-            let valid = (a >= MIN_ALPHA) & (self.done[i] == 0);
+            let valid = (a >= MIN_ALPHA) & (t > 0.0);
             let saturate = valid & (next < MIN_TRANSMITTANCE);
             let take = valid & !saturate;
             let weight = if take { a * t } else { 0.0 };
@@ -188,7 +185,6 @@ impl BlockState {
             self.color[1][i] = color[1].mul_add(weight, self.color[1][i]);
             self.color[2][i] = color[2].mul_add(weight, self.color[2][i]);
             self.depth_sum[i] = depth[i].mul_add(weight, self.depth_sum[i]);
-            self.weight_sum[i] += weight;
             self.median[i] = if take & (t > 0.5) & (next <= 0.5) {
                 depth[i]
             } else {
@@ -197,15 +193,41 @@ impl BlockState {
             let better = weight > self.best[i];
             self.best[i] = if better { weight } else { self.best[i] };
             self.label[i] = if better { label } else { self.label[i] };
-            self.trans[i] = if take { next } else { t };
-            self.done[i] |= if saturate { u32::MAX } else { 0 };
+            self.trans[i] = if take {
+                next
+            } else if saturate {
+                -t
+            } else {
+                t
+            };
         }
     }
 
     /// True when every lane is saturated.
     #[inline(always)]
     fn saturated(&self) -> bool {
-        self.done.iter().fold(u32::MAX, |acc, &d| acc & d) != 0
+        // The sign bits ANDed (integer operations reassociate into a short tree; a float
+        // max would be a chain of 16).
+        self.trans.iter().fold(u32::MAX, |m, &t| m & t.to_bits()) >> 31 == 1
+    }
+
+    /// Lane i's pixel: colour over `background`, alpha, expected depth (the weighted mean;
+    /// 0 where nothing was drawn), median depth, label.
+    #[inline(always)]
+    fn pixel(&self, i: usize, background: [f32; 3]) -> Pixel {
+        let trans = self.trans[i].abs();
+        let mut c = [self.color[0][i], self.color[1][i], self.color[2][i]];
+        for (acc, b) in c.iter_mut().zip(background) {
+            *acc += trans * b;
+        }
+        // The weights sum to 1 − T (up to rounding).
+        let alpha = 1.0 - trans;
+        let expected = if alpha > 0.0 {
+            self.depth_sum[i] / alpha
+        } else {
+            0.0
+        };
+        (c, alpha, expected, self.median[i], self.label[i] as u16)
     }
 }
 
@@ -267,25 +289,43 @@ const fn lanes_of(div: usize, m: usize) -> Lanes {
 /// Lane i's pixel offset in its block: x = i mod 4, y = i div 4.
 const LANE_X: Lanes = lanes_of(1, BLOCK);
 const LANE_Y: Lanes = lanes_of(BLOCK, BLOCK);
+/// X², X Y and Y² of the lane offsets.
+const LANE_XX: Lanes = lanes_product(LANE_X, LANE_X);
+const LANE_XY: Lanes = lanes_product(LANE_X, LANE_Y);
+const LANE_YY: Lanes = lanes_product(LANE_Y, LANE_Y);
+
+const fn lanes_product(a: Lanes, b: Lanes) -> Lanes {
+    let mut v = [0.0; TILE];
+    let mut i = 0;
+    while i < TILE {
+        v[i] = a[i] * b[i];
+        i += 1;
+    }
+    v
+}
 
 /// Alpha of a 3DGS splat at the 16 pixels of the 4×4 block whose top-left pixel is image
 /// (bx, by): `min(0.99, o · exp(−½(a dx² + c dy²) − b dx dy))`, evaluated as a power of two.
+/// The exponent at lane offset (X, Y) is expanded about the block's corner (dx₀, dy₀):
+/// `e₀ + gx X + gy Y + (ka X² + kb X Y + kc Y²)`, e₀, gx, gy once per block. It is ≤ 0 up to
+/// rounding; a value rounded above 0 gives 2^e ≥ 1, which the 0.99 cap takes, as it would 1.
 #[inline(always)]
 fn ewa_lanes(s: &Hot, bx: f32, by: f32) -> Lanes {
     let [ka, kb, kc] = s.k;
-    let (mx, my) = (s.mean[0] - bx, s.mean[1] - by);
+    let (dx, dy) = (bx - s.mean[0], by - s.mean[1]);
+    let e0 = ka
+        .mul_add(dx, kb * dy)
+        .mul_add(dx, (kc * dy).mul_add(dy, s.log2_opacity));
+    let gx = (2.0 * ka).mul_add(dx, kb * dy);
+    let gy = kb.mul_add(dx, 2.0 * kc * dy);
     let mut power = [0.0; TILE];
     for i in 0..TILE {
-        // log2 alpha = (ka dx + kb dy) dx + kc dy² + log2 o.
-        let (dx, dy) = (LANE_X[i] - mx, LANE_Y[i] - my);
-        let v = ka
-            .mul_add(dx, kb * dy)
-            .mul_add(dx, (kc * dy).mul_add(dy, s.log2_opacity));
-        power[i] = if v > 0.0 { 0.0 } else { v };
+        let q = ka.mul_add(LANE_XX[i], kb.mul_add(LANE_XY[i], kc * LANE_YY[i]));
+        power[i] = gx.mul_add(LANE_X[i], gy.mul_add(LANE_Y[i], q + e0));
     }
     let mut g = exp2_lanes(&power);
     for v in &mut g {
-        *v = if *v > MAX_ALPHA { MAX_ALPHA } else { *v };
+        *v = min(*v, MAX_ALPHA);
     }
     g
 }
@@ -609,7 +649,9 @@ fn composite_tile(
         // where the cache misses are; independent loads overlap), then everything reads the
         // copy.
         scratch.splats.clear();
-        scratch.splats.extend(segment.iter().map(|&at| *splats.hot(at)));
+        scratch
+            .splats
+            .extend(segment.iter().map(|&at| *splats.hot(at)));
         // Per block, the segment's splats that reach it (bit j for splat j).
         let mut reach = [0u64; TILE];
         let open: [bool; TILE] = std::array::from_fn(|b| live >> b & 1 == 1);
@@ -651,8 +693,7 @@ fn composite_tile(
                         if x < bx0 || x > bx1 || y < by0 || y > by1 {
                             continue;
                         }
-                        if let Some((value, z)) = ray_surfel(s, surfel, x as f32, y as f32, ray)
-                        {
+                        if let Some((value, z)) = ray_surfel(s, surfel, x as f32, y as f32, ray) {
                             *a = (s.opacity * value).min(MAX_ALPHA);
                             *d = z;
                         }
@@ -680,20 +721,9 @@ fn composite_tile(
         let (bx, by) = ((b % BLOCKS) * BLOCK, (b / BLOCKS) * BLOCK);
         for i in 0..TILE {
             let (x, y) = (bx + i % BLOCK, by + i / BLOCK);
-            if x >= tw || y >= th {
-                continue;
+            if x < tw && y < th {
+                out[y * tw + x] = st.pixel(i, background);
             }
-            let trans = st.trans[i];
-            let mut c = [st.color[0][i], st.color[1][i], st.color[2][i]];
-            for (acc, b) in c.iter_mut().zip(background) {
-                *acc += trans * b;
-            }
-            let expected = if st.weight_sum[i] > 0.0 {
-                st.depth_sum[i] / st.weight_sum[i]
-            } else {
-                0.0
-            };
-            out[y * tw + x] = (c, 1.0 - trans, expected, st.median[i], st.label[i] as u16);
         }
     }
     out
