@@ -1183,13 +1183,11 @@ mod tests {
                 0,
                 false,
             );
-            let hit = ellipse_blocks(&h, x0, y0);
-            for b in 0..TILE {
+            for (b, &keep) in ellipse_blocks(&h, x0, y0).iter().enumerate() {
                 let (bx, by) = (x0 + (b % BLOCKS) * BLOCK, y0 + (b / BLOCKS) * BLOCK);
                 let reached = ewa_lanes(&h, bx as f32, by as f32)
                     .iter()
                     .any(|&a| a >= MIN_ALPHA);
-                let keep = hit[b];
                 assert!(keep || !reached, "{h:?}: block {b} dropped");
                 total += 1;
                 kept += keep as u32;
