@@ -190,9 +190,11 @@ impl BlockState {
             } else {
                 self.median[i]
             };
+            // Arithmetic, not selects of the stored values (which the compiler turns into
+            // masked stores, keeping the state in memory instead of registers).
             let better = weight > self.best[i];
-            self.best[i] = if better { weight } else { self.best[i] };
-            self.label[i] = if better { label } else { self.label[i] };
+            self.best[i] = self.best[i].max(weight);
+            self.label[i] ^= (label ^ self.label[i]) & (better as u32).wrapping_neg();
             self.trans[i] = if take {
                 next
             } else if saturate {
@@ -231,10 +233,15 @@ impl BlockState {
     }
 }
 
+/// The smallest exponent [`exp2_lanes`] evaluates.
+const EXP2_FLOOR: f32 = -32.0;
+
 /// `2^x` per lane for x ≤ 0: x = n + f with n an integer and |f| ≤ ½, a degree-5 polynomial
 /// for 2^f (a least-squares fit on Chebyshev nodes, relative error 2.2e−7, i.e. 2 ulp), 2ⁿ
-/// put into the exponent bits. Values below −126 are taken at −126 (2^−126 ≈ 1.2e−38, far
-/// below any alpha that counts).
+/// put into the exponent bits. Values below −32 are taken at −32: 2^−32 ≈ 2.3e−10 is far
+/// below any alpha that counts (1/255), and, unlike values near 2^−126, its products with a
+/// transmittance stay normal numbers — denormal results cost a microcode assist of ~100
+/// cycles each, even in lanes that are masked off.
 #[inline(always)]
 fn exp2_lanes(x: &Lanes) -> Lanes {
     // 1.5 · 2²³: adding it rounds to an integer held in the low mantissa bits.
@@ -249,7 +256,7 @@ fn exp2_lanes(x: &Lanes) -> Lanes {
     ];
     let mut out = [0.0; TILE];
     for i in 0..TILE {
-        let v = if x[i] < -126.0 { -126.0 } else { x[i] };
+        let v = if x[i] < EXP2_FLOOR { EXP2_FLOOR } else { x[i] };
         let m = v + MAGIC;
         let f = v - (m - MAGIC);
         let p = C[5]
@@ -289,45 +296,61 @@ const fn lanes_of(div: usize, m: usize) -> Lanes {
 /// Lane i's pixel offset in its block: x = i mod 4, y = i div 4.
 const LANE_X: Lanes = lanes_of(1, BLOCK);
 const LANE_Y: Lanes = lanes_of(BLOCK, BLOCK);
-/// X², X Y and Y² of the lane offsets.
-const LANE_XX: Lanes = lanes_product(LANE_X, LANE_X);
-const LANE_XY: Lanes = lanes_product(LANE_X, LANE_Y);
-const LANE_YY: Lanes = lanes_product(LANE_Y, LANE_Y);
-
-const fn lanes_product(a: Lanes, b: Lanes) -> Lanes {
-    let mut v = [0.0; TILE];
-    let mut i = 0;
-    while i < TILE {
-        v[i] = a[i] * b[i];
-        i += 1;
-    }
-    v
-}
 
 /// Alpha of a 3DGS splat at the 16 pixels of the 4×4 block whose top-left pixel is image
 /// (bx, by): `min(0.99, o · exp(−½(a dx² + c dy²) − b dx dy))`, evaluated as a power of two.
-/// The exponent at lane offset (X, Y) is expanded about the block's corner (dx₀, dy₀):
-/// `e₀ + gx X + gy Y + (ka X² + kb X Y + kc Y²)`, e₀, gx, gy once per block. It is ≤ 0 up to
-/// rounding; a value rounded above 0 gives 2^e ≥ 1, which the 0.99 cap takes, as it would 1.
+/// The exponent is ≤ 0 up to rounding; a value rounded above 0 gives 2^e ≥ 1, which the 0.99
+/// cap takes, as it would 1.
 #[inline(always)]
 fn ewa_lanes(s: &Hot, bx: f32, by: f32) -> Lanes {
     let [ka, kb, kc] = s.k;
-    let (dx, dy) = (bx - s.mean[0], by - s.mean[1]);
-    let e0 = ka
-        .mul_add(dx, kb * dy)
-        .mul_add(dx, (kc * dy).mul_add(dy, s.log2_opacity));
-    let gx = (2.0 * ka).mul_add(dx, kb * dy);
-    let gy = kb.mul_add(dx, 2.0 * kc * dy);
+    let (mx, my) = (s.mean[0] - bx, s.mean[1] - by);
     let mut power = [0.0; TILE];
     for i in 0..TILE {
-        let q = ka.mul_add(LANE_XX[i], kb.mul_add(LANE_XY[i], kc * LANE_YY[i]));
-        power[i] = gx.mul_add(LANE_X[i], gy.mul_add(LANE_Y[i], q + e0));
+        // log2 alpha = (ka dx + kb dy) dx + kc dy² + log2 o.
+        let (dx, dy) = (LANE_X[i] - mx, LANE_Y[i] - my);
+        power[i] = ka
+            .mul_add(dx, kb * dy)
+            .mul_add(dx, (kc * dy).mul_add(dy, s.log2_opacity));
     }
     let mut g = exp2_lanes(&power);
     for v in &mut g {
         *v = min(*v, MAX_ALPHA);
     }
     g
+}
+
+/// Alpha and depth of splat `s` (with its `surfel` for 2DGS) at the 16 pixels of the 4×4
+/// block whose top-left pixel is image (px, py); `ray` is (fx, fy, cx, cy).
+#[inline(always)]
+fn splat_lanes(
+    s: &Hot,
+    splats: &Splats,
+    at: u32,
+    px: f32,
+    py: f32,
+    ray: (f32, f32, f32, f32),
+) -> (Lanes, Lanes) {
+    if !s.surfel {
+        return (ewa_lanes(s, px, py), [s.depth; TILE]);
+    }
+    let surfel = splats.surfel(at);
+    // Ray–surfel intersection per pixel (scalar); only inside the footprint box (at grazing
+    // angles the plane intersection can be close to the centre for rays far outside it).
+    let mut alpha = [0.0; TILE];
+    let mut depth = [s.depth; TILE];
+    let [bx0, by0, bx1, by1] = s.bounds.map(i32::from);
+    for (i, (a, d)) in alpha.iter_mut().zip(&mut depth).enumerate() {
+        let (x, y) = ((px + LANE_X[i]) as i32, (py + LANE_Y[i]) as i32);
+        if x < bx0 || x > bx1 || y < by0 || y > by1 {
+            continue;
+        }
+        if let Some((value, z)) = ray_surfel(s, surfel, x as f32, y as f32, ray) {
+            *a = (s.opacity * value).min(MAX_ALPHA);
+            *d = z;
+        }
+    }
+    (alpha, depth)
 }
 
 /// A 2DGS surfel's value where pixel (px, py)'s ray meets its plane (or the screen-space
@@ -674,37 +697,33 @@ fn composite_tile(
                 (x0 + (b % BLOCKS) * BLOCK) as f32,
                 (y0 + (b / BLOCKS) * BLOCK) as f32,
             );
+            // (A plain function, not a closure: closures are not always inlined, and what
+            // is not inlined is compiled without the instruction set this runs on.)
+            let local = &scratch.splats;
             let mut st = states[b];
             let mut todo = reach[b];
+            let mut steps = 0u32;
             while todo != 0 {
-                let j = todo.trailing_zeros() as usize;
+                // Two splats at a time: both alphas (long dependency chains, independent of
+                // the state) are computed before either is blended, so they overlap.
+                let j1 = todo.trailing_zeros() as usize;
                 todo &= todo - 1;
-                let s = &scratch.splats[j];
-                if s.surfel {
-                    // Ray–surfel intersection per pixel (scalar), then the same lane blend;
-                    // only inside the footprint box (at grazing angles the plane intersection
-                    // can be close to the centre for rays far outside it).
-                    let surfel = splats.surfel(segment[j]);
-                    let mut alpha = [0.0; TILE];
-                    let mut depth = [s.depth; TILE];
-                    let [bx0, by0, bx1, by1] = s.bounds.map(i32::from);
-                    for (i, (a, d)) in alpha.iter_mut().zip(&mut depth).enumerate() {
-                        let (x, y) = ((px + LANE_X[i]) as i32, (py + LANE_Y[i]) as i32);
-                        if x < bx0 || x > bx1 || y < by0 || y > by1 {
-                            continue;
-                        }
-                        if let Some((value, z)) = ray_surfel(s, surfel, x as f32, y as f32, ray) {
-                            *a = (s.opacity * value).min(MAX_ALPHA);
-                            *d = z;
-                        }
-                    }
-                    st.blend(&alpha, &depth, &s.color, s.label);
+                let (a1, d1) = splat_lanes(&local[j1], splats, segment[j1], px, py, ray);
+                let s1 = &scratch.splats[j1];
+                if todo != 0 {
+                    let j2 = todo.trailing_zeros() as usize;
+                    todo &= todo - 1;
+                    let (a2, d2) = splat_lanes(&local[j2], splats, segment[j2], px, py, ray);
+                    let s2 = &scratch.splats[j2];
+                    st.blend(&a1, &d1, &s1.color, s1.label);
+                    st.blend(&a2, &d2, &s2.color, s2.label);
                 } else {
-                    st.blend(&ewa_lanes(s, px, py), &[s.depth; TILE], &s.color, s.label);
+                    st.blend(&a1, &d1, &s1.color, s1.label);
                 }
                 // Checked every fourth splat: a saturated lane takes nothing more, so a late
                 // check changes only the work, never the result.
-                if todo.count_ones() % 4 == 0 && st.saturated() {
+                steps += 1;
+                if steps % 2 == 0 && st.saturated() {
                     live &= !(1 << b);
                     break;
                 }
@@ -1072,11 +1091,11 @@ mod tests {
 
     #[test]
     fn the_lane_exponential_is_within_3_ulp_of_the_exact_value() {
-        // 3.2M arguments over [−125, 0]; `black_box` keeps LLVM 22's loop vectorizer (which
+        // 3.2M arguments over [−32, 0]; `black_box` keeps LLVM 22's loop vectorizer (which
         // crashes on this test loop at opt-level 2) away from the f64 reference loop.
         let mut worst = 0.0f64;
         for k in 0..200_000 {
-            let x0 = -(k as f32) * 125.0 / 200_000.0;
+            let x0 = -(k as f32) * 31.9 / 200_000.0;
             let mut x = [0.0; TILE];
             for (i, v) in x.iter_mut().enumerate() {
                 *v = x0 - i as f32 * 1e-6;
@@ -1088,12 +1107,9 @@ mod tests {
             }
         }
         assert!(worst < 3.0 * f32::EPSILON as f64, "relative error {worst}");
-        // Far below the floor: clamped at 2^−126, never a denormal, infinity or NaN.
+        // Far below the floor: clamped at 2^−32, never a denormal, infinity or NaN.
         let tiny = exp2_lanes(&[-1000.0; TILE]);
-        assert!(
-            tiny.iter()
-                .all(|&v| v.is_normal() && v < 1.001 * f32::MIN_POSITIVE)
-        );
+        assert!(tiny.iter().all(|&v| v == (EXP2_FLOOR as f64).exp2() as f32));
     }
 
     #[test]
