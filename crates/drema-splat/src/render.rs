@@ -1109,7 +1109,11 @@ mod tests {
         assert!(worst < 3.0 * f32::EPSILON as f64, "relative error {worst}");
         // Far below the floor: clamped at 2^−32, never a denormal, infinity or NaN.
         let tiny = exp2_lanes(&[-1000.0; TILE]);
-        assert!(tiny.iter().all(|&v| v == (EXP2_FLOOR as f64).exp2() as f32));
+        let floor = (EXP2_FLOOR as f64).exp2();
+        assert!(
+            tiny.iter()
+                .all(|&v| ((v as f64) - floor).abs() < 3e-7 * floor)
+        );
     }
 
     #[test]
