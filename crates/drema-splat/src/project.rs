@@ -15,7 +15,7 @@ use nalgebra::{Point3, Quaternion, UnitQuaternion, Vector3};
 use rayon::prelude::*;
 
 use crate::cloud::{GaussianCloud, SplatKind};
-use crate::render::{DILATION, MIN_ALPHA, RenderOptions};
+use crate::render::{DILATION, MIN_ALPHA, RenderOptions, TILE};
 use crate::sh;
 
 /// Gaussians per lane group.
@@ -166,12 +166,13 @@ impl Hot {
 }
 
 /// A projected splat's place in the depth order: its depth bits (the sort key), where its
-/// record is (see [`Sorted::splats`]) and its footprint box (for binning, read in order).
+/// record is (see [`Sorted::splats`]) and the screen tiles its footprint box meets (for
+/// binning, read in order): columns `tiles[0]..=tiles[2]`, rows `tiles[1]..=tiles[3]`.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct Entry {
     depth: u32,
     at: u32,
-    pub(crate) bounds: [i16; 4],
+    pub(crate) tiles: [u16; 4],
 }
 
 impl Entry {
@@ -271,6 +272,8 @@ struct View<'a> {
     distorted: Option<&'a CameraFrame>,
     /// The surfel tangents' rotation, for 2DGS clouds.
     rotation: nalgebra::Matrix3<f32>,
+    /// The image size in pixels.
+    pixels: (i32, i32),
 }
 
 impl<'a> View<'a> {
@@ -302,6 +305,7 @@ impl<'a> View<'a> {
             ly: ((-cy - 0.3 * height) / fy, (height - cy + 0.3 * height) / fy),
             distorted: (!matches!(k.distortion, Distortion::None)).then_some(camera),
             rotation,
+            pixels: (camera.width as i32, camera.height as i32),
         }
     }
 }
@@ -311,6 +315,8 @@ impl<'a> View<'a> {
 struct Part {
     hot: Vec<Hot>,
     surfels: Vec<Surfel>,
+    /// The records' entries (`at` their position here).
+    entries: Vec<Entry>,
 }
 
 /// The cloud projected into every camera (each at the resolution it is composited at), front
@@ -345,14 +351,13 @@ pub(crate) fn project_sorted(
     by_view
         .into_par_iter()
         .map(|parts| {
-            let n: usize = parts.iter().map(|p| p.hot.len()).sum();
+            let n: usize = parts.iter().map(|p| p.entries.len()).sum();
             let mut entries: Vec<Entry> = Vec::with_capacity(n);
             for (c, p) in parts.iter().enumerate() {
                 let base = (c as u32) << CHUNK_BITS;
-                entries.extend(p.hot.iter().enumerate().map(|(i, s)| Entry {
-                    depth: s.depth.to_bits(),
-                    at: base | i as u32,
-                    bounds: s.bounds,
+                entries.extend(p.entries.iter().map(|e| Entry {
+                    at: base | e.at,
+                    ..*e
                 }));
             }
             radsort::sort_by_key(&mut entries, |e| e.depth);
@@ -391,6 +396,7 @@ fn project_chunk(
         .map(|_| Part {
             hot: Vec::with_capacity(range.len()),
             surfels: Vec::new(),
+            entries: Vec::with_capacity(range.len()),
         })
         .collect();
     let surfel = cloud.kind == SplatKind::Surfel2d;
@@ -462,7 +468,7 @@ fn project_chunk(
                     }
                 };
                 let pre = &prepared[g + i];
-                part.hot.push(Hot::new(
+                let hot = Hot::new(
                     [u, v],
                     [lanes.conic[0][i], lanes.conic[1][i], lanes.conic[2][i]],
                     [lanes.half[0][i], lanes.half[1][i]],
@@ -472,7 +478,30 @@ fn project_chunk(
                     [color[0][i], color[1][i], color[2][i]],
                     cloud.labels.as_ref().map_or(0, |l| l[g + i]),
                     surfel,
-                ));
+                );
+                // The tiles its whole-pixel box meets (none: it draws nothing).
+                let [x0, y0, x1, y1] = hot.bounds.map(i32::from);
+                if x1 < 0
+                    || y1 < 0
+                    || x0 >= view.pixels.0
+                    || y0 >= view.pixels.1
+                    || x1 < x0
+                    || y1 < y0
+                {
+                    continue;
+                }
+                let tile = |v: i32, size: i32| (v.clamp(0, size - 1) as usize / TILE) as u16;
+                part.entries.push(Entry {
+                    depth: hot.depth.to_bits(),
+                    at: part.hot.len() as u32,
+                    tiles: [
+                        tile(x0, view.pixels.0),
+                        tile(y0, view.pixels.1),
+                        tile(x1, view.pixels.0),
+                        tile(y1, view.pixels.1),
+                    ],
+                });
+                part.hot.push(hot);
                 if surfel {
                     let a = view.rotation * Vector3::from(pre.tangents[0]);
                     let b = view.rotation * Vector3::from(pre.tangents[1]);

@@ -25,7 +25,7 @@ use rayon::prelude::*;
 use crate::SplatError;
 use crate::cloud::GaussianCloud;
 pub(crate) use crate::project::prepare;
-use crate::project::{Entry, Hot, Prepared, Sorted, Splats, Surfel, project_sorted};
+use crate::project::{Hot, Prepared, Sorted, Splats, Surfel, project_sorted};
 
 /// Screen tile size, pixels (as in 3DGS): 4 × 4 blocks of 4 × 4 pixels, a block's 16 pixels
 /// being the 16 lanes of the compositing loop.
@@ -422,28 +422,18 @@ fn composite_with(
     let tiles_x = w.div_ceil(TILE);
     let tiles_y = h.div_ceil(TILE);
     let splats = sorted.splats();
-    // The tile range of each splat's footprint box (none when it misses the image).
-    let (wi, hi) = (w as i32, h as i32);
-    let tile_range = |s: &Entry| {
-        let [bx0, by0, bx1, by1] = s.bounds.map(i32::from);
-        if bx1 < 0 || by1 < 0 || bx0 > wi - 1 || by0 > hi - 1 || bx1 < bx0 || by1 < by0 {
-            return None;
-        }
-        Some((
-            bx0.max(0) as usize / TILE,
-            by0.max(0) as usize / TILE,
-            bx1.min(wi - 1) as usize / TILE,
-            by1.min(hi - 1) as usize / TILE,
-        ))
-    };
-    // Bins as one flat array: count per tile, prefix sums, then fill front to back.
+    // Bins as one flat array: count per tile, prefix sums, then fill front to back. Most
+    // splats meet one tile.
     let mut start = vec![0usize; tiles_x * tiles_y + 1];
-    for s in &sorted.entries {
-        if let Some((x0, y0, x1, y1)) = tile_range(s) {
-            for ty in y0..=y1 {
-                for tx in x0..=x1 {
-                    start[ty * tiles_x + tx + 1] += 1;
-                }
+    for e in &sorted.entries {
+        let [x0, y0, x1, y1] = e.tiles.map(usize::from);
+        if x0 == x1 && y0 == y1 {
+            start[y0 * tiles_x + x0 + 1] += 1;
+            continue;
+        }
+        for ty in y0..=y1 {
+            for c in &mut start[ty * tiles_x + x0 + 1..=ty * tiles_x + x1 + 1] {
+                *c += 1;
             }
         }
     }
@@ -452,14 +442,18 @@ fn composite_with(
     }
     let mut binned = vec![0u32; start[tiles_x * tiles_y]];
     let mut fill = start.clone();
-    for s in &sorted.entries {
-        if let Some((x0, y0, x1, y1)) = tile_range(s) {
-            for ty in y0..=y1 {
-                for tx in x0..=x1 {
-                    let f = &mut fill[ty * tiles_x + tx];
-                    binned[*f] = s.at();
-                    *f += 1;
-                }
+    for e in &sorted.entries {
+        let [x0, y0, x1, y1] = e.tiles.map(usize::from);
+        if x0 == x1 && y0 == y1 {
+            let f = &mut fill[y0 * tiles_x + x0];
+            binned[*f] = e.at();
+            *f += 1;
+            continue;
+        }
+        for ty in y0..=y1 {
+            for f in &mut fill[ty * tiles_x + x0..=ty * tiles_x + x1] {
+                binned[*f] = e.at();
+                *f += 1;
             }
         }
     }
