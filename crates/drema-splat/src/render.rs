@@ -190,10 +190,12 @@ impl BlockState {
             } else {
                 self.median[i]
             };
-            // Arithmetic, not selects of the stored values (which the compiler turns into
-            // masked stores, keeping the state in memory instead of registers).
+            // Weights are ≥ 0, so their bits order like their values: an integer max is one
+            // instruction (a float max must also handle NaN), and neither it nor the label's
+            // arithmetic blend is a select of the stored value, which the compiler would turn
+            // into a masked store and keep the state in memory instead of registers.
             let better = weight > self.best[i];
-            self.best[i] = self.best[i].max(weight);
+            self.best[i] = f32::from_bits(self.best[i].to_bits().max(weight.to_bits()));
             self.label[i] ^= (label ^ self.label[i]) & (better as u32).wrapping_neg();
             self.trans[i] = if take {
                 next
@@ -297,18 +299,18 @@ const fn lanes_of(div: usize, m: usize) -> Lanes {
 const LANE_X: Lanes = lanes_of(1, BLOCK);
 const LANE_Y: Lanes = lanes_of(BLOCK, BLOCK);
 
-/// Alpha of a 3DGS splat at the 16 pixels of the 4×4 block whose top-left pixel is image
-/// (bx, by): `min(0.99, o · exp(−½(a dx² + c dy²) − b dx dy))`, evaluated as a power of two.
-/// The exponent is ≤ 0 up to rounding; a value rounded above 0 gives 2^e ≥ 1, which the 0.99
-/// cap takes, as it would 1.
+/// Alpha of a 3DGS splat at 16 pixels, one per lane: `min(0.99, o · exp(−½(a dx² + c dy²) −
+/// b dx dy))`, evaluated as a power of two. `mean` is the splat's centre and `(x, y)[lane]` the
+/// pixels, relative to the same origin (the tile's corner, so that the per-block values are
+/// constants and the centre is read once per tile). The exponent is ≤ 0 up to rounding; a
+/// value rounded above 0 gives 2^e ≥ 1, which the 0.99 cap takes, as it would 1.
 #[inline(always)]
-fn ewa_lanes(s: &Hot, bx: f32, by: f32) -> Lanes {
+fn ewa_lanes(s: &Hot, mean: [f32; 2], x: &Lanes, y: &Lanes) -> Lanes {
     let [ka, kb, kc] = s.k;
-    let (mx, my) = (s.mean[0] - bx, s.mean[1] - by);
     let mut power = [0.0; TILE];
     for i in 0..TILE {
         // log2 alpha = (ka dx + kb dy) dx + kc dy² + log2 o.
-        let (dx, dy) = (LANE_X[i] - mx, LANE_Y[i] - my);
+        let (dx, dy) = (x[i] - mean[0], y[i] - mean[1]);
         power[i] = ka
             .mul_add(dx, kb * dy)
             .mul_add(dx, (kc * dy).mul_add(dy, s.log2_opacity));
@@ -320,11 +322,15 @@ fn ewa_lanes(s: &Hot, bx: f32, by: f32) -> Lanes {
     g
 }
 
-/// Alpha and depth of splat `s` (with its `surfel` for 2DGS) at the 16 pixels of the 4×4
-/// block whose top-left pixel is image (px, py); `ray` is (fx, fy, cx, cy).
+/// Alpha and depth of splat `s` (its surfel at `at` of `splats` for 2DGS) at the 16 pixels of
+/// the 4×4 block whose top-left pixel is image (px, py): `mean` and `(x, y)` as in
+/// [`ewa_lanes`]; `ray` is (fx, fy, cx, cy).
 #[inline(always)]
+#[allow(clippy::too_many_arguments)]
 fn splat_lanes(
     s: &Hot,
+    mean: [f32; 2],
+    (x, y): (&Lanes, &Lanes),
     splats: &Splats,
     at: u32,
     px: f32,
@@ -332,7 +338,7 @@ fn splat_lanes(
     ray: (f32, f32, f32, f32),
 ) -> (Lanes, Lanes) {
     if !s.surfel {
-        return (ewa_lanes(s, px, py), [s.depth; TILE]);
+        return (ewa_lanes(s, mean, x, y), [s.depth; TILE]);
     }
     let surfel = splats.surfel(at);
     // Ray–surfel intersection per pixel (scalar); only inside the footprint box (at grazing
@@ -553,6 +559,8 @@ struct TileScratch {
     /// The current segment's splats, copied in depth order (sequential reads in the block
     /// loops).
     splats: Vec<Hot>,
+    /// Their centres relative to the tile's corner, pixels.
+    means: Vec<[f32; 2]>,
     /// Label counts of the supersampling reduction.
     counts: Vec<(u16, usize)>,
 }
@@ -588,8 +596,8 @@ fn min(a: f32, b: f32) -> f32 {
     if a < b { a } else { b }
 }
 
-/// Which 4×4 blocks of the tile at image (x0, y0) (lane 4·by + bx) 3DGS splat `s` reaches
-/// with alpha ≥ 1/255 at some pixel, all 16 blocks at once as lanes. The exponent is a
+/// Which 4×4 blocks of a tile (lane 4·by + bx) 3DGS splat `s`, centred at `mean` relative to
+/// the tile's corner, reaches with alpha ≥ 1/255 at some pixel, all 16 blocks at once as lanes. The exponent is a
 /// concave quadratic, so over a block's pixel-centre box it peaks at the splat's centre when
 /// that is inside, and otherwise on an edge that faces the centre (on the segment from any
 /// other point to the centre the exponent only grows, and that segment crosses such an
@@ -597,11 +605,11 @@ fn min(a: f32, b: f32) -> f32 {
 /// box point nearest the centre, so two evaluations cover every case. Conservative by 1e−3
 /// in log2 alpha (the per-pixel test decides exactly).
 #[inline(always)]
-fn ellipse_blocks(s: &Hot, x0: usize, y0: usize) -> [bool; TILE] {
+fn ellipse_blocks(s: &Hot, mean: [f32; 2]) -> [bool; TILE] {
     let [ka, kb, kc] = s.k;
     let [vx, vy] = s.vertex;
     let floor = MIN_ALPHA.log2() - 1e-3 - s.log2_opacity;
-    let (mx, my) = (s.mean[0] - x0 as f32, s.mean[1] - y0 as f32);
+    let [mx, my] = mean;
     let f = |dx: f32, dy: f32| ka.mul_add(dx, kb * dy).mul_add(dx, kc * dy * dy);
     let clamp = |v: f32, lo: f32, hi: f32| min(max(v, lo), hi);
     let mut hit = [false; TILE];
@@ -669,14 +677,22 @@ fn composite_tile(
         scratch
             .splats
             .extend(segment.iter().map(|&at| *splats.hot(at)));
+        // Their centres relative to the tile's corner.
+        scratch.means.clear();
+        scratch.means.extend(
+            scratch
+                .splats
+                .iter()
+                .map(|s| [s.mean[0] - x0 as f32, s.mean[1] - y0 as f32]),
+        );
         // Per block, the segment's splats that reach it (bit j for splat j).
         let mut reach = [0u64; TILE];
         let open: [bool; TILE] = std::array::from_fn(|b| live >> b & 1 == 1);
-        for (j, s) in scratch.splats.iter().enumerate() {
+        for (j, (s, &mean)) in scratch.splats.iter().zip(&scratch.means).enumerate() {
             let hit = if s.surfel {
                 box_blocks(s, x0, y0)
             } else {
-                ellipse_blocks(s, x0, y0)
+                ellipse_blocks(s, mean)
             };
             let bit = 1u64 << j;
             for b in 0..TILE {
@@ -691,6 +707,13 @@ fn composite_tile(
                 (x0 + (b % BLOCKS) * BLOCK) as f32,
                 (y0 + (b / BLOCKS) * BLOCK) as f32,
             );
+            // The block's pixels relative to the tile's corner.
+            let mut lx = LANE_X;
+            let mut ly = LANE_Y;
+            for i in 0..TILE {
+                lx[i] += BLOCK_X[b];
+                ly[i] += BLOCK_Y[b];
+            }
             // (A plain function, not a closure: closures are not always inlined, and what
             // is not inlined is compiled without the instruction set this runs on.)
             let local = &scratch.splats;
@@ -702,12 +725,30 @@ fn composite_tile(
                 // the state) are computed before either is blended, so they overlap.
                 let j1 = todo.trailing_zeros() as usize;
                 todo &= todo - 1;
-                let (a1, d1) = splat_lanes(&local[j1], splats, segment[j1], px, py, ray);
+                let (a1, d1) = splat_lanes(
+                    &local[j1],
+                    scratch.means[j1],
+                    (&lx, &ly),
+                    splats,
+                    segment[j1],
+                    px,
+                    py,
+                    ray,
+                );
                 let s1 = &scratch.splats[j1];
                 if todo != 0 {
                     let j2 = todo.trailing_zeros() as usize;
                     todo &= todo - 1;
-                    let (a2, d2) = splat_lanes(&local[j2], splats, segment[j2], px, py, ray);
+                    let (a2, d2) = splat_lanes(
+                        &local[j2],
+                        scratch.means[j2],
+                        (&lx, &ly),
+                        splats,
+                        segment[j2],
+                        px,
+                        py,
+                        ray,
+                    );
                     let s2 = &scratch.splats[j2];
                     st.blend(&a1, &d1, &s1.color, s1.label);
                     st.blend(&a2, &d2, &s2.color, s2.label);
@@ -1197,11 +1238,12 @@ mod tests {
                 0,
                 false,
             );
-            for (b, &keep) in ellipse_blocks(&h, x0, y0).iter().enumerate() {
-                let (bx, by) = (x0 + (b % BLOCKS) * BLOCK, y0 + (b / BLOCKS) * BLOCK);
-                let reached = ewa_lanes(&h, bx as f32, by as f32)
-                    .iter()
-                    .any(|&a| a >= MIN_ALPHA);
+            let mean = [h.mean[0] - x0 as f32, h.mean[1] - y0 as f32];
+            for (b, &keep) in ellipse_blocks(&h, mean).iter().enumerate() {
+                // The block's pixels, relative to the tile's corner as `mean` is.
+                let x = LANE_X.map(|v| v + BLOCK_X[b]);
+                let y = LANE_Y.map(|v| v + BLOCK_Y[b]);
+                let reached = ewa_lanes(&h, mean, &x, &y).iter().any(|&a| a >= MIN_ALPHA);
                 assert!(keep || !reached, "{h:?}: block {b} dropped");
                 total += 1;
                 kept += keep as u32;
