@@ -5,7 +5,8 @@
 //! view-dependent colour and the culls run element-wise over the lanes (code the compiler
 //! vectorizes, dispatched by `pulp` to the widest instruction set the CPU has; multiply-adds are
 //! `mul_add`, so every instruction set gives the same bits). What survives is written straight
-//! into the 64-byte records compositing reads, then radix-sorted by depth per view.
+//! into the 64-byte records compositing reads, with a 16-byte entry per record (depth, where
+//! the record is, the tiles it meets) that is radix-sorted by depth per view.
 
 // Lane loops index their arrays with the lane number, the form that vectorizes.
 #![allow(clippy::needless_range_loop)]
@@ -98,8 +99,8 @@ pub(crate) struct Surfel {
 }
 
 /// What compositing reads of a projected splat, in one cache line: tiles visit their splats in
-/// depth order, scattered over the sorted array, so the size of this is what memory traffic
-/// costs. Image coordinates are pixels of the (supersampled) view, depth metres.
+/// depth order, scattered over the projection's output, so the size of this is what memory
+/// traffic costs. Image coordinates are pixels of the (supersampled) view, depth metres.
 #[derive(Debug, Clone, Copy)]
 #[repr(C, align(64))]
 pub(crate) struct Hot {

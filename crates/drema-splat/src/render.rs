@@ -4,11 +4,13 @@
 //! Outputs colour, alpha, expected and median depth and a per-pixel label. It is the
 //! specification the wgpu backend is tested against: clear before clever.
 //!
-//! Speed comes from layout, not from shortcuts: splats are radix-sorted by depth once per
-//! view, binned into tiles, and each 4×4 block's 16 pixels are composited together as SIMD
-//! lanes (element-wise code that the compiler vectorizes, run on the widest instruction set
-//! the CPU has through `pulp`'s runtime dispatch; the same bits on every one, tested), each
-//! block visiting only the splats whose footprint reaches it until all 16 pixels saturate.
+//! Speed comes from layout, not from shortcuts: all views are projected in one pass over the
+//! cloud (16 Gaussians at a time as SIMD lanes, in `project.rs`), each view's splats are
+//! radix-sorted by depth and binned into tiles, and each 4×4 block's 16 pixels are composited
+//! together as SIMD lanes (element-wise code that the compiler vectorizes, run on the widest
+//! instruction set the CPU has through `pulp`'s runtime dispatch; the same bits on every one,
+//! tested). A tile reads its depth-ordered list in segments of 64, culls each segment against
+//! the blocks that are not yet saturated, and stops reading once all 16 are.
 //!
 //! 2DGS surfels are rendered by ray–surfel intersection (the exact Gaussian value where the
 //! pixel's ray meets the surfel's plane, with 2DGS's screen-space low-pass filter for surfels
