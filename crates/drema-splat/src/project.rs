@@ -535,7 +535,8 @@ struct ViewLanes {
     reach: Lanes,
     /// Unit directions from the camera centre to the Gaussians, world frame.
     dir: [Lanes; 3],
-    /// Between the near and far planes, with a valid footprint (positive-definite covariance, a cutoff that is reached).
+    /// Between the near and far planes, with a valid footprint (positive-definite covariance,
+    /// a cutoff that is reached).
     shape_ok: [bool; LANES],
     /// Everything holds and the footprint meets the image (pinhole position).
     keep: [bool; LANES],

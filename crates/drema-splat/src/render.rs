@@ -599,11 +599,11 @@ fn min(a: f32, b: f32) -> f32 {
 }
 
 /// Which 4×4 blocks of a tile (lane 4·by + bx) 3DGS splat `s`, centred at `mean` relative to
-/// the tile's corner, reaches with alpha ≥ 1/255 at some pixel, all 16 blocks at once as lanes. The exponent is a
-/// concave quadratic, so over a block's pixel-centre box it peaks at the splat's centre when
-/// that is inside, and otherwise on an edge that faces the centre (on the segment from any
-/// other point to the centre the exponent only grows, and that segment crosses such an
-/// edge), at that edge's own peak clamped to the edge. Both candidate edges pass through the
+/// the tile's corner, reaches with alpha ≥ 1/255 at some pixel, all 16 blocks at once as
+/// lanes. The exponent is a concave quadratic, so over a block's pixel-centre box it peaks at
+/// the splat's centre when that is inside, and otherwise on an edge that faces the centre (on
+/// the segment from any other point to the centre the exponent only grows, and that segment
+/// crosses such an edge), at that edge's own peak clamped to the edge. Both candidate edges pass through the
 /// box point nearest the centre, so two evaluations cover every case. Conservative by 1e−3
 /// in log2 alpha (the per-pixel test decides exactly).
 #[inline(always)]
