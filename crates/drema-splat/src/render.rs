@@ -324,21 +324,28 @@ fn ewa_lanes(s: &Hot, mean: [f32; 2], x: &Lanes, y: &Lanes) -> Lanes {
     g
 }
 
-/// Alpha and depth of splat `s` (its surfel at `at` of `splats` for 2DGS) at the 16 pixels of
-/// the 4×4 block whose top-left pixel is image (px, py): `mean` and `(x, y)` as in
-/// [`ewa_lanes`]; `ray` is (fx, fy, cx, cy).
+/// One 4×4 block of a tile: its top-left pixel (image), its 16 pixels relative to the tile's
+/// corner (lanes) and the camera's (fx, fy, cx, cy) for surfel rays.
+struct BlockAt {
+    px: f32,
+    py: f32,
+    x: Lanes,
+    y: Lanes,
+    ray: (f32, f32, f32, f32),
+}
+
+/// Alpha and depth of splat `s`, centred at `mean` relative to the tile's corner, at the 16
+/// pixels of `block` (for 2DGS, with its surfel at `at` of `splats`).
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
 fn splat_lanes(
     s: &Hot,
     mean: [f32; 2],
-    (x, y): (&Lanes, &Lanes),
-    splats: &Splats,
     at: u32,
-    px: f32,
-    py: f32,
-    ray: (f32, f32, f32, f32),
+    splats: &Splats,
+    block: &BlockAt,
 ) -> (Lanes, Lanes) {
+    let BlockAt { px, py, x, y, ray } = block;
+    let (px, py, ray) = (*px, *py, *ray);
     if !s.surfel {
         return (ewa_lanes(s, mean, x, y), [s.depth; TILE]);
     }
@@ -705,20 +712,21 @@ fn composite_tile(
         while blocks != 0 {
             let b = blocks.trailing_zeros() as usize;
             blocks &= blocks - 1;
-            let (px, py) = (
-                (x0 + (b % BLOCKS) * BLOCK) as f32,
-                (y0 + (b / BLOCKS) * BLOCK) as f32,
-            );
             // The block's pixels relative to the tile's corner.
-            let mut lx = LANE_X;
-            let mut ly = LANE_Y;
+            let mut block = BlockAt {
+                px: (x0 + (b % BLOCKS) * BLOCK) as f32,
+                py: (y0 + (b / BLOCKS) * BLOCK) as f32,
+                x: LANE_X,
+                y: LANE_Y,
+                ray,
+            };
             for i in 0..TILE {
-                lx[i] += BLOCK_X[b];
-                ly[i] += BLOCK_Y[b];
+                block.x[i] += BLOCK_X[b];
+                block.y[i] += BLOCK_Y[b];
             }
-            // (A plain function, not a closure: closures are not always inlined, and what
-            // is not inlined is compiled without the instruction set this runs on.)
-            let local = &scratch.splats;
+            let (local, means) = (&scratch.splats, &scratch.means);
+            // (Calls, not a closure: closures are not always inlined, and what is not inlined
+            // is compiled without the instruction set this runs on.)
             let mut st = states[b];
             let mut todo = reach[b];
             let mut steps = 0u32;
@@ -727,31 +735,13 @@ fn composite_tile(
                 // the state) are computed before either is blended, so they overlap.
                 let j1 = todo.trailing_zeros() as usize;
                 todo &= todo - 1;
-                let (a1, d1) = splat_lanes(
-                    &local[j1],
-                    scratch.means[j1],
-                    (&lx, &ly),
-                    splats,
-                    segment[j1],
-                    px,
-                    py,
-                    ray,
-                );
-                let s1 = &scratch.splats[j1];
+                let (a1, d1) = splat_lanes(&local[j1], means[j1], segment[j1], splats, &block);
+                let s1 = &local[j1];
                 if todo != 0 {
                     let j2 = todo.trailing_zeros() as usize;
                     todo &= todo - 1;
-                    let (a2, d2) = splat_lanes(
-                        &local[j2],
-                        scratch.means[j2],
-                        (&lx, &ly),
-                        splats,
-                        segment[j2],
-                        px,
-                        py,
-                        ray,
-                    );
-                    let s2 = &scratch.splats[j2];
+                    let (a2, d2) = splat_lanes(&local[j2], means[j2], segment[j2], splats, &block);
+                    let s2 = &local[j2];
                     st.blend(&a1, &d1, &s1.color, s1.label);
                     st.blend(&a2, &d2, &s2.color, s2.label);
                 } else {
