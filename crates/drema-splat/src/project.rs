@@ -191,6 +191,9 @@ impl Entry {
 pub(crate) struct Sorted {
     pub(crate) entries: Vec<Entry>,
     parts: Vec<std::sync::Arc<Part>>,
+    /// Entries per screen tile (row-major; empty when there are none), counted while the
+    /// entries were gathered, for binning.
+    pub(crate) tile_counts: Vec<u32>,
 }
 
 impl Sorted {
@@ -215,9 +218,21 @@ impl Sorted {
                 j += 1;
             }
         }
+        let tile_counts = if a.tile_counts.is_empty() {
+            b.tile_counts.clone()
+        } else if b.tile_counts.is_empty() {
+            a.tile_counts.clone()
+        } else {
+            a.tile_counts
+                .iter()
+                .zip(&b.tile_counts)
+                .map(|(x, y)| x + y)
+                .collect()
+        };
         Sorted {
             entries,
             parts: a.parts.iter().chain(&b.parts).cloned().collect(),
+            tile_counts,
         }
     }
 
@@ -329,8 +344,18 @@ pub(crate) fn project_sorted(
     cameras: &[CameraFrame],
     options: &RenderOptions,
 ) -> Vec<Sorted> {
+    project_sorted_with(pulp::Arch::new(), cloud, prepared, cameras, options)
+}
+
+/// [`project_sorted`] on the instruction set `arch` (tests compare them).
+pub(crate) fn project_sorted_with(
+    arch: pulp::Arch,
+    cloud: &GaussianCloud,
+    prepared: &[Prepared],
+    cameras: &[CameraFrame],
+    options: &RenderOptions,
+) -> Vec<Sorted> {
     let views: Vec<View> = cameras.iter().map(|c| View::new(c, options)).collect();
-    let arch = pulp::Arch::new();
     let parts: Vec<Vec<Part>> = (0..cloud.len().div_ceil(CHUNK))
         .into_par_iter()
         .map(|c| {
@@ -351,18 +376,37 @@ pub(crate) fn project_sorted(
     }
     by_view
         .into_par_iter()
-        .map(|parts| {
+        .zip(&views)
+        .map(|(parts, view)| {
             let n: usize = parts.iter().map(|p| p.entries.len()).sum();
             let mut entries: Vec<Entry> = Vec::with_capacity(n);
+            let tiles_x = (view.pixels.0 as usize).div_ceil(TILE);
+            let mut tile_counts = vec![0u32; tiles_x * (view.pixels.1 as usize).div_ceil(TILE)];
             for (c, p) in parts.iter().enumerate() {
                 let base = (c as u32) << CHUNK_BITS;
-                entries.extend(p.entries.iter().map(|e| Entry {
-                    at: base | e.at,
-                    ..*e
-                }));
+                for e in &p.entries {
+                    entries.push(Entry {
+                        at: base | e.at,
+                        ..*e
+                    });
+                    let [x0, y0, x1, y1] = e.tiles.map(usize::from);
+                    if x0 == x1 && y0 == y1 {
+                        tile_counts[y0 * tiles_x + x0] += 1;
+                        continue;
+                    }
+                    for ty in y0..=y1 {
+                        for count in &mut tile_counts[ty * tiles_x + x0..=ty * tiles_x + x1] {
+                            *count += 1;
+                        }
+                    }
+                }
             }
             radsort::sort_by_key(&mut entries, |e| e.depth);
-            Sorted { entries, parts }
+            Sorted {
+                entries,
+                parts,
+                tile_counts,
+            }
         })
         .collect()
 }

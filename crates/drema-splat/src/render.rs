@@ -437,23 +437,11 @@ fn composite_with(
     let tiles_x = w.div_ceil(TILE);
     let tiles_y = h.div_ceil(TILE);
     let splats = sorted.splats();
-    // Bins as one flat array: count per tile, prefix sums, then fill front to back. Most
-    // splats meet one tile.
+    // Bins as one flat array: the counts per tile (taken while the entries were gathered),
+    // prefix sums, then fill front to back. Most splats meet one tile.
     let mut start = vec![0usize; tiles_x * tiles_y + 1];
-    for e in &sorted.entries {
-        let [x0, y0, x1, y1] = e.tiles.map(usize::from);
-        if x0 == x1 && y0 == y1 {
-            start[y0 * tiles_x + x0 + 1] += 1;
-            continue;
-        }
-        for ty in y0..=y1 {
-            for c in &mut start[ty * tiles_x + x0 + 1..=ty * tiles_x + x1 + 1] {
-                *c += 1;
-            }
-        }
-    }
     for t in 0..tiles_x * tiles_y {
-        start[t + 1] += start[t];
+        start[t + 1] = start[t] + sorted.tile_counts.get(t).copied().unwrap_or(0) as usize;
     }
     let mut binned = vec![0u32; start[tiles_x * tiles_y]];
     let mut fill = start.clone();
@@ -1157,11 +1145,19 @@ mod tests {
             v.extend(o.labels.iter().map(|&l| l as u32));
             v
         };
-        for camera in &cameras {
-            let sorted =
-                project_sorted(&cloud, &prepared, std::slice::from_ref(camera), &options).remove(0);
-            let wide = composite_with(pulp::Arch::new(), &sorted, camera, &options, 1);
-            let scalar = composite_with(pulp::Arch::Scalar, &sorted, camera, &options, 1);
+        // The whole pipeline, projection and compositing, on each instruction set.
+        let wide_views = project_sorted(&cloud, &prepared, &cameras, &options);
+        let scalar_views = crate::project::project_sorted_with(
+            pulp::Arch::Scalar,
+            &cloud,
+            &prepared,
+            &cameras,
+            &options,
+        );
+        for ((camera, sorted), scalar_sorted) in cameras.iter().zip(&wide_views).zip(&scalar_views)
+        {
+            let wide = composite_with(pulp::Arch::new(), sorted, camera, &options, 1);
+            let scalar = composite_with(pulp::Arch::Scalar, scalar_sorted, camera, &options, 1);
             assert!(
                 wide.alpha.iter().any(|&a| a > 0.5),
                 "the view sees the scene"
@@ -1390,6 +1386,52 @@ mod tests {
         let after = &render(&wall, &[camera(8, 8, 4.0, 4.0)], &RenderOptions::native())[0];
         assert_eq!(before.color, after.color);
         assert!(after.labels.iter().all(|l| *l != 9));
+    }
+
+    #[test]
+    fn a_distorted_camera_draws_a_gaussian_where_its_lens_puts_the_centre() {
+        // A small opaque Gaussian far off-axis, seen through strong barrel distortion: its
+        // image lies 2.5 px inside the pinhole position, natively and 4× supersampled.
+        let centre = [0.4f32, -0.25, 1.0];
+        let mut cloud = GaussianCloud::new(SplatKind::Gaussian3d, 0);
+        cloud.push(
+            centre,
+            [(0.004f32).ln(); 3],
+            [0.0, 0.0, 0.0, 1.0],
+            logit(0.9),
+            &[dc([1.0, 1.0, 1.0])],
+            None,
+        );
+        let mut cam = camera(128, 96, 64.0, 48.0);
+        cam.intrinsics.distortion =
+            drema_core::camera::Distortion::PlumbBob([-0.3, 0.1, 0.0, 0.0, 0.0]);
+        let p = nalgebra::Point3::new(centre[0] as f64, centre[1] as f64, centre[2] as f64);
+        let lens = cam.intrinsics.project(&p).expect("in front");
+        let pinhole = (64.0 + 100.0 * 0.4, 48.0 - 100.0 * 0.25);
+        assert!(
+            (lens.x - pinhole.0).abs() > 2.0,
+            "the lens moves the centre"
+        );
+        for supersample in [1, 4] {
+            let options = RenderOptions {
+                supersample,
+                ..RenderOptions::native()
+            };
+            let out = &render(&cloud, std::slice::from_ref(&cam), &options)[0];
+            let (mut w, mut x, mut y) = (0.0, 0.0, 0.0);
+            for (i, &a) in out.alpha.iter().enumerate() {
+                let a = a as f64;
+                w += a;
+                x += a * (i % 128) as f64;
+                y += a * (i / 128) as f64;
+            }
+            assert!(w > 0.5, "the Gaussian is drawn ({supersample}×)");
+            let (x, y) = (x / w, y / w);
+            assert!(
+                (x - lens.x).abs() < 0.3 && (y - lens.y).abs() < 0.3,
+                "{supersample}×: drawn at ({x:.2}, {y:.2}), the lens puts it at {lens}"
+            );
+        }
     }
 
     #[test]
