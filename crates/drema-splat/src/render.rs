@@ -1389,6 +1389,52 @@ mod tests {
     }
 
     #[test]
+    fn nothing_to_draw_gives_the_background() {
+        // An empty cloud, and one whose only Gaussian is behind the camera: background colour,
+        // alpha 0, no depth, label 0 — natively, supersampled, and through a static layer.
+        let background = [0.2, 0.4, 0.6];
+        let mut behind = GaussianCloud::new(SplatKind::Gaussian3d, 0);
+        behind.push(
+            [0.0, 0.0, -1.0],
+            [(0.05f32).ln(); 3],
+            [0.0, 0.0, 0.0, 1.0],
+            logit(0.9),
+            &[dc([1.0, 0.0, 0.0])],
+            Some(3),
+        );
+        let empty = GaussianCloud::new(SplatKind::Gaussian3d, 0);
+        let cam = camera(40, 24, 20.0, 12.0);
+        for supersample in [1, 4] {
+            let options = RenderOptions {
+                supersample,
+                background,
+                ..RenderOptions::native()
+            };
+            let layer = StaticLayer::new(empty.clone());
+            let outs = [
+                render(&empty, std::slice::from_ref(&cam), &options).remove(0),
+                render(&behind, std::slice::from_ref(&cam), &options).remove(0),
+                render_layered(&layer, &behind, std::slice::from_ref(&cam), &options).remove(0),
+            ];
+            for out in &outs {
+                assert_eq!((out.width, out.height), (40, 24));
+                for i in 0..40 * 24 {
+                    // (Up to the rounding of averaging 16 sub-pixels at 4×.)
+                    let c = out.color[i];
+                    assert!(
+                        (0..3).all(|k| (c[k] - background[k]).abs() < 1e-6),
+                        "{supersample}×, pixel {i}: {c:?}"
+                    );
+                    assert_eq!(out.alpha[i], 0.0);
+                    assert_eq!(out.depth_expected[i], 0.0);
+                    assert_eq!(out.depth_median[i], 0.0);
+                    assert_eq!(out.labels[i], 0);
+                }
+            }
+        }
+    }
+
+    #[test]
     fn a_distorted_camera_draws_a_gaussian_where_its_lens_puts_the_centre() {
         // A small opaque Gaussian far off-axis, seen through strong barrel distortion: its
         // image lies 2.5 px inside the pinhole position, natively and 4× supersampled.
