@@ -182,23 +182,36 @@ impl Entry {
     pub(crate) fn at(&self) -> u32 {
         self.at
     }
+
+    /// Calls `f` with the row-major index of every tile the splat meets in a view
+    /// `tiles_x` tiles wide (most splats meet one).
+    #[inline(always)]
+    pub(crate) fn for_each_tile(&self, tiles_x: usize, mut f: impl FnMut(usize)) {
+        let [x0, y0, x1, y1] = self.tiles.map(usize::from);
+        if x0 == x1 && y0 == y1 {
+            f(y0 * tiles_x + x0);
+            return;
+        }
+        for ty in y0..=y1 {
+            (ty * tiles_x + x0..=ty * tiles_x + x1).for_each(&mut f);
+        }
+    }
 }
 
 /// Splats projected into one camera, front to back: the depth order and the records it
 /// points into, left where the projection wrote them (in cloud order, one part per task),
 /// so sorting moves 16-byte entries, never the 64-byte records.
-#[derive(Default)]
 pub(crate) struct Sorted {
     pub(crate) entries: Vec<Entry>,
     parts: Vec<std::sync::Arc<Part>>,
-    /// Entries per screen tile (row-major; empty when there are none), counted while the
-    /// entries were gathered, for binning.
+    /// Entries per screen tile (row-major), counted while the entries were gathered, for
+    /// binning.
     pub(crate) tile_counts: Vec<u32>,
 }
 
 impl Sorted {
-    /// The union of two front-to-back lists, front to back; at equal depths `a`'s splats
-    /// come first (as if `b`'s cloud were appended to `a`'s).
+    /// The union of two front-to-back lists of the same camera, front to back; at equal
+    /// depths `a`'s splats come first (as if `b`'s cloud were appended to `a`'s).
     pub(crate) fn merge(a: &Sorted, b: &Sorted) -> Sorted {
         let shift = (a.parts.len() as u32) << CHUNK_BITS;
         let mut entries = Vec::with_capacity(a.entries.len() + b.entries.len());
@@ -218,17 +231,13 @@ impl Sorted {
                 j += 1;
             }
         }
-        let tile_counts = if a.tile_counts.is_empty() {
-            b.tile_counts.clone()
-        } else if b.tile_counts.is_empty() {
-            a.tile_counts.clone()
-        } else {
-            a.tile_counts
-                .iter()
-                .zip(&b.tile_counts)
-                .map(|(x, y)| x + y)
-                .collect()
-        };
+        debug_assert_eq!(a.tile_counts.len(), b.tile_counts.len(), "one camera");
+        let tile_counts = a
+            .tile_counts
+            .iter()
+            .zip(&b.tile_counts)
+            .map(|(x, y)| x + y)
+            .collect();
         Sorted {
             entries,
             parts: a.parts.iter().chain(&b.parts).cloned().collect(),
@@ -288,8 +297,6 @@ struct View<'a> {
     distorted: Option<&'a CameraFrame>,
     /// The surfel tangents' rotation, for 2DGS clouds.
     rotation: nalgebra::Matrix3<f32>,
-    /// The image size in pixels.
-    pixels: (i32, i32),
 }
 
 impl<'a> View<'a> {
@@ -321,8 +328,12 @@ impl<'a> View<'a> {
             ly: ((-cy - 0.3 * height) / fy, (height - cy + 0.3 * height) / fy),
             distorted: (!matches!(k.distortion, Distortion::None)).then_some(camera),
             rotation,
-            pixels: (camera.width as i32, camera.height as i32),
         }
+    }
+
+    /// The image size in whole pixels.
+    fn pixels(&self) -> (i32, i32) {
+        (self.width as i32, self.height as i32)
     }
 }
 
@@ -380,8 +391,9 @@ pub(crate) fn project_sorted_with(
         .map(|(parts, view)| {
             let n: usize = parts.iter().map(|p| p.entries.len()).sum();
             let mut entries: Vec<Entry> = Vec::with_capacity(n);
-            let tiles_x = (view.pixels.0 as usize).div_ceil(TILE);
-            let mut tile_counts = vec![0u32; tiles_x * (view.pixels.1 as usize).div_ceil(TILE)];
+            let (w, h) = view.pixels();
+            let tiles_x = (w as usize).div_ceil(TILE);
+            let mut tile_counts = vec![0u32; tiles_x * (h as usize).div_ceil(TILE)];
             for (c, p) in parts.iter().enumerate() {
                 let base = (c as u32) << CHUNK_BITS;
                 for e in &p.entries {
@@ -389,16 +401,7 @@ pub(crate) fn project_sorted_with(
                         at: base | e.at,
                         ..*e
                     });
-                    let [x0, y0, x1, y1] = e.tiles.map(usize::from);
-                    if x0 == x1 && y0 == y1 {
-                        tile_counts[y0 * tiles_x + x0] += 1;
-                        continue;
-                    }
-                    for ty in y0..=y1 {
-                        for count in &mut tile_counts[ty * tiles_x + x0..=ty * tiles_x + x1] {
-                            *count += 1;
-                        }
-                    }
+                    e.for_each_tile(tiles_x, |t| tile_counts[t] += 1);
                 }
             }
             radsort::sort_by_key(&mut entries, |e| e.depth);
@@ -526,25 +529,15 @@ fn project_chunk(
                 );
                 // The tiles its whole-pixel box meets (none: it draws nothing).
                 let [x0, y0, x1, y1] = hot.bounds.map(i32::from);
-                if x1 < 0
-                    || y1 < 0
-                    || x0 >= view.pixels.0
-                    || y0 >= view.pixels.1
-                    || x1 < x0
-                    || y1 < y0
-                {
+                let (w, h) = view.pixels();
+                if x1 < 0 || y1 < 0 || x0 >= w || y0 >= h || x1 < x0 || y1 < y0 {
                     continue;
                 }
                 let tile = |v: i32, size: i32| (v.clamp(0, size - 1) as usize / TILE) as u16;
                 part.entries.push(Entry {
                     depth: hot.depth.to_bits(),
                     at: part.hot.len() as u32,
-                    tiles: [
-                        tile(x0, view.pixels.0),
-                        tile(y0, view.pixels.1),
-                        tile(x1, view.pixels.0),
-                        tile(y1, view.pixels.1),
-                    ],
+                    tiles: [tile(x0, w), tile(y0, h), tile(x1, w), tile(y1, h)],
                 });
                 part.hot.push(hot);
                 if surfel {

@@ -441,24 +441,15 @@ fn composite_with(
     // prefix sums, then fill front to back. Most splats meet one tile.
     let mut start = vec![0usize; tiles_x * tiles_y + 1];
     for t in 0..tiles_x * tiles_y {
-        start[t + 1] = start[t] + sorted.tile_counts.get(t).copied().unwrap_or(0) as usize;
+        start[t + 1] = start[t] + sorted.tile_counts[t] as usize;
     }
     let mut binned = vec![0u32; start[tiles_x * tiles_y]];
     let mut fill = start.clone();
     for e in &sorted.entries {
-        let [x0, y0, x1, y1] = e.tiles.map(usize::from);
-        if x0 == x1 && y0 == y1 {
-            let f = &mut fill[y0 * tiles_x + x0];
-            binned[*f] = e.at();
-            *f += 1;
-            continue;
-        }
-        for ty in y0..=y1 {
-            for f in &mut fill[ty * tiles_x + x0..=ty * tiles_x + x1] {
-                binned[*f] = e.at();
-                *f += 1;
-            }
-        }
+        e.for_each_tile(tiles_x, |t| {
+            binned[fill[t]] = e.at();
+            fill[t] += 1;
+        });
     }
     let bins: Vec<&[u32]> = (0..tiles_x * tiles_y)
         .map(|t| &binned[start[t]..start[t + 1]])
@@ -1003,7 +994,7 @@ impl StaticLayer {
                 options,
             )
             .pop()
-            .unwrap_or_default(),
+            .expect("one projection per camera"),
         );
         let mut cache = self.cache.lock().unwrap_or_else(|e| e.into_inner());
         if cache.len() >= 8 {
