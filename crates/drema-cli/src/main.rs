@@ -363,6 +363,10 @@ enum Bench {
         /// Renderer: cpu (the reference), wgpu (any adapter, lavapipe included) or auto.
         #[arg(long, default_value = "cpu")]
         backend: drema_splat::render::Backend,
+        /// Time the CPU renderer's stages one by one (prepare, project + SH, depth sort,
+        /// binning, tiles) instead of whole calls.
+        #[arg(long)]
+        stages: bool,
     },
 }
 
@@ -428,11 +432,22 @@ fn main() -> ExitCode {
             supersample,
             runs,
             backend,
+            stages,
         }) => report((|| {
             if cfg!(debug_assertions) {
                 eprintln!(
                     "warning: this is a debug build; benchmark a release build (cargo run --release)"
                 );
+            }
+            if stages {
+                if backend != drema_splat::render::Backend::Cpu {
+                    anyhow::bail!("--stages times the CPU renderer's stages; leave out --backend");
+                }
+                println!(
+                    "{}",
+                    drema_splat::bench::stages(gaussians, size, supersample, runs)
+                );
+                return Ok(());
             }
             let (renderer, reason) = drema_splat::render::open(backend)?;
             if let Some(reason) = reason {

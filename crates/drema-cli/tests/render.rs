@@ -67,3 +67,42 @@ fn render_writes_colour_depth_and_label_pngs() {
         "{err}"
     );
 }
+
+#[test]
+fn bench_render_times_whole_calls_or_each_stage() {
+    let small = ["--gaussians", "2000", "--size", "32", "--runs", "1"];
+    let out = run_ok(cli().args(["bench", "render"]).args(small));
+    let text = String::from_utf8(out.stdout).unwrap();
+    assert!(text.contains("2000 Gaussians, 5 views 32×32"), "{text}");
+    assert!(text.contains("ms (median of 1; cpu"), "{text}");
+
+    let out = run_ok(cli().args(["bench", "render", "--stages"]).args(small));
+    let text = String::from_utf8(out.stdout).unwrap();
+    let ms = |name: &str| -> f64 {
+        let line = text.lines().find(|l| l.trim_start().starts_with(name));
+        let line = line.unwrap_or_else(|| panic!("no {name} line in {text}"));
+        line.split_whitespace()
+            .rev()
+            .nth(1)
+            .unwrap()
+            .parse()
+            .unwrap()
+    };
+    let parts = ["prepare", "project + SH", "depth sort", "binning", "tiles"].map(ms);
+    assert!(parts.iter().all(|&t| t > 0.0), "{text}");
+    // The sum line adds the stages' medians (one run: their values, to the printed digit).
+    let sum: f64 = parts.iter().sum();
+    assert!((ms("sum") - sum).abs() <= 0.3, "{text}");
+
+    let out = cli()
+        .args(["bench", "render", "--stages", "--backend", "wgpu"])
+        .args(small)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert!(
+        err.starts_with("error: ") && err.contains("--stages"),
+        "{err}"
+    );
+}

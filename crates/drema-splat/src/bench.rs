@@ -9,9 +9,15 @@ use drema_core::geometry::Pose;
 use nalgebra::{Isometry3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use serde::Serialize;
 
+use rayon::prelude::*;
+
 use crate::SplatError;
 use crate::cloud::{GaussianCloud, SplatKind};
-use crate::render::{CpuRenderer, RenderOptions, Renderer};
+use crate::project::{prepare, project_with};
+use crate::render::{
+    Bins, CpuRenderer, RenderOptions, RenderOutput, Renderer, TILE, composite_bins, downsample,
+    scaled,
+};
 
 /// A deterministic pseudo-random table-top cloud of `n` Gaussians (degree-3 SH).
 pub fn random_scene(n: usize, seed: u64) -> GaussianCloud {
@@ -200,5 +206,177 @@ impl std::fmt::Display for RenderBenchmark {
             self.runs,
             self.backend
         )
+    }
+}
+
+/// Where a CPU render call's time goes: the median over runs of each stage, seconds. The
+/// stages run one after another over all views (each one parallel inside), where
+/// [`crate::render::render`] overlaps the views' binning and compositing, so their sum is
+/// close to, not equal to, a call's time.
+#[derive(Debug, Clone, Serialize)]
+pub struct StageBenchmark {
+    /// Gaussians in the scene.
+    pub gaussians: usize,
+    /// View size, pixels (square).
+    pub size: u32,
+    /// Supersampling factor.
+    pub supersample: u32,
+    /// Views per call.
+    pub views: usize,
+    /// Runs measured.
+    pub runs: usize,
+    /// rayon worker threads.
+    pub threads: usize,
+    /// Covariances, opacities and extents from the cloud (once per call).
+    pub prepare_s: f64,
+    /// Projection, footprints and view-dependent colour of every Gaussian in every view.
+    pub project_s: f64,
+    /// Per view, the entries gathered (counting each one's tiles) and radix-sorted by depth.
+    pub sort_s: f64,
+    /// Per view, the splats binned into screen tiles in depth order.
+    pub bin_s: f64,
+    /// Per tile, block culling, compositing and the supersampling reduction; the image
+    /// assembled.
+    pub composite_s: f64,
+    /// Median of the runs' stage sums.
+    pub total_s: f64,
+}
+
+/// [`crate::render::render`] stage by stage, adding each stage's wall time to `times`
+/// (prepare, project, sort, bin, composite); the same outputs.
+fn render_by_stages(
+    cloud: &GaussianCloud,
+    cameras: &[CameraFrame],
+    options: &RenderOptions,
+    times: &mut [f64; 5],
+) -> Vec<RenderOutput> {
+    let arch = pulp::Arch::new();
+    let mut clock = Instant::now();
+    let mut lap = |stage: usize| {
+        let now = Instant::now();
+        times[stage] += (now - clock).as_secs_f64();
+        clock = now;
+    };
+    let prepared = prepare(cloud);
+    let k = options.supersample.max(1);
+    let big: Vec<CameraFrame> = cameras.iter().map(|c| scaled(c, k)).collect();
+    lap(0);
+    let projected = project_with(arch, cloud, &prepared, &big, options);
+    lap(1);
+    let sorted = projected.sort();
+    lap(2);
+    let bins: Vec<Bins> = sorted
+        .par_iter()
+        .zip(&big)
+        .map(|(s, camera)| Bins::new(s, camera))
+        .collect();
+    lap(3);
+    let k = k as usize;
+    let out = sorted
+        .par_iter()
+        .zip(&bins)
+        .zip(&big)
+        .map(|((s, b), camera)| {
+            if TILE % k == 0 {
+                composite_bins(arch, s, b, camera, options, k)
+            } else {
+                let full = composite_bins(arch, s, b, camera, options, 1);
+                let (w, h) = (camera.width / k as u32, camera.height / k as u32);
+                downsample(full, k, w, h)
+            }
+        })
+        .collect();
+    lap(4);
+    out
+}
+
+/// Renders the benchmark scene's five views `runs` times stage by stage on the CPU reference
+/// renderer and reports each stage's median.
+pub fn stages(gaussians: usize, size: u32, supersample: u32, runs: usize) -> StageBenchmark {
+    let cloud = random_scene(gaussians, 1);
+    let cams = cameras(size);
+    let options = RenderOptions {
+        supersample,
+        ..Default::default()
+    };
+    let _warm = render_by_stages(&cloud, &cams, &options, &mut [0.0; 5]);
+    let runs = runs.max(1);
+    let mut per_stage: Vec<Vec<f64>> = (0..6).map(|_| Vec::with_capacity(runs)).collect();
+    for _ in 0..runs {
+        let mut times = [0.0; 5];
+        std::hint::black_box(render_by_stages(&cloud, &cams, &options, &mut times));
+        for (all, t) in per_stage.iter_mut().zip(times) {
+            all.push(t);
+        }
+        per_stage[5].push(times.iter().sum());
+    }
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let m: Vec<f64> = per_stage.iter_mut().map(median).collect();
+    StageBenchmark {
+        gaussians,
+        size,
+        supersample,
+        views: cams.len(),
+        runs,
+        threads: rayon::current_num_threads(),
+        prepare_s: m[0],
+        project_s: m[1],
+        sort_s: m[2],
+        bin_s: m[3],
+        composite_s: m[4],
+        total_s: m[5],
+    }
+}
+
+impl std::fmt::Display for StageBenchmark {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        writeln!(
+            f,
+            "{:>8} Gaussians, {} views {}×{} at {}× supersampling, by stage (medians of {}; cpu, {} threads):",
+            self.gaussians,
+            self.views,
+            self.size,
+            self.size,
+            self.supersample,
+            self.runs,
+            self.threads
+        )?;
+        for (name, s) in [
+            ("prepare", self.prepare_s),
+            ("project + SH", self.project_s),
+            ("depth sort", self.sort_s),
+            ("binning", self.bin_s),
+            ("tiles (cull, composite, reduce)", self.composite_s),
+        ] {
+            writeln!(f, "  {name:<32} {:8.1} ms", s * 1e3)?;
+        }
+        write!(f, "  {:<32} {:8.1} ms", "sum", self.total_s * 1e3)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_stages_render_exactly_what_a_render_call_does() {
+        let cloud = random_scene(3000, 7);
+        for supersample in [1, 3, 4] {
+            let cams = cameras(32);
+            let options = RenderOptions {
+                supersample,
+                ..Default::default()
+            };
+            let mut times = [0.0; 5];
+            let staged = render_by_stages(&cloud, &cams, &options, &mut times);
+            let whole = crate::render::render(&cloud, &cams, &options);
+            assert_eq!(staged.len(), cams.len());
+            assert!(staged == whole, "supersampling {supersample}");
+            assert!(whole.iter().any(|o| o.alpha.iter().any(|&a| a > 0.5)));
+            assert!(times.iter().all(|&t| t > 0.0), "{times:?}");
+        }
     }
 }

@@ -366,6 +366,25 @@ pub(crate) fn project_sorted_with(
     cameras: &[CameraFrame],
     options: &RenderOptions,
 ) -> Vec<Sorted> {
+    project_with(arch, cloud, prepared, cameras, options).sort()
+}
+
+/// The first half of [`project_sorted`]: every camera's records and entries, in cloud order.
+pub(crate) struct Projected<'a> {
+    views: Vec<View<'a>>,
+    /// Per view, the parallel tasks' parts in cloud order.
+    by_view: Vec<Vec<std::sync::Arc<Part>>>,
+}
+
+/// Projects the cloud into every camera (the records and entries of [`project_sorted`], not
+/// yet in depth order).
+pub(crate) fn project_with<'a>(
+    arch: pulp::Arch,
+    cloud: &GaussianCloud,
+    prepared: &[Prepared],
+    cameras: &'a [CameraFrame],
+    options: &RenderOptions,
+) -> Projected<'a> {
     let views: Vec<View> = cameras.iter().map(|c| View::new(c, options)).collect();
     let parts: Vec<Vec<Part>> = (0..cloud.len().div_ceil(CHUNK))
         .into_par_iter()
@@ -385,33 +404,41 @@ pub(crate) fn project_sorted_with(
             by_view[v].push(std::sync::Arc::new(part));
         }
     }
-    by_view
-        .into_par_iter()
-        .zip(&views)
-        .map(|(parts, view)| {
-            let n: usize = parts.iter().map(|p| p.entries.len()).sum();
-            let mut entries: Vec<Entry> = Vec::with_capacity(n);
-            let (w, h) = view.pixels();
-            let tiles_x = (w as usize).div_ceil(TILE);
-            let mut tile_counts = vec![0u32; tiles_x * (h as usize).div_ceil(TILE)];
-            for (c, p) in parts.iter().enumerate() {
-                let base = (c as u32) << CHUNK_BITS;
-                for e in &p.entries {
-                    entries.push(Entry {
-                        at: base | e.at,
-                        ..*e
-                    });
-                    e.for_each_tile(tiles_x, |t| tile_counts[t] += 1);
+    Projected { views, by_view }
+}
+
+impl Projected<'_> {
+    /// The second half of [`project_sorted`]: per view, the entries gathered (counting the
+    /// tiles each meets) and radix-sorted by depth.
+    pub(crate) fn sort(self) -> Vec<Sorted> {
+        self.by_view
+            .into_par_iter()
+            .zip(&self.views)
+            .map(|(parts, view)| {
+                let n: usize = parts.iter().map(|p| p.entries.len()).sum();
+                let mut entries: Vec<Entry> = Vec::with_capacity(n);
+                let (w, h) = view.pixels();
+                let tiles_x = (w as usize).div_ceil(TILE);
+                let mut tile_counts = vec![0u32; tiles_x * (h as usize).div_ceil(TILE)];
+                for (c, p) in parts.iter().enumerate() {
+                    let base = (c as u32) << CHUNK_BITS;
+                    for e in &p.entries {
+                        entries.push(Entry {
+                            at: base | e.at,
+                            ..*e
+                        });
+                        e.for_each_tile(tiles_x, |t| tile_counts[t] += 1);
+                    }
                 }
-            }
-            radsort::sort_by_key(&mut entries, |e| e.depth);
-            Sorted {
-                entries,
-                parts,
-                tile_counts,
-            }
-        })
-        .collect()
+                radsort::sort_by_key(&mut entries, |e| e.depth);
+                Sorted {
+                    entries,
+                    parts,
+                    tile_counts,
+                }
+            })
+            .collect()
+    }
 }
 
 /// [`project_chunk`] as a [`pulp::WithSimd`] operation, compiled once per instruction set.

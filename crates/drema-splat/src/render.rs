@@ -426,6 +426,51 @@ fn composite_with(
         let (w, h) = (camera.width / k as u32, camera.height / k as u32);
         return downsample(big, k, w, h);
     }
+    composite_bins(arch, sorted, &Bins::new(sorted, camera), camera, options, k)
+}
+
+/// Every tile's splats, front to back, as one flat array: tile t's are
+/// `binned[start[t]..start[t + 1]]` ([`Entry::at`](crate::project::Entry::at) values),
+/// tiles row-major.
+pub(crate) struct Bins {
+    start: Vec<usize>,
+    binned: Vec<u32>,
+}
+
+impl Bins {
+    /// Bins the front-to-back `sorted` splats into the tiles of `camera` (the view at the
+    /// resolution it is composited at): the counts per tile (taken while the entries were
+    /// gathered), prefix sums, then a fill in depth order. Most splats meet one tile.
+    pub(crate) fn new(sorted: &Sorted, camera: &CameraFrame) -> Self {
+        let tiles_x = (camera.width as usize).div_ceil(TILE);
+        let tiles = sorted.tile_counts.len();
+        let mut start = vec![0usize; tiles + 1];
+        for t in 0..tiles {
+            start[t + 1] = start[t] + sorted.tile_counts[t] as usize;
+        }
+        let mut binned = vec![0u32; start[tiles]];
+        let mut fill = start.clone();
+        for e in &sorted.entries {
+            e.for_each_tile(tiles_x, |t| {
+                binned[fill[t]] = e.at();
+                fill[t] += 1;
+            });
+        }
+        Self { start, binned }
+    }
+}
+
+/// Composites the binned splats of `sorted` tile by tile (in parallel) and returns the view
+/// area-averaged down by `k` (a divisor of [`TILE`]).
+pub(crate) fn composite_bins(
+    arch: pulp::Arch,
+    sorted: &Sorted,
+    bins: &Bins,
+    camera: &CameraFrame,
+    options: &RenderOptions,
+    k: usize,
+) -> RenderOutput {
+    debug_assert!(TILE % k == 0);
     let (w, h) = (camera.width as usize, camera.height as usize);
     let intr = &camera.intrinsics;
     let ray = (
@@ -435,24 +480,9 @@ fn composite_with(
         intr.cy as f32,
     );
     let tiles_x = w.div_ceil(TILE);
-    let tiles_y = h.div_ceil(TILE);
     let splats = sorted.splats();
-    // Bins as one flat array: the counts per tile (taken while the entries were gathered),
-    // prefix sums, then fill front to back. Most splats meet one tile.
-    let mut start = vec![0usize; tiles_x * tiles_y + 1];
-    for t in 0..tiles_x * tiles_y {
-        start[t + 1] = start[t] + sorted.tile_counts[t] as usize;
-    }
-    let mut binned = vec![0u32; start[tiles_x * tiles_y]];
-    let mut fill = start.clone();
-    for e in &sorted.entries {
-        e.for_each_tile(tiles_x, |t| {
-            binned[fill[t]] = e.at();
-            fill[t] += 1;
-        });
-    }
-    let bins: Vec<&[u32]> = (0..tiles_x * tiles_y)
-        .map(|t| &binned[start[t]..start[t + 1]])
+    let bins: Vec<&[u32]> = (0..bins.start.len() - 1)
+        .map(|t| &bins.binned[bins.start[t]..bins.start[t + 1]])
         .collect();
     // Runtime dispatch: the tile loop is compiled for AVX-512, AVX2 and the baseline, and
     // runs on `arch` (the widest this CPU has). The results are the same on each: the lane
