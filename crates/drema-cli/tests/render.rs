@@ -100,9 +100,9 @@ fn bench_render_times_whole_calls_or_each_stage() {
         .output()
         .unwrap();
     assert!(!out.status.success());
+    // (A debug build warns first that it is one.)
     let err = String::from_utf8(out.stderr).unwrap();
-    assert!(
-        err.starts_with("error: ") && err.contains("--stages"),
-        "{err}"
-    );
+    let error = err.lines().find(|l| l.starts_with("error: "));
+    assert!(error.is_some_and(|l| l.contains("--stages")), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
 }
