@@ -15,8 +15,7 @@ use crate::SplatError;
 use crate::cloud::{GaussianCloud, SplatKind};
 use crate::project::{prepare, project_with};
 use crate::render::{
-    Bins, CpuRenderer, RenderOptions, RenderOutput, Renderer, TILE, composite_bins, downsample,
-    scaled,
+    Bins, CpuRenderer, RenderOptions, RenderOutput, Renderer, composite_bins, scaled,
 };
 
 /// A deterministic pseudo-random table-top cloud of `n` Gaussians (degree-3 SH).
@@ -271,20 +270,11 @@ fn render_by_stages(
         .map(|(s, camera)| Bins::new(s, camera))
         .collect();
     lap(3);
-    let k = k as usize;
     let out = sorted
         .par_iter()
         .zip(&bins)
         .zip(&big)
-        .map(|((s, b), camera)| {
-            if TILE % k == 0 {
-                composite_bins(arch, s, b, camera, options, k)
-            } else {
-                let full = composite_bins(arch, s, b, camera, options, 1);
-                let (w, h) = (camera.width / k as u32, camera.height / k as u32);
-                downsample(full, k, w, h)
-            }
-        })
+        .map(|((s, b), camera)| composite_bins(arch, s, b, camera, options, k as usize))
         .collect();
     lap(4);
     out

@@ -8,8 +8,8 @@
 //! write, SuperSplat's compressed.ply), [`sh`] (spherical harmonics and their rotation),
 //! [`render`] (the CPU renderer: 3DGS EWA and 2DGS ray–surfel), [`filter`] (depth post-filters),
 //! [`tsdf`] (TSDF fusion and closed marching-cubes meshes), [`recon`] (surfel Gaussians from
-//! RGB-D) and [`bench`](mod@bench); the wgpu backend is [`gpu`]. Still to come: the CPU
-//! renderer's speed target (issue \[4\]).
+//! RGB-D) and [`bench`](mod@bench); the wgpu backend is [`gpu`]. The CPU renderer's
+//! 50 ms benchmark target (issue \[4\]) is out of reach of a 2-core CPU (docs/performance.md).
 
 pub mod bench;
 pub mod cloud;

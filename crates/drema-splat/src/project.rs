@@ -355,18 +355,7 @@ pub(crate) fn project_sorted(
     cameras: &[CameraFrame],
     options: &RenderOptions,
 ) -> Vec<Sorted> {
-    project_sorted_with(pulp::Arch::new(), cloud, prepared, cameras, options)
-}
-
-/// [`project_sorted`] on the instruction set `arch` (tests compare them).
-pub(crate) fn project_sorted_with(
-    arch: pulp::Arch,
-    cloud: &GaussianCloud,
-    prepared: &[Prepared],
-    cameras: &[CameraFrame],
-    options: &RenderOptions,
-) -> Vec<Sorted> {
-    project_with(arch, cloud, prepared, cameras, options).sort()
+    project_with(pulp::Arch::new(), cloud, prepared, cameras, options).sort()
 }
 
 /// The first half of [`project_sorted`]: every camera's records and entries, in cloud order.
@@ -376,8 +365,8 @@ pub(crate) struct Projected<'a> {
     by_view: Vec<Vec<std::sync::Arc<Part>>>,
 }
 
-/// Projects the cloud into every camera (the records and entries of [`project_sorted`], not
-/// yet in depth order).
+/// Projects the cloud into every camera on the instruction set `arch` (the records and
+/// entries of [`project_sorted`], not yet in depth order; tests compare instruction sets).
 pub(crate) fn project_with<'a>(
     arch: pulp::Arch,
     cloud: &GaussianCloud,

@@ -419,13 +419,6 @@ fn composite_with(
     options: &RenderOptions,
     k: usize,
 ) -> RenderOutput {
-    let k = k.max(1);
-    if TILE % k != 0 {
-        // Tiles do not split into whole output pixels: downsample the full image.
-        let big = composite_with(arch, sorted, camera, options, 1);
-        let (w, h) = (camera.width / k as u32, camera.height / k as u32);
-        return downsample(big, k, w, h);
-    }
     composite_bins(arch, sorted, &Bins::new(sorted, camera), camera, options, k)
 }
 
@@ -461,7 +454,7 @@ impl Bins {
 }
 
 /// Composites the binned splats of `sorted` tile by tile (in parallel) and returns the view
-/// area-averaged down by `k` (a divisor of [`TILE`]).
+/// area-averaged down by `k`.
 pub(crate) fn composite_bins(
     arch: pulp::Arch,
     sorted: &Sorted,
@@ -470,7 +463,13 @@ pub(crate) fn composite_bins(
     options: &RenderOptions,
     k: usize,
 ) -> RenderOutput {
-    debug_assert!(TILE % k == 0);
+    let k = k.max(1);
+    if TILE % k != 0 {
+        // Tiles do not split into whole output pixels: downsample the full image.
+        let big = composite_bins(arch, sorted, bins, camera, options, 1);
+        let (w, h) = (camera.width / k as u32, camera.height / k as u32);
+        return downsample(big, k, w, h);
+    }
     let (w, h) = (camera.width as usize, camera.height as usize);
     let intr = &camera.intrinsics;
     let ray = (
@@ -619,9 +618,9 @@ fn min(a: f32, b: f32) -> f32 {
 /// lanes. The exponent is a concave quadratic, so over a block's pixel-centre box it peaks at
 /// the splat's centre when that is inside, and otherwise on an edge that faces the centre (on
 /// the segment from any other point to the centre the exponent only grows, and that segment
-/// crosses such an edge), at that edge's own peak clamped to the edge. Both candidate edges pass through the
-/// box point nearest the centre, so two evaluations cover every case. Conservative by 1e−3
-/// in log2 alpha (the per-pixel test decides exactly).
+/// crosses such an edge), at that edge's own peak clamped to the edge. Both candidate edges
+/// pass through the box point nearest the centre, so two evaluations cover every case.
+/// Conservative by 1e−3 in log2 alpha (the per-pixel test decides exactly).
 #[inline(always)]
 fn ellipse_blocks(s: &Hot, mean: [f32; 2]) -> [bool; TILE] {
     let [ka, kb, kc] = s.k;
@@ -1168,13 +1167,9 @@ mod tests {
         };
         // The whole pipeline, projection and compositing, on each instruction set.
         let wide_views = project_sorted(&cloud, &prepared, &cameras, &options);
-        let scalar_views = crate::project::project_sorted_with(
-            pulp::Arch::Scalar,
-            &cloud,
-            &prepared,
-            &cameras,
-            &options,
-        );
+        let scalar_views =
+            crate::project::project_with(pulp::Arch::Scalar, &cloud, &prepared, &cameras, &options)
+                .sort();
         for ((camera, sorted), scalar_sorted) in cameras.iter().zip(&wide_views).zip(&scalar_views)
         {
             let wide = composite_with(pulp::Arch::new(), sorted, camera, &options, 1);
