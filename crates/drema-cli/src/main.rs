@@ -13,11 +13,11 @@ use drema_core::format::{EpisodeReader, EpisodeSummary, WriteOptions, write_epis
 use drema_sim::build::{BuildEvent, BuildOptions, build};
 use drema_sim::execute::{ExecutionOptions, execute_keyframes};
 use drema_sim::imagine::{CandidateSource, GenerateEvent, GenerateOptions, generate, prepare_demo};
-use drema_sim::record::{
+use drema_sim::world::WorldModel;
+use drema_tasks::record::{
     CameraRig, RecordOptions, ScanOptions, SceneView, record_demo, record_scan,
 };
-use drema_sim::tasks::{Placement, TaskKind, expert_success};
-use drema_sim::world::WorldModel;
+use drema_tasks::tasks::{Placement, TaskKind, expert_success};
 use indicatif::{ProgressBar, ProgressStyle};
 
 /// drema turns a few robot demonstrations into many verified new ones.
@@ -418,7 +418,7 @@ fn main() -> ExitCode {
                 );
             }
             let dir = tempfile::tempdir()?;
-            let b = drema_sim::bench::run_generate(candidates, dir.path())?;
+            let b = drema_tasks::bench::run_generate(candidates, dir.path())?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&b)?);
             } else {
@@ -894,7 +894,7 @@ fn tasks(command: Tasks) -> anyhow::Result<()> {
                 })?;
                 bar.finish_and_clear();
                 let (report, previews) =
-                    drema_sim::quality::assess(&instance, &world, &options.policy_cameras)?;
+                    drema_tasks::quality::assess(&instance, &world, &options.policy_cameras)?;
                 if let Some(dir) = &out {
                     std::fs::create_dir_all(dir)
                         .with_context(|| format!("creating {}", dir.display()))?;
@@ -902,7 +902,7 @@ fn tasks(command: Tasks) -> anyhow::Result<()> {
                     for (camera, a, b) in &previews {
                         write_atomically(
                             &dir.join(format!("{}_{camera}.png", t.name())),
-                            &drema_sim::quality::side_by_side(a, b).to_png(),
+                            &drema_tasks::quality::side_by_side(a, b).to_png(),
                         )?;
                     }
                 }
@@ -958,7 +958,7 @@ fn tasks(command: Tasks) -> anyhow::Result<()> {
                     CandidateSource::Random { count }
                 });
                 let start = Instant::now();
-                let r = drema_sim::quality::fidelity(t, demos, seed, source)?;
+                let r = drema_tasks::quality::fidelity(t, demos, seed, source)?;
                 if !json {
                     println!(
                         "{:<14} {} demos, {} candidates, {} accepted, {} succeed in reality: {:5.1} %  ({:.0} s)",
@@ -1055,7 +1055,7 @@ fn render_ply(
 ) -> anyhow::Result<()> {
     use drema_core::camera::{CameraFrame, PinholeIntrinsics};
     use drema_core::image::RgbImage;
-    use drema_sim::record::look_at;
+    use drema_tasks::record::look_at;
     use nalgebra::{Point3, Vector3};
     for (name, v) in [("--eye", &eye), ("--target", &target)] {
         if let Some(v) = v {

@@ -9,17 +9,7 @@ use crate::geometry::Pose;
 use crate::image::{DepthImage, MaskImage, RgbImage};
 use crate::transform::EquivariantTransform;
 
-/// One keyframe action as in PerAct/RLBench: where the TCP (between the fingertips) must be,
-/// whether the gripper is open there, and whether the motion to it may ignore collisions.
-#[derive(Debug, Clone, PartialEq)]
-pub struct KeyframeAction {
-    /// `T_world_tcp`: the tool centre point's target pose in the world frame.
-    pub t_world_tcp: Pose,
-    /// `true` = open the gripper at this keyframe, `false` = close it.
-    pub gripper_open: bool,
-    /// Plan the motion to this keyframe without collision checking (RLBench semantics).
-    pub ignore_collisions: bool,
-}
+pub use crate::action::KeyframeAction;
 
 /// Joint positions (rad for revolute joints, m for prismatic) and optionally velocities and
 /// efforts, by joint name; the vectors are parallel to `names`.

@@ -7,6 +7,7 @@
 //! x, y, z, w; a pose `T_a_b` maps frame-b coordinates into frame a; cameras use the OpenCV
 //! optical frame and are posed by `T_world_camera`; MCAP timestamps are u64 nanoseconds.
 
+pub mod action;
 pub mod camera;
 pub mod episode;
 pub mod format;

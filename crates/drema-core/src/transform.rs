@@ -9,7 +9,7 @@ use rand_chacha::ChaCha8Rng;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use crate::episode::KeyframeAction;
+use crate::action::KeyframeAction;
 use crate::geometry::{Pose, rotation_about_vertical_axis};
 
 /// A world-frame rigid transform applied to a demonstration, as stored in episode metadata.

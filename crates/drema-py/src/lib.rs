@@ -455,9 +455,9 @@ fn generate(
     })
 }
 
-fn task_of(name: &str) -> PyResult<drema_sim::tasks::TaskKind> {
-    drema_sim::tasks::TaskKind::from_name(name).ok_or_else(|| {
-        let names: Vec<&str> = drema_sim::tasks::TaskKind::ALL
+fn task_of(name: &str) -> PyResult<drema_tasks::tasks::TaskKind> {
+    drema_tasks::tasks::TaskKind::from_name(name).ok_or_else(|| {
+        let names: Vec<&str> = drema_tasks::tasks::TaskKind::ALL
             .iter()
             .map(|t| t.name())
             .collect();
@@ -484,7 +484,7 @@ fn tasks_record(
     py.detach(|| -> PyResult<Vec<PathBuf>> {
         std::fs::create_dir_all(&out)
             .map_err(|e| DremaError::new_err(format!("{}: {e}", out.display())))?;
-        let mut options = drema_sim::record::RecordOptions::default();
+        let mut options = drema_tasks::record::RecordOptions::default();
         options.cameras.width = size;
         options.cameras.height = size;
         let mut files = Vec::new();
@@ -493,9 +493,9 @@ fn tasks_record(
             let instance = task.instance(
                 i as u32 % task.variations(),
                 s,
-                drema_sim::tasks::Placement::InDistribution,
+                drema_tasks::tasks::Placement::InDistribution,
             );
-            let demo = drema_sim::record::record_demo(&instance, &options).map_err(sim_err)?;
+            let demo = drema_tasks::record::record_demo(&instance, &options).map_err(sim_err)?;
             if demo.success.is_ok() {
                 let path = out.join(format!("{}_{s:06}.mcap", task.name()));
                 drema_core::format::write_episode(&path, &demo.episode, &Default::default())
@@ -513,9 +513,13 @@ fn tasks_record(
 fn tasks_scan(py: Python<'_>, task: &str, out: PathBuf, seed: u64, variation: u32) -> PyResult<()> {
     let task = task_of(task)?;
     py.detach(|| -> PyResult<()> {
-        let instance = task.instance(variation, seed, drema_sim::tasks::Placement::InDistribution);
+        let instance = task.instance(
+            variation,
+            seed,
+            drema_tasks::tasks::Placement::InDistribution,
+        );
         let scan =
-            drema_sim::record::record_scan(&instance, &Default::default()).map_err(sim_err)?;
+            drema_tasks::record::record_scan(&instance, &Default::default()).map_err(sim_err)?;
         drema_core::format::write_episode(&out, &scan, &Default::default()).map_err(format_err)
     })
 }
@@ -526,8 +530,8 @@ struct PyPolicy {
     error: Option<PyErr>,
 }
 
-impl drema_sim::evaluate::Policy for PyPolicy {
-    fn act(&mut self, o: &drema_sim::evaluate::PolicyObservation<'_>) -> Option<KeyframeAction> {
+impl drema_tasks::evaluate::Policy for PyPolicy {
+    fn act(&mut self, o: &drema_tasks::evaluate::PolicyObservation<'_>) -> Option<KeyframeAction> {
         if self.error.is_some() {
             return None;
         }
@@ -592,21 +596,21 @@ fn tasks_evaluate(
     size: u32,
 ) -> PyResult<String> {
     let task = task_of(task)?;
-    let placement: drema_sim::tasks::Placement = placement
+    let placement: drema_tasks::tasks::Placement = placement
         .parse()
         .map_err(|e: String| DremaError::new_err(e))?;
     let mut wrapped = PyPolicy {
         callable: policy,
         error: None,
     };
-    let mut options = drema_sim::evaluate::EvaluationOptions {
+    let mut options = drema_tasks::evaluate::EvaluationOptions {
         max_keyframes,
         ..Default::default()
     };
     options.cameras.width = size;
     options.cameras.height = size;
     let result = py.detach(|| {
-        drema_sim::evaluate::evaluate(&mut wrapped, task, episodes, seed, placement, &options)
+        drema_tasks::evaluate::evaluate(&mut wrapped, task, episodes, seed, placement, &options)
     });
     if let Some(e) = wrapped.error {
         return Err(e);

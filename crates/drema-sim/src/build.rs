@@ -109,15 +109,15 @@ pub struct BuildOptions {
 
 impl Default for BuildOptions {
     fn default() -> Self {
-        let scene = crate::tasks::TaskKind::SlideBlock
-            .instance(0, 0, crate::tasks::Placement::InDistribution)
-            .build_scene()
-            .ok();
-        let rig = crate::record::CameraRig {
+        // The rig's fixed cameras: without a wrist camera its frames do not depend on the
+        // robot's pose, so an empty scene gives them.
+        let rig = crate::rig::CameraRig {
             wrist: None,
             ..Default::default()
         };
-        let policy_cameras = scene.map(|s| rig.frames(&s)).unwrap_or_default();
+        let policy_cameras = rig.frames(&crate::physics::Scene::new(
+            &crate::physics::SceneOptions::default(),
+        ));
         Self {
             min_views: 8,
             min_pose_agreement: 0.5,

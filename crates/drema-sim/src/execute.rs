@@ -14,6 +14,10 @@ use crate::SimError;
 use crate::physics::Scene;
 use crate::robot::IkOptions;
 
+/// Seconds a scene settles after the last keyframe before its objects are checked (the
+/// reference tasks' success and `generate`'s verification alike).
+pub const SETTLE_S: f64 = 0.5;
+
 /// How keyframes are executed; defaults follow DESIGN.md's reached criteria.
 #[derive(Debug, Clone)]
 pub struct ExecutionOptions {

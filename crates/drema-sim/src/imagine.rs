@@ -31,9 +31,10 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::SimError;
+use crate::execute::SETTLE_S;
 use crate::execute::{ExecutionOptions, execute_keyframes};
 use crate::physics::{MassSpec, ObjectSpec, SceneOptions, Shape};
-use crate::tasks::{ROBOT_LABEL, SETTLE_S};
+use crate::world::ROBOT_LABEL;
 use crate::world::{WorldModel, append};
 
 /// Where the candidates of a demo come from.

@@ -1,15 +1,15 @@
 //! drema-sim: the Rapier world — table, objects from primitives or meshes, a URDF robot as a
 //! multibody, IK, keyframe execution and grasping by friction — the world model (physics plus
-//! bound Gaussians), its `build` from a scan and the `generate` pipeline, the reference task
-//! suite and the independent triangle-mesh renderer of the reference scenes. It
-//! converts between drema-core's f64 nalgebra geometry and rapier's f32 glam types, and nowhere
-//! else does. It parses no CLI flags and touches no Python.
+//! bound Gaussians), its `build` from a scan and the `generate` pipeline. It converts between
+//! drema-core's f64 nalgebra geometry and rapier's f32 glam types, and nowhere else does. It
+//! parses no CLI flags, touches no Python and never imports the reference suite (`drema-tasks`,
+//! which builds on it).
 //!
 //! Modules: [`robot`] (URDF, kinematic chain, IK), [`physics`] (the rapier scene),
 //! [`execute`] (keyframe execution and trajectory recording), [`world`] (the world model and its
 //! directory), [`build`] (scan → world model), [`imagine`] (`generate`), [`report`] (the
-//! dataset report), [`quality`] (world models and imagined episodes against a reference task's
-//! ground truth), [`tasks`], [`record`], [`reality`], [`evaluate`], [`bench`](mod@bench).
+//! dataset report), [`rig`] (the default policy cameras), [`bench`](mod@bench) (the simulation
+//! benchmark).
 //!
 //! Limitations: URDF `mimic` is not simulated by rapier, so gripper joints are driven
 //! together by drema; `ignore_collisions` does not change the straight-line Cartesian
@@ -18,16 +18,12 @@
 pub mod bench;
 pub mod build;
 mod convert;
-pub mod evaluate;
 pub mod execute;
 pub mod imagine;
 pub mod physics;
-pub mod quality;
-pub mod reality;
-pub mod record;
 pub mod report;
+pub mod rig;
 pub mod robot;
-pub mod tasks;
 pub mod world;
 
 use std::path::PathBuf;

@@ -23,7 +23,10 @@ use serde::{Deserialize, Serialize};
 use crate::SimError;
 use crate::physics::{ColliderKind, MassSpec, ObjectSpec, Scene, SceneOptions, Shape, TableSpec};
 use crate::robot::{PackageResolver, RobotConfig, RobotModel};
-use crate::tasks::ROBOT_LABEL;
+
+/// Instance label of the robot in masks and Gaussian labels (objects are 1, 2, …; the table and
+/// background 0).
+pub const ROBOT_LABEL: u16 = 1000;
 
 /// The manifest's `format` string.
 pub const WORLD_FORMAT: &str = "drema.world";

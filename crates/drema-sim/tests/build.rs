@@ -6,9 +6,9 @@ use std::sync::OnceLock;
 use drema_core::episode::Episode;
 use drema_sim::build::{BuildError, BuildOptions, build};
 use drema_sim::physics::SceneOptions;
-use drema_sim::record::{ScanOptions, record_scan};
-use drema_sim::tasks::{Placement, TaskInstance, TaskKind};
 use drema_sim::world::WorldModel;
+use drema_tasks::record::{ScanOptions, record_scan};
+use drema_tasks::tasks::{Placement, TaskInstance, TaskKind};
 use nalgebra::{Point3, UnitQuaternion, Vector3};
 
 fn scan_options() -> ScanOptions {
@@ -44,7 +44,7 @@ fn no_progress() -> impl FnMut(drema_sim::build::BuildEvent) {
 fn the_objects_of_a_scan_come_back_where_they_are_with_closed_meshes() {
     let (instance, _, world) = slide_block();
     let (report, _) =
-        drema_sim::quality::assess(instance, world, &BuildOptions::default().policy_cameras)
+        drema_tasks::quality::assess(instance, world, &BuildOptions::default().policy_cameras)
             .expect("assess");
     assert_eq!(world.objects.len(), instance.objects.len());
     for (o, truth) in report.objects.iter().zip(&instance.objects) {

@@ -10,9 +10,9 @@ use drema_sim::build::{BuildOptions, build};
 use drema_sim::imagine::{
     Augmentations, CandidateSource, DemoContext, GenerateOptions, generate, prepare_demo,
 };
-use drema_sim::record::{RecordOptions, ScanOptions, record_demo, record_scan};
-use drema_sim::tasks::{Placement, TaskKind};
 use drema_sim::world::WorldModel;
+use drema_tasks::record::{RecordOptions, ScanOptions, record_demo, record_scan};
+use drema_tasks::tasks::{Placement, TaskKind};
 
 fn setup() -> &'static (WorldModel, DemoContext) {
     static CELL: OnceLock<(WorldModel, DemoContext)> = OnceLock::new();

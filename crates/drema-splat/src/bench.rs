@@ -13,10 +13,10 @@ use rayon::prelude::*;
 
 use crate::SplatError;
 use crate::cloud::{GaussianCloud, SplatKind};
-use crate::project::{prepare, project_with};
-use crate::render::{
-    Bins, CpuRenderer, RenderOptions, RenderOutput, Renderer, composite_bins, scaled,
-};
+use crate::render::project::{prepare, project_with};
+use crate::render::supersample::scaled;
+use crate::render::tiles::{Bins, composite_bins};
+use crate::render::{CpuRenderer, RenderOptions, RenderOutput, Renderer};
 
 /// A deterministic pseudo-random table-top cloud of `n` Gaussians (degree-3 SH).
 pub fn random_scene(n: usize, seed: u64) -> GaussianCloud {

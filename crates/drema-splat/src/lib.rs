@@ -8,15 +8,13 @@
 //! write, SuperSplat's compressed.ply), [`sh`] (spherical harmonics and their rotation),
 //! [`render`] (the CPU renderer: 3DGS EWA and 2DGS ray–surfel), [`filter`] (depth post-filters),
 //! [`tsdf`] (TSDF fusion and closed marching-cubes meshes), [`recon`] (surfel Gaussians from
-//! RGB-D) and [`bench`](mod@bench); the wgpu backend is [`gpu`]. The CPU renderer's
+//! RGB-D) and [`bench`](mod@bench); the wgpu backend is [`render::gpu`]. The CPU renderer's
 //! 50 ms benchmark target (issue \[4\]) is out of reach of a 2-core CPU (docs/performance.md).
 
 pub mod bench;
 pub mod cloud;
 pub mod filter;
-pub mod gpu;
 pub mod ply;
-mod project;
 pub mod recon;
 pub mod render;
 pub mod sh;

@@ -6,7 +6,7 @@
 
 use drema_core::camera::{CameraFrame, PinholeIntrinsics};
 use drema_splat::cloud::{GaussianCloud, SplatKind};
-use drema_splat::gpu::WgpuRenderer;
+use drema_splat::render::gpu::WgpuRenderer;
 use drema_splat::render::{Backend, RenderOptions, RenderOutput, render};
 use nalgebra::Point3;
 

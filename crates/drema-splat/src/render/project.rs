@@ -15,8 +15,8 @@ use drema_core::camera::{CameraFrame, Distortion};
 use nalgebra::{Point3, Quaternion, UnitQuaternion, Vector3};
 use rayon::prelude::*;
 
+use super::api::{DILATION, MIN_ALPHA, RenderOptions, TILE};
 use crate::cloud::{GaussianCloud, SplatKind};
-use crate::render::{DILATION, MIN_ALPHA, RenderOptions, TILE};
 use crate::sh;
 
 /// Gaussians per lane group.

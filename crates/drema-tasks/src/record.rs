@@ -10,111 +10,17 @@ use drema_core::episode::{
     CameraObservation, Episode, EpisodeKind, EpisodeMetadata, Keyframe, Step,
 };
 use drema_core::geometry::Pose;
-use nalgebra::{Isometry3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use rapier3d_urdf::urdf_rs;
 
-use crate::SimError;
-use crate::execute::{ExecutionOptions, execute_keyframes};
-use crate::physics::{Scene, Shape};
 use crate::reality::{RealityOptions, RenderItem, TriangleMesh, render};
-use crate::robot::{PANDA_URDF, RobotModel};
 use crate::tasks::{ROBOT_LABEL, SETTLE_S, TABLE_COLOR, TaskInstance, table};
+use drema_sim::SimError;
+use drema_sim::execute::{ExecutionOptions, execute_keyframes};
+use drema_sim::physics::{Scene, Shape};
+use drema_sim::robot::{PANDA_URDF, RobotModel};
 
-/// A camera looking from `eye` at `target` (OpenCV optical frame), `up` fixing the roll.
-pub fn look_at(eye: Point3<f64>, target: Point3<f64>, up: Vector3<f64>) -> Pose {
-    let forward = (target - eye).normalize();
-    let right = forward.cross(&up).normalize();
-    let down = forward.cross(&right);
-    let rotation = Rotation3::from_basis_unchecked(&[right, down, forward]);
-    Isometry3::from_parts(
-        Translation3::from(eye.coords),
-        UnitQuaternion::from_rotation_matrix(&rotation),
-    )
-}
-
-/// Where the policy cameras are: three fixed around the table, one on the hand.
-#[derive(Debug, Clone)]
-pub struct CameraRig {
-    /// Image width and height, pixels (128 by default).
-    pub width: u32,
-    /// See `width`.
-    pub height: u32,
-    /// Static cameras: name, `T_world_camera`, vertical field of view (radians).
-    pub fixed: Vec<(String, Pose, f64)>,
-    /// The wrist camera's `T_hand_camera` and field of view; `None` for no wrist camera.
-    pub wrist: Option<(Pose, f64)>,
-}
-
-impl Default for CameraRig {
-    fn default() -> Self {
-        let target = Point3::new(0.45, 0.0, 0.05);
-        let up = Vector3::z();
-        Self {
-            width: 128,
-            height: 128,
-            fixed: vec![
-                (
-                    "front".into(),
-                    look_at(Point3::new(1.35, 0.0, 0.75), target, up),
-                    45f64.to_radians(),
-                ),
-                (
-                    "left_shoulder".into(),
-                    look_at(Point3::new(0.2, 0.6, 0.8), target, up),
-                    50f64.to_radians(),
-                ),
-                (
-                    "right_shoulder".into(),
-                    look_at(Point3::new(0.2, -0.6, 0.8), target, up),
-                    50f64.to_radians(),
-                ),
-            ],
-            // Behind the fingers on the hand, looking down past them (hand +z is "forward").
-            wrist: Some((
-                look_at(
-                    Point3::new(0.06, 0.0, 0.03),
-                    Point3::new(0.0, 0.0, 0.2),
-                    Vector3::x(),
-                ),
-                70f64.to_radians(),
-            )),
-        }
-    }
-}
-
-impl CameraRig {
-    /// The cameras' frames for the scene's current robot pose.
-    pub fn frames(&self, scene: &Scene) -> Vec<CameraFrame> {
-        let k = |fov| PinholeIntrinsics::from_vertical_fov(fov, self.width, self.height);
-        let mut out: Vec<CameraFrame> = self
-            .fixed
-            .iter()
-            .map(|(name, pose, fov)| CameraFrame {
-                name: name.clone(),
-                t_world_camera: *pose,
-                intrinsics: k(*fov),
-                width: self.width,
-                height: self.height,
-            })
-            .collect();
-        if let Some((t_hand_camera, fov)) = &self.wrist {
-            if let Some((_, hand)) = scene
-                .link_poses()
-                .into_iter()
-                .find(|(n, _)| n == "panda_hand")
-            {
-                out.push(CameraFrame {
-                    name: "wrist".into(),
-                    t_world_camera: hand * t_hand_camera,
-                    intrinsics: k(*fov),
-                    width: self.width,
-                    height: self.height,
-                });
-            }
-        }
-        out
-    }
-}
+pub use drema_sim::rig::{CameraRig, look_at};
 
 /// Everything the reality renderer needs to draw a task scene: table, objects and robot links
 /// as meshes with colours and labels.

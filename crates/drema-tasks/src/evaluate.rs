@@ -8,10 +8,10 @@ use drema_core::episode::{CameraObservation, JointState, KeyframeAction};
 use drema_core::geometry::Pose;
 use serde::Serialize;
 
-use crate::SimError;
-use crate::execute::{ExecutionOptions, execute_keyframes};
 use crate::record::{CameraRig, SceneView};
 use crate::tasks::{Placement, SETTLE_S, TaskInstance, TaskKind};
+use drema_sim::SimError;
+use drema_sim::execute::{ExecutionOptions, execute_keyframes};
 
 /// What a policy sees before choosing a keyframe.
 #[derive(Debug)]

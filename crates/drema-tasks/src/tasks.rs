@@ -12,9 +12,9 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
-use crate::SimError;
-use crate::physics::{MassSpec, ObjectSpec, Scene, SceneOptions, Shape, TableSpec};
-use crate::robot::{PANDA_REST, RobotModel};
+use drema_sim::SimError;
+use drema_sim::physics::{MassSpec, ObjectSpec, Scene, SceneOptions, Shape, TableSpec};
+use drema_sim::robot::{PANDA_REST, RobotModel};
 
 /// Where objects are placed: where the demos put them, or somewhere they never did.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -50,7 +50,7 @@ pub const COLORS: [(&str, [u8; 3]); 6] = [
 /// Colour of the table top.
 pub const TABLE_COLOR: [u8; 3] = [150, 120, 90];
 /// Instance label of the robot in masks (objects are 1, 2, …; the table and background 0).
-pub const ROBOT_LABEL: u16 = 1000;
+pub use drema_sim::world::ROBOT_LABEL;
 /// Height of the table top, metres.
 pub const TABLE_Z: f64 = 0.0;
 
@@ -856,7 +856,7 @@ pub fn labels(instance: &TaskInstance) -> BTreeMap<u16, String> {
 #[derive(Debug, Clone)]
 pub struct ExpertRun {
     /// The execution (keyframe reports and the recorded trajectory).
-    pub execution: crate::execute::Execution,
+    pub execution: drema_sim::execute::Execution,
     /// `Ok` when the task was solved, else why not.
     pub success: Result<(), String>,
     /// The scene after the run.
@@ -864,15 +864,15 @@ pub struct ExpertRun {
 }
 
 /// Seconds the scene settles after the last keyframe before success is checked.
-pub const SETTLE_S: f64 = 0.5;
+pub use drema_sim::execute::SETTLE_S;
 
 /// Executes the expert's keyframes on a fresh scene, lets it settle, checks success.
 pub fn run_expert(
     instance: &TaskInstance,
-    options: &crate::execute::ExecutionOptions,
+    options: &drema_sim::execute::ExecutionOptions,
 ) -> Result<ExpertRun, SimError> {
     let mut scene = instance.build_scene()?;
-    let execution = crate::execute::execute_keyframes(&mut scene, &instance.expert, options)?;
+    let execution = drema_sim::execute::execute_keyframes(&mut scene, &instance.expert, options)?;
     scene.step_n((SETTLE_S / scene.timestep()).round() as usize);
     let success = if let Some(k) = execution.keyframes.iter().find(|k| !k.outcome.reached()) {
         Err(format!("keyframe {} not reached: {:?}", k.index, k.outcome))
@@ -908,7 +908,7 @@ pub fn expert_success(
     seed: u64,
     placement: Placement,
 ) -> Result<ExpertSuccess, SimError> {
-    let options = crate::execute::ExecutionOptions {
+    let options = drema_sim::execute::ExecutionOptions {
         record_stride: 1_000_000,
         ..Default::default()
     };

@@ -10,11 +10,11 @@ use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use nalgebra::Point3;
 use serde::Serialize;
 
-use crate::SimError;
 use crate::reality::{TriangleMesh, render as reality_render};
 use crate::record::SceneView;
 use crate::tasks::TaskInstance;
-use crate::world::WorldModel;
+use drema_sim::SimError;
+use drema_sim::world::WorldModel;
 
 /// One object's reconstruction error.
 #[derive(Debug, Clone, Serialize)]
@@ -250,7 +250,7 @@ pub fn replay_in_reality(
     transform: &drema_core::transform::EquivariantTransform,
     actions: &[drema_core::episode::KeyframeAction],
 ) -> Result<Result<(), String>, SimError> {
-    use crate::execute::{ExecutionOptions, execute_keyframes};
+    use drema_sim::execute::{ExecutionOptions, execute_keyframes};
     let t = transform.isometry();
     let mut moved = instance.clone();
     for o in &mut moved.objects {
@@ -287,10 +287,10 @@ pub fn fidelity(
     task: crate::tasks::TaskKind,
     demos: usize,
     seed: u64,
-    candidates: crate::imagine::CandidateSource,
-) -> Result<FidelityReport, crate::imagine::GenerateError> {
-    use crate::imagine::{GenerateOptions, generate, prepare_demo};
+    candidates: drema_sim::imagine::CandidateSource,
+) -> Result<FidelityReport, drema_sim::imagine::GenerateError> {
     use crate::record::{RecordOptions, ScanOptions, record_demo, record_scan};
+    use drema_sim::imagine::{GenerateOptions, generate, prepare_demo};
     let options = GenerateOptions {
         candidates,
         render: false,
@@ -320,19 +320,19 @@ pub fn fidelity(
         }
         report.demos += 1;
         let scan = record_scan(&instance, &ScanOptions::default())?;
-        let world = crate::build::build(
+        let world = drema_sim::build::build(
             &scan,
             "scan",
-            &crate::build::BuildOptions::default(),
+            &drema_sim::build::BuildOptions::default(),
             &mut |_| {},
         )
-        .map_err(|e| crate::imagine::GenerateError::Demo {
+        .map_err(|e| drema_sim::imagine::GenerateError::Demo {
             file: format!("{} seed {s} scan", task.name()),
             problem: e.to_string(),
         })?;
         let name = format!("{}_{s:06}.mcap", task.name());
         let context = prepare_demo(&world, &name, demo.episode, &options)?;
-        let dir = tempfile::tempdir().map_err(|e| crate::imagine::GenerateError::Io {
+        let dir = tempfile::tempdir().map_err(|e| drema_sim::imagine::GenerateError::Io {
             path: std::env::temp_dir(),
             problem: e.to_string(),
         })?;

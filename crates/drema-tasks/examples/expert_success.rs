@@ -8,10 +8,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .get(1)
         .map(|a| a.parse())
         .transpose()?
-        .unwrap_or(drema_sim::tasks::Placement::InDistribution);
-    for task in drema_sim::tasks::TaskKind::ALL {
+        .unwrap_or(drema_tasks::tasks::Placement::InDistribution);
+    for task in drema_tasks::tasks::TaskKind::ALL {
         let t = std::time::Instant::now();
-        let r = drema_sim::tasks::expert_success(task, episodes, 0, placement)?;
+        let r = drema_tasks::tasks::expert_success(task, episodes, 0, placement)?;
         println!(
             "{:<14} {}/{} in {:.1} s",
             task.name(),

@@ -1,5 +1,5 @@
 //! The wgpu splat renderer: the CPU reference's algorithm as WGSL compute passes, one per file
-//! under `src/shaders/`: projection with SH evaluation (`project.wgsl`), tile binning
+//! under `render/gpu/shaders/`: projection with SH evaluation (`project.wgsl`), tile binning
 //! (`bin.wgsl`) with a GPU exclusive prefix sum (`scan.wgsl`) and a stable radix sort by tile
 //! and depth (`sort.wgsl`), and rasterization (`raster.wgsl`). All cameras of a call go into
 //! two submissions (project + count, then bin + sort + rasterize); supersampling renders at k×
@@ -15,9 +15,11 @@ use bytemuck::{Pod, Zeroable};
 use drema_core::camera::{CameraFrame, Distortion};
 use wgpu::util::DeviceExt;
 
+use super::api::{RenderOptions, RenderOutput, Renderer, TILE};
+use super::project::prepare;
+use super::supersample::{downsample, scaled};
 use crate::SplatError;
 use crate::cloud::{GaussianCloud, SplatKind};
-use crate::render::{RenderOptions, RenderOutput, Renderer, TILE, downsample, prepare, scaled};
 
 /// The WGSL sources, by file name (each is one compute pass).
 pub const SHADERS: [(&str, &str); 5] = [
@@ -336,7 +338,7 @@ impl WgpuRenderer {
             if cameras.iter().any(distorted) {
                 log::info!("wgpu renderer: a camera has lens distortion; rendering on the CPU");
             }
-            return Ok(crate::render::render(cloud, cameras, options));
+            return Ok(super::cpu::render(cloud, cameras, options));
         }
         let big: Vec<CameraFrame> = cameras.iter().map(|c| scaled(c, k)).collect();
         // wgpu reports validation and memory errors to an error scope; without one they would

@@ -13,7 +13,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 
-use crate::physics::Shape;
+use drema_sim::physics::Shape;
 
 /// A triangle mesh in its own frame, metres; triangles wind counter-clockwise seen from outside.
 #[derive(Debug, Clone, PartialEq)]

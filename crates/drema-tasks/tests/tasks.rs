@@ -5,10 +5,10 @@
 
 use drema_core::episode::{EpisodeKind, KeyframeAction};
 use drema_core::format::{EpisodeReader, WriteOptions, write_episode};
-use drema_sim::evaluate::{EvaluationOptions, ExpertPolicy, Policy, PolicyObservation, evaluate};
 use drema_sim::execute::ExecutionOptions;
-use drema_sim::record::{CameraRig, RecordOptions, ScanOptions, record_demo, record_scan};
-use drema_sim::tasks::{Placement, TaskKind, run_expert};
+use drema_tasks::evaluate::{EvaluationOptions, ExpertPolicy, Policy, PolicyObservation, evaluate};
+use drema_tasks::record::{CameraRig, RecordOptions, ScanOptions, record_demo, record_scan};
+use drema_tasks::tasks::{Placement, TaskKind, run_expert};
 
 fn fast() -> ExecutionOptions {
     ExecutionOptions {

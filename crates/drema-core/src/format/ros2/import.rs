@@ -1,0 +1,433 @@
+//! The import itself: one bag and a mapping → one drema episode and a report.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use crate::camera::{CameraFrame, Distortion, PinholeIntrinsics};
+use crate::episode::{
+    CameraObservation, Episode, EpisodeMetadata, JointState, Keyframe, KeyframeAction, Step,
+};
+use crate::geometry::Pose;
+use crate::image::{DepthImage, RgbImage};
+
+use super::align::*;
+use super::decode::*;
+use super::keyframes::*;
+use super::mapping::*;
+use super::messages::*;
+use super::report::*;
+use super::tf::*;
+
+/// Converts the bag at `bag` with `mapping` into one episode (URDF not attached) and a report.
+/// `kinematics` places a `[tcp] link` (the CLI passes the robot's URDF); without it such a
+/// mapping is refused.
+pub fn import_ros2(
+    bag: &Path,
+    mapping: &Ros2Mapping,
+    kinematics: Option<TcpKinematics<'_>>,
+) -> Result<(Episode, Ros2Report), Ros2Error> {
+    let bag_err = |problem: String| Ros2Error::Bag {
+        path: bag.to_path_buf(),
+        problem,
+    };
+    let bytes = std::fs::read(bag).map_err(|e| bag_err(e.to_string()))?;
+    let mut report = Ros2Report::default();
+    let mut tf = TfTree::default();
+    let mut joints: Vec<(u64, JointStateMsg)> = Vec::new();
+    let mut tcp_poses: Vec<(u64, (String, Pose))> = Vec::new();
+    let mut gripper_topic: Vec<(u64, f64)> = Vec::new();
+    let mut keyframe_topic: Vec<u64> = Vec::new();
+    let mut infos: BTreeMap<String, Vec<(u64, CameraInfo)>> = BTreeMap::new();
+    let mut frames: BTreeMap<String, Vec<(u64, Frame)>> = BTreeMap::new();
+    let mut seen_topics: BTreeMap<String, String> = BTreeMap::new();
+    let mut profile = None;
+
+    let camera_of = |topic: &str| {
+        mapping.cameras.iter().find_map(|c| {
+            if c.image.as_deref() == Some(topic) {
+                Some((c, false))
+            } else if c.depth.as_deref() == Some(topic) {
+                Some((c, true))
+            } else {
+                None
+            }
+        })
+    };
+    let mut problem: Option<String> = None;
+    crate::format::read::scan_messages(
+        bag,
+        &bytes,
+        |p| profile = Some(p.to_string()),
+        |m| {
+            if problem.is_some() {
+                return;
+            }
+            seen_topics.insert(m.topic.to_string(), m.schema_name.to_string());
+            if m.message_encoding != "cdr" {
+                *report
+                    .skipped_types
+                    .entry(format!("{} ({})", m.schema_name, m.message_encoding))
+                    .or_default() += 1;
+                return;
+            }
+            let stamp_or = |h: &Header| {
+                if h.stamp.ns() > 0 {
+                    h.stamp.ns()
+                } else {
+                    m.log_time
+                }
+            };
+            let fail = |what: &str, e: String| {
+                format!(
+                    "{} ({}) at log time {} ns: {what}: {e}",
+                    m.topic, m.schema_name, m.log_time
+                )
+            };
+            let result: Result<(), String> = (|| {
+                if mapping.keyframes.topic.as_deref() == Some(m.topic) {
+                    keyframe_topic.push(m.log_time);
+                    return Ok(());
+                }
+                match m.schema_name {
+                    "tf2_msgs/msg/TFMessage" | "tf2_msgs/TFMessage" => {
+                        let msg: TfMessage = decode(m.data).map_err(|e| fail("decode", e))?;
+                        tf.add(&msg, m.topic == "/tf_static");
+                    }
+                    "sensor_msgs/msg/JointState" | "sensor_msgs/JointState"
+                        if m.topic == mapping.joint_states =>
+                    {
+                        let msg: JointStateMsg = decode(m.data).map_err(|e| fail("decode", e))?;
+                        joints.push((stamp_or(&msg.header), msg));
+                    }
+                    "geometry_msgs/msg/PoseStamped" | "geometry_msgs/PoseStamped"
+                        if mapping.tcp.topic.as_deref() == Some(m.topic) =>
+                    {
+                        let msg: PoseStamped = decode(m.data).map_err(|e| fail("decode", e))?;
+                        let pose = pose_of(&msg.pose.position, &msg.pose.orientation)
+                            .ok_or_else(|| fail("pose", "non-finite or zero quaternion".into()))?;
+                        tcp_poses.push((stamp_or(&msg.header), (msg.header.frame_id, pose)));
+                    }
+                    "std_msgs/msg/Bool" | "std_msgs/Bool"
+                        if mapping.gripper.topic.as_deref() == Some(m.topic) =>
+                    {
+                        let v: bool = decode(m.data).map_err(|e| fail("decode", e))?;
+                        gripper_topic.push((m.log_time, if v { 1.0 } else { 0.0 }));
+                    }
+                    "std_msgs/msg/Float64" | "std_msgs/Float64"
+                        if mapping.gripper.topic.as_deref() == Some(m.topic) =>
+                    {
+                        let v: f64 = decode(m.data).map_err(|e| fail("decode", e))?;
+                        gripper_topic.push((
+                            m.log_time,
+                            if v > mapping.gripper.open_above {
+                                1.0
+                            } else {
+                                0.0
+                            },
+                        ));
+                    }
+                    "sensor_msgs/msg/CameraInfo" | "sensor_msgs/CameraInfo" => {
+                        if let Some(c) = mapping.cameras.iter().find(|c| c.camera_info == m.topic) {
+                            let msg: CameraInfo = decode(m.data).map_err(|e| fail("decode", e))?;
+                            infos
+                                .entry(c.name.clone())
+                                .or_default()
+                                .push((stamp_or(&msg.header), msg));
+                        }
+                    }
+                    "sensor_msgs/msg/Image" | "sensor_msgs/Image" => {
+                        if let Some((c, _)) = camera_of(m.topic) {
+                            let msg: Image = decode(m.data).map_err(|e| fail("decode", e))?;
+                            let f =
+                                decode_image(&msg, c.depth_scale).map_err(|e| fail("image", e))?;
+                            frames
+                                .entry(c.name.clone())
+                                .or_default()
+                                .push((stamp_or(&msg.header), f));
+                        }
+                    }
+                    "sensor_msgs/msg/CompressedImage" | "sensor_msgs/CompressedImage" => {
+                        if let Some((c, depth)) = camera_of(m.topic) {
+                            let msg: CompressedImage =
+                                decode(m.data).map_err(|e| fail("decode", e))?;
+                            let f = decode_compressed(&msg, depth, c.depth_scale)
+                                .map_err(|e| fail("image", e))?;
+                            frames
+                                .entry(c.name.clone())
+                                .or_default()
+                                .push((stamp_or(&msg.header), f));
+                        }
+                    }
+                    other => {
+                        *report.skipped_types.entry(other.to_string()).or_default() += 1;
+                    }
+                }
+                Ok(())
+            })();
+            if let Err(e) = result {
+                problem = Some(e);
+            }
+        },
+    )?;
+    if let Some(p) = problem {
+        return Err(bag_err(p));
+    }
+    if profile.as_deref() != Some("ros2") {
+        return Err(bag_err(format!(
+            "MCAP profile is {:?}, not \"ros2\" (record the bag with the MCAP storage plugin)",
+            profile.unwrap_or_default()
+        )));
+    }
+    let need = |topic: &str, what: &str| -> Result<(), Ros2Error> {
+        if seen_topics.contains_key(topic) {
+            Ok(())
+        } else {
+            Err(bag_err(format!(
+                "the mapping's {what} topic {topic} is not in the bag (topics: {})",
+                seen_topics.keys().cloned().collect::<Vec<_>>().join(", ")
+            )))
+        }
+    };
+    need(&mapping.joint_states, "joint_states")?;
+    if let Some(t) = &mapping.tcp.topic {
+        need(t, "tcp")?;
+    }
+    if let Some(t) = &mapping.gripper.topic {
+        need(t, "gripper")?;
+    }
+    if let Some(t) = &mapping.keyframes.topic {
+        need(t, "keyframes")?;
+    }
+    for c in &mapping.cameras {
+        need(&c.camera_info, "camera_info")?;
+        for t in c.image.iter().chain(&c.depth) {
+            need(t, "camera")?;
+        }
+    }
+    tf.sort();
+    joints.sort_by_key(|(t, _)| *t);
+    tcp_poses.sort_by_key(|(t, _)| *t);
+    gripper_topic.sort_by_key(|(t, _)| *t);
+    for list in infos.values_mut() {
+        list.sort_by_key(|(t, _)| *t);
+    }
+    for list in frames.values_mut() {
+        list.sort_by_key(|(t, _)| *t);
+    }
+    if joints.is_empty() {
+        return Err(bag_err(format!(
+            "no joint states on {}",
+            mapping.joint_states
+        )));
+    }
+    let tol = (mapping.tolerance_s * 1e9) as u64;
+    let gripper_at = |i: usize, t: u64| -> Result<bool, String> {
+        if let Some(j) = &mapping.gripper.joint {
+            let js = &joints[i].1;
+            let k = js
+                .name
+                .iter()
+                .position(|n| n == j)
+                .ok_or_else(|| format!("gripper joint {j:?} is not in the joint states"))?;
+            Ok(js.position.get(k).copied().unwrap_or(0.0) > mapping.gripper.open_above)
+        } else {
+            // The last gripper message at or before t (the first one before any).
+            let k = gripper_topic.partition_point(|(gt, _)| *gt <= t);
+            let v = gripper_topic
+                .get(k.saturating_sub(1))
+                .ok_or_else(|| "no gripper messages".to_string())?;
+            Ok(v.1 > 0.5)
+        }
+    };
+    let times: Vec<u64> = joints.iter().map(|(t, _)| *t).collect();
+    let open: Vec<bool> = (0..joints.len())
+        .map(|i| gripper_at(i, times[i]))
+        .collect::<Result<_, _>>()
+        .map_err(bag_err)?;
+    let key_idx: Vec<usize> = if mapping.keyframes.topic.is_some() {
+        report.explicit_keyframes = true;
+        keyframe_topic
+            .iter()
+            .map(|&t| {
+                nearest(&joints, t)
+                    .filter(|(jt, _)| jt.abs_diff(t) <= tol)
+                    .map(|(jt, _)| times.partition_point(|x| *x < jt))
+                    .ok_or_else(|| {
+                        bag_err(format!(
+                            "keyframe at {t} ns has no joint state within {} s",
+                            mapping.tolerance_s
+                        ))
+                    })
+            })
+            .collect::<Result<_, _>>()?
+    } else {
+        let pos: Vec<Vec<f64>> = joints.iter().map(|(_, j)| j.position.clone()).collect();
+        let vel: Vec<Vec<f64>> = joints.iter().map(|(_, j)| j.velocity.clone()).collect();
+        discover_keyframes(&times, &pos, &vel, &open, &mapping.keyframes)
+    };
+    if key_idx.is_empty() {
+        return Err(bag_err("no keyframes found".into()));
+    }
+    let world = mapping.world_frame.as_str();
+    let tcp_at = |i: usize, t: u64| -> Result<Pose, String> {
+        if let Some(frame) = &mapping.tcp.frame {
+            tf.lookup(world, frame, t, tol)
+        } else if let Some(link) = &mapping.tcp.link {
+            let fk = kinematics.ok_or("[tcp] link needs the robot's URDF")?;
+            let js = &joints[i].1;
+            let (root, t_root_link) = fk(
+                link,
+                &JointState::from_positions(js.name.clone(), js.position.clone()),
+            )?;
+            let base = if root == world {
+                Pose::identity()
+            } else {
+                tf.lookup(world, &root, t, tol)
+                    .map_err(|e| format!("the URDF root {root:?}: {e}"))?
+            };
+            Ok(base * t_root_link)
+        } else {
+            let (frame, pose) = within(&tcp_poses, t, tol)
+                .ok_or_else(|| format!("no TCP pose within {} s of {t} ns", mapping.tolerance_s))?;
+            let base = if frame.is_empty() || frame == world {
+                Pose::identity()
+            } else {
+                tf.lookup(world, frame, t, tol)?
+            };
+            Ok(base * pose)
+        }
+    };
+
+    let mut episode = Episode::new(EpisodeMetadata::new(
+        &mapping.task,
+        &mapping.instruction,
+        mapping.variation,
+    ));
+    for (t, js) in &joints {
+        let mut joint = JointState::from_positions(js.name.clone(), js.position.clone());
+        if js.velocity.len() == js.name.len() {
+            joint.velocities = js.velocity.clone();
+        }
+        if js.effort.len() == js.name.len() {
+            joint.efforts = js.effort.clone();
+        }
+        episode.steps.push(Step {
+            time_ns: *t,
+            joints: joint,
+            links: BTreeMap::new(),
+            objects: BTreeMap::new(),
+        });
+    }
+    // Observations at the start and at every keyframe, as drema's own demos have them.
+    let mut obs_times: Vec<(Option<u32>, u64)> = vec![(None, times[0])];
+    for (k, &i) in key_idx.iter().enumerate() {
+        let t = times[i];
+        let action = KeyframeAction {
+            t_world_tcp: tcp_at(i, t).map_err(|e| bag_err(format!("keyframe {k}: TCP: {e}")))?,
+            gripper_open: open[i],
+            ignore_collisions: false,
+        };
+        episode.keyframes.push(Keyframe {
+            index: k as u32,
+            time_ns: t,
+            action,
+            objects: BTreeMap::new(),
+        });
+        report.keyframe_times.push(t);
+        obs_times.push((Some(k as u32), t));
+    }
+    for c in &mapping.cameras {
+        let list = frames.get(&c.name).map(Vec::as_slice).unwrap_or(&[]);
+        let rgbs: Vec<(u64, (&RgbImage, &str))> = list
+            .iter()
+            .filter_map(|(t, f)| match f {
+                Frame::Rgb(i, fr) => Some((*t, (i, fr.as_str()))),
+                _ => None,
+            })
+            .collect();
+        let depths: Vec<(u64, (&DepthImage, &str))> = list
+            .iter()
+            .filter_map(|(t, f)| match f {
+                Frame::Depth(i, fr) => Some((*t, (i, fr.as_str()))),
+                _ => None,
+            })
+            .collect();
+        let info_list = infos.get(&c.name).map(Vec::as_slice).unwrap_or(&[]);
+        let mut observations = Vec::new();
+        for &(k, t) in &obs_times {
+            let label = k.map_or("start".to_string(), |k| format!("keyframe {k}"));
+            let mut missing = |what: String| {
+                report.unmatched.push((
+                    k.unwrap_or(u32::MAX),
+                    c.name.clone(),
+                    format!("{label}: {what}"),
+                ));
+            };
+            let rgb = c.image.as_ref().and_then(|_| within(&rgbs, t, tol));
+            let depth = c.depth.as_ref().and_then(|_| within(&depths, t, tol));
+            if c.image.is_some() && rgb.is_none() {
+                missing(format!("no colour frame within {} s", mapping.tolerance_s));
+            }
+            if c.depth.is_some() && depth.is_none() {
+                missing(format!("no depth frame within {} s", mapping.tolerance_s));
+            }
+            // An observation holds every image the mapping names for the camera, or none.
+            if (c.image.is_some() && rgb.is_none()) || (c.depth.is_some() && depth.is_none()) {
+                continue;
+            }
+            let Some(info) = within(info_list, t, tol) else {
+                missing(format!("no camera_info within {} s", mapping.tolerance_s));
+                continue;
+            };
+            let header_frame = rgb.map(|(_, f)| *f).or(depth.map(|(_, f)| *f));
+            let frame = c
+                .frame
+                .as_deref()
+                .or(header_frame)
+                .filter(|f| !f.is_empty())
+                .unwrap_or(info.header.frame_id.as_str());
+            let pose = match tf.lookup(world, frame, t, tol) {
+                Ok(p) => p,
+                Err(e) => {
+                    missing(format!("camera pose: {e}"));
+                    continue;
+                }
+            };
+            let distortion = Distortion::from_ros(&info.distortion_model, &info.d)
+                .map_err(|e| bag_err(format!("{}: {e}", c.camera_info)))?;
+            let mut intrinsics = PinholeIntrinsics::new(info.k[0], info.k[4], info.k[2], info.k[5]);
+            intrinsics.distortion = distortion;
+            let camera = CameraFrame {
+                name: c.name.clone(),
+                t_world_camera: pose,
+                intrinsics,
+                width: info.width,
+                height: info.height,
+            };
+            let rgb = rgb.map(|(i, _)| (*i).clone());
+            let depth = depth.map(|(i, _)| (*i).clone());
+            for (what, size) in [
+                ("colour", rgb.as_ref().map(|i| (i.width(), i.height()))),
+                ("depth", depth.as_ref().map(|i| (i.width(), i.height()))),
+            ] {
+                if let Some((w, h)) = size {
+                    if (w, h) != (info.width, info.height) {
+                        return Err(bag_err(format!(
+                            "camera {}: {what} image is {w}×{h} but camera_info says {}×{}",
+                            c.name, info.width, info.height
+                        )));
+                    }
+                }
+            }
+            observations.push(CameraObservation {
+                time_ns: t,
+                camera,
+                rgb,
+                depth,
+                mask: None,
+            });
+        }
+        episode.observations.insert(c.name.clone(), observations);
+    }
+    Ok((episode, report))
+}

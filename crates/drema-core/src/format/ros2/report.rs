@@ -1,0 +1,42 @@
+//! What an import can refuse ([`Ros2Error`]) and what it saw besides the episode ([`Ros2Report`]).
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+/// What can be wrong with an import.
+#[derive(Debug, thiserror::Error)]
+pub enum Ros2Error {
+    /// The mapping file is unreadable or inconsistent.
+    #[error("{path}: {problem}")]
+    Mapping {
+        /// The mapping file.
+        path: PathBuf,
+        /// What is wrong.
+        problem: String,
+    },
+    /// The bag cannot be read, or is not a ROS 2 bag with the topics the mapping names.
+    #[error("{path}: {problem}")]
+    Bag {
+        /// The bag.
+        path: PathBuf,
+        /// What is wrong.
+        problem: String,
+    },
+    /// The bag as an MCAP container is damaged.
+    #[error(transparent)]
+    Format(#[from] crate::format::FormatError),
+}
+
+/// What the import saw besides the episode.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Ros2Report {
+    /// Messages skipped by type (types the importer does not decode), with their count.
+    pub skipped_types: BTreeMap<String, usize>,
+    /// Keyframe/camera pairs with no frame within the tolerance: (keyframe index, camera,
+    /// what was missing).
+    pub unmatched: Vec<(u32, String, String)>,
+    /// Keyframe times, ns.
+    pub keyframe_times: Vec<u64>,
+    /// Whether the keyframes came from the bag's keyframe topic (else discovered).
+    pub explicit_keyframes: bool,
+}
