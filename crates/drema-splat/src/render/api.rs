@@ -3,7 +3,6 @@
 
 use drema_core::camera::CameraFrame;
 use drema_core::image::{DepthImage, MaskImage, RgbImage};
-use rayon::prelude::*;
 
 use crate::SplatError;
 use crate::cloud::GaussianCloud;

@@ -2,7 +2,6 @@
 //! depths; the label of the most opaque sample).
 
 use drema_core::camera::CameraFrame;
-use rayon::prelude::*;
 
 use super::api::*;
 

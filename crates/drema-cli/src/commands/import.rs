@@ -1,0 +1,79 @@
+//! `drema-cli import ros2`: a ROS 2 bag and its mapping → a drema episode.
+
+use std::path::Path;
+
+use anyhow::Context;
+
+/// `drema-cli import ros2`: the bag as one episode in `out`, named after the bag.
+pub(crate) fn ros2(bag: &Path, map: &Path, out: &Path, urdf: Option<&Path>) -> anyhow::Result<()> {
+    use drema_core::format::ros2::{Ros2Mapping, import_ros2};
+    let mapping = Ros2Mapping::load(map)?;
+    let urdf_text = match urdf {
+        Some(p) => std::fs::read_to_string(p)
+            .with_context(|| format!("reading the URDF {}", p.display()))?,
+        None => drema_sim::robot::PANDA_URDF.to_string(),
+    };
+    // `[tcp] link`: forward kinematics of the bag's joint states through the URDF.
+    let robot = match &mapping.tcp.link {
+        Some(link) => Some(
+            drema_sim::robot::RobotModel::from_urdf_str(
+                &urdf_text,
+                urdf.and_then(Path::parent).unwrap_or(Path::new(".")),
+                &drema_sim::robot::PackageResolver::new([]),
+                drema_sim::robot::RobotConfig {
+                    tcp_link: link.clone(),
+                    gripper_joints: Vec::new(),
+                    gripper_open: 0.0,
+                    gripper_closed: 0.0,
+                    rest: Vec::new(),
+                    arm_armature: Vec::new(),
+                },
+            )
+            .with_context(|| format!("the URDF for [tcp] link = {link:?}"))?,
+        ),
+        None => None,
+    };
+    let fk = |link: &str, joints: &drema_core::episode::JointState| {
+        let robot = robot.as_ref().ok_or("no URDF loaded")?;
+        robot
+            .link_poses_for(joints)
+            .into_iter()
+            .find(|(name, _)| name == link)
+            .map(|(_, pose)| (robot.root_link.clone(), pose))
+            .ok_or_else(|| format!("the URDF has no link {link:?}"))
+    };
+    let (mut episode, report) = import_ros2(bag, &mapping, Some(&fk))?;
+    episode.robot_urdf = Some(urdf_text);
+    for (ty, n) in &report.skipped_types {
+        eprintln!(
+            "warning: skipped {n} message(s) of type {ty} (a type or topic the mapping does not use)"
+        );
+    }
+    for (_, camera, what) in &report.unmatched {
+        eprintln!("warning: camera {camera}, {what}: no observation written there");
+    }
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let stem = bag
+        .file_stem()
+        .map_or("episode".into(), |s| s.to_string_lossy().into_owned());
+    let path = out.join(format!("{stem}.mcap"));
+    drema_core::format::write_episode(&path, &episode, &Default::default())?;
+    println!(
+        "{}: {} keyframes ({}), {} joint states, cameras: {}",
+        path.display(),
+        episode.keyframes.len(),
+        if report.explicit_keyframes {
+            "from the keyframe topic"
+        } else {
+            "discovered from gripper changes and rests"
+        },
+        episode.steps.len(),
+        episode
+            .observations
+            .iter()
+            .map(|(c, o)| format!("{c} ({} observations)", o.len()))
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+    Ok(())
+}

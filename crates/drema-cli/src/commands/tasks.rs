@@ -1,0 +1,363 @@
+//! `drema-cli tasks …`: the reference suite — list, record demos and scans, check the experts,
+//! pictures.
+
+use std::path::PathBuf;
+
+use std::path::Path;
+use std::time::Instant;
+
+use anyhow::Context;
+use drema_core::format::{WriteOptions, write_episode};
+use drema_sim::build::{BuildEvent, BuildOptions, build};
+use drema_sim::execute::{ExecutionOptions, execute_keyframes};
+use drema_sim::imagine::CandidateSource;
+use drema_tasks::record::{
+    CameraRig, RecordOptions, ScanOptions, SceneView, record_demo, record_scan,
+};
+use drema_tasks::tasks::{Placement, TaskKind, expert_success};
+
+use crate::report::*;
+
+pub(crate) fn task_named(name: &str) -> anyhow::Result<TaskKind> {
+    TaskKind::from_name(name).ok_or_else(|| {
+        let names: Vec<&str> = TaskKind::ALL.iter().map(|t| t.name()).collect();
+        anyhow::anyhow!("unknown task {name:?}; the tasks are {}", names.join(", "))
+    })
+}
+
+/// The named tasks, or all of them when none is named.
+pub(crate) fn tasks_named(names: &[String]) -> anyhow::Result<Vec<TaskKind>> {
+    if names.is_empty() {
+        return Ok(TaskKind::ALL.to_vec());
+    }
+    names.iter().map(|t| task_named(t)).collect()
+}
+
+pub(crate) fn record_demos(
+    task: TaskKind,
+    episodes: usize,
+    seed: u64,
+    placement: Placement,
+    size: u32,
+    out: &Path,
+) -> anyhow::Result<usize> {
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let mut options = RecordOptions::default();
+    options.cameras.width = size;
+    options.cameras.height = size;
+    let bar = progress(episodes, task.name());
+    let mut written = 0;
+    for i in 0..episodes {
+        let s = seed + i as u64;
+        let instance = task.instance(i as u32 % task.variations(), s, placement);
+        let demo = record_demo(&instance, &options)?;
+        match demo.success {
+            Ok(()) => {
+                let path = out.join(format!("{}_{:06}.mcap", task.name(), s));
+                write_episode(&path, &demo.episode, &WriteOptions::default())?;
+                written += 1;
+            }
+            Err(reason) => bar.println(format!(
+                "seed {s}: the expert failed ({reason}); not written"
+            )),
+        }
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    Ok(written)
+}
+
+/// The arguments of `tasks scan` (see its `--help`).
+pub(crate) struct ScanRequest {
+    pub(crate) task: String,
+    pub(crate) seed: u64,
+    pub(crate) variation: u32,
+    pub(crate) out: PathBuf,
+    pub(crate) views: usize,
+    pub(crate) robot_views: usize,
+    pub(crate) width: u32,
+    pub(crate) height: u32,
+    pub(crate) depth_noise: f64,
+}
+
+/// The arguments of `tasks quality` (see its `--help`).
+pub(crate) struct QualityRequest {
+    pub(crate) task: Vec<String>,
+    pub(crate) seed: u64,
+    pub(crate) views: usize,
+    pub(crate) width: u32,
+    pub(crate) height: u32,
+    pub(crate) depth_noise: f64,
+    pub(crate) out: Option<PathBuf>,
+    pub(crate) json: bool,
+}
+
+/// `tasks list`: the tasks with their variations and an example instruction.
+pub(crate) fn list() -> anyhow::Result<()> {
+    for t in TaskKind::ALL {
+        let example = t.instance(0, 0, Placement::InDistribution).instruction;
+        println!(
+            "{:<14} {} variations  e.g. {example:?}",
+            t.name(),
+            t.variations()
+        );
+    }
+    Ok(())
+}
+
+/// `tasks record`: expert demonstrations of `task` into `out`.
+pub(crate) fn record(
+    task: &str,
+    episodes: usize,
+    seed: u64,
+    out: &Path,
+    placement: &str,
+    size: u32,
+) -> anyhow::Result<()> {
+    let task = task_named(&task)?;
+    let placement: Placement = placement.parse().map_err(anyhow::Error::msg)?;
+    let written = record_demos(task, episodes, seed, placement, size, &out)?;
+    println!(
+        "wrote {written} of {episodes} {} demos to {}",
+        task.name(),
+        out.display()
+    );
+    Ok(())
+}
+
+/// `tasks scan`: a scan of a task's initial scene into the file `request.out`.
+pub(crate) fn scan(request: ScanRequest) -> anyhow::Result<()> {
+    let ScanRequest {
+        task,
+        seed,
+        variation,
+        out,
+        views,
+        robot_views,
+        width,
+        height,
+        depth_noise,
+    } = request;
+    let task = task_named(&task)?;
+    let instance = task.instance(variation, seed, Placement::InDistribution);
+    let options = ScanOptions {
+        views,
+        robot_views,
+        width,
+        height,
+        depth_noise,
+        ..Default::default()
+    };
+    let scan = record_scan(&instance, &options)?;
+    write_episode(&out, &scan, &WriteOptions::default())?;
+    println!(
+        "wrote a {}-view {width}×{height} scan of {} to {}",
+        views + robot_views,
+        task.name(),
+        out.display()
+    );
+    Ok(())
+}
+
+/// `tasks check`: each expert's success rate over `episodes` seeds.
+pub(crate) fn check(
+    episodes: usize,
+    seed: u64,
+    placement: &str,
+    task: Option<String>,
+    json: bool,
+) -> anyhow::Result<()> {
+    let placement: Placement = placement.parse().map_err(anyhow::Error::msg)?;
+    let list = match task {
+        Some(name) => vec![task_named(&name)?],
+        None => TaskKind::ALL.to_vec(),
+    };
+    let mut results = Vec::new();
+    for t in list {
+        let start = Instant::now();
+        let r = expert_success(t, episodes, seed, placement)?;
+        if !json {
+            println!(
+                "{:<14} {:>3}/{:<3} {:5.1} %  ({:.1} s)",
+                t.name(),
+                r.solved,
+                r.episodes,
+                100.0 * r.solved as f64 / r.episodes.max(1) as f64,
+                start.elapsed().as_secs_f64()
+            );
+            for (s, v, reason) in &r.failures {
+                println!("    seed {s}, variation {v}: {reason}");
+            }
+        }
+        results.push(r);
+    }
+    if json {
+        println!("{}", serde_json::to_string_pretty(&results)?);
+    }
+    Ok(())
+}
+
+/// `tasks quality`: scan, build and measure each task's world model against the ground truth.
+pub(crate) fn quality(request: QualityRequest) -> anyhow::Result<()> {
+    let QualityRequest {
+        task,
+        seed,
+        views,
+        width,
+        height,
+        depth_noise,
+        out,
+        json,
+    } = request;
+    let list = tasks_named(&task)?;
+    let mut reports = Vec::new();
+    for t in list {
+        let instance = t.instance(0, seed, Placement::InDistribution);
+        let scan = record_scan(
+            &instance,
+            &ScanOptions {
+                views,
+                width,
+                height,
+                depth_noise,
+                ..Default::default()
+            },
+        )?;
+        let options = BuildOptions::default();
+        let bar = progress(1, t.name());
+        let world = build(&scan, t.name(), &options, &mut |e: BuildEvent| {
+            bar.set_length(e.total as u64);
+            bar.set_position(e.done as u64);
+        })?;
+        bar.finish_and_clear();
+        let (report, previews) =
+            drema_tasks::quality::assess(&instance, &world, &options.policy_cameras)?;
+        if let Some(dir) = &out {
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+            world.save(&dir.join(t.name()).join("world"))?;
+            for (camera, a, b) in &previews {
+                write_atomically(
+                    &dir.join(format!("{}_{camera}.png", t.name())),
+                    &drema_tasks::quality::side_by_side(a, b).to_png(),
+                )?;
+            }
+        }
+        if !json {
+            println!(
+                "{} (seed {seed}, {views} views {width}×{height}, build {:.1} s)",
+                t.name(),
+                world.manifest.build.seconds
+            );
+            for o in &report.objects {
+                println!(
+                    "  {:<14} position {:6.2} mm  chamfer {:5.2} mm  volume {:7.1}/{:7.1} cm³  {:5.1} s",
+                    o.name,
+                    o.position_error * 1e3,
+                    o.chamfer * 1e3,
+                    o.volume_built * 1e6,
+                    o.volume_true * 1e6,
+                    o.build_seconds
+                );
+            }
+            for c in &report.cameras {
+                println!(
+                    "  camera {:<14} PSNR {:5.1} dB  depth error {:5.1} mm  within 1 cm {:5.1} %  coverage {:5.1} %",
+                    c.camera,
+                    c.psnr,
+                    c.depth_error * 1e3,
+                    c.depth_within_1cm * 100.0,
+                    c.coverage * 100.0
+                );
+            }
+        }
+        reports.push((report, world.manifest.build.seconds));
+    }
+    if json {
+        let v: Vec<_> = reports
+            .iter()
+            .map(|(r, s)| serde_json::json!({"report": r, "build_seconds": s}))
+            .collect();
+        println!("{}", serde_json::to_string_pretty(&v)?);
+    }
+    Ok(())
+}
+
+/// `tasks fidelity`: imagined episodes replayed in the reference scenes, per task.
+pub(crate) fn fidelity(
+    task: &[String],
+    demos: usize,
+    seed: u64,
+    random: Option<usize>,
+    json: bool,
+) -> anyhow::Result<()> {
+    let list = tasks_named(&task)?;
+    let mut reports = Vec::new();
+    for t in list {
+        let source = random.map_or(CandidateSource::Grid, |count| CandidateSource::Random {
+            count,
+        });
+        let start = Instant::now();
+        let r = drema_tasks::quality::fidelity(t, demos, seed, source)?;
+        if !json {
+            println!(
+                "{:<14} {} demos, {} candidates, {} accepted, {} succeed in reality: {:5.1} %  ({:.0} s)",
+                r.task,
+                r.demos,
+                r.candidates,
+                r.accepted,
+                r.succeeded,
+                r.rate * 100.0,
+                start.elapsed().as_secs_f64()
+            );
+            for (s, c, why) in &r.failures {
+                println!("    seed {s}, candidate {c}: {why}");
+            }
+        }
+        reports.push(r);
+    }
+    if json {
+        println!("{}", serde_json::to_string_pretty(&reports)?);
+    }
+    Ok(())
+}
+
+/// `tasks pictures`: each task's start and goal from the front camera, as PNG files.
+pub(crate) fn pictures(out: &Path, width: u32, height: u32) -> anyhow::Result<()> {
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    let mut rig = CameraRig {
+        width,
+        height,
+        ..CameraRig::default()
+    };
+    rig.wrist = None;
+    for t in TaskKind::ALL {
+        let instance = t.instance(0, 0, Placement::InDistribution);
+        let mut scene = instance.build_scene()?;
+        let view = SceneView::of(&instance);
+        let frames: Vec<_> = rig
+            .frames(&scene)
+            .into_iter()
+            .filter(|c| c.name == "front")
+            .collect();
+        let shot = |scene: &drema_sim::physics::Scene| {
+            view.observe(scene, &frames, 0)
+                .remove("front")
+                .and_then(|o| o.rgb)
+        };
+        let start = shot(&scene).context("no front camera")?;
+        execute_keyframes(&mut scene, &instance.expert, &ExecutionOptions::default())?;
+        scene.step_n(120);
+        let goal = shot(&scene).context("no front camera")?;
+        write_atomically(
+            &out.join(format!("{}_start.png", t.name())),
+            &start.to_png(),
+        )?;
+        write_atomically(&out.join(format!("{}_goal.png", t.name())), &goal.to_png())?;
+    }
+    println!(
+        "wrote {} pictures to {}",
+        2 * TaskKind::ALL.len(),
+        out.display()
+    );
+    Ok(())
+}
