@@ -450,7 +450,7 @@ fn generate(
             &on_event,
         )
         .map_err(sim_err)?;
-        drema_sim::report::write_report(&manifest, &out).map_err(sim_err)?;
+        drema_sim::imagine::report::write_report(&manifest, &out).map_err(sim_err)?;
         serde_json::to_string(&manifest).map_err(|e| DremaError::new_err(e.to_string()))
     })
 }

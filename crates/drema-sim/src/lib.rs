@@ -7,7 +7,7 @@
 //!
 //! Modules: [`robot`] (URDF, kinematic chain, IK), [`physics`] (the rapier scene),
 //! [`execute`] (keyframe execution and trajectory recording), [`world`] (the world model and its
-//! directory), [`build`] (scan → world model), [`imagine`] (`generate`), [`report`] (the
+//! directory), [`build`] (scan → world model), [`imagine`] (`generate` and the
 //! dataset report), [`rig`] (the default policy cameras), [`bench`](mod@bench) (the simulation
 //! benchmark).
 //!
@@ -21,7 +21,7 @@ mod convert;
 pub mod execute;
 pub mod imagine;
 pub mod physics;
-pub mod report;
+
 pub mod rig;
 pub mod robot;
 pub mod world;

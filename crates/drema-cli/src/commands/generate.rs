@@ -92,7 +92,7 @@ fn generate_command(
         &on_event,
     )?;
     bar.finish_and_clear();
-    drema_sim::report::write_report(&manifest, &out)?;
+    drema_sim::imagine::report::write_report(&manifest, &out)?;
     let accepted = manifest.candidates.iter().filter(|r| r.accepted).count();
     println!(
         "{accepted} of {} candidates accepted ({} demo(s)) in {:.1} s",

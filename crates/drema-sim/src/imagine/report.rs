@@ -9,7 +9,8 @@ use std::path::Path;
 use drema_core::format::EpisodeReader;
 use drema_core::image::RgbImage;
 
-use crate::imagine::{DatasetManifest, GenerateError, write_atomically};
+use super::generate::write_atomically;
+use super::manifest::{DatasetManifest, GenerateError};
 
 /// A blank canvas with a plain fill.
 fn canvas(w: u32, h: u32, fill: [u8; 3]) -> RgbImage {

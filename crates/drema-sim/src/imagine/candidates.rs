@@ -1,0 +1,108 @@
+//! A demo prepared for imagination ([`DemoContext`]: keyframes, goal, object bindings) and its
+//! candidate transforms (the paper's grid or seeded random ones).
+
+use drema_core::episode::{Episode, EpisodeKind, ObjectStates};
+use drema_core::transform::{Candidate, CandidateGrid, EquivariantTransform, TransformSampler};
+use nalgebra::Point3;
+
+use crate::world::WorldModel;
+
+use super::context::*;
+use super::manifest::*;
+use super::options::*;
+use super::simulate::*;
+
+pub(super) fn kind_name(t: &EquivariantTransform) -> &'static str {
+    match t {
+        EquivariantTransform::Identity => "identity",
+        EquivariantTransform::Environment { yaw, .. } if *yaw == 0.0 => "translation",
+        EquivariantTransform::Environment { .. } => "environment_rotation",
+        EquivariantTransform::ObjectRotation { .. } => "object_rotation",
+    }
+}
+
+/// Prepares a demo: its cameras, goal (from its object states mapped into the world model's
+/// object frames, or from a replay of the original in the world model) and initial joints.
+pub fn prepare_demo(
+    world: &WorldModel,
+    name: &str,
+    demo: Episode,
+    options: &GenerateOptions,
+) -> Result<DemoContext, GenerateError> {
+    let bad = |problem: String| GenerateError::Demo {
+        file: name.to_string(),
+        problem,
+    };
+    if demo.keyframes.is_empty() {
+        return Err(bad("the demo has no keyframes".into()));
+    }
+    if demo.metadata.kind == EpisodeKind::Scan {
+        return Err(bad("this is a scan, not a demonstration".into()));
+    }
+    let cameras = policy_cameras(&demo);
+    if options.render && cameras.is_empty() {
+        return Err(bad("the demo has no camera observations to imitate".into()));
+    }
+    let initial_joints = demo.steps.first().map(|s| s.joints.clone());
+    let world_initial = world.initial_object_poses();
+    let demo_initial = demo
+        .steps
+        .first()
+        .map(|s| s.objects.clone())
+        .filter(|o| !o.is_empty())
+        .or_else(|| demo.keyframes.first().map(|k| k.objects.clone()))
+        .unwrap_or_default();
+    let demo_final = demo.final_objects().cloned().unwrap_or_default();
+    let known = world_initial
+        .keys()
+        .all(|n| demo_initial.contains_key(n) && demo_final.contains_key(n));
+    let mut context = DemoContext {
+        name: name.to_string(),
+        episode: demo,
+        cameras,
+        goal: ObjectStates::new(),
+        goal_source: String::new(),
+        initial_joints,
+    };
+    if known {
+        // The demo starts in the scanned layout: its object frames differ from the world
+        // model's (volume centroids) by a fixed offset each.
+        for (n, pw) in &world_initial {
+            let offset = demo_initial[n].inverse() * pw;
+            context.goal.insert(n.clone(), demo_final[n] * offset);
+        }
+        context.goal_source = "demo".into();
+    } else {
+        let identity = Candidate {
+            id: 0,
+            transform: EquivariantTransform::Identity,
+        };
+        let (final_objects, _, _) = simulate(world, &context, &identity, options, None, 0)?;
+        context.goal = final_objects
+            .ok_or_else(|| bad("the original demo cannot be replayed in the world model".into()))?;
+        context.goal_source = "replay".into();
+    }
+    Ok(context)
+}
+
+/// The candidates of a demo.
+pub fn candidates(
+    demo: &DemoContext,
+    options: &GenerateOptions,
+    demo_index: usize,
+) -> Vec<Candidate> {
+    let final_tcp = demo
+        .episode
+        .keyframes
+        .last()
+        .map(|k| Point3::from(k.action.t_world_tcp.translation.vector))
+        .unwrap_or_else(Point3::origin);
+    match options.candidates {
+        CandidateSource::Grid => CandidateGrid::default().candidates(&final_tcp),
+        CandidateSource::Random { count } => TransformSampler::default().sample(
+            count,
+            options.seed ^ (demo_index as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
+            &final_tcp,
+        ),
+    }
+}

@@ -1,0 +1,130 @@
+//! The data one imagination passes between its steps: a prepared demo ([`DemoContext`]), its
+//! policy cameras ([`PolicyCamera`]), and what a simulated candidate leaves to render and record
+//! (snapshots, scenery, outcome). A leaf: every step imports it, it imports no step.
+
+use std::collections::BTreeMap;
+
+use drema_core::camera::CameraFrame;
+use drema_core::episode::{Episode, JointState, ObjectStates};
+use drema_core::geometry::Pose;
+use drema_splat::cloud::GaussianCloud;
+
+use crate::physics::ObjectSpec;
+
+/// One demo, prepared for imagination.
+#[derive(Debug, Clone)]
+pub struct DemoContext {
+    /// File name (for `source_demo` and the records).
+    pub name: String,
+    /// The demo itself (keyframes, metadata).
+    pub episode: Episode,
+    /// Its cameras.
+    pub cameras: Vec<PolicyCamera>,
+    /// The untransformed goal: final object poses in the world model's object frames.
+    pub goal: ObjectStates,
+    /// Where the goal came from: `demo` (its recorded object states) or `replay` (the world
+    /// model's replay of the original).
+    pub goal_source: String,
+    /// The robot's joint state at the start of the demo.
+    pub initial_joints: Option<JointState>,
+}
+
+/// A camera of the demo, fixed in the world or carried by a robot link.
+#[derive(Debug, Clone)]
+pub struct PolicyCamera {
+    /// The camera (its pose is the world pose for fixed cameras).
+    pub frame: CameraFrame,
+    /// The link it rides on and `T_link_camera`.
+    pub attached: Option<(String, Pose)>,
+}
+
+impl PolicyCamera {
+    pub(super) fn at(&self, links: &BTreeMap<String, Pose>) -> Option<CameraFrame> {
+        match &self.attached {
+            None => Some(self.frame.clone()),
+            Some((link, t)) => links.get(link).map(|p| CameraFrame {
+                t_world_camera: p * t,
+                ..self.frame.clone()
+            }),
+        }
+    }
+}
+
+/// The cameras of a demo: each camera's first observation; a camera whose pose changes is
+/// attached to the link whose frame explains its motion best (constant `T_link_camera`).
+pub fn policy_cameras(demo: &Episode) -> Vec<PolicyCamera> {
+    let step_at = |t: u64| {
+        demo.steps
+            .iter()
+            .min_by_key(|s| s.time_ns.abs_diff(t))
+            .map(|s| &s.links)
+    };
+    let mut out = Vec::new();
+    for list in demo.observations.values() {
+        let Some(first) = list.first() else { continue };
+        let moves = list.iter().any(|o| {
+            (o.camera.t_world_camera.translation.vector
+                - first.camera.t_world_camera.translation.vector)
+                .norm()
+                > 1e-6
+        });
+        let attached = if moves {
+            let (Some(a), Some(b)) = (
+                step_at(first.time_ns),
+                list.last().and_then(|l| step_at(l.time_ns)),
+            ) else {
+                continue;
+            };
+            let last = list.last().expect("non-empty");
+            a.iter()
+                .filter_map(|(name, pa)| {
+                    let pb = b.get(name)?;
+                    let ta = pa.inverse() * first.camera.t_world_camera;
+                    let tb = pb.inverse() * last.camera.t_world_camera;
+                    let drift = (ta.translation.vector - tb.translation.vector).norm()
+                        + ta.rotation.angle_to(&tb.rotation);
+                    Some((drift, name.clone(), ta))
+                })
+                .min_by(|x, y| x.0.total_cmp(&y.0))
+                .map(|(_, n, t)| (n, t))
+        } else {
+            None
+        };
+        if moves && attached.is_none() {
+            continue;
+        }
+        out.push(PolicyCamera {
+            frame: first.camera.clone(),
+            attached,
+        });
+    }
+    out
+}
+
+/// What rendering an imagined episode needs besides the world: its (transformed, augmented)
+/// background, distractors and the snapshots to render.
+pub(super) struct Scenery {
+    pub(super) background: GaussianCloud,
+    pub(super) distractors: Vec<Distractor>,
+    pub(super) snapshots: Vec<Snapshot>,
+}
+
+/// The state of the imagined scene at an observation instant.
+pub(super) struct Snapshot {
+    pub(super) time_ns: u64,
+    pub(super) objects: ObjectStates,
+    pub(super) links: Vec<(String, Pose)>,
+}
+
+#[derive(Debug, Clone, Default)]
+pub(super) struct Outcome {
+    pub(super) reached: usize,
+    pub(super) reason: Option<String>,
+    pub(super) detail: String,
+}
+
+/// A distractor: its physics and its Gaussians (object frame).
+pub(super) struct Distractor {
+    pub(super) spec: ObjectSpec,
+    pub(super) gaussians: GaussianCloud,
+}
