@@ -114,9 +114,9 @@ pub(crate) fn record(
     placement: &str,
     size: u32,
 ) -> anyhow::Result<()> {
-    let task = task_named(&task)?;
+    let task = task_named(task)?;
     let placement: Placement = placement.parse().map_err(anyhow::Error::msg)?;
-    let written = record_demos(task, episodes, seed, placement, size, &out)?;
+    let written = record_demos(task, episodes, seed, placement, size, out)?;
     println!(
         "wrote {written} of {episodes} {} demos to {}",
         task.name(),
@@ -290,7 +290,7 @@ pub(crate) fn fidelity(
     random: Option<usize>,
     json: bool,
 ) -> anyhow::Result<()> {
-    let list = tasks_named(&task)?;
+    let list = tasks_named(task)?;
     let mut reports = Vec::new();
     for t in list {
         let source = random.map_or(CandidateSource::Grid, |count| CandidateSource::Random {
@@ -323,7 +323,7 @@ pub(crate) fn fidelity(
 
 /// `tasks pictures`: each task's start and goal from the front camera, as PNG files.
 pub(crate) fn pictures(out: &Path, width: u32, height: u32) -> anyhow::Result<()> {
-    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let mut rig = CameraRig {
         width,
         height,

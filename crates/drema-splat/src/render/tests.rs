@@ -1,17 +1,12 @@
 //! Tests of the CPU reference renderer on analytic cases.
 
 use drema_core::camera::CameraFrame;
-use drema_core::image::{DepthImage, MaskImage, RgbImage};
-use nalgebra::Vector3;
-use rayon::prelude::*;
 
 use super::api::*;
-use super::backend::*;
 use super::cpu::*;
 use super::project::*;
 use super::supersample::*;
 use super::tiles::*;
-use crate::SplatError;
 use crate::cloud::GaussianCloud;
 
 use crate::cloud::SplatKind;
@@ -121,9 +116,14 @@ fn every_instruction_set_gives_the_same_bits_and_tiles_reduce_supersampling_exac
     };
     // The whole pipeline, projection and compositing, on each instruction set.
     let wide_views = project_sorted(&cloud, &prepared, &cameras, &options);
-    let scalar_views =
-        crate::project::project_with(pulp::Arch::Scalar, &cloud, &prepared, &cameras, &options)
-            .sort();
+    let scalar_views = crate::render::project::project_with(
+        pulp::Arch::Scalar,
+        &cloud,
+        &prepared,
+        &cameras,
+        &options,
+    )
+    .sort();
     for ((camera, sorted), scalar_sorted) in cameras.iter().zip(&wide_views).zip(&scalar_views) {
         let wide = composite_with(pulp::Arch::new(), sorted, camera, &options, 1);
         let scalar = composite_with(pulp::Arch::Scalar, scalar_sorted, camera, &options, 1);

@@ -1,25 +1,9 @@
 //! Unit tests of the ROS 2 importer's pieces.
 
-use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
-
-use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
-use serde::Deserialize;
-
-use crate::camera::{CameraFrame, Distortion, PinholeIntrinsics};
-use crate::episode::{
-    CameraObservation, Episode, EpisodeMetadata, JointState, Keyframe, KeyframeAction, Step,
-};
-use crate::geometry::Pose;
-use crate::image::{DepthImage, RgbImage};
-
-use super::align::*;
 use super::decode::*;
-use super::import::*;
 use super::keyframes::*;
 use super::mapping::*;
 use super::messages::*;
-use super::report::*;
 use super::tf::*;
 
 #[test]
