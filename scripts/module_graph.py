@@ -14,8 +14,9 @@ from __future__ import annotations
 
 import re
 import sys
-import tomllib
 from pathlib import Path
+
+import tomllib
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -36,7 +37,7 @@ _INLINE_MOD = re.compile(rf"^\s*(?:pub(?:\([^)]*\))?\s+)?mod\s+{_IDENT}\s*\{{")
 
 
 def module_of(src: Path, file: Path) -> tuple[str, ...]:
-    """The module path of `file` in its crate: lib.rs/main.rs → (), a/b.rs or a/b/mod.rs → (a, b)."""
+    """The module path of `file`: lib.rs or main.rs → (), a/b.rs or a/b/mod.rs → (a, b)."""
     parts = list(file.relative_to(src).with_suffix("").parts)
     if parts in (["lib"], ["main"]):
         return ()
@@ -53,7 +54,7 @@ def _strip_comments(text: str) -> list[str]:
             lines.append("")
             continue
         # An inline comment after code (not inside a string such as "package://...").
-        cut = re.search(r'\s//[ /!]', line)
+        cut = re.search(r"\s//[ /!]", line)
         if cut and line[: cut.start()].count('"') % 2 == 0:
             line = line[: cut.start()]
         lines.append(line)

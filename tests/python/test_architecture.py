@@ -27,7 +27,7 @@ def test_paths_resolve_to_the_file_that_defines_them():
         "use crate::world::{WorldModel, ROBOT_LABEL};\n"
         "use super::options::*;\n"
         "// crate::tasks in a comment is not an import\n"
-        "let p = \"package://x\"; // crate::quality\n"
+        'let p = "package://x"; // crate::quality\n'
         "fn f() { crate::execute::run(); }\n",
         ("imagine", "generate"),
     )
