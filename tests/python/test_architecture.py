@@ -32,7 +32,7 @@ def test_paths_resolve_to_the_file_that_defines_them():
         ("imagine", "generate"),
     )
     assert ("world", "WorldModel") in refs
-    assert ("imagine", "options", "*") in refs
+    assert ("imagine", "options") in refs
     assert ("execute", "run") in refs
     assert not any(r[0] in ("tasks", "quality") for r in refs)
 
