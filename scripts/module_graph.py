@@ -32,7 +32,8 @@ ALLOWED = {
 }
 
 _IDENT = r"[A-Za-z_][A-Za-z0-9_]*"
-_PATH = re.compile(rf"\b(crate|super|self)((?:::{_IDENT})+|::\{{)")
+_PATH = re.compile(rf"\b(crate|super|self)((?:::{_IDENT})*)(::\{{)?")
+_GROUP_OPENS = re.compile(rf"\b(crate|super|self)(?:::{_IDENT})*::\{{")
 _INLINE_MOD = re.compile(rf"^\s*(?:pub(?:\([^)]*\))?\s+)?mod\s+{_IDENT}\s*\{{")
 
 
@@ -94,7 +95,7 @@ def references(text: str, module: tuple[str, ...]) -> list[tuple[str, ...]]:
                 joined.append(buf)
                 buf = ""
             continue
-        if re.search(r"\b(crate|super|self)::\{", line) and "}" not in line:
+        if _GROUP_OPENS.search(line) and line.count("{") > line.count("}"):
             buf = line
             continue
         joined.append(line)
@@ -104,18 +105,21 @@ def references(text: str, module: tuple[str, ...]) -> list[tuple[str, ...]]:
         if _INLINE_MOD.match(line):
             inline = True  # inside `mod tests { ... }`: `super` is the file's own module
         for m in _PATH.finditer(line):
-            head, rest = m.group(1), m.group(2)
+            head, rest, group = m.group(1), m.group(2), m.group(3)
+            if not rest and not group:
+                continue
             if head == "crate":
                 base: tuple[str, ...] = ()
             elif head == "self":
                 base = module
             else:
                 base = module if inline else module[:-1]
-            if rest == "::{":
+            path = base + tuple(p for p in rest.split("::") if p)
+            if group:
                 for item in _group_items(line, m.end() - 1):
-                    out.append(base + tuple(p for p in item.split("::") if p))
+                    out.append(path + tuple(p for p in item.split("::") if p and p != "*"))
             else:
-                out.append(base + tuple(rest.strip(":").split("::")))
+                out.append(path)
     return out
 
 

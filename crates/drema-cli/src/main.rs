@@ -1,7 +1,9 @@
 //! drema-cli: the `drema-cli` binary. This file holds the argument tree and the dispatch; each
-//! command lives in its own module under `commands/`, and every command's result becomes its
-//! message and exit status by one rule (`report::exit_code`). Logic that Python also needs lives
-//! in the library crates: the commands parse flags, draw progress and print.
+//! command lives in its own module under `commands/` (a command with a long flag list, such as
+//! `build` or `generate`, declares those flags there as a `clap::Args` struct that it takes
+//! whole), and every command's result becomes its message and exit status by one rule
+//! (`report::exit_code`). Logic that Python also needs lives in the library crates: the commands
+//! parse flags, draw progress and print.
 
 mod commands;
 mod report;
@@ -84,40 +86,7 @@ enum Command {
     },
     /// Build the world model of a scan (real2sim): table, objects with meshes, colliders and
     /// Gaussians, background and robot Gaussians; prints the coverage of the policy cameras.
-    Build {
-        /// The scan (an episode MCAP with RGB-D views, camera poses, optional instance masks
-        /// and the robot's joint state).
-        scan: PathBuf,
-        /// Output world directory (written atomically; an existing world there is replaced).
-        #[arg(short, long)]
-        out: PathBuf,
-        /// Gaussians trained elsewhere (INRIA 3DGS or 2DGS PLY, world frame) to split into
-        /// objects by multi-view mask voting instead of initialising surfels.
-        #[arg(long)]
-        splats: Option<PathBuf>,
-        /// An episode whose cameras are the policy cameras to report coverage for (default: the
-        /// reference rig's front, left_shoulder and right_shoulder).
-        #[arg(long)]
-        cameras: Option<PathBuf>,
-        /// Ignore the scan's instance masks and find objects by clustering.
-        #[arg(long)]
-        no_masks: bool,
-        /// Object density, kg/m³ (mass = density × mesh volume).
-        #[arg(long, default_value_t = 700.0)]
-        density: f64,
-        /// Objects (by name) that never move; repeatable.
-        #[arg(long)]
-        fixed: Vec<String>,
-        /// TSDF voxel, metres.
-        #[arg(long, default_value_t = 0.002)]
-        voxel: f64,
-        /// Seed of the random steps (RANSAC).
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        /// Print the manifest as JSON when done.
-        #[arg(long)]
-        json: bool,
-    },
+    Build(build::Request),
     /// Imagine new demonstrations: every demo under every equivariant transform, executed in
     /// the world model's physics, verified against the transformed goal (τ), rendered and
     /// written as episodes with dataset.json and a report.
@@ -125,32 +94,7 @@ enum Command {
     /// With no arguments it runs the whole path on the built-in sample (sample → build →
     /// generate) into ./drema-out. A run that is interrupted can be started again with the same
     /// arguments: it skips what is done and ends with the same files.
-    Generate {
-        /// World model directory (from `drema-cli build`).
-        #[arg(long)]
-        world: Option<PathBuf>,
-        /// A demo episode, or a folder of them (`*.mcap`).
-        #[arg(long)]
-        demos: Option<PathBuf>,
-        /// Output dataset folder (default: dataset/, or ./drema-out with no --world/--demos).
-        #[arg(long)]
-        out: Option<PathBuf>,
-        /// Options file (TOML; the fields of GenerateOptions, see docs/generate.md).
-        #[arg(long)]
-        config: Option<PathBuf>,
-        /// Seeded random candidates per demo instead of the paper's grid.
-        #[arg(long)]
-        random: Option<usize>,
-        /// Seed (random candidates, augmentations).
-        #[arg(long)]
-        seed: Option<u64>,
-        /// Run shard i of n: --shard 0/4.
-        #[arg(long)]
-        shard: Option<String>,
-        /// Skip rendering (physics and verification only).
-        #[arg(long)]
-        no_render: bool,
-    },
+    Generate(generate::Request),
     /// Write the built-in sample: a scan and one demonstration of slide_block.
     Sample {
         /// Output folder (created): scan.mcap and demos/slide_block_000000.mcap.
@@ -206,35 +150,7 @@ enum Tasks {
     },
     /// Record a scan of a task's initial scene: an orbiting camera's RGB-D, masks and poses,
     /// and the robot's joint state (the input of `build`).
-    Scan {
-        /// Task name.
-        #[arg(long)]
-        task: String,
-        /// Seed of the scene.
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        /// Variation.
-        #[arg(long, default_value_t = 0)]
-        variation: u32,
-        /// Output file.
-        #[arg(long)]
-        out: PathBuf,
-        /// Number of views on the orbit around the table.
-        #[arg(long, default_value_t = 120)]
-        views: usize,
-        /// Extra views circling the robot, so that its whole arm is seen.
-        #[arg(long, default_value_t = 24)]
-        robot_views: usize,
-        /// Image width, pixels (at most 1280).
-        #[arg(long, default_value_t = 320)]
-        width: u32,
-        /// Image height, pixels (at most 720).
-        #[arg(long, default_value_t = 240)]
-        height: u32,
-        /// Depth noise coefficient: σ = k·z² metres.
-        #[arg(long, default_value_t = 0.0)]
-        depth_noise: f64,
-    },
+    Scan(tasks::ScanRequest),
     /// Run every task's expert on many seeds and report its success rate.
     Check {
         /// Episodes per task.
@@ -256,33 +172,7 @@ enum Tasks {
     /// Scan a task's scene, build its world model and measure it against the ground truth:
     /// object position error, mesh Chamfer distance, render PSNR and depth error at the policy
     /// cameras, build time; writes the world and side-by-side previews.
-    Quality {
-        /// Task names (default: all).
-        #[arg(long)]
-        task: Vec<String>,
-        /// Seed of the scene.
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        /// Scan views.
-        #[arg(long, default_value_t = 120)]
-        views: usize,
-        /// Scan image width, pixels.
-        #[arg(long, default_value_t = 320)]
-        width: u32,
-        /// Scan image height, pixels.
-        #[arg(long, default_value_t = 240)]
-        height: u32,
-        /// Scan depth noise coefficient: σ = k·z² metres.
-        #[arg(long, default_value_t = 0.0)]
-        depth_noise: f64,
-        /// Output folder (created): <task>/world/ and <task>_<camera>.png previews
-        /// (world model left, reality right).
-        #[arg(long)]
-        out: Option<PathBuf>,
-        /// Print the reports as JSON.
-        #[arg(long)]
-        json: bool,
-    },
+    Quality(tasks::QualityRequest),
     /// Fidelity of imagination: record expert demos, scan and build their scenes, imagine every
     /// candidate, and replay the accepted ones in the reference scene with the objects at the
     /// transformed poses; reports the success rate per task.
@@ -404,27 +294,7 @@ fn dispatch(command: Command) -> anyhow::Result<()> {
                 placement,
                 size,
             } => tasks::record(&task, episodes, seed, &out, &placement, size),
-            Tasks::Scan {
-                task,
-                seed,
-                variation,
-                out,
-                views,
-                robot_views,
-                width,
-                height,
-                depth_noise,
-            } => tasks::scan(tasks::ScanRequest {
-                task,
-                seed,
-                variation,
-                out,
-                views,
-                robot_views,
-                width,
-                height,
-                depth_noise,
-            }),
+            Tasks::Scan(request) => tasks::scan(request),
             Tasks::Check {
                 episodes,
                 seed,
@@ -432,25 +302,7 @@ fn dispatch(command: Command) -> anyhow::Result<()> {
                 task,
                 json,
             } => tasks::check(episodes, seed, &placement, task, json),
-            Tasks::Quality {
-                task,
-                seed,
-                views,
-                width,
-                height,
-                depth_noise,
-                out,
-                json,
-            } => tasks::quality(tasks::QualityRequest {
-                task,
-                seed,
-                views,
-                width,
-                height,
-                depth_noise,
-                out,
-                json,
-            }),
+            Tasks::Quality(request) => tasks::quality(request),
             Tasks::Fidelity {
                 task,
                 demos,
@@ -487,47 +339,7 @@ fn dispatch(command: Command) -> anyhow::Result<()> {
             backend,
         ),
         Command::Sample { out } => sample::sample(&out),
-        Command::Generate {
-            world,
-            demos,
-            out,
-            config,
-            random,
-            seed,
-            shard,
-            no_render,
-        } => generate::run(generate::Request {
-            world,
-            demos,
-            out,
-            config,
-            random,
-            seed,
-            shard,
-            no_render,
-        }),
-        Command::Build {
-            scan,
-            out,
-            splats,
-            cameras,
-            no_masks,
-            density,
-            fixed,
-            voxel,
-            seed,
-            json,
-        } => build::run(build::Request {
-            scan,
-            out,
-            splats,
-            cameras,
-            no_masks,
-            density,
-            fixed,
-            voxel,
-            seed,
-            json,
-        }),
+        Command::Generate(request) => generate::run(request),
+        Command::Build(request) => build::run(request),
     }
 }

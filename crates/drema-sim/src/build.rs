@@ -109,15 +109,7 @@ pub struct BuildOptions {
 
 impl Default for BuildOptions {
     fn default() -> Self {
-        // The rig's fixed cameras: without a wrist camera its frames do not depend on the
-        // robot's pose, so an empty scene gives them.
-        let rig = crate::rig::CameraRig {
-            wrist: None,
-            ..Default::default()
-        };
-        let policy_cameras = rig.frames(&crate::physics::Scene::new(
-            &crate::physics::SceneOptions::default(),
-        ));
+        let policy_cameras = crate::rig::CameraRig::default().fixed_frames();
         Self {
             min_views: 8,
             min_pose_agreement: 0.5,

@@ -71,20 +71,25 @@ impl Default for CameraRig {
 }
 
 impl CameraRig {
-    /// The cameras' frames for the scene's current robot pose.
-    pub fn frames(&self, scene: &Scene) -> Vec<CameraFrame> {
-        let k = |fov| PinholeIntrinsics::from_vertical_fov(fov, self.width, self.height);
-        let mut out: Vec<CameraFrame> = self
-            .fixed
+    /// The fixed cameras' frames (`T_world_camera`), which do not depend on the robot.
+    pub fn fixed_frames(&self) -> Vec<CameraFrame> {
+        self.fixed
             .iter()
             .map(|(name, pose, fov)| CameraFrame {
                 name: name.clone(),
                 t_world_camera: *pose,
-                intrinsics: k(*fov),
+                intrinsics: PinholeIntrinsics::from_vertical_fov(*fov, self.width, self.height),
                 width: self.width,
                 height: self.height,
             })
-            .collect();
+            .collect()
+    }
+
+    /// The cameras' frames for the scene's current robot pose: the fixed ones, then the wrist
+    /// camera on `panda_hand` where there is one.
+    pub fn frames(&self, scene: &Scene) -> Vec<CameraFrame> {
+        let k = |fov| PinholeIntrinsics::from_vertical_fov(fov, self.width, self.height);
+        let mut out = self.fixed_frames();
         if let Some((t_hand_camera, fov)) = &self.wrist {
             if let Some((_, hand)) = scene
                 .link_poses()

@@ -66,16 +66,39 @@ pub(crate) fn build_world(
 }
 
 /// The arguments of `drema-cli build` (see its `--help`).
+#[derive(clap::Args)]
 pub(crate) struct Request {
+    /// The scan (an episode MCAP with RGB-D views, camera poses, optional instance masks
+    /// and the robot's joint state).
     pub(crate) scan: PathBuf,
+    /// Output world directory (written atomically; an existing world there is replaced).
+    #[arg(short, long)]
     pub(crate) out: PathBuf,
+    /// Gaussians trained elsewhere (INRIA 3DGS or 2DGS PLY, world frame) to split into
+    /// objects by multi-view mask voting instead of initialising surfels.
+    #[arg(long)]
     pub(crate) splats: Option<PathBuf>,
+    /// An episode whose cameras are the policy cameras to report coverage for (default: the
+    /// reference rig's front, left_shoulder and right_shoulder).
+    #[arg(long)]
     pub(crate) cameras: Option<PathBuf>,
+    /// Ignore the scan's instance masks and find objects by clustering.
+    #[arg(long)]
     pub(crate) no_masks: bool,
+    /// Object density, kg/m³ (mass = density × mesh volume).
+    #[arg(long, default_value_t = 700.0)]
     pub(crate) density: f64,
+    /// Objects (by name) that never move; repeatable.
+    #[arg(long)]
     pub(crate) fixed: Vec<String>,
+    /// TSDF voxel, metres.
+    #[arg(long, default_value_t = 0.002)]
     pub(crate) voxel: f64,
+    /// Seed of the random steps (RANSAC).
+    #[arg(long, default_value_t = 0)]
     pub(crate) seed: u64,
+    /// Print the manifest as JSON when done.
+    #[arg(long)]
     pub(crate) json: bool,
 }
 

@@ -112,14 +112,31 @@ fn generate_command(
 }
 
 /// The arguments of `drema-cli generate` (see its `--help`).
+#[derive(clap::Args)]
 pub(crate) struct Request {
+    /// World model directory (from `drema-cli build`).
+    #[arg(long)]
     pub(crate) world: Option<PathBuf>,
+    /// A demo episode, or a folder of them (`*.mcap`).
+    #[arg(long)]
     pub(crate) demos: Option<PathBuf>,
+    /// Output dataset folder (default: dataset/, or ./drema-out with no --world/--demos).
+    #[arg(long)]
     pub(crate) out: Option<PathBuf>,
+    /// Options file (TOML; the fields of GenerateOptions, see docs/generate.md).
+    #[arg(long)]
     pub(crate) config: Option<PathBuf>,
+    /// Seeded random candidates per demo instead of the paper's grid.
+    #[arg(long)]
     pub(crate) random: Option<usize>,
+    /// Seed (random candidates, augmentations).
+    #[arg(long)]
     pub(crate) seed: Option<u64>,
+    /// Run shard i of n: --shard 0/4.
+    #[arg(long)]
     pub(crate) shard: Option<String>,
+    /// Skip rendering (physics and verification only).
+    #[arg(long)]
     pub(crate) no_render: bool,
 }
 

@@ -68,27 +68,64 @@ pub(crate) fn record_demos(
 }
 
 /// The arguments of `tasks scan` (see its `--help`).
+#[derive(clap::Args)]
 pub(crate) struct ScanRequest {
+    /// Task name.
+    #[arg(long)]
     pub(crate) task: String,
+    /// Seed of the scene.
+    #[arg(long, default_value_t = 0)]
     pub(crate) seed: u64,
+    /// Variation.
+    #[arg(long, default_value_t = 0)]
     pub(crate) variation: u32,
+    /// Output file.
+    #[arg(long)]
     pub(crate) out: PathBuf,
+    /// Number of views on the orbit around the table.
+    #[arg(long, default_value_t = 120)]
     pub(crate) views: usize,
+    /// Extra views circling the robot, so that its whole arm is seen.
+    #[arg(long, default_value_t = 24)]
     pub(crate) robot_views: usize,
+    /// Image width, pixels (at most 1280).
+    #[arg(long, default_value_t = 320)]
     pub(crate) width: u32,
+    /// Image height, pixels (at most 720).
+    #[arg(long, default_value_t = 240)]
     pub(crate) height: u32,
+    /// Depth noise coefficient: σ = k·z² metres.
+    #[arg(long, default_value_t = 0.0)]
     pub(crate) depth_noise: f64,
 }
 
 /// The arguments of `tasks quality` (see its `--help`).
+#[derive(clap::Args)]
 pub(crate) struct QualityRequest {
+    /// Task names (default: all).
+    #[arg(long)]
     pub(crate) task: Vec<String>,
+    /// Seed of the scene.
+    #[arg(long, default_value_t = 0)]
     pub(crate) seed: u64,
+    /// Scan views.
+    #[arg(long, default_value_t = 120)]
     pub(crate) views: usize,
+    /// Scan image width, pixels.
+    #[arg(long, default_value_t = 320)]
     pub(crate) width: u32,
+    /// Scan image height, pixels.
+    #[arg(long, default_value_t = 240)]
     pub(crate) height: u32,
+    /// Scan depth noise coefficient: σ = k·z² metres.
+    #[arg(long, default_value_t = 0.0)]
     pub(crate) depth_noise: f64,
+    /// Output folder (created): <task>/world/ and <task>_<camera>.png previews
+    /// (world model left, reality right).
+    #[arg(long)]
     pub(crate) out: Option<PathBuf>,
+    /// Print the reports as JSON.
+    #[arg(long)]
     pub(crate) json: bool,
 }
 
