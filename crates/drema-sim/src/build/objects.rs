@@ -1,0 +1,332 @@
+//! Step 5, per object: TSDF mesh closed against the table (or a flat prism for markers) and its
+//! convex collider parts.
+
+use std::collections::{BTreeMap, HashMap};
+use std::time::Instant;
+
+use drema_core::geometry::{Pose, PoseRecord};
+use drema_splat::cloud::GaussianCloud;
+use drema_splat::tsdf::{Mesh, PixelClass, TsdfGrid};
+use nalgebra::{Point3, Vector3};
+
+use crate::world::{ObjectRecord, WorldObject};
+
+use super::options::*;
+use super::table::*;
+use super::views::*;
+
+pub(super) fn file_stem(name: &str) -> String {
+    name.chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '-' || c == '_' {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect()
+}
+
+/// TSDF fusion of one object's masked depth, cut at the table plane.
+pub(super) fn fuse_mesh(
+    views: &[View],
+    labels: &Labels,
+    label: u16,
+    pts: &[Point3<f64>],
+    table: &Table,
+    options: &BuildOptions,
+) -> Result<Mesh, BuildError> {
+    let pct = |axis: usize, q: f64| {
+        let mut v: Vec<f64> = pts.iter().map(|p| p[axis]).collect();
+        v.sort_by(f64::total_cmp);
+        v[((v.len() - 1) as f64 * q) as usize]
+    };
+    let pad = 0.01 + options.truncation;
+    let mut min = [0.0; 3];
+    let mut max = [0.0; 3];
+    for a in 0..3 {
+        min[a] = pct(a, 0.005) - pad;
+        max[a] = pct(a, 0.995) + pad;
+    }
+    // The table plane's height under the box, so the cut has room below it.
+    min[2] = min[2].min(-table.d - 0.01);
+    let mut voxel = options.tsdf_voxel;
+    let mut grid = loop {
+        match TsdfGrid::new(min, max, voxel, options.truncation.max(2.0 * voxel)) {
+            Ok(g) => break g,
+            Err(_) if voxel < 0.05 => voxel *= 1.5,
+            Err(e) => return Err(e.into()),
+        }
+    };
+    for (v, lab) in views.iter().zip(labels) {
+        let w = v.depth.width();
+        grid.integrate(v.camera, v.depth, |u, y| {
+            if lab[(y * w + u) as usize] == label {
+                PixelClass::Surface
+            } else {
+                PixelClass::Other
+            }
+        });
+    }
+    let n = table.normal;
+    Ok(grid.mesh(Some([n.x, n.y, n.z, table.d])))
+}
+
+/// A thin prism on the table under a flat marker's points, `height` metres tall.
+pub(super) fn flat_prism(pts: &[Point3<f64>], table: &Table, height: f64) -> Mesh {
+    let n = table.normal;
+    let e1 = n
+        .cross(&if n.x.abs() < 0.9 {
+            Vector3::x()
+        } else {
+            Vector3::y()
+        })
+        .normalize();
+    let e2 = n.cross(&e1);
+    let mut p2: Vec<(f64, f64)> = pts
+        .iter()
+        .map(|p| (p.coords.dot(&e1), p.coords.dot(&e2)))
+        .collect();
+    let hull = convex_hull_2d(&mut p2);
+    let k = hull.len() as u32;
+    let mut mesh = Mesh::default();
+    for lift in [0.0, height] {
+        for &(x, y) in &hull {
+            let p = e1 * x + e2 * y + n * (lift - table.d);
+            mesh.vertices.push([p.x, p.y, p.z]);
+        }
+    }
+    for i in 1..k.saturating_sub(1) {
+        mesh.triangles.push([0, i + 1, i]); // bottom, facing down
+        mesh.triangles.push([k, k + i, k + i + 1]); // top, facing up
+    }
+    for i in 0..k {
+        let j = (i + 1) % k;
+        mesh.triangles.push([i, j, k + j]);
+        mesh.triangles.push([i, k + j, k + i]);
+    }
+    mesh
+}
+
+/// Convex parts of a closed mesh (parry's VHACD, exact hulls), or its hull when that fails.
+pub(super) fn convex_parts(
+    mesh: &Mesh,
+    max_parts: u32,
+    warnings: &mut Vec<String>,
+    name: &str,
+) -> Vec<Mesh> {
+    use rapier3d::math::Vector;
+    use rapier3d::parry::transformation::vhacd::{VHACD, VHACDParameters};
+    let points: Vec<Vector> = mesh
+        .vertices
+        .iter()
+        .map(|v| Vector::new(v[0] as f32, v[1] as f32, v[2] as f32))
+        .collect();
+    let params = VHACDParameters {
+        resolution: 64,
+        max_convex_hulls: max_parts.max(1),
+        ..Default::default()
+    };
+    // parry's VHACD can panic inside its convex hull on degenerate voxel parts (seen on a 5 cm
+    // cube); that must not take the build down: retry at other resolutions, then fall back to
+    // the mesh's convex hull.
+    let hulls = [64u32, 48, 80].into_iter().find_map(|resolution| {
+        let params = VHACDParameters {
+            resolution,
+            ..params
+        };
+        std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            VHACD::decompose(&params, &points, &mesh.triangles, true)
+                .compute_exact_convex_hulls(&points, &mesh.triangles)
+        }))
+        .ok()
+        .or_else(|| {
+            warnings.push(format!(
+                "object {name}: parry's VHACD failed at resolution {resolution} (a caught panic in its convex hull); retried"
+            ));
+            None
+        })
+    });
+    let parts: Vec<Mesh> = hulls
+        .unwrap_or_default()
+        .into_iter()
+        .filter(|(v, t)| v.len() >= 4 && !t.is_empty())
+        .map(|(v, t)| Mesh {
+            vertices: v
+                .iter()
+                .map(|p| [p.x as f64, p.y as f64, p.z as f64])
+                .collect(),
+            triangles: t,
+        })
+        .collect();
+    if !parts.is_empty() {
+        return parts;
+    }
+    match rapier3d::parry::transformation::try_convex_hull(&points) {
+        Ok((v, t)) => vec![Mesh {
+            vertices: v
+                .iter()
+                .map(|p| [p.x as f64, p.y as f64, p.z as f64])
+                .collect(),
+            triangles: t,
+        }],
+        Err(_) => Vec::new(),
+    }
+}
+
+/// What the objects are reconstructed from: the views, their back-projected points and
+/// per-view object labels, the table, and (without trained splats) each object's surfels.
+pub(super) struct ObjectInputs<'a> {
+    pub(super) views: &'a [View<'a>],
+    pub(super) points: &'a [ViewPoints],
+    pub(super) labels: &'a Labels,
+    pub(super) table: &'a Table,
+    pub(super) surfels: &'a BTreeMap<u32, GaussianCloud>,
+}
+
+/// Every named object (label = index + 1) as mesh, collider parts, mass and Gaussians in its own
+/// frame; an object with too few points or no closed surface is skipped with a warning.
+pub(super) fn reconstruct_objects(
+    names: &[String],
+    inputs: &ObjectInputs,
+    options: &BuildOptions,
+    warnings: &mut Vec<String>,
+    say: &mut dyn FnMut(BuildStage, usize, usize, String),
+) -> Result<Vec<WorldObject>, BuildError> {
+    let mut objects = Vec::new();
+    for (k, name) in names.iter().enumerate() {
+        let t0 = Instant::now();
+        let label = k as u16 + 1;
+        say(
+            BuildStage::Objects,
+            k,
+            names.len(),
+            format!("object {name}"),
+        );
+        let pts: Vec<Point3<f64>> = inputs
+            .points
+            .iter()
+            .zip(inputs.views)
+            .zip(inputs.labels)
+            .flat_map(|((vp, v), lab)| {
+                let w = v.depth.width();
+                vp.points
+                    .iter()
+                    .zip(&vp.pixels)
+                    .filter(move |(_, (x, y))| lab[(y * w + x) as usize] == label)
+                    .map(|(p, _)| *p)
+            })
+            .collect();
+        if pts.len() < 10 {
+            warnings.push(format!("object {name}: only {} points; skipped", pts.len()));
+            continue;
+        }
+        let mut heights: Vec<f64> = pts.iter().map(|p| inputs.table.height(p)).collect();
+        heights.sort_by(f64::total_cmp);
+        // Robust to depth noise: a marker's 90th-percentile height stays near its top, and its
+        // median height is its top (only the top face is seen).
+        let p90 = heights[(heights.len() * 9 / 10).min(heights.len() - 1)];
+        let median = heights[heights.len() / 2];
+        let flat = p90 < options.flat_height;
+        let (mesh, collider) = if flat {
+            let prism = flat_prism(&pts, inputs.table, median.max(0.001));
+            (prism.clone(), vec![prism])
+        } else {
+            let mesh = fuse_mesh(
+                inputs.views,
+                inputs.labels,
+                label,
+                &pts,
+                inputs.table,
+                options,
+            )?;
+            if mesh.triangles.is_empty() || mesh.signed_volume() <= 0.0 {
+                warnings.push(format!("object {name}: no closed surface; skipped"));
+                continue;
+            }
+            let parts = convex_parts(&mesh, options.max_convex_parts, warnings, name);
+            (mesh, parts)
+        };
+        // Collider parts (VHACD voxelises) may reach a little below the table top; an object
+        // that starts interpenetrating the table is pushed out and slides. Raise it clear.
+        let lowest = collider
+            .iter()
+            .flat_map(|m| m.vertices.iter())
+            .map(|v| inputs.table.height(&Point3::from(*v)))
+            .fold(f64::INFINITY, f64::min);
+        let (mesh, collider) = if lowest.is_finite() && lowest < 2e-4 && !flat {
+            let up = inputs.table.normal * (2e-4 - lowest);
+            let lift = [up.x, up.y, up.z];
+            (
+                mesh.translated(lift),
+                collider
+                    .iter()
+                    .map(|m| m.translated(lift))
+                    .collect::<Vec<_>>(),
+            )
+        } else {
+            (mesh, collider)
+        };
+        let c = mesh.volume_centroid();
+        let to_object = [-c[0], -c[1], -c[2]];
+        let mesh_local = mesh.translated(to_object);
+        let collider_local: Vec<Mesh> = collider.iter().map(|m| m.translated(to_object)).collect();
+        let volume = mesh.signed_volume();
+        let pose = Pose::translation(c[0], c[1], c[2]);
+        let mut gaussians = inputs
+            .surfels
+            .get(&(label as u32))
+            .cloned()
+            .unwrap_or_else(|| GaussianCloud::new(drema_splat::cloud::SplatKind::Gaussian3d, 0));
+        gaussians.transform(&pose.inverse(), None);
+        gaussians.labels = None;
+        let file_name = file_stem(name);
+        objects.push(WorldObject {
+            record: ObjectRecord {
+                name: name.clone(),
+                label,
+                gaussians: format!("objects/{file_name}.ply"),
+                mesh: format!("objects/{file_name}.obj"),
+                collider: format!("objects/{file_name}.collider.obj"),
+                pose: PoseRecord::from_pose(&pose),
+                mass: options.density * volume,
+                volume,
+                friction: options.friction,
+                restitution: 0.0,
+                fixed: flat || options.fixed_objects.contains(name),
+                collidable: !flat,
+                build_seconds: 0.0,
+            },
+            pose,
+            gaussians,
+            mesh: mesh_local,
+            collider: collider_local,
+        });
+        let seconds = t0.elapsed().as_secs_f64();
+        if let Some(o) = objects.last_mut() {
+            o.record.build_seconds = seconds;
+        }
+    }
+    Ok(objects)
+}
+
+/// Labels renumbered 1, 2, … in object order (skipped objects leave gaps), in the objects and in
+/// the per-view label images alike; returns the new label images.
+pub(super) fn relabel_densely(objects: &mut [WorldObject], labels: Labels) -> Labels {
+    let relabel: HashMap<u16, u16> = objects
+        .iter()
+        .enumerate()
+        .map(|(i, o)| (o.record.label, i as u16 + 1))
+        .collect();
+    for o in objects.iter_mut() {
+        o.record.label = relabel[&o.record.label];
+    }
+    labels
+        .into_iter()
+        .map(|l| {
+            l.into_iter()
+                .map(|v| relabel.get(&v).copied().unwrap_or(0))
+                .collect()
+        })
+        .collect()
+}

@@ -1,0 +1,245 @@
+//! The build itself: the seven steps in order, from a scan to a [`WorldModel`].
+
+use std::collections::BTreeMap;
+use std::time::Instant;
+
+use drema_core::episode::Episode;
+use drema_core::geometry::{Pose, PoseRecord};
+use drema_splat::cloud::GaussianCloud;
+
+use crate::robot::PANDA_URDF;
+use crate::world::{
+    BuildRecord, CameraRecord, RobotRecord, SourceRecord, TableRecord, WORLD_FORMAT, WORLD_VERSION,
+    WorldManifest, WorldModel, WorldRobot, robot_model,
+};
+
+use super::coverage::*;
+use super::gaussians::*;
+use super::objects::*;
+use super::options::*;
+use super::robot::*;
+use super::segment::*;
+use super::table::*;
+use super::views::*;
+
+/// Builds the world model of `scan` (`source` names it in errors and the manifest),
+/// reporting progress to `progress`.
+pub fn build(
+    scan: &Episode,
+    source: &str,
+    options: &BuildOptions,
+    progress: &mut dyn FnMut(BuildEvent),
+) -> Result<WorldModel, BuildError> {
+    let started = Instant::now();
+    let file = source.to_string();
+    let mut warnings = Vec::new();
+    let mut say = |stage, done, total, message: String| {
+        progress(BuildEvent {
+            stage,
+            done,
+            total,
+            message,
+        })
+    };
+
+    // 1. Views.
+    let views = collect_views(scan, &file, options)?;
+    say(BuildStage::Views, 0, 1, format!("{} views", views.len()));
+    check_poses(&views, options, &file)?;
+    say(BuildStage::Views, 1, 1, "camera poses agree".into());
+
+    // 2. Robot.
+    let joints = scan.steps.first().map(|s| s.joints.clone());
+    let robot = match (&scan.robot_urdf, &joints) {
+        (_, None) => {
+            warnings.push("the scan has no joint state: no robot in the world model".into());
+            None
+        }
+        (urdf, Some(j)) => {
+            let text = urdf.clone().unwrap_or_else(|| PANDA_URDF.to_string());
+            let model = robot_model(&text, std::path::Path::new("robot/robot.urdf"))?;
+            let base = Pose::identity();
+            let geometry = RobotGeometry::new(&model, &base, j, &mut warnings);
+            Some((text, model, base, j.clone(), geometry))
+        }
+    };
+    let geometry = robot.as_ref().map(|r| &r.4);
+    let points = back_project(&views, geometry, options);
+
+    // 3. Table.
+    let table = fit_table(&points, options).map_err(|problem| BuildError::NoTable {
+        file: file.clone(),
+        problem,
+    })?;
+    say(
+        BuildStage::Segmentation,
+        0,
+        2,
+        format!(
+            "table plane {:.3} {:.3} {:.3} {:+.4} ({:.0} % inliers)",
+            table.normal.x,
+            table.normal.y,
+            table.normal.z,
+            table.d,
+            table.inlier_fraction * 100.0
+        ),
+    );
+
+    // 4. Objects.
+    let has_masks = views.iter().all(|v| v.mask.is_some());
+    let from_masks = has_masks && options.use_masks;
+    let (labels, mut names) = if from_masks {
+        segment_by_masks(&views, &points, &table, scan, options)
+    } else {
+        segment_by_clustering(&views, &points, &table, geometry, options)
+    };
+    if names.is_empty() {
+        return Err(BuildError::Scan {
+            file,
+            problem: "no objects found above the table".into(),
+        });
+    }
+    unique_names(&mut names);
+    say(
+        BuildStage::Segmentation,
+        2,
+        2,
+        format!("{} objects: {}", names.len(), names.join(", ")),
+    );
+
+    // 5. Per object: mesh, collider, Gaussians.
+    let splats = options.splats.as_ref();
+    let object_clouds: BTreeMap<u32, GaussianCloud> = if splats.is_none() {
+        object_surfels(&views, &labels, options)
+    } else {
+        BTreeMap::new()
+    };
+    let inputs = ObjectInputs {
+        views: &views,
+        points: &points,
+        labels: &labels,
+        table: &table,
+        surfels: &object_clouds,
+    };
+    let mut objects = reconstruct_objects(&names, &inputs, options, &mut warnings, &mut say)?;
+    if objects.is_empty() {
+        return Err(BuildError::Scan {
+            file,
+            problem: "no object could be reconstructed".into(),
+        });
+    }
+    let labels = relabel_densely(&mut objects, labels);
+    say(
+        BuildStage::Objects,
+        names.len(),
+        names.len(),
+        format!("{} objects reconstructed", objects.len()),
+    );
+
+    // 6. Background and robot Gaussians.
+    say(
+        BuildStage::Background,
+        0,
+        1,
+        "background and robot Gaussians".into(),
+    );
+    let near_objects = ObjectNeighbourhood::new(&objects, options.object_margin);
+    let (background, robot_gaussians) = match splats {
+        None => fuse_background(&views, &labels, &table, geometry, &near_objects, options),
+        Some((_, cloud)) => split_splats(
+            cloud,
+            &views,
+            &labels,
+            geometry,
+            &near_objects,
+            &mut objects,
+            options,
+        ),
+    };
+    say(
+        BuildStage::Background,
+        1,
+        1,
+        format!("{} background Gaussians", background.len()),
+    );
+
+    let world_robot = robot.map(|(urdf, model, base, joints, geometry)| {
+        let links: Vec<String> = geometry.links.iter().map(|(n, _)| n.clone()).collect();
+        WorldRobot {
+            record: RobotRecord {
+                urdf: "robot/robot.urdf".into(),
+                base: PoseRecord::from_pose(&base),
+                joint_names: joints.names.clone(),
+                joint_positions: joints.positions.clone(),
+                gaussians: "robot/gaussians.ply".into(),
+                links,
+            },
+            urdf,
+            model,
+            base,
+            joints,
+            gaussians: robot_gaussians,
+        }
+    });
+    let hull: Vec<[f64; 3]> = table.hull.iter().map(|p| [p.x, p.y, p.z]).collect();
+    let manifest = WorldManifest {
+        format: WORLD_FORMAT.into(),
+        version: WORLD_VERSION,
+        drema_version: env!("CARGO_PKG_VERSION").into(),
+        source: SourceRecord {
+            scan: source.into(),
+            task: scan.metadata.task.clone(),
+            instruction: scan.metadata.instruction.clone(),
+            splats: splats.map(|(n, _)| n.clone()),
+        },
+        table: TableRecord {
+            plane: [table.normal.x, table.normal.y, table.normal.z, table.d],
+            hull,
+            thickness: options.table_thickness,
+            friction: options.friction,
+            inlier_fraction: table.inlier_fraction,
+        },
+        objects: objects.iter().map(|o| o.record.clone()).collect(),
+        background: "background.ply".into(),
+        robot: world_robot.as_ref().map(|r| r.record.clone()),
+        scan_cameras: views.iter().map(|v| CameraRecord::of(v.camera)).collect(),
+        coverage: Vec::new(),
+        build: BuildRecord {
+            seconds: 0.0,
+            views: views.len(),
+            from_masks,
+            tsdf_voxel: options.tsdf_voxel,
+            object_voxel: options.object_voxel,
+            background_voxel: options.background_voxel,
+            warnings: Vec::new(),
+        },
+    };
+    let mut world = WorldModel {
+        manifest,
+        objects,
+        background,
+        robot: world_robot,
+    };
+
+    // 7. Coverage.
+    say(
+        BuildStage::Coverage,
+        0,
+        1,
+        "coverage of the policy cameras".into(),
+    );
+    world.manifest.coverage = coverage(&world, &options.policy_cameras);
+    for c in &world.manifest.coverage {
+        if c.fraction < 0.7 {
+            warnings.push(format!(
+                "policy camera {} is only {:.0} % covered: where the scan saw nothing its views will be background",
+                c.camera,
+                c.fraction * 100.0
+            ));
+        }
+    }
+    say(BuildStage::Coverage, 1, 1, "done".into());
+    world.manifest.build.warnings = warnings;
+    world.manifest.build.seconds = started.elapsed().as_secs_f64();
+    Ok(world)
+}

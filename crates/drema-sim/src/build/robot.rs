@@ -1,0 +1,146 @@
+//! Step 2, robot: the URDF's link geometry posed at the scan's joint state, to tell the robot's
+//! points from the scene's and to bind robot Gaussians to their links.
+
+use drema_core::episode::JointState;
+use drema_core::geometry::Pose;
+use drema_splat::cloud::GaussianCloud;
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
+use rapier3d_urdf::urdf_rs;
+
+use crate::robot::RobotModel;
+
+/// A primitive of the robot's geometry in the world at scan time.
+#[derive(Debug, Clone)]
+pub(super) struct Primitive {
+    pub(super) link: usize,
+    pub(super) world_to_local: Isometry3<f64>,
+    pub(super) shape: Prim,
+    pub(super) centre: Point3<f64>,
+    pub(super) radius: f64,
+}
+
+#[derive(Debug, Clone, Copy)]
+pub(super) enum Prim {
+    Box([f64; 3]),
+    Cylinder(f64, f64),
+    Capsule(f64, f64),
+    Sphere(f64),
+}
+
+impl Prim {
+    /// Signed distance from `p` (primitive frame): negative inside.
+    pub(super) fn distance(self, p: &Point3<f64>) -> f64 {
+        match self {
+            Prim::Box(h) => {
+                let q = Vector3::new(p.x.abs() - h[0], p.y.abs() - h[1], p.z.abs() - h[2]);
+                q.map(|v| v.max(0.0)).norm() + q.max().min(0.0)
+            }
+            Prim::Cylinder(r, hh) => {
+                let d = [p.x.hypot(p.y) - r, p.z.abs() - hh];
+                d[0].max(d[1]).min(0.0) + d[0].max(0.0).hypot(d[1].max(0.0))
+            }
+            Prim::Capsule(r, hh) => {
+                let z = p.z.clamp(-hh, hh);
+                (p.coords - Vector3::new(0.0, 0.0, z)).norm() - r
+            }
+            Prim::Sphere(r) => p.coords.norm() - r,
+        }
+    }
+
+    pub(super) fn bounding_radius(self) -> f64 {
+        match self {
+            Prim::Box(h) => Vector3::from(h).norm(),
+            Prim::Cylinder(r, hh) | Prim::Capsule(r, hh) => r.hypot(hh) + r,
+            Prim::Sphere(r) => r,
+        }
+    }
+}
+
+/// The robot's links and geometry at scan time.
+pub(super) struct RobotGeometry {
+    pub(super) links: Vec<(String, Pose)>,
+    pub(super) primitives: Vec<Primitive>,
+}
+
+impl RobotGeometry {
+    pub(super) fn new(
+        model: &RobotModel,
+        base: &Pose,
+        joints: &JointState,
+        warnings: &mut Vec<String>,
+    ) -> Self {
+        let links: Vec<(String, Pose)> = model
+            .link_poses_for(joints)
+            .into_iter()
+            .map(|(n, t)| (n, base * t))
+            .collect();
+        let mut primitives = Vec::new();
+        for (k, (name, pose)) in links.iter().enumerate() {
+            let Some(link) = model.urdf.links.iter().find(|l| &l.name == name) else {
+                continue;
+            };
+            let geometries = link
+                .visual
+                .iter()
+                .map(|v| (&v.origin, &v.geometry))
+                .chain(link.collision.iter().map(|c| (&c.origin, &c.geometry)));
+            for (origin, geometry) in geometries {
+                let shape = match geometry {
+                    urdf_rs::Geometry::Box { size } => {
+                        Prim::Box([size[0] / 2.0, size[1] / 2.0, size[2] / 2.0])
+                    }
+                    urdf_rs::Geometry::Cylinder { radius, length } => {
+                        Prim::Cylinder(*radius, length / 2.0)
+                    }
+                    urdf_rs::Geometry::Capsule { radius, length } => {
+                        Prim::Capsule(*radius, length / 2.0)
+                    }
+                    urdf_rs::Geometry::Sphere { radius } => Prim::Sphere(*radius),
+                    urdf_rs::Geometry::Mesh { filename, .. } => {
+                        warnings.push(format!(
+                            "robot link {name}: mesh {filename} is not used for robot removal (primitives only)"
+                        ));
+                        continue;
+                    }
+                };
+                let [x, y, z] = origin.xyz.0;
+                let [r, p, yaw] = origin.rpy.0;
+                let local = Isometry3::from_parts(
+                    Translation3::new(x, y, z),
+                    UnitQuaternion::from_euler_angles(r, p, yaw),
+                );
+                let world = pose * local;
+                primitives.push(Primitive {
+                    link: k,
+                    world_to_local: world.inverse(),
+                    shape,
+                    centre: Point3::from(world.translation.vector),
+                    radius: shape.bounding_radius(),
+                });
+            }
+        }
+        Self { links, primitives }
+    }
+
+    /// Distance to the nearest primitive closer than `within` and its link, if any.
+    pub(super) fn nearest(&self, p: &Point3<f64>, within: f64) -> Option<(f64, usize)> {
+        let mut best: Option<(f64, usize)> = None;
+        for prim in &self.primitives {
+            if (p - prim.centre).norm() - prim.radius > within {
+                continue;
+            }
+            let d = prim.shape.distance(&(prim.world_to_local * p));
+            if d <= within && best.is_none_or(|(b, _)| d < b) {
+                best = Some((d, prim.link));
+            }
+        }
+        best
+    }
+}
+
+/// Moves robot Gaussians (world frame, label = link index) into their link frames.
+pub(super) fn to_link_frames(robot: &mut GaussianCloud, links: &[(String, Pose)]) {
+    for (k, (_, pose)) in links.iter().enumerate() {
+        robot.transform(&pose.inverse(), Some(k as u16));
+    }
+}
