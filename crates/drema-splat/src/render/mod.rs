@@ -5,7 +5,7 @@
 //! specification the wgpu backend is tested against: clear before clever.
 //!
 //! Speed comes from layout, not from shortcuts: all views are projected in one pass over the
-//! cloud (16 Gaussians at a time as SIMD lanes, in `project.rs`), each view's splats are
+//! cloud (16 Gaussians at a time as SIMD lanes, in `render/project.rs`), each view's splats are
 //! radix-sorted by depth and binned into tiles, and each 4×4 block's 16 pixels are composited
 //! together as SIMD lanes (element-wise code that the compiler vectorizes, run on the widest
 //! instruction set the CPU has through `pulp`'s runtime dispatch; the same bits on every one,

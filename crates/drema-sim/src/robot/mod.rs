@@ -1,0 +1,22 @@
+//! Robot models: URDF loading (the bundled Franka Panda or any file, with a `package://`
+//! resolver), the f64 kinematic chain from the base to the TCP, forward kinematics, the
+//! geometric Jacobian and damped-least-squares IK with joint limits and a rest-posture bias.
+//!
+//! The chain is drema's own (f64, nalgebra) so that IK is precise and testable against other
+//! simulators; the physics side (rapier multibody, f32) is built from the same parsed URDF in
+//! `physics/scene.rs`.
+//!
+//! Files: `config` (descriptions and the bundled Panda), `package` (mesh URI resolution),
+//! `chain` (URDF → chain, FK, Jacobian), `ik` (inverse kinematics on the chain).
+
+mod chain;
+mod config;
+mod ik;
+mod package;
+#[cfg(test)]
+mod tests;
+
+pub use chain::{ChainJoint, RobotModel};
+pub use config::{DEFAULT_ARMATURE, PANDA_ARMATURE, PANDA_REST, PANDA_URDF, RobotConfig};
+pub use ik::{IkError, IkOptions, IkSolution};
+pub use package::PackageResolver;

@@ -1,0 +1,204 @@
+//! `world.json`, the world model's manifest: its records (table, objects, robot, cameras,
+//! coverage, build) as serde types, versioned.
+
+use drema_core::camera::{CameraFrame, PinholeIntrinsics};
+use drema_core::geometry::PoseRecord;
+use serde::{Deserialize, Serialize};
+
+/// Instance label of the robot in masks and Gaussian labels (objects are 1, 2, …; the table and
+/// background 0).
+pub const ROBOT_LABEL: u16 = 1000;
+
+/// The manifest's `format` string.
+pub const WORLD_FORMAT: &str = "drema.world";
+/// The manifest version this build writes and reads.
+pub const WORLD_VERSION: u32 = 1;
+
+/// `world.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WorldManifest {
+    /// Always [`WORLD_FORMAT`].
+    pub format: String,
+    /// [`WORLD_VERSION`].
+    pub version: u32,
+    /// drema version that wrote it.
+    pub drema_version: String,
+    /// The scan it was built from (as given to `build`), its task and instruction.
+    pub source: SourceRecord,
+    /// The table slab.
+    pub table: TableRecord,
+    /// The objects, label order (labels 1, 2, …).
+    pub objects: Vec<ObjectRecord>,
+    /// Background Gaussians PLY (world frame).
+    pub background: String,
+    /// The robot, when the scan had one.
+    pub robot: Option<RobotRecord>,
+    /// The scan's cameras (one per view).
+    pub scan_cameras: Vec<CameraRecord>,
+    /// Per policy camera, the fraction of its pixels the world model covers (alpha > 0.5).
+    pub coverage: Vec<CoverageRecord>,
+    /// How it was built.
+    pub build: BuildRecord,
+}
+
+/// Where a world model came from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SourceRecord {
+    /// Scan file as given.
+    pub scan: String,
+    /// Task name from the scan's metadata.
+    pub task: String,
+    /// Language instruction from the scan's metadata.
+    pub instruction: String,
+    /// Trained splats PLY given with `--splats`, if any.
+    pub splats: Option<String>,
+}
+
+/// The table: plane `n·x + d = 0` (n unit, pointing up, world frame), the convex hull of its
+/// points on that plane (world, metres, counter-clockwise seen from above) and the slab below.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TableRecord {
+    /// `[nx, ny, nz, d]`.
+    pub plane: [f64; 4],
+    /// Hull vertices on the plane.
+    pub hull: Vec<[f64; 3]>,
+    /// Slab thickness below the plane, metres.
+    pub thickness: f64,
+    /// Coulomb friction.
+    pub friction: f64,
+    /// Fraction of the RANSAC sample on the plane.
+    pub inlier_fraction: f64,
+}
+
+/// One object.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ObjectRecord {
+    /// Unique name (the scan's mask label name when it has one, else `object_N`).
+    pub name: String,
+    /// Instance label in renders (1-based).
+    pub label: u16,
+    /// Gaussians PLY, object frame.
+    pub gaussians: String,
+    /// Closed surface mesh OBJ, object frame.
+    pub mesh: String,
+    /// Convex collider parts OBJ (one `o` group per part), object frame.
+    pub collider: String,
+    /// `T_world_object` at scan time (position = volume centroid).
+    pub pose: PoseRecord,
+    /// Mass, kg (density × mesh volume unless configured).
+    pub mass: f64,
+    /// Mesh volume, m³.
+    pub volume: f64,
+    /// Coulomb friction.
+    pub friction: f64,
+    /// Restitution.
+    pub restitution: f64,
+    /// Never moves.
+    pub fixed: bool,
+    /// Takes part in contacts (flat markers do not).
+    pub collidable: bool,
+    /// Seconds its reconstruction took.
+    pub build_seconds: f64,
+}
+
+/// The robot.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobotRecord {
+    /// URDF file.
+    pub urdf: String,
+    /// `T_world_base`.
+    pub base: PoseRecord,
+    /// Joint names at scan time.
+    pub joint_names: Vec<String>,
+    /// Joint positions at scan time (rad or m).
+    pub joint_positions: Vec<f64>,
+    /// Gaussians PLY: each Gaussian in its link's frame, its label the index into `links`.
+    pub gaussians: String,
+    /// Link names by Gaussian label.
+    pub links: Vec<String>,
+}
+
+/// A pinhole camera (no distortion is kept: scans are undistorted on input).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraRecord {
+    /// Name.
+    pub name: String,
+    /// `T_world_camera` (OpenCV optical frame).
+    pub pose: PoseRecord,
+    /// Focal lengths and principal point, pixels.
+    pub fx: f64,
+    /// See `fx`.
+    pub fy: f64,
+    /// See `fx`.
+    pub cx: f64,
+    /// See `fx`.
+    pub cy: f64,
+    /// Image size, pixels.
+    pub width: u32,
+    /// See `width`.
+    pub height: u32,
+}
+
+impl CameraRecord {
+    /// The record of `camera`.
+    pub fn of(camera: &CameraFrame) -> Self {
+        let k = &camera.intrinsics;
+        Self {
+            name: camera.name.clone(),
+            pose: PoseRecord::from_pose(&camera.t_world_camera),
+            fx: k.fx,
+            fy: k.fy,
+            cx: k.cx,
+            cy: k.cy,
+            width: camera.width,
+            height: camera.height,
+        }
+    }
+
+    /// Back to a camera frame.
+    pub fn to_camera(&self) -> Result<CameraFrame, String> {
+        Ok(CameraFrame {
+            name: self.name.clone(),
+            t_world_camera: self.pose.to_pose().map_err(|e| e.to_string())?,
+            intrinsics: PinholeIntrinsics::new(self.fx, self.fy, self.cx, self.cy),
+            width: self.width,
+            height: self.height,
+        })
+    }
+}
+
+/// Coverage of one policy camera.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CoverageRecord {
+    /// Camera name.
+    pub camera: String,
+    /// Fraction of pixels with rendered alpha > 0.5, 0–1.
+    pub fraction: f64,
+}
+
+/// Build settings and timing.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BuildRecord {
+    /// Wall time of the whole build, seconds.
+    pub seconds: f64,
+    /// Views used.
+    pub views: usize,
+    /// Whether objects came from the scan's masks (else from clustering).
+    pub from_masks: bool,
+    /// TSDF voxel, metres.
+    pub tsdf_voxel: f64,
+    /// Object Gaussian voxel, metres.
+    pub object_voxel: f64,
+    /// Background Gaussian voxel, metres.
+    pub background_voxel: f64,
+    /// Warnings the build printed.
+    pub warnings: Vec<String>,
+}

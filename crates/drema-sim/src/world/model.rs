@@ -1,0 +1,199 @@
+//! The world model in memory: objects (Gaussians, meshes, colliders in the object frame), the
+//! background, the robot with Gaussians bound to its links, and their composition into one cloud.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use drema_core::camera::CameraFrame;
+use drema_core::episode::{JointState, ObjectStates};
+use drema_core::geometry::Pose;
+use drema_splat::cloud::GaussianCloud;
+use drema_splat::render::{RenderOptions, RenderOutput, render};
+use drema_splat::tsdf::Mesh;
+
+use super::manifest::*;
+use crate::SimError;
+use crate::robot::{PackageResolver, RobotConfig, RobotModel};
+
+/// One loaded object.
+#[derive(Debug, Clone)]
+pub struct WorldObject {
+    /// Its manifest entry.
+    pub record: ObjectRecord,
+    /// `T_world_object` at scan time.
+    pub pose: Pose,
+    /// Gaussians, object frame.
+    pub gaussians: GaussianCloud,
+    /// Surface mesh, object frame.
+    pub mesh: Mesh,
+    /// Convex collider parts, object frame.
+    pub collider: Vec<Mesh>,
+}
+
+/// The loaded robot.
+#[derive(Debug, Clone)]
+pub struct WorldRobot {
+    /// Its manifest entry.
+    pub record: RobotRecord,
+    /// The URDF text.
+    pub urdf: String,
+    /// The parsed model.
+    pub model: RobotModel,
+    /// `T_world_base`.
+    pub base: Pose,
+    /// Scan-time joint state.
+    pub joints: JointState,
+    /// Gaussians in link frames (label = index into `record.links`).
+    pub gaussians: GaussianCloud,
+}
+
+/// A world model in memory.
+#[derive(Debug, Clone)]
+pub struct WorldModel {
+    /// The manifest.
+    pub manifest: WorldManifest,
+    /// Objects in label order.
+    pub objects: Vec<WorldObject>,
+    /// Background Gaussians, world frame.
+    pub background: GaussianCloud,
+    /// The robot.
+    pub robot: Option<WorldRobot>,
+}
+
+impl WorldModel {
+    /// Object poses at scan time, by name.
+    pub fn initial_object_poses(&self) -> ObjectStates {
+        self.objects
+            .iter()
+            .map(|o| (o.record.name.clone(), o.pose))
+            .collect()
+    }
+
+    /// `T_world_link` of every robot link at scan time (empty without a robot).
+    pub fn initial_link_poses(&self) -> Vec<(String, Pose)> {
+        self.robot.as_ref().map_or_else(Vec::new, |r| {
+            r.model
+                .link_poses_for(&r.joints)
+                .into_iter()
+                .map(|(n, t)| (n, r.base * t))
+                .collect()
+        })
+    }
+
+    /// All Gaussians in the world frame with objects at `objects` (missing ones at their scan
+    /// pose) and robot links at `links` (missing ones drop their Gaussians): labels are the
+    /// object labels, [`ROBOT_LABEL`] for the robot and 0 for the background.
+    pub fn compose(&self, objects: &ObjectStates, links: &[(String, Pose)]) -> GaussianCloud {
+        self.compose_with(&self.background, objects, links)
+    }
+
+    /// [`WorldModel::compose`] with another background (a transformed or augmented copy of
+    /// [`WorldModel::background`], world frame).
+    pub fn compose_with(
+        &self,
+        background: &GaussianCloud,
+        objects: &ObjectStates,
+        links: &[(String, Pose)],
+    ) -> GaussianCloud {
+        let mut out = background.clone();
+        out.labels = Some(vec![0; out.len()]);
+        let sh = out.sh_degree;
+        for o in &self.objects {
+            let mut g = o.gaussians.clone();
+            let pose = objects.get(&o.record.name).unwrap_or(&o.pose);
+            g.transform(pose, None);
+            g.labels = Some(vec![o.record.label; g.len()]);
+            append(&mut out, &g, sh);
+        }
+        if let Some(r) = &self.robot {
+            let poses: BTreeMap<&str, &Pose> = links.iter().map(|(n, p)| (n.as_str(), p)).collect();
+            for (k, link) in r.record.links.iter().enumerate() {
+                let Some(pose) = poses.get(link.as_str()) else {
+                    continue;
+                };
+                let mut g = subset(&r.gaussians, |i| {
+                    r.gaussians
+                        .labels
+                        .as_ref()
+                        .is_some_and(|l| l[i] as usize == k)
+                });
+                g.transform(pose, None);
+                g.labels = Some(vec![ROBOT_LABEL; g.len()]);
+                append(&mut out, &g, sh);
+            }
+        }
+        out
+    }
+
+    /// Renders the scan-time state from `cameras` on the CPU reference renderer.
+    pub fn render(&self, cameras: &[CameraFrame], options: &RenderOptions) -> Vec<RenderOutput> {
+        let cloud = self.compose(&self.initial_object_poses(), &self.initial_link_poses());
+        render(&cloud, cameras, options)
+    }
+
+    /// Renders the scan-time state from `cameras` with `renderer` (any backend).
+    pub fn render_with(
+        &self,
+        renderer: &dyn drema_splat::render::Renderer,
+        cameras: &[CameraFrame],
+        options: &RenderOptions,
+    ) -> Result<Vec<RenderOutput>, drema_splat::SplatError> {
+        let cloud = self.compose(&self.initial_object_poses(), &self.initial_link_poses());
+        renderer.render(&cloud, cameras, options)
+    }
+}
+
+/// The robot model of a URDF text (the bundled Panda's configuration when its TCP link exists,
+/// else the URDF's last link).
+pub(crate) fn robot_model(urdf: &str, path: &Path) -> Result<RobotModel, SimError> {
+    let dir = path.parent().unwrap_or(Path::new("."));
+    let resolver = PackageResolver::new(Vec::<PathBuf>::new());
+    RobotModel::from_urdf_str(urdf, dir, &resolver, RobotConfig::panda("panda_tcp")).map_err(|e| {
+        match e {
+            SimError::Urdf { problem, .. } => SimError::Urdf {
+                file: path.display().to_string(),
+                problem,
+            },
+            other => other,
+        }
+    })
+}
+
+/// Gaussians `i` of `cloud` for which `keep(i)` holds.
+pub(crate) fn subset(cloud: &GaussianCloud, keep: impl Fn(usize) -> bool) -> GaussianCloud {
+    let mut out = GaussianCloud::new(cloud.kind, cloud.sh_degree);
+    let labels = cloud.labels.as_ref();
+    for i in 0..cloud.len() {
+        if keep(i) {
+            out.push(
+                cloud.means[i],
+                cloud.log_scales[i],
+                cloud.rotations[i],
+                cloud.opacity_logits[i],
+                cloud.sh_of(i),
+                labels.map(|l| l[i]),
+            );
+        }
+    }
+    out
+}
+
+/// Appends `g` to `out`, padding or truncating SH coefficients to `out`'s degree.
+pub(crate) fn append(out: &mut GaussianCloud, g: &GaussianCloud, sh_degree: usize) {
+    let n = (sh_degree + 1) * (sh_degree + 1);
+    let mut coeffs = vec![[0.0f32; 3]; n];
+    for i in 0..g.len() {
+        let src = g.sh_of(i);
+        for (k, c) in coeffs.iter_mut().enumerate() {
+            *c = src.get(k).copied().unwrap_or([0.0; 3]);
+        }
+        out.push(
+            g.means[i],
+            g.log_scales[i],
+            g.rotations[i],
+            g.opacity_logits[i],
+            &coeffs,
+            g.labels.as_ref().map(|l| l[i]).or(Some(0)),
+        );
+    }
+}
