@@ -1,13 +1,8 @@
 //! Tests of the kinematic chain, IK and `package://` resolution.
 
-use std::collections::HashMap;
-use std::path::{Component, Path, PathBuf};
+use std::path::Path;
 
-use drema_core::geometry::Pose;
-use nalgebra::{
-    DMatrix, DVector, Isometry3, Matrix6, Translation3, UnitQuaternion, Vector3, Vector6,
-};
-use rapier3d_urdf::urdf_rs;
+use nalgebra::{Isometry3, Vector3};
 
 use crate::SimError;
 
