@@ -85,3 +85,24 @@ pub(crate) fn counter(prefix: &'static str) -> ProgressBar {
     bar.set_prefix(prefix);
     bar
 }
+
+#[cfg(test)]
+mod tests {
+    use super::message;
+
+    #[test]
+    fn a_cause_the_message_already_says_is_not_repeated() {
+        let inner = anyhow::anyhow!("MCAP file ended in the middle of a record");
+        let outer =
+            inner.context("not a readable MCAP file: MCAP file ended in the middle of a record");
+        assert_eq!(
+            message(&outer),
+            "not a readable MCAP file: MCAP file ended in the middle of a record"
+        );
+        let chained = anyhow::anyhow!("no link \"tcp\"").context("the URDF for [tcp] link");
+        assert_eq!(
+            message(&chained),
+            "the URDF for [tcp] link: no link \"tcp\""
+        );
+    }
+}
