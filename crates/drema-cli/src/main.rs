@@ -13,7 +13,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
-use commands::{bench, build, generate, import, inspect, render, sample, tasks};
+use commands::{bench, build, generate, import, inspect, render, robot, sample, tasks};
 use report::exit_code;
 
 /// drema turns a few robot demonstrations into many verified new ones.
@@ -95,6 +95,10 @@ enum Command {
     /// generate) into ./drema-out. A run that is interrupted can be started again with the same
     /// arguments: it skips what is done and ends with the same files.
     Generate(generate::Request),
+    /// Build a robot appearance asset from a scan that saw the robot well: its Gaussians in
+    /// link frames (a 3DGS PLY whose header names the links), completed from the URDF's visual
+    /// geometry where the scan did not see it. `build --robot-splats FILE` uses it.
+    Robot(robot::Request),
     /// Write the built-in sample: a scan and one demonstration of slide_block.
     Sample {
         /// Output folder (created): scan.mcap and demos/slide_block_000000.mcap.
@@ -173,6 +177,11 @@ enum Tasks {
     /// object position error, mesh Chamfer distance, render PSNR and depth error at the policy
     /// cameras, build time; writes the world and side-by-side previews.
     Quality(tasks::QualityRequest),
+    /// Image fidelity of imagination: scan a task's scene, build it, imagine the identity and
+    /// transformed candidates of the expert's demo, and compare every imagined frame with the
+    /// reality renderer's frame of the same state: PSNR, SSIM, robot- and object-mask IoU, per
+    /// policy camera and transform kind.
+    Images(tasks::ImagesRequest),
     /// Fidelity of imagination: record expert demos, scan and build their scenes, imagine every
     /// candidate, and replay the accepted ones in the reference scene with the objects at the
     /// transformed poses; reports the success rate per task.
@@ -303,6 +312,7 @@ fn dispatch(command: Command) -> anyhow::Result<()> {
                 json,
             } => tasks::check(episodes, seed, &placement, task, json),
             Tasks::Quality(request) => tasks::quality(request),
+            Tasks::Images(request) => tasks::images(request),
             Tasks::Fidelity {
                 task,
                 demos,
@@ -341,5 +351,6 @@ fn dispatch(command: Command) -> anyhow::Result<()> {
         Command::Sample { out } => sample::sample(&out),
         Command::Generate(request) => generate::run(request),
         Command::Build(request) => build::run(request),
+        Command::Robot(request) => robot::run(request),
     }
 }

@@ -69,6 +69,17 @@ pub enum SimError {
         /// What is wrong.
         problem: String,
     },
+    /// A robot appearance asset (`drema-cli robot`) is unreadable or does not fit the robot.
+    #[error("robot appearance {file}: {problem}")]
+    Appearance {
+        /// The asset file.
+        file: String,
+        /// What is wrong.
+        problem: String,
+    },
+    /// A Gaussian cloud could not be read or written.
+    #[error(transparent)]
+    Splat(#[from] drema_splat::SplatError),
     /// The scene has no robot but an operation needs one.
     #[error("the scene has no robot")]
     NoRobot,

@@ -143,6 +143,21 @@ fn parse_header(source: &str, bytes: &[u8]) -> Result<Header, SplatError> {
     })
 }
 
+/// The header's `comment` lines (text after `comment `), in order; `source` names it in errors.
+pub fn ply_comments(source: &str, bytes: &[u8]) -> Result<Vec<String>, SplatError> {
+    parse_header(source, bytes)?;
+    let end = bytes
+        .windows(10)
+        .position(|w| w == b"end_header")
+        .unwrap_or(bytes.len());
+    let text = String::from_utf8_lossy(&bytes[..end]);
+    Ok(text
+        .lines()
+        .filter_map(|l| l.trim_end().strip_prefix("comment "))
+        .map(str::to_string)
+        .collect())
+}
+
 /// Reads a Gaussian PLY from memory; `source` names it in errors.
 pub fn read_ply_bytes(source: &str, bytes: &[u8]) -> Result<GaussianCloud, SplatError> {
     let header = parse_header(source, bytes)?;
@@ -496,6 +511,12 @@ pub fn read_ply(path: &Path) -> Result<GaussianCloud, SplatError> {
 
 /// The cloud as binary little-endian PLY bytes in the INRIA layout.
 pub fn ply_bytes(cloud: &GaussianCloud) -> Vec<u8> {
+    ply_bytes_with_comments(cloud, &[])
+}
+
+/// [`ply_bytes`] with extra `comment` lines in the header (one per entry; newlines are
+/// replaced by spaces). Other readers skip comments; [`ply_comments`] reads them back.
+pub fn ply_bytes_with_comments(cloud: &GaussianCloud, comments: &[String]) -> Vec<u8> {
     let k = cloud.coefficients();
     let scales = if cloud.kind == SplatKind::Gaussian3d {
         3
@@ -504,6 +525,9 @@ pub fn ply_bytes(cloud: &GaussianCloud) -> Vec<u8> {
     };
     let mut header =
         String::from("ply\nformat binary_little_endian 1.0\ncomment written by drema\n");
+    for c in comments {
+        header += &format!("comment {}\n", c.replace(['\n', '\r'], " "));
+    }
     header += &format!("element vertex {}\n", cloud.len());
     for name in [
         "x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2",
@@ -560,6 +584,15 @@ pub fn ply_bytes(cloud: &GaussianCloud) -> Vec<u8> {
 /// Writes the cloud to `path` atomically (temporary file in the same folder, then rename),
 /// after validating it.
 pub fn write_ply(path: &Path, cloud: &GaussianCloud) -> Result<(), SplatError> {
+    write_ply_with_comments(path, cloud, &[])
+}
+
+/// [`write_ply`] with extra header comments (see [`ply_bytes_with_comments`]).
+pub fn write_ply_with_comments(
+    path: &Path,
+    cloud: &GaussianCloud,
+    comments: &[String],
+) -> Result<(), SplatError> {
     let io = |e: std::io::Error| SplatError::Io {
         file: path.display().to_string(),
         problem: e.to_string(),
@@ -575,7 +608,8 @@ pub fn write_ply(path: &Path, cloud: &GaussianCloud) -> Result<(), SplatError> {
     #[cfg(unix)]
     builder.permissions(std::os::unix::fs::PermissionsExt::from_mode(0o644));
     let mut tmp = builder.tempfile_in(dir).map_err(io)?;
-    tmp.write_all(&ply_bytes(cloud)).map_err(io)?;
+    tmp.write_all(&ply_bytes_with_comments(cloud, comments))
+        .map_err(io)?;
     tmp.as_file().sync_all().map_err(io)?;
     tmp.persist(path).map_err(|e| io(e.error))?;
     Ok(())

@@ -161,6 +161,30 @@ impl SurfelFusion {
         }
     }
 
+    /// Adds one surfel that did not come from a depth pixel (a sample of a known surface, a
+    /// completed table patch): `position` world frame, metres; `normal` need not be unit;
+    /// `color` RGB 0–1; `footprint` its in-plane size, metres (the fused standard deviation is
+    /// `size_factor · max(voxel, footprint)`). It fuses with pixels in the same voxel and group.
+    pub fn add_surfel(
+        &mut self,
+        group: u32,
+        position: &Point3<f64>,
+        normal: &Vector3<f64>,
+        color: [f64; 3],
+        footprint: f64,
+    ) {
+        let key = (
+            group,
+            [0, 1, 2].map(|a| (position[a] / self.options.voxel).floor() as i32),
+        );
+        let cell = self.cells.entry(key).or_default();
+        cell.position += position.coords;
+        cell.color += Vector3::from(color);
+        cell.normal += normal.try_normalize(1e-12).unwrap_or_else(Vector3::z);
+        cell.footprint += footprint;
+        cell.count += 1;
+    }
+
     /// Adds `other`'s accumulated surfels (fusing views in parallel, then merging them in view
     /// order, keeps the result deterministic).
     pub fn merge(&mut self, other: SurfelFusion) {

@@ -11,6 +11,7 @@
 
 pub mod bench;
 pub mod evaluate;
+pub mod fidelity;
 pub mod quality;
 pub mod reality;
 pub mod record;

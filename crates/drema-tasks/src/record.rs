@@ -7,7 +7,7 @@ use std::sync::Arc;
 
 use drema_core::camera::{CameraFrame, PinholeIntrinsics};
 use drema_core::episode::{
-    CameraObservation, Episode, EpisodeKind, EpisodeMetadata, Keyframe, Step,
+    CameraObservation, Episode, EpisodeKind, EpisodeMetadata, Keyframe, ObjectStates, Step,
 };
 use drema_core::geometry::Pose;
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
@@ -120,11 +120,24 @@ impl SceneView {
 
     /// The render items for the scene's current state.
     pub fn items(&self, scene: &Scene) -> Vec<RenderItem> {
-        let poses = scene.object_poses();
         let links: BTreeMap<String, Pose> = scene.link_poses().into_iter().collect();
-        let mut items = vec![self.table.clone()];
+        self.items_at(&scene.object_poses(), &links, &Pose::identity())
+    }
+
+    /// The render items for given poses: objects (`T_world_object` in the task's own object
+    /// frames, by name; absent ones are not drawn), robot links (`T_world_link`, by URDF link
+    /// name) and the table moved by `t_table` (identity for the task's own table).
+    pub fn items_at(
+        &self,
+        objects: &ObjectStates,
+        links: &BTreeMap<String, Pose>,
+        t_table: &Pose,
+    ) -> Vec<RenderItem> {
+        let mut table = self.table.clone();
+        table.pose = t_table * table.pose;
+        let mut items = vec![table];
         for (name, mesh, color, label) in &self.objects {
-            if let Some(pose) = poses.get(name) {
+            if let Some(pose) = objects.get(name) {
                 items.push(RenderItem {
                     mesh: mesh.clone(),
                     pose: *pose,

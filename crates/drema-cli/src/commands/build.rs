@@ -97,6 +97,17 @@ pub(crate) struct Request {
     /// Seed of the random steps (RANSAC).
     #[arg(long, default_value_t = 0)]
     pub(crate) seed: u64,
+    /// A robot appearance asset (`drema-cli robot`) to use for the robot's Gaussians instead
+    /// of what this scan saw of it.
+    #[arg(long)]
+    pub(crate) robot_splats: Option<PathBuf>,
+    /// Do not complete robot links the scan did not see from the URDF's visual geometry.
+    #[arg(long)]
+    pub(crate) no_robot_completion: bool,
+    /// Do not complete the table where the scan never saw it (under objects, around the
+    /// robot's base).
+    #[arg(long)]
+    pub(crate) no_table_fill: bool,
     /// Print the manifest as JSON when done.
     #[arg(long)]
     pub(crate) json: bool,
@@ -114,6 +125,9 @@ pub(crate) fn run(request: Request) -> anyhow::Result<()> {
         fixed,
         voxel,
         seed,
+        robot_splats,
+        no_robot_completion,
+        no_table_fill,
         json,
     } = request;
     let mut options = BuildOptions {
@@ -122,8 +136,14 @@ pub(crate) fn run(request: Request) -> anyhow::Result<()> {
         fixed_objects: fixed,
         tsdf_voxel: voxel,
         seed,
+        complete_robot: !no_robot_completion,
+        fill_table: !no_table_fill,
         ..BuildOptions::default()
     };
+    if let Some(path) = &robot_splats {
+        let asset = drema_sim::robot::RobotAppearance::load(path)?;
+        options.robot_splats = Some((path.display().to_string(), asset));
+    }
     anyhow::ensure!(
         density.is_finite() && density > 0.0,
         "--density must be positive"

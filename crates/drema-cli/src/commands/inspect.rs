@@ -188,6 +188,23 @@ pub(crate) fn world_summary(dir: &Path, world: &WorldModel) -> String {
             r.gaussians.len(),
             r.record.links.len()
         );
+        for c in &r.record.link_coverage {
+            let _ = writeln!(
+                s,
+                "  {:<18} {:5.1} % seen  {:>6} Gaussians from the scan{}",
+                c.link,
+                c.seen_fraction * 100.0,
+                c.seen_gaussians,
+                if c.urdf_gaussians > 0 {
+                    format!(
+                        ", {} from the URDF (colour: {})",
+                        c.urdf_gaussians, c.fill_color
+                    )
+                } else {
+                    String::new()
+                }
+            );
+        }
     } else {
         let _ = writeln!(s, "robot      none");
     }

@@ -9,5 +9,6 @@ pub(crate) mod generate;
 pub(crate) mod import;
 pub(crate) mod inspect;
 pub(crate) mod render;
+pub(crate) mod robot;
 pub(crate) mod sample;
 pub(crate) mod tasks;

@@ -129,6 +129,109 @@ pub(crate) struct QualityRequest {
     pub(crate) json: bool,
 }
 
+/// The arguments of `tasks images` (see its `--help`).
+#[derive(clap::Args)]
+pub(crate) struct ImagesRequest {
+    /// Task names (default: slide_block).
+    #[arg(long)]
+    pub(crate) task: Vec<String>,
+    /// Scan views on the orbit around the table.
+    #[arg(long, default_value_t = 120)]
+    pub(crate) views: usize,
+    /// Scan views circling the robot (0: the scan never sees the raised arm and hand).
+    #[arg(long, default_value_t = 24)]
+    pub(crate) robot_views: usize,
+    /// Transformed candidates compared besides the identity.
+    #[arg(long, default_value_t = 8)]
+    pub(crate) candidates: usize,
+    /// Build without completing the robot from its URDF (as before issue [11]).
+    #[arg(long)]
+    pub(crate) no_robot_completion: bool,
+    /// Build without completing the table under objects and the robot's base.
+    #[arg(long)]
+    pub(crate) no_table_fill: bool,
+    /// Write the full report (every frame) as JSON to this file.
+    #[arg(long)]
+    pub(crate) out: Option<PathBuf>,
+    /// Write every frame side by side (imagined left, reality right) as PNGs into this folder.
+    #[arg(long)]
+    pub(crate) previews: Option<PathBuf>,
+}
+
+/// `tasks images`: imagined frames against reality frames of the same states.
+pub(crate) fn images(request: ImagesRequest) -> anyhow::Result<()> {
+    use drema_tasks::fidelity::{FidelityOptions, measure};
+    let names = if request.task.is_empty() {
+        vec!["slide_block".to_string()]
+    } else {
+        request.task.clone()
+    };
+    let mut reports = Vec::new();
+    for t in tasks_named(&names)? {
+        let mut options = FidelityOptions {
+            candidates: request.candidates,
+            ..Default::default()
+        };
+        options.scan.views = request.views;
+        options.scan.robot_views = request.robot_views;
+        options.build.complete_robot = !request.no_robot_completion;
+        options.build.fill_table = !request.no_table_fill;
+        if let Some(dir) = &request.previews {
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+            options.previews = Some(dir.clone());
+        }
+        let work = tempfile::tempdir().context("creating a working folder")?;
+        let bar = counter(t.name());
+        let report = measure(t, &options, work.path(), &mut |m| bar.set_message(m))?;
+        bar.finish_and_clear();
+        println!(
+            "{} (scan: {} orbit + {} robot views; robot completion {}, table fill {})",
+            report.task,
+            request.views,
+            report.robot_views,
+            if report.complete_robot { "on" } else { "off" },
+            if report.fill_table { "on" } else { "off" },
+        );
+        println!(
+            "  {:<8} {:<16} {:>6} {:>7} {:>6} {:>9} {:>9} {:>10} {:>8} {:>9}",
+            "camera",
+            "transform",
+            "frames",
+            "PSNR",
+            "SSIM",
+            "robot IoU",
+            "robot min",
+            "object IoU",
+            "no depth",
+            "PSNR drop"
+        );
+        let f = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.3}"));
+        for s in &report.summary {
+            println!(
+                "  {:<8} {:<16} {:>6} {:>7.2} {:>6.3} {:>9} {:>9} {:>10} {:>7.1}% {:>9.2}",
+                s.camera,
+                s.transform,
+                s.frames,
+                s.psnr,
+                s.ssim,
+                f(s.robot_iou),
+                f(s.robot_iou_min),
+                f(s.object_iou),
+                s.depth_missing * 100.0,
+                s.psnr_drop
+            );
+        }
+        for w in &report.build_warnings {
+            println!("  build warning: {w}");
+        }
+        reports.push(report);
+    }
+    if let Some(path) = &request.out {
+        write_atomically(path, serde_json::to_string_pretty(&reports)?.as_bytes())?;
+    }
+    Ok(())
+}
+
 /// `tasks list`: the tasks with their variations and an example instruction.
 pub(crate) fn list() -> anyhow::Result<()> {
     for t in TaskKind::ALL {

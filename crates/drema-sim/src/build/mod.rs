@@ -28,7 +28,10 @@
 //! `coverage` — with `options` (settings, events, errors) beneath them and `pipeline` (the
 //! [`build`] that runs them in order) above.
 
+mod appearance;
+mod asset;
 mod coverage;
+mod fill;
 mod gaussians;
 mod objects;
 mod options;
@@ -38,6 +41,7 @@ mod segment;
 mod table;
 mod views;
 
+pub use asset::robot_appearance;
 pub use coverage::coverage;
 pub use options::{BuildError, BuildEvent, BuildOptions, BuildStage};
 pub use pipeline::build;

@@ -4,6 +4,8 @@
 use drema_core::camera::CameraFrame;
 use drema_splat::cloud::GaussianCloud;
 
+use crate::robot::RobotAppearance;
+
 /// Build settings (defaults from DESIGN.md and the paper where they give one).
 #[derive(Debug, Clone)]
 pub struct BuildOptions {
@@ -58,6 +60,15 @@ pub struct BuildOptions {
     pub splats: Option<(String, GaussianCloud)>,
     /// Policy cameras whose coverage is reported.
     pub policy_cameras: Vec<CameraFrame>,
+    /// A robot appearance asset (`drema-cli robot`) whose Gaussians replace the scan's robot
+    /// Gaussians, with the file it came from.
+    pub robot_splats: Option<(String, RobotAppearance)>,
+    /// Complete every robot link from the URDF's visual geometry where the scan (or asset)
+    /// did not see it (on by default).
+    pub complete_robot: bool,
+    /// Complete the table plane where the scan never saw it — under objects, around the
+    /// robot's base — by nearest-colour fill (on by default).
+    pub fill_table: bool,
 }
 
 impl Default for BuildOptions {
@@ -89,6 +100,9 @@ impl Default for BuildOptions {
             max_convex_parts: 8,
             splats: None,
             policy_cameras,
+            robot_splats: None,
+            complete_robot: true,
+            fill_table: true,
         }
     }
 }

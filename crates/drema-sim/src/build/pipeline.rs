@@ -13,7 +13,9 @@ use crate::world::{
     WorldManifest, WorldModel, WorldRobot, robot_model,
 };
 
+use super::appearance::*;
 use super::coverage::*;
+use super::fill::*;
 use super::gaussians::*;
 use super::objects::*;
 use super::options::*;
@@ -59,7 +61,7 @@ pub fn build(
             let text = urdf.clone().unwrap_or_else(|| PANDA_URDF.to_string());
             let model = robot_model(&text, std::path::Path::new("robot/robot.urdf"))?;
             let base = Pose::identity();
-            let geometry = RobotGeometry::new(&model, &base, j, &mut warnings);
+            let geometry = RobotGeometry::new(&model, &base, j)?;
             Some((text, model, base, j.clone(), geometry))
         }
     };
@@ -144,7 +146,7 @@ pub fn build(
         "background and robot Gaussians".into(),
     );
     let near_objects = ObjectNeighbourhood::new(&objects, options.object_margin);
-    let (background, robot_gaussians) = match splats {
+    let (mut background, robot_gaussians) = match splats {
         None => fuse_background(&views, &labels, &table, geometry, &near_objects, options),
         Some((_, cloud)) => split_splats(
             cloud,
@@ -163,6 +165,43 @@ pub fn build(
         format!("{} background Gaussians", background.len()),
     );
 
+    // 6b. The table where the scan never saw it.
+    if options.fill_table {
+        let added = complete_table(&mut background, &table, options.background_voxel);
+        say(
+            BuildStage::Background,
+            1,
+            1,
+            format!("table completed with {added} Gaussians (nearest-colour fill)"),
+        );
+    }
+    // 6c. The whole robot.
+    let (robot_gaussians, link_coverage) = match &robot {
+        Some((_, model, _, _, geometry)) => {
+            whole_robot(model, geometry, robot_gaussians, options, &mut warnings)?
+        }
+        None => (robot_gaussians, Vec::new()),
+    };
+    if !link_coverage.is_empty() {
+        let seen = link_coverage
+            .iter()
+            .filter(|c| c.seen_fraction >= 0.5)
+            .count();
+        let completed = link_coverage
+            .iter()
+            .filter(|c| c.urdf_gaussians > 0)
+            .count();
+        say(
+            BuildStage::Background,
+            1,
+            1,
+            format!(
+                "robot: {seen} of {} links at least half seen, {completed} completed from the URDF",
+                link_coverage.len()
+            ),
+        );
+    }
+
     let world_robot = robot.map(|(urdf, model, base, joints, geometry)| {
         let links: Vec<String> = geometry.links.iter().map(|(n, _)| n.clone()).collect();
         WorldRobot {
@@ -173,6 +212,7 @@ pub fn build(
                 joint_positions: joints.positions.clone(),
                 gaussians: "robot/gaussians.ply".into(),
                 links,
+                link_coverage,
             },
             urdf,
             model,

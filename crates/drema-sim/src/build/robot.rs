@@ -7,7 +7,11 @@ use drema_splat::cloud::GaussianCloud;
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use rapier3d_urdf::urdf_rs;
 
+use kiddo::{ImmutableKdTree, SquaredEuclidean};
+
+use crate::SimError;
 use crate::robot::RobotModel;
+use crate::robot::appearance::mesh_surface_points;
 
 /// A primitive of the robot's geometry in the world at scan time.
 #[derive(Debug, Clone)]
@@ -60,15 +64,19 @@ impl Prim {
 pub(super) struct RobotGeometry {
     pub(super) links: Vec<(String, Pose)>,
     pub(super) primitives: Vec<Primitive>,
+    /// Points on the link meshes (world frame) and the link index of each.
+    mesh_points: Option<(ImmutableKdTree<f64, 3>, Vec<usize>)>,
 }
+
+/// Spacing of the points that stand for mesh geometry in distance tests, metres.
+const MESH_POINT_SPACING: f64 = 0.003;
 
 impl RobotGeometry {
     pub(super) fn new(
         model: &RobotModel,
         base: &Pose,
         joints: &JointState,
-        warnings: &mut Vec<String>,
-    ) -> Self {
+    ) -> Result<Self, SimError> {
         let links: Vec<(String, Pose)> = model
             .link_poses_for(joints)
             .into_iter()
@@ -96,12 +104,8 @@ impl RobotGeometry {
                         Prim::Capsule(*radius, length / 2.0)
                     }
                     urdf_rs::Geometry::Sphere { radius } => Prim::Sphere(*radius),
-                    urdf_rs::Geometry::Mesh { filename, .. } => {
-                        warnings.push(format!(
-                            "robot link {name}: mesh {filename} is not used for robot removal (primitives only)"
-                        ));
-                        continue;
-                    }
+                    // Meshes are covered by `mesh_points`.
+                    urdf_rs::Geometry::Mesh { .. } => continue,
                 };
                 let [x, y, z] = origin.xyz.0;
                 let [r, p, yaw] = origin.rpy.0;
@@ -119,7 +123,28 @@ impl RobotGeometry {
                 });
             }
         }
-        Self { links, primitives }
+        let mut points = Vec::new();
+        let mut owner = Vec::new();
+        for (name, local) in mesh_surface_points(model, MESH_POINT_SPACING)? {
+            let Some(k) = links.iter().position(|(n, _)| *n == name) else {
+                continue;
+            };
+            let pose = links[k].1;
+            for p in local {
+                let w = pose * p;
+                points.push([w.x, w.y, w.z]);
+                owner.push(k);
+            }
+        }
+        let mesh_points = (!points.is_empty())
+            .then(|| ImmutableKdTree::new_from_slice(&points).ok())
+            .flatten()
+            .map(|t| (t, owner));
+        Ok(Self {
+            links,
+            primitives,
+            mesh_points,
+        })
     }
 
     /// Distance to the nearest primitive closer than `within` and its link, if any.
@@ -132,6 +157,17 @@ impl RobotGeometry {
             let d = prim.shape.distance(&(prim.world_to_local * p));
             if d <= within && best.is_none_or(|(b, _)| d < b) {
                 best = Some((d, prim.link));
+            }
+        }
+        if let Some((tree, owner)) = &self.mesh_points {
+            let nn = tree
+                .query(&[p.x, p.y, p.z])
+                .nearest_one::<SquaredEuclidean<f64>>()
+                .execute();
+            // The nearest sample is at most about half a spacing from the nearest surface point.
+            let d = (nn.distance.sqrt() - 0.5 * MESH_POINT_SPACING).max(0.0);
+            if d <= within && best.is_none_or(|(b, _)| d < b) {
+                best = Some((d, owner[nn.item as usize]));
             }
         }
         best

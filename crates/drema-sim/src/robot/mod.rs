@@ -9,6 +9,7 @@
 //! Files: `config` (descriptions and the bundled Panda), `package` (mesh URI resolution),
 //! `chain` (URDF → chain, FK, Jacobian), `ik` (inverse kinematics on the chain).
 
+pub(crate) mod appearance;
 mod chain;
 mod config;
 mod ik;
@@ -16,6 +17,10 @@ mod package;
 #[cfg(test)]
 mod tests;
 
+pub use appearance::{
+    CompletionOptions, DEFAULT_ROBOT_COLOR, LinkCoverage, LinkSurface, RobotAppearance,
+    SurfaceSample, complete_robot, link_surfaces,
+};
 pub use chain::{ChainJoint, RobotModel};
 pub use config::{DEFAULT_ARMATURE, PANDA_ARMATURE, PANDA_REST, PANDA_URDF, RobotConfig};
 pub use ik::{IkError, IkOptions, IkSolution};

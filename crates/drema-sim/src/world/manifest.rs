@@ -121,6 +121,10 @@ pub struct RobotRecord {
     pub gaussians: String,
     /// Link names by Gaussian label.
     pub links: Vec<String>,
+    /// Per link: how much of it the scan (or robot appearance asset) saw and how many
+    /// Gaussians were completed from the URDF's visual geometry.
+    #[serde(default)]
+    pub link_coverage: Vec<crate::robot::LinkCoverage>,
 }
 
 /// A pinhole camera (no distortion is kept: scans are undistorted on input).

@@ -1,0 +1,136 @@
+//! Step 6c, the whole robot: its Gaussians from the scan (or a robot appearance asset) where a
+//! link was seen, completed from the URDF's visual geometry elsewhere, with each link's
+//! coverage and a warning naming the links the policy cameras see but the scan did not.
+
+use drema_core::camera::CameraFrame;
+use drema_splat::cloud::GaussianCloud;
+
+use crate::robot::{CompletionOptions, LinkCoverage, RobotModel, complete_robot, link_surfaces};
+
+use super::options::*;
+use super::robot::RobotGeometry;
+
+/// A link counts as unseen below this seen fraction.
+const UNSEEN: f64 = 0.05;
+
+/// Links whose origin is this close to the TCP's get finer URDF Gaussians, metres.
+const NEAR_TCP: f64 = 0.15;
+
+/// The completed robot Gaussians (link frames, label = index into `geometry.links`) and the
+/// coverage of every link; warnings go to `warnings`.
+pub(super) fn whole_robot(
+    model: &RobotModel,
+    geometry: &RobotGeometry,
+    scanned: GaussianCloud,
+    options: &BuildOptions,
+    warnings: &mut Vec<String>,
+) -> Result<(GaussianCloud, Vec<LinkCoverage>), BuildError> {
+    let links: Vec<String> = geometry.links.iter().map(|(n, _)| n.clone()).collect();
+    let (seen, source) = match &options.robot_splats {
+        Some((file, asset)) => {
+            let cloud = asset.for_links(&links);
+            if cloud.is_empty() {
+                return Err(BuildError::Sim(crate::SimError::Appearance {
+                    file: file.clone(),
+                    problem: format!(
+                        "none of its links ({}) belong to the scan's robot {:?}",
+                        asset.links.join(", "),
+                        model.urdf.name
+                    ),
+                }));
+            }
+            if asset.robot != model.urdf.name {
+                warnings.push(format!(
+                    "robot appearance {file} was made for robot {:?}, the scan's is {:?}: its links are matched by name",
+                    asset.robot, model.urdf.name
+                ));
+            }
+            (cloud, "the robot appearance")
+        }
+        None => (scanned, "the scan"),
+    };
+    let completion = CompletionOptions {
+        voxel: options.robot_voxel,
+        seed: options.seed,
+        ..Default::default()
+    };
+    // Links near the TCP are what a wrist camera sees from a few centimetres: they are drawn
+    // from the URDF at a quarter of the voxel, in the colour of their seen parts.
+    let tcp = geometry
+        .links
+        .iter()
+        .find(|(n, _)| *n == model.config.tcp_link)
+        .map(|(_, p)| p.translation.vector);
+    let near_tcp = |k: usize| {
+        tcp.is_some_and(|t| (geometry.links[k].1.translation.vector - t).norm() < NEAR_TCP)
+    };
+    let coarse = link_surfaces(model, completion.voxel, completion.seed)?;
+    let fine = link_surfaces(model, completion.voxel / 4.0, completion.seed)?;
+    let surfaces: Vec<_> = coarse
+        .into_iter()
+        .zip(fine)
+        .map(|(c, f)| {
+            let k = links.iter().position(|l| *l == c.link);
+            if k.is_some_and(near_tcp) { f } else { c }
+        })
+        .collect();
+    let redraw: Vec<String> = (0..links.len())
+        .filter(|&k| near_tcp(k))
+        .map(|k| links[k].clone())
+        .collect();
+    let (completed, mut coverage) = complete_robot(&seen, &links, &surfaces, &redraw, &completion);
+    let visible = |k: usize| -> bool {
+        let Some(surface) = surfaces.iter().find(|s| s.link == links[k]) else {
+            return false;
+        };
+        let pose = geometry.links[k].1;
+        surface.samples.iter().step_by(7).any(|s| {
+            options
+                .policy_cameras
+                .iter()
+                .any(|c| in_view(c, &(pose * s.position)))
+        })
+    };
+    let unseen: Vec<&str> = coverage
+        .iter()
+        .enumerate()
+        .filter(|(_, c)| c.seen_fraction < UNSEEN && c.urdf_gaussians + c.seen_gaussians > 0)
+        .filter(|(k, _)| visible(*k))
+        .map(|(_, c)| c.link.as_str())
+        .collect();
+    if !unseen.is_empty() {
+        warnings.push(if options.complete_robot {
+            format!(
+                "robot links {} have no Gaussians from {source} although the policy cameras see them: they are drawn from the URDF's visual geometry",
+                unseen.join(", ")
+            )
+        } else {
+            format!(
+                "robot links {} have no Gaussians from {source} although the policy cameras see them: imagined images will miss them (robot completion is off)",
+                unseen.join(", ")
+            )
+        });
+    }
+    if options.complete_robot {
+        Ok((completed, coverage))
+    } else {
+        let labels = seen.labels.as_deref().unwrap_or(&[]);
+        for (k, c) in coverage.iter_mut().enumerate() {
+            c.seen_gaussians = labels.iter().filter(|&&l| l as usize == k).count();
+            c.urdf_gaussians = 0;
+            c.fill_color = "none".into();
+        }
+        Ok((seen, coverage))
+    }
+}
+
+/// Whether `p` (world frame) projects inside `camera`'s image in front of it.
+fn in_view(camera: &CameraFrame, p: &nalgebra::Point3<f64>) -> bool {
+    camera.project_world(p).is_some_and(|(px, z)| {
+        z > 0.0
+            && px.x >= 0.0
+            && px.y >= 0.0
+            && px.x < camera.width as f64
+            && px.y < camera.height as f64
+    })
+}
