@@ -198,6 +198,10 @@ enum Tasks {
         /// Seeded random candidates per demo instead of the paper's grid.
         #[arg(long)]
         random: Option<usize>,
+        /// Robust verification: accept a candidate only if it also succeeds under this many
+        /// seeded perturbations of friction, mass and initial pose (0 = off).
+        #[arg(long, default_value_t = 0)]
+        robust: usize,
         /// Print the reports as JSON.
         #[arg(long)]
         json: bool,
@@ -318,8 +322,9 @@ fn dispatch(command: Command) -> anyhow::Result<()> {
                 demos,
                 seed,
                 random,
+                robust,
                 json,
-            } => tasks::fidelity(&task, demos, seed, random, json),
+            } => tasks::fidelity(&task, demos, seed, random, robust, json),
             Tasks::Pictures { out, width, height } => tasks::pictures(&out, width, height),
         },
         Command::Import(Import::Ros2 {

@@ -83,6 +83,9 @@ pub enum KeyframeOutcome {
         position_error: f64,
         /// Best IK orientation residual, radians.
         orientation_error: f64,
+        /// Joints whose limits blocked the solution, and how far past them the unlimited
+        /// solution goes (see [`crate::robot::IkError::blocked_by`]).
+        blocked_by: Vec<(String, f64)>,
     },
     /// The arm did not get there in time (blocked, or too slow).
     Timeout {
@@ -224,6 +227,7 @@ pub fn execute_keyframes(
                 KeyframeOutcome::Unreachable {
                     position_error: e.position_error,
                     orientation_error: e.orientation_error,
+                    blocked_by: e.blocked_by.clone(),
                 },
                 &recorder,
             );
@@ -265,6 +269,7 @@ pub fn execute_keyframes(
                     failure = Some(KeyframeOutcome::Unreachable {
                         position_error: e.position_error,
                         orientation_error: e.orientation_error,
+                        blocked_by: e.blocked_by.clone(),
                     });
                     break;
                 }

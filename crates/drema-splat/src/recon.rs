@@ -29,6 +29,10 @@ pub struct SurfelOptions {
     pub opacity: f64,
     /// Largest depth jump to a neighbour still used for the normal, as a fraction of depth.
     pub max_relative_jump: f64,
+    /// Largest in-plane standard deviation, metres (∞: as large as the pixel footprints say).
+    /// Views from afar have large footprints; where many views fill every voxel anyway, a cap
+    /// near the voxel keeps close-up renders sharp.
+    pub max_sigma: f64,
 }
 
 impl Default for SurfelOptions {
@@ -39,6 +43,7 @@ impl Default for SurfelOptions {
             flatness: 0.1,
             opacity: 0.95,
             max_relative_jump: 0.03,
+            max_sigma: f64::INFINITY,
         }
     }
 }
@@ -216,7 +221,7 @@ impl SurfelFusion {
             let p = c.position / n;
             let color = c.color / n;
             let normal = c.normal.try_normalize(1e-9).unwrap_or_else(Vector3::z);
-            let sigma = o.size_factor * o.voxel.max(c.footprint / n);
+            let sigma = (o.size_factor * o.voxel.max(c.footprint / n)).min(o.max_sigma);
             let rotation = frame_with_z(&normal);
             let q = rotation.quaternion();
             let dc = color.map(|v| ((v - 0.5) / SH_C0) as f32);

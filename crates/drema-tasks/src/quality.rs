@@ -282,18 +282,20 @@ pub fn replay_in_reality(
 
 /// For `demos` seeds from `seed`: record the expert demo, scan its scene, build the world model,
 /// imagine every candidate (physics and verification; no rendering) and replay the accepted
-/// ones in the reference scene.
+/// ones in the reference scene. `robust` switches robust verification on (trials > 0).
 pub fn fidelity(
     task: crate::tasks::TaskKind,
     demos: usize,
     seed: u64,
     candidates: drema_sim::imagine::CandidateSource,
+    robust: drema_sim::imagine::Robustness,
 ) -> Result<FidelityReport, drema_sim::imagine::GenerateError> {
     use crate::record::{RecordOptions, ScanOptions, record_demo, record_scan};
     use drema_sim::imagine::{GenerateOptions, generate, prepare_demo};
     let options = GenerateOptions {
         candidates,
         render: false,
+        robust,
         ..GenerateOptions::default()
     };
     let mut report = FidelityReport {

@@ -88,6 +88,13 @@ pub(crate) struct Request {
     /// Object density, kg/m³ (mass = density × mesh volume).
     #[arg(long, default_value_t = 700.0)]
     pub(crate) density: f64,
+    /// Friction coefficient of every object and the table.
+    #[arg(long, default_value_t = 0.5)]
+    pub(crate) friction: f64,
+    /// Per-object physical properties (TOML or JSON: a table per object name, `default` for
+    /// all, with friction, density or mass, restitution, fixed; see docs/world.md).
+    #[arg(long)]
+    pub(crate) object_props: Option<PathBuf>,
     /// Objects (by name) that never move; repeatable.
     #[arg(long)]
     pub(crate) fixed: Vec<String>,
@@ -122,6 +129,8 @@ pub(crate) fn run(request: Request) -> anyhow::Result<()> {
         cameras,
         no_masks,
         density,
+        friction,
+        object_props,
         fixed,
         voxel,
         seed,
@@ -133,6 +142,7 @@ pub(crate) fn run(request: Request) -> anyhow::Result<()> {
     let mut options = BuildOptions {
         use_masks: !no_masks,
         density,
+        friction,
         fixed_objects: fixed,
         tsdf_voxel: voxel,
         seed,
@@ -140,6 +150,13 @@ pub(crate) fn run(request: Request) -> anyhow::Result<()> {
         fill_table: !no_table_fill,
         ..BuildOptions::default()
     };
+    anyhow::ensure!(
+        friction.is_finite() && friction >= 0.0,
+        "--friction must be at least 0"
+    );
+    if let Some(path) = &object_props {
+        options.object_props = drema_sim::world::read_object_props(path)?;
+    }
     if let Some(path) = &robot_splats {
         let asset = drema_sim::robot::RobotAppearance::load(path)?;
         options.robot_splats = Some((path.display().to_string(), asset));

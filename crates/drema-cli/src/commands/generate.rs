@@ -138,6 +138,11 @@ pub(crate) struct Request {
     /// Skip rendering (physics and verification only).
     #[arg(long)]
     pub(crate) no_render: bool,
+    /// Robust verification: accept a candidate only if it also succeeds under this many
+    /// seeded perturbations of friction (×0.5–2), mass (±30 %) and initial pose (±3 mm,
+    /// ±3°); the ranges are `[robust]` in the --config file.
+    #[arg(long)]
+    pub(crate) robust: Option<usize>,
 }
 
 /// `drema-cli generate`: the options file and flags merged into [`GenerateOptions`], then the run.
@@ -151,6 +156,7 @@ pub(crate) fn run(request: Request) -> anyhow::Result<()> {
         seed,
         shard,
         no_render,
+        robust,
     } = request;
     let mut options = match &config {
         Some(path) => {
@@ -169,6 +175,9 @@ pub(crate) fn run(request: Request) -> anyhow::Result<()> {
     }
     if no_render {
         options.render = false;
+    }
+    if let Some(k) = robust {
+        options.robust.trials = k;
     }
     if let Some(text) = &shard {
         let (i, n) = text

@@ -428,16 +428,21 @@ pub(crate) fn fidelity(
     demos: usize,
     seed: u64,
     random: Option<usize>,
+    robust: usize,
     json: bool,
 ) -> anyhow::Result<()> {
     let list = tasks_named(task)?;
+    let robust = drema_sim::imagine::Robustness {
+        trials: robust,
+        ..Default::default()
+    };
     let mut reports = Vec::new();
     for t in list {
         let source = random.map_or(CandidateSource::Grid, |count| CandidateSource::Random {
             count,
         });
         let start = Instant::now();
-        let r = drema_tasks::quality::fidelity(t, demos, seed, source)?;
+        let r = drema_tasks::quality::fidelity(t, demos, seed, source, robust.clone())?;
         if !json {
             println!(
                 "{:<14} {} demos, {} candidates, {} accepted, {} succeed in reality: {:5.1} %  ({:.0} s)",

@@ -233,10 +233,7 @@ pub(super) fn object_surfels(
         .par_iter()
         .zip(labels)
         .map(|(v, lab)| {
-            let mut f = SurfelFusion::new(SurfelOptions {
-                voxel: options.object_voxel,
-                ..Default::default()
-            });
+            let mut f = SurfelFusion::new(object_surfel_options(options));
             let w = v.depth.width();
             f.add_view(v.camera, v.rgb, v.depth, 1, |u, y, _| {
                 let l = lab[(y * w + u) as usize];
@@ -245,12 +242,21 @@ pub(super) fn object_surfels(
             f
         })
         .collect::<Vec<_>>();
-    let mut all = SurfelFusion::new(SurfelOptions {
-        voxel: options.object_voxel,
-        ..Default::default()
-    });
+    let mut all = SurfelFusion::new(object_surfel_options(options));
     for f in fusion {
         all.merge(f);
     }
     all.into_groups()
+}
+
+/// Object surfels: many views fill every object voxel, so their in-plane size follows the
+/// voxel, not the (larger) pixel footprints of far scan views; close-up views (a wrist camera
+/// a few centimetres away) stay sharp.
+fn object_surfel_options(options: &BuildOptions) -> SurfelOptions {
+    let defaults = SurfelOptions::default();
+    SurfelOptions {
+        voxel: options.object_voxel,
+        max_sigma: defaults.size_factor * options.object_voxel,
+        ..defaults
+    }
 }

@@ -330,3 +330,57 @@ pub(super) fn relabel_densely(objects: &mut [WorldObject], labels: Labels) -> La
         })
         .collect()
 }
+
+/// Area of the convex hull of `points` projected on the table plane, m².
+fn footprint_area(points: impl Iterator<Item = Point3<f64>>, table: &Table) -> f64 {
+    let n = table.normal;
+    let e1 = if n.x.abs() < 0.9 {
+        Vector3::x()
+    } else {
+        Vector3::y()
+    };
+    let e1 = (e1 - n * n.dot(&e1)).normalize();
+    let e2 = n.cross(&e1);
+    let mut flat: Vec<(f64, f64)> = points
+        .map(|p| (p.coords.dot(&e1), p.coords.dot(&e2)))
+        .collect();
+    let hull = convex_hull_2d(&mut flat);
+    let k = hull.len();
+    (0..k)
+        .map(|i| {
+            let (a, b) = (hull[i], hull[(i + 1) % k]);
+            a.0 * b.1 - b.0 * a.1
+        })
+        .sum::<f64>()
+        .abs()
+        / 2.0
+}
+
+/// Removes objects too large to be one (footprint over a fraction of the table, or too
+/// heavy), warning with each one's name; their pixels become background.
+pub(super) fn refuse_implausible(
+    objects: &mut Vec<WorldObject>,
+    table: &Table,
+    options: &BuildOptions,
+    warnings: &mut Vec<String>,
+) {
+    let table_area = footprint_area(table.hull.iter().copied(), table);
+    objects.retain(|o| {
+        let area = footprint_area(
+            o.mesh.vertices.iter().map(|v| o.pose * Point3::from(*v)),
+            table,
+        );
+        let fraction = area / table_area.max(1e-9);
+        let too_large = fraction > options.max_footprint_fraction;
+        let too_heavy = !o.record.fixed && o.record.mass > options.max_object_mass;
+        if too_large || too_heavy {
+            warnings.push(format!(
+                "object {} ({:.0} % of the table, {:.1} kg) is implausible as an object and was made background; name its mask label `table` or `background` to say so, or raise the bound",
+                o.record.name,
+                fraction * 100.0,
+                o.record.mass
+            ));
+        }
+        !(too_large || too_heavy)
+    });
+}

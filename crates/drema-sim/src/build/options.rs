@@ -63,6 +63,15 @@ pub struct BuildOptions {
     /// A robot appearance asset (`drema-cli robot`) whose Gaussians replace the scan's robot
     /// Gaussians, with the file it came from.
     pub robot_splats: Option<(String, RobotAppearance)>,
+    /// Per-object physical properties (friction, density or mass, restitution, fixed) over
+    /// the defaults above; `default` applies to all.
+    pub object_props: crate::world::ObjectPropsTable,
+    /// An object whose footprint covers more than this fraction of the table, or whose mass
+    /// exceeds `max_object_mass`, is implausible: it becomes background, with a warning naming
+    /// it (a table or wall a segmenter called an object).
+    pub max_footprint_fraction: f64,
+    /// See `max_footprint_fraction`, kg.
+    pub max_object_mass: f64,
     /// Complete every robot link from the URDF's visual geometry where the scan (or asset)
     /// did not see it (on by default).
     pub complete_robot: bool,
@@ -101,6 +110,9 @@ impl Default for BuildOptions {
             splats: None,
             policy_cameras,
             robot_splats: None,
+            object_props: Default::default(),
+            max_footprint_fraction: 1.0 / 3.0,
+            max_object_mass: 5.0,
             complete_robot: true,
             fill_table: true,
         }

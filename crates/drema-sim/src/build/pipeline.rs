@@ -130,6 +130,17 @@ pub fn build(
             problem: "no object could be reconstructed".into(),
         });
     }
+    warnings.extend(crate::world::apply_object_props(
+        &mut objects,
+        &options.object_props,
+    ));
+    refuse_implausible(&mut objects, &table, options, &mut warnings);
+    if objects.is_empty() {
+        return Err(BuildError::Scan {
+            file,
+            problem: "every object found was implausible (see the warnings)".into(),
+        });
+    }
     let labels = relabel_densely(&mut objects, labels);
     say(
         BuildStage::Objects,

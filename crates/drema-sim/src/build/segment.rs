@@ -12,6 +12,9 @@ use super::robot::*;
 use super::table::*;
 use super::views::*;
 
+/// Mask label names that are never objects (segmenters label the robot, table and floor too).
+pub(super) const NOT_OBJECTS: [&str; 4] = ["robot", "table", "floor", "background"];
+
 /// Objects from instance masks: each view's segments are matched to objects by 3D overlap
 /// (1 cm voxels), so the per-view label numbers need not agree.
 pub(super) fn segment_by_masks(
@@ -46,13 +49,13 @@ pub(super) fn segment_by_masks(
         }
         let mut map = HashMap::new();
         for (l, (pts, robot)) in segments {
-            let named_robot = scan
+            let not_an_object = scan
                 .metadata
                 .mask_labels
                 .get(&l)
-                .is_some_and(|n| n == "robot");
-            if pts.len() < 10 || robot > pts.len() || named_robot {
-                continue; // too small, or the robot
+                .is_some_and(|n| NOT_OBJECTS.contains(&n.to_ascii_lowercase().as_str()));
+            if pts.len() < 10 || robot > pts.len() || not_an_object {
+                continue; // too small, the robot, or the table or background
             }
             let voxels: HashSet<[i32; 3]> = pts.iter().map(key).collect();
             // A segment voxel overlaps an object when it or one of its 26 neighbours is the

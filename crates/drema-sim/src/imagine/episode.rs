@@ -16,6 +16,7 @@ use super::context::*;
 use super::manifest::*;
 use super::observe::*;
 use super::options::*;
+use super::robust::*;
 use super::simulate::*;
 
 /// Imagines one candidate and writes its episode when accepted; returns its record.
@@ -102,6 +103,12 @@ pub fn imagine_candidate(
                 outcome.reason = Some(reason.into());
                 outcome.detail = detail;
             }
+        }
+        if outcome.reason.is_none()
+            && let Some(detail) = robust_failure(world, demo, candidate, options, index, &goal)?
+        {
+            outcome.reason = Some("not_robust".into());
+            outcome.detail = detail;
         }
         if outcome.reason.is_none() {
             outcome.detail = format!("accepted: largest error {:.1} mm", v.max_error * 1e3);

@@ -23,6 +23,7 @@ mod manifest;
 mod observe;
 mod options;
 pub mod report;
+mod robust;
 mod simulate;
 
 pub use candidates::{candidates, prepare_demo};
@@ -30,4 +31,4 @@ pub use context::{DemoContext, PolicyCamera, policy_cameras};
 pub use episode::imagine_candidate;
 pub use generate::generate;
 pub use manifest::{CandidateRecord, DatasetManifest, GenerateError, GenerateEvent};
-pub use options::{Augmentations, CandidateSource, DepthFilter, GenerateOptions};
+pub use options::{Augmentations, CandidateSource, DepthFilter, GenerateOptions, Robustness};

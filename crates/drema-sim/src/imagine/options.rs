@@ -41,6 +41,35 @@ pub struct Augmentations {
     pub distractors: usize,
 }
 
+/// Robust verification: a candidate is accepted only if it also succeeds when the world's
+/// physics and initial poses are perturbed `trials` times, seeded (off when 0).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Robustness {
+    /// Perturbed re-simulations per accepted candidate (0 = off).
+    pub trials: usize,
+    /// Friction is scaled by a factor drawn log-uniformly from [1/f, f] (2: ×0.5–2).
+    pub friction_factor: f64,
+    /// Mass is scaled by 1 + u, u uniform in ±this (0.3: ±30 %).
+    pub mass_fraction: f64,
+    /// Each object's initial position moves by up to this in x and y, metres.
+    pub position: f64,
+    /// Each object's initial yaw turns by up to this, radians.
+    pub yaw: f64,
+}
+
+impl Default for Robustness {
+    fn default() -> Self {
+        Self {
+            trials: 0,
+            friction_factor: 2.0,
+            mass_fraction: 0.3,
+            position: 0.003,
+            yaw: 0.05,
+        }
+    }
+}
+
 /// Everything `generate` can be told (the `gen.toml` of the CLI, field for field).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -63,6 +92,8 @@ pub struct GenerateOptions {
     pub shard: (usize, usize),
     /// Record every n-th physics step in the episodes (4 = 60 Hz at 240 Hz physics).
     pub step_stride: usize,
+    /// Robust verification under perturbed physics (off by default).
+    pub robust: Robustness,
 }
 
 impl Default for GenerateOptions {
@@ -77,6 +108,7 @@ impl Default for GenerateOptions {
             augment: Augmentations::default(),
             shard: (0, 1),
             step_stride: 4,
+            robust: Robustness::default(),
         }
     }
 }

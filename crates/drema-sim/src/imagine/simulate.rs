@@ -94,12 +94,14 @@ pub(super) fn simulate(
                     observe(&scene, e);
                 }
             }
-            crate::execute::KeyframeOutcome::Unreachable { position_error, .. } => {
+            crate::execute::KeyframeOutcome::Unreachable {
+                position_error,
+                orientation_error,
+                blocked_by,
+            } => {
                 outcome.reason = Some("unreachable".into());
-                outcome.detail = format!(
-                    "keyframe {i} is out of reach (IK residual {:.1} mm)",
-                    position_error * 1e3
-                );
+                outcome.detail =
+                    unreachable_detail(i, *position_error, *orientation_error, blocked_by);
             }
             crate::execute::KeyframeOutcome::Timeout { position_error, .. } => {
                 outcome.reason = Some("timeout".into());
@@ -149,4 +151,42 @@ pub(super) fn simulate(
             snapshots,
         },
     ))
+}
+
+/// Why keyframe `i` could not be reached, in words: the residuals, and the joint limits that
+/// blocked it when the target is reachable without them.
+pub(super) fn unreachable_detail(
+    i: usize,
+    position_error: f64,
+    orientation_error: f64,
+    blocked_by: &[(String, f64)],
+) -> String {
+    let residual = format!(
+        "best IK residual {:.1} mm, {:.1}°",
+        position_error * 1e3,
+        orientation_error.to_degrees()
+    );
+    if blocked_by.is_empty() {
+        let what = if position_error > 0.01 {
+            "the target is out of the arm's reach"
+        } else {
+            "the arm cannot take that orientation there"
+        };
+        format!("keyframe {i}: {what} ({residual})")
+    } else {
+        let joints: Vec<String> = blocked_by
+            .iter()
+            .map(|(name, past)| {
+                format!(
+                    "{name} {:.3} rad {} its limit",
+                    past.abs(),
+                    if *past < 0.0 { "below" } else { "above" }
+                )
+            })
+            .collect();
+        format!(
+            "keyframe {i}: joint limits block it ({}; {residual})",
+            joints.join(", ")
+        )
+    }
 }

@@ -30,10 +30,37 @@ impl RobotModel {
         } else {
             first
         };
+        // Would the target be reachable without joint limits? Then the limits blocked it:
+        // name the joints the unlimited solution needs past them, and by how much.
+        let limits = self.arm_limits();
+        let free = vec![[f64::NEG_INFINITY, f64::INFINITY]; limits.len()];
+        let names = self.arm_joint_names();
+        let blocked_by = [best.q.clone(), self.rest()]
+            .iter()
+            .map(|s| self.solve_within(target, s, options, &free))
+            .find(|s| s.converged(options))
+            .map(|s| {
+                s.q.iter()
+                    .zip(&limits)
+                    .zip(&names)
+                    .filter_map(|((q, [lo, hi]), name)| {
+                        let past = if q < lo {
+                            q - lo
+                        } else if q > hi {
+                            q - hi
+                        } else {
+                            0.0
+                        };
+                        (past.abs() > 1e-6).then(|| (name.clone(), past))
+                    })
+                    .collect()
+            })
+            .unwrap_or_default();
         Err(IkError {
             position_error: best.position_error,
             orientation_error: best.orientation_error,
             best: best.q,
+            blocked_by,
         })
     }
 
@@ -43,11 +70,20 @@ impl RobotModel {
         seed: &[f64],
         options: &IkOptions,
     ) -> IkSolution {
+        self.solve_within(target, seed, options, &self.arm_limits())
+    }
+
+    fn solve_within(
+        &self,
+        target: &Pose,
+        seed: &[f64],
+        options: &IkOptions,
+        limits: &[[f64; 2]],
+    ) -> IkSolution {
         let n = self.dof();
-        let limits = self.arm_limits();
         let rest = self.rest();
         let clamp = |q: &mut DVector<f64>| {
-            for (qi, [lo, hi]) in q.iter_mut().zip(&limits) {
+            for (qi, [lo, hi]) in q.iter_mut().zip(limits) {
                 *qi = qi.clamp(*lo, *hi);
             }
         };
@@ -201,4 +237,9 @@ pub struct IkError {
     pub orientation_error: f64,
     /// The joint positions that achieved it.
     pub best: Vec<f64>,
+    /// When the target is reachable without joint limits: the joints that would have to pass
+    /// theirs, with how far past (signed: below the lower limit negative), rad or m. Empty
+    /// when the limits are not what blocks it (out of reach, or an orientation the arm
+    /// cannot take there).
+    pub blocked_by: Vec<(String, f64)>,
 }

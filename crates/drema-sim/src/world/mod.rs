@@ -14,6 +14,7 @@
 mod directory;
 mod manifest;
 mod model;
+mod props;
 mod scene;
 
 pub use directory::WorldError;
@@ -23,3 +24,4 @@ pub use manifest::{
 };
 pub use model::{WorldModel, WorldObject, WorldRobot};
 pub(crate) use model::{append, robot_model, subset};
+pub use props::{ObjectProps, ObjectPropsTable, apply_object_props, read_object_props};
