@@ -100,6 +100,9 @@ fn the_table_is_the_plane_z_0_and_the_background_keeps_clear_of_objects_and_robo
     assert_eq!(block.spec.name, "block");
     let to_block = block.spec.pose.inverse();
     for m in &world.background.means {
+        if m[2].abs() < 0.004 {
+            continue; // the table plane, completed under the block
+        }
         let q = to_block * Point3::new(m[0] as f64, m[1] as f64, m[2] as f64);
         let outside = Vector3::new(q.x.abs() - 0.025, q.y.abs() - 0.025, q.z.abs() - 0.025)
             .map(|v| v.max(0.0))
@@ -312,5 +315,323 @@ fn robot_gaussians_follow_their_links_and_objects_their_poses() {
     assert!(
         lifted > 100 && lifted < robot,
         "{lifted} of {robot} robot Gaussians lifted"
+    );
+}
+
+/// Colour distance of every pixel of `region` to the mean of `ring`, and the same for the
+/// ring's own pixels (its variation): the 95th percentiles of both.
+fn region_vs_ring(rgb: &[[f32; 3]], region: &[usize], ring: &[usize]) -> (f64, f64) {
+    let mean = ring.iter().fold([0.0f64; 3], |mut m, &i| {
+        for c in 0..3 {
+            m[c] += rgb[i][c] as f64 / ring.len() as f64;
+        }
+        m
+    });
+    let dist = |i: usize| {
+        (0..3)
+            .map(|c| (rgb[i][c] as f64 - mean[c]).powi(2))
+            .sum::<f64>()
+            .sqrt()
+            * 255.0
+    };
+    let p95 = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[(v.len() * 95 / 100).min(v.len() - 1)]
+    };
+    (
+        p95(region.iter().map(|&i| dist(i)).collect()),
+        p95(ring.iter().map(|&i| dist(i)).collect()),
+    )
+}
+
+/// The pixels of `camera` whose ray meets the table plane z = 0 within `inner` of (x, y)
+/// (region) and between `inner + 0.01` and `outer` (ring), metres.
+fn footprint_pixels(
+    camera: &drema_core::camera::CameraFrame,
+    centre: [f64; 2],
+    inner: f64,
+    outer: f64,
+) -> (Vec<usize>, Vec<usize>) {
+    let (mut region, mut ring) = (Vec::new(), Vec::new());
+    let eye = camera.t_world_camera.translation.vector;
+    for v in 0..camera.height {
+        for u in 0..camera.width {
+            let p = camera.unproject_world(&nalgebra::Point2::new(u as f64, v as f64), 1.0);
+            let dir = p.coords - eye;
+            if dir.z >= -1e-9 {
+                continue;
+            }
+            let hit = eye + dir * (-eye.z / dir.z);
+            let d = (hit.x - centre[0]).hypot(hit.y - centre[1]);
+            let i = (v * camera.width + u) as usize;
+            if d < inner {
+                region.push(i);
+            } else if d > inner + 0.01 && d < outer {
+                ring.push(i);
+            }
+        }
+    }
+    (region, ring)
+}
+
+#[test]
+fn the_table_is_completed_where_objects_and_the_robot_base_stood() {
+    let (instance, _, world) = slide_block();
+    // Objects and robot gone: only the background is drawn.
+    let mut empty = world.clone();
+    empty.objects.clear();
+    empty.robot = None;
+    let camera = drema_sim::rig::CameraRig::default().fixed_frames()[0].clone();
+    let out = &empty.render(std::slice::from_ref(&camera), &Default::default())[0];
+    let block = instance.objects[0].spec.pose.translation.vector;
+    let (region, ring) = footprint_pixels(&camera, [block.x, block.y], 0.03, 0.08);
+    assert!(region.len() > 20, "{} footprint pixels", region.len());
+    for &i in &region {
+        assert!(
+            out.alpha[i] > 0.8,
+            "footprint pixel {i} alpha {}",
+            out.alpha[i]
+        );
+        assert!(
+            out.depth_median[i] > 0.0,
+            "footprint pixel {i} has no depth"
+        );
+    }
+    let (inside, own) = region_vs_ring(&out.color, &region, &ring);
+    assert!(
+        inside <= own + 4.0,
+        "the block's footprint differs from the table by {inside:.1} levels, the table from itself by {own:.1}"
+    );
+    // Without the completion the footprint is a hole (the check above can fail).
+    let (_, scan, _) = slide_block();
+    let unfilled = build(
+        scan,
+        "scan",
+        &BuildOptions {
+            fill_table: false,
+            ..Default::default()
+        },
+        &mut no_progress(),
+    )
+    .expect("build");
+    let mut bare = unfilled.clone();
+    bare.objects.clear();
+    bare.robot = None;
+    let hole = &bare.render(std::slice::from_ref(&camera), &Default::default())[0];
+    assert!(region.iter().any(|&i| hole.alpha[i] < 0.5));
+    // Under an environment transform the background moves; where the robot's base stood the
+    // table is whole, and no piece of the robot moved with it.
+    let t = nalgebra::Translation3::new(0.15, 0.15, 0.0);
+    let mut moved = empty.clone();
+    moved.background.transform(
+        &nalgebra::Isometry3::from_parts(t, Default::default()),
+        None,
+    );
+    let out = &moved.render(std::slice::from_ref(&camera), &Default::default())[0];
+    let (region, ring) = footprint_pixels(&camera, [0.15, 0.15], 0.08, 0.16);
+    assert!(region.len() > 20);
+    for &i in &region {
+        assert!(
+            out.alpha[i] > 0.8 && out.depth_median[i] > 0.0,
+            "a hole where the robot base stood (pixel {i}, alpha {})",
+            out.alpha[i]
+        );
+    }
+    let (inside, own) = region_vs_ring(&out.color, &region, &ring);
+    assert!(
+        inside <= own + 4.0,
+        "the base's footprint differs from the table by {inside:.1} levels, the table from itself by {own:.1}"
+    );
+    let robot = world.robot.as_ref().expect("robot");
+    let surfaces = drema_sim::robot::link_surfaces(&robot.model, 0.005, 0).expect("surfaces");
+    let poses: std::collections::BTreeMap<String, drema_core::geometry::Pose> =
+        world.initial_link_poses().into_iter().collect();
+    let cell = |p: &[f64; 3]| [0, 1, 2].map(|a| (p[a] / 0.01).floor() as i32);
+    let mut occupied = std::collections::HashSet::new();
+    for s in &surfaces {
+        if let Some(pose) = poses.get(&s.link) {
+            for x in &s.samples {
+                let p = pose * x.position;
+                occupied.insert(cell(&[p.x, p.y, p.z]));
+            }
+        }
+    }
+    let remnants = world
+        .background
+        .means
+        .iter()
+        .filter(|m| m[2] > 0.005 && occupied.contains(&cell(&m.map(|v| v as f64))))
+        .count();
+    assert_eq!(remnants, 0, "background Gaussians on the robot's links");
+}
+
+#[test]
+fn masks_that_name_the_table_never_make_it_an_object_and_huge_objects_are_refused() {
+    let (_, scan, world) = slide_block();
+    // A segmenter's masks: the table gets a label of its own.
+    let relabel = |name: &str| {
+        let mut s = scan.clone();
+        s.metadata.mask_labels.insert(77, name.to_string());
+        for list in s.observations.values_mut() {
+            for o in list.iter_mut() {
+                let (Some(mask), Some(depth)) = (o.mask.as_mut(), o.depth.as_ref()) else {
+                    continue;
+                };
+                for (m, z) in mask.data_mut().iter_mut().zip(depth.data()) {
+                    if *m == 0 && *z > 0.0 {
+                        *m = 77;
+                    }
+                }
+            }
+        }
+        s
+    };
+    let names = |w: &WorldModel| -> Vec<String> {
+        w.objects.iter().map(|o| o.record.name.clone()).collect()
+    };
+    let table = build(
+        &relabel("table"),
+        "scan",
+        &BuildOptions::default(),
+        &mut no_progress(),
+    )
+    .expect("build");
+    assert_eq!(names(&table), names(world));
+    let thing = build(
+        &relabel("thing"),
+        "scan",
+        &BuildOptions::default(),
+        &mut no_progress(),
+    )
+    .expect("build");
+    assert!(
+        !names(&thing).contains(&"thing".to_string()),
+        "the table became an object: {:?}",
+        names(&thing)
+    );
+    assert!(
+        thing
+            .manifest
+            .build
+            .warnings
+            .iter()
+            .any(|w| w.contains("object thing") && w.contains("implausible")),
+        "{:?}",
+        thing.manifest.build.warnings
+    );
+}
+
+#[test]
+fn object_properties_come_from_the_file_and_unknown_names_are_warned_about() {
+    let (_, scan, _) = slide_block();
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("props.toml");
+    std::fs::write(
+        &file,
+        "[default]\nfriction = 0.8\n\n[block]\nmass = 0.2\nrestitution = 0.1\n\n[cup]\nfriction = 0.2\n",
+    )
+    .unwrap();
+    let options = BuildOptions {
+        object_props: drema_sim::world::read_object_props(&file).expect("props"),
+        ..Default::default()
+    };
+    let world = build(scan, "scan", &options, &mut no_progress()).expect("build");
+    let block = world
+        .objects
+        .iter()
+        .find(|o| o.record.name == "block")
+        .unwrap();
+    assert_eq!(block.record.mass, 0.2);
+    assert_eq!(block.record.restitution, 0.1);
+    assert_eq!(block.record.friction, 0.8);
+    assert!(
+        world
+            .manifest
+            .build
+            .warnings
+            .iter()
+            .any(|w| w.contains("\"cup\""))
+    );
+    let spec = world.object_spec(block).expect("spec");
+    assert_eq!(spec.friction, 0.8);
+    std::fs::write(&file, "[block]\nmass = 0.2\ndensity = 300\n").unwrap();
+    let err = drema_sim::world::read_object_props(&file)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("not both") && err.contains("props.toml"),
+        "{err}"
+    );
+    std::fs::write(&file, "[block]\nmas = 0.2\n").unwrap();
+    let err = drema_sim::world::read_object_props(&file)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("mas"), "{err}");
+}
+
+#[test]
+fn a_robot_appearance_from_one_scan_dresses_the_robot_of_another() {
+    use drema_sim::robot::RobotAppearance;
+    let (instance, scan, _) = slide_block();
+    let (asset, coverage, _) =
+        drema_sim::build::robot_appearance(scan, "scan", &BuildOptions::default()).expect("asset");
+    let hand = |c: &[drema_sim::robot::LinkCoverage]| {
+        c.iter()
+            .find(|c| c.link == "panda_hand")
+            .cloned()
+            .expect("hand")
+    };
+    assert!(hand(&coverage).seen_fraction > 0.3, "{:?}", hand(&coverage));
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("panda.ply");
+    asset.save(&path).unwrap();
+    let asset = RobotAppearance::load(&path).unwrap();
+    // A scan that never circles the robot, dressed with the asset.
+    let blind = record_scan(
+        instance,
+        &ScanOptions {
+            robot_views: 0,
+            ..scan_options()
+        },
+    )
+    .unwrap();
+    let options = BuildOptions {
+        robot_splats: Some((path.display().to_string(), asset)),
+        ..Default::default()
+    };
+    let world = build(&blind, "blind scan", &options, &mut no_progress()).expect("build");
+    let record = &world.robot.as_ref().unwrap().record;
+    for c in &record.link_coverage {
+        assert!(
+            c.seen_fraction > 0.95 || c.seen_gaussians + c.urdf_gaussians == 0,
+            "{c:?}"
+        );
+    }
+    assert!(
+        !world
+            .manifest
+            .build
+            .warnings
+            .iter()
+            .any(|w| w.contains("no Gaussians")),
+        "{:?}",
+        world.manifest.build.warnings
+    );
+    // Without the asset the same scan warns, naming the hand.
+    let bare = build(
+        &blind,
+        "blind scan",
+        &BuildOptions::default(),
+        &mut no_progress(),
+    )
+    .unwrap();
+    assert!(
+        bare.manifest
+            .build
+            .warnings
+            .iter()
+            .any(|w| w.contains("panda_hand") && w.contains("no Gaussians")),
+        "{:?}",
+        bare.manifest.build.warnings
     );
 }

@@ -264,3 +264,61 @@ fn augmentations_add_distractors_and_recolour_the_table() {
         "only {changed} pixels changed"
     );
 }
+
+#[test]
+fn robust_verification_keeps_only_what_survives_perturbed_physics() {
+    use drema_sim::imagine::Robustness;
+    let (world, demo) = setup();
+    let run = |robust: Robustness| {
+        let dir = tempfile::tempdir().unwrap();
+        let options = GenerateOptions {
+            render: false,
+            robust,
+            ..small(6)
+        };
+        generate(
+            world,
+            "world",
+            std::slice::from_ref(demo),
+            &options,
+            dir.path(),
+            &|_| {},
+        )
+        .expect("generate")
+    };
+    let nominal = run(Robustness::default());
+    let accepted: Vec<u32> = nominal
+        .candidates
+        .iter()
+        .filter(|r| r.accepted)
+        .map(|r| r.candidate)
+        .collect();
+    assert!(!accepted.is_empty());
+    // Objects moved by up to 3 cm and friction scaled up to ×20 before each trial: a push
+    // that ends within 15 mm of its goal every time is not what physics does.
+    let harsh = run(Robustness {
+        trials: 3,
+        friction_factor: 20.0,
+        mass_fraction: 0.5,
+        position: 0.03,
+        yaw: 0.3,
+    });
+    let mut refused = 0;
+    for r in &harsh.candidates {
+        if r.accepted {
+            assert!(
+                accepted.contains(&r.candidate),
+                "robust but not nominal: {r:?}"
+            );
+        } else if accepted.contains(&r.candidate) {
+            assert_eq!(r.reason.as_deref(), Some("not_robust"), "{r:?}");
+            assert!(
+                r.detail.contains("perturbation") && r.detail.contains("friction ×"),
+                "{}",
+                r.detail
+            );
+            refused += 1;
+        }
+    }
+    assert!(refused > 0, "no nominal acceptance failed the harsh trials");
+}

@@ -260,7 +260,7 @@ pub fn compare_frame(
     let missing = valid
         .iter()
         .zip(imagined.1.data())
-        .filter(|(v, z)| **v && !(**z > 0.0))
+        .filter(|(v, z)| **v && z.partial_cmp(&&0.0) != Some(std::cmp::Ordering::Greater))
         .count();
     (p, s, robot, object, missing as f64 / seen.max(1) as f64)
 }

@@ -9,6 +9,7 @@ use crate::robot::{CompletionOptions, LinkCoverage, RobotModel, complete_robot, 
 
 use super::options::*;
 use super::robot::RobotGeometry;
+use super::table::Table;
 
 /// A link counts as unseen below this seen fraction.
 const UNSEEN: f64 = 0.05;
@@ -22,6 +23,7 @@ pub(super) fn whole_robot(
     model: &RobotModel,
     geometry: &RobotGeometry,
     scanned: GaussianCloud,
+    table: &Table,
     options: &BuildOptions,
     warnings: &mut Vec<String>,
 ) -> Result<(GaussianCloud, Vec<LinkCoverage>), BuildError> {
@@ -79,16 +81,24 @@ pub(super) fn whole_robot(
         .map(|k| links[k].clone())
         .collect();
     let (completed, mut coverage) = complete_robot(&seen, &links, &surfaces, &redraw, &completion);
+    // The policy cameras see the arm at work, not only as it stood in the scan: links are
+    // checked at the scan pose and with the TCP 10 cm above the table's middle.
+    let mut postures = vec![geometry.links.clone()];
+    if let Some(reach) = reaching_posture(model, geometry, table) {
+        postures.push(reach);
+    }
     let visible = |k: usize| -> bool {
         let Some(surface) = surfaces.iter().find(|s| s.link == links[k]) else {
             return false;
         };
-        let pose = geometry.links[k].1;
-        surface.samples.iter().step_by(7).any(|s| {
-            options
-                .policy_cameras
-                .iter()
-                .any(|c| in_view(c, &(pose * s.position)))
+        postures.iter().any(|links| {
+            let pose = links[k].1;
+            surface.samples.iter().step_by(7).any(|s| {
+                options
+                    .policy_cameras
+                    .iter()
+                    .any(|c| in_view(c, &(pose * s.position)))
+            })
         })
     };
     let unseen: Vec<&str> = coverage
@@ -122,6 +132,58 @@ pub(super) fn whole_robot(
         }
         Ok((seen, coverage))
     }
+}
+
+/// `T_world_link` of every link (in `geometry.links` order) with the TCP 10 cm above the middle
+/// of the table's outline, oriented as in the scan; `None` when IK finds no such posture.
+fn reaching_posture(
+    model: &RobotModel,
+    geometry: &RobotGeometry,
+    table: &Table,
+) -> Option<Vec<(String, drema_core::geometry::Pose)>> {
+    let base = geometry.links.first()?.1;
+    let tcp = geometry
+        .links
+        .iter()
+        .find(|(n, _)| *n == model.config.tcp_link)?
+        .1;
+    let n = table.hull.len().max(1) as f64;
+    let middle = table
+        .hull
+        .iter()
+        .fold(nalgebra::Vector3::zeros(), |a, p| a + p.coords / n);
+    let target =
+        nalgebra::Isometry3::from_parts((middle + table.normal * 0.1).into(), tcp.rotation);
+    let names = model.arm_joint_names();
+    let seed: Vec<f64> = names
+        .iter()
+        .zip(model.rest())
+        .map(|(name, rest)| geometry.joints.position(name).unwrap_or(rest))
+        .collect();
+    let q = model
+        .inverse_kinematics(&(base.inverse() * target), &seed, &Default::default())
+        .ok()?
+        .q;
+    let mut joints = geometry.joints.clone();
+    for (name, v) in names.iter().zip(&q) {
+        match joints.names.iter().position(|n| n == name) {
+            Some(i) => joints.positions[i] = *v,
+            None => {
+                joints.names.push(name.clone());
+                joints.positions.push(*v);
+            }
+        }
+    }
+    let posed: std::collections::HashMap<String, drema_core::geometry::Pose> = model
+        .link_poses_for(&joints)
+        .into_iter()
+        .map(|(n, t)| (n, base * t))
+        .collect();
+    geometry
+        .links
+        .iter()
+        .map(|(n, _)| posed.get(n).map(|p| (n.clone(), *p)))
+        .collect()
 }
 
 /// Whether `p` (world frame) projects inside `camera`'s image in front of it.

@@ -64,7 +64,7 @@ pub fn robot_appearance(
         robot_splats: None,
         ..options.clone()
     };
-    let (gaussians, coverage) = whole_robot(&model, &geometry, seen, &own, &mut warnings)?;
+    let (gaussians, coverage) = whole_robot(&model, &geometry, seen, &table, &own, &mut warnings)?;
     let appearance = RobotAppearance {
         robot: model.urdf.name.clone(),
         links: geometry.links.iter().map(|(n, _)| n.clone()).collect(),

@@ -61,6 +61,7 @@ pub(super) fn complete_table(background: &mut GaussianCloud, table: &Table, voxe
     let covered = (1.5 * voxel).powi(2);
     let mut fusion = SurfelFusion::new(SurfelOptions {
         voxel,
+        opacity: 0.99,
         ..Default::default()
     });
     let steps = [0, 1].map(|a| ((hi[a] - lo[a]) / voxel).ceil() as usize);
@@ -82,7 +83,9 @@ pub(super) fn complete_table(background: &mut GaussianCloud, table: &Table, voxe
             }
             let dc = background.sh_of(on_table[nn.item as usize])[0];
             let color = dc.map(|c| (c as f64 * SH_C0 + 0.5).clamp(0.0, 1.0));
-            fusion.add_surfel(0, &p, &n, color, voxel);
+            // One layer of surfels: a larger footprint than the voxel overlaps them enough to
+            // be as opaque as the seen table, where views stack several layers.
+            fusion.add_surfel(0, &p, &n, color, 1.5 * voxel);
             added += 1;
         }
     }

@@ -188,9 +188,14 @@ pub fn build(
     }
     // 6c. The whole robot.
     let (robot_gaussians, link_coverage) = match &robot {
-        Some((_, model, _, _, geometry)) => {
-            whole_robot(model, geometry, robot_gaussians, options, &mut warnings)?
-        }
+        Some((_, model, _, _, geometry)) => whole_robot(
+            model,
+            geometry,
+            robot_gaussians,
+            &table,
+            options,
+            &mut warnings,
+        )?,
         None => (robot_gaussians, Vec::new()),
     };
     if !link_coverage.is_empty() {

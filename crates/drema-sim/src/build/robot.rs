@@ -63,6 +63,8 @@ impl Prim {
 /// The robot's links and geometry at scan time.
 pub(super) struct RobotGeometry {
     pub(super) links: Vec<(String, Pose)>,
+    /// The joint state the links are posed at.
+    pub(super) joints: JointState,
     pub(super) primitives: Vec<Primitive>,
     /// Points on the link meshes (world frame) and the link index of each.
     mesh_points: Option<(ImmutableKdTree<f64, 3>, Vec<usize>)>,
@@ -142,6 +144,7 @@ impl RobotGeometry {
             .map(|t| (t, owner));
         Ok(Self {
             links,
+            joints: joints.clone(),
             primitives,
             mesh_points,
         })

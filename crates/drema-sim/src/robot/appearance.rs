@@ -352,13 +352,16 @@ pub fn link_surfaces(
     Ok(out)
 }
 
+/// A link's name and points on its geometry, link frame.
+pub(crate) type LinkPoints = (String, Vec<Point3<f64>>);
+
 /// Points on every mesh geometry (visual and collision) of every link, about `spacing` apart,
 /// link frame, with the link's name: what primitive distance tests cannot cover when telling
 /// robot pixels from the scene's.
 pub(crate) fn mesh_surface_points(
     model: &RobotModel,
     spacing: f64,
-) -> Result<Vec<(String, Vec<Point3<f64>>)>, SimError> {
+) -> Result<Vec<LinkPoints>, SimError> {
     let mut textures = Textures::default();
     let mut out = Vec::new();
     for link in &model.urdf.links {

@@ -68,7 +68,7 @@ pub struct RobotModel {
     pub config: RobotConfig,
 }
 
-pub(super) fn urdf_pose(p: &urdf_rs::Pose) -> Isometry3<f64> {
+pub(crate) fn urdf_pose(p: &urdf_rs::Pose) -> Isometry3<f64> {
     let [x, y, z] = p.xyz.0;
     let [r, pch, yaw] = p.rpy.0;
     // URDF rpy is fixed-axis roll, pitch, yaw: R = Rz(yaw) · Ry(pitch) · Rx(roll).

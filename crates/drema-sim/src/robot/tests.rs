@@ -148,3 +148,252 @@ fn package_uris_cannot_escape_their_root() {
     }
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn the_panda_surface_lies_on_its_primitives_in_its_materials() {
+    use super::appearance::*;
+    let panda = RobotModel::panda();
+    let surfaces = link_surfaces(&panda, 0.004, 0).unwrap();
+    let finger = surfaces
+        .iter()
+        .find(|s| s.link == "panda_leftfinger")
+        .unwrap();
+    // Box 0.02 × 0.012 × 0.044 m at its origin offset: every sample on a face.
+    let area = 2.0 * (0.02 * 0.012 + 0.02 * 0.044 + 0.012 * 0.044);
+    assert!((finger.area - area).abs() < 1e-9, "{}", finger.area);
+    assert_eq!(
+        finger.samples.len(),
+        (area / 0.004f64.powi(2)).ceil() as usize
+    );
+    let visual = &panda
+        .urdf
+        .links
+        .iter()
+        .find(|l| l.name == "panda_leftfinger")
+        .unwrap()
+        .visual[0];
+    let origin = super::chain::urdf_pose(&visual.origin);
+    for s in &finger.samples {
+        let q = origin.inverse() * s.position;
+        let h = [0.01, 0.006, 0.022];
+        let outside = (0..3)
+            .map(|a| q[a].abs() - h[a])
+            .fold(f64::NEG_INFINITY, f64::max);
+        assert!(
+            outside.abs() < 1e-9,
+            "a sample {outside} m off the finger's faces"
+        );
+        assert_eq!(s.color, [0.2, 0.2, 0.2]);
+    }
+    let link1 = surfaces.iter().find(|s| s.link == "panda_link1").unwrap();
+    assert!(link1.samples.iter().all(|s| s.color == [0.92, 0.92, 0.92]));
+    // Links without geometry have no samples.
+    let tcp = surfaces.iter().find(|s| s.link == "panda_tcp").unwrap();
+    assert!(tcp.samples.is_empty());
+}
+
+/// A one-link robot whose visual is an OBJ cube with an MTL and a two-colour PNG texture
+/// (left half of the image red, right half blue), in `dir`.
+fn textured_cube_robot(dir: &Path) -> RobotModel {
+    let mut obj = String::from("mtllib cube.mtl\n");
+    let v = [
+        [-1, -1, -1],
+        [1, -1, -1],
+        [1, 1, -1],
+        [-1, 1, -1],
+        [-1, -1, 1],
+        [1, -1, 1],
+        [1, 1, 1],
+        [-1, 1, 1],
+    ];
+    for p in v {
+        obj += &format!(
+            "v {} {} {}\n",
+            p[0] as f64 * 0.05,
+            p[1] as f64 * 0.05,
+            p[2] as f64 * 0.05
+        );
+    }
+    // u = 0.25 on the −x half, 0.75 on the +x half.
+    obj += "vt 0.25 0.5\nvt 0.75 0.5\nusemtl skin\n";
+    let faces = [
+        [1, 2, 3, 4],
+        [5, 8, 7, 6],
+        [1, 5, 6, 2],
+        [2, 6, 7, 3],
+        [3, 7, 8, 4],
+        [4, 8, 5, 1],
+    ];
+    for f in faces {
+        let t = |i: usize| if v[i - 1][0] < 0 { 1 } else { 2 };
+        obj += &format!(
+            "f {}/{} {}/{} {}/{}\nf {}/{} {}/{} {}/{}\n",
+            f[0],
+            t(f[0]),
+            f[1],
+            t(f[1]),
+            f[2],
+            t(f[2]),
+            f[0],
+            t(f[0]),
+            f[2],
+            t(f[2]),
+            f[3],
+            t(f[3])
+        );
+    }
+    std::fs::write(dir.join("cube.obj"), obj).unwrap();
+    std::fs::write(
+        dir.join("cube.mtl"),
+        "newmtl skin\nKd 1 1 1\nmap_Kd skin.png\n",
+    )
+    .unwrap();
+    let mut png = drema_core::image::RgbImage::zeros(4, 4);
+    for y in 0..4 {
+        for x in 0..4 {
+            let c = if x < 2 { [255, 0, 0] } else { [0, 0, 255] };
+            png.pixel_mut(x, y).unwrap().copy_from_slice(&c);
+        }
+    }
+    std::fs::write(dir.join("skin.png"), png.to_png()).unwrap();
+    let urdf = r#"<robot name="cube">
+  <link name="base"/>
+  <link name="box">
+    <visual><geometry><mesh filename="cube.obj"/></geometry></visual>
+  </link>
+  <link name="tip"/>
+  <joint name="j1" type="revolute"><parent link="base"/><child link="box"/>
+    <axis xyz="0 0 1"/><limit lower="-1" upper="1" effort="10" velocity="1"/></joint>
+  <joint name="j2" type="fixed"><parent link="box"/><child link="tip"/></joint>
+</robot>"#;
+    std::fs::write(dir.join("cube.urdf"), urdf).unwrap();
+    let config = RobotConfig {
+        tcp_link: "tip".into(),
+        gripper_joints: Vec::new(),
+        gripper_open: 0.0,
+        gripper_closed: 0.0,
+        rest: Vec::new(),
+        arm_armature: Vec::new(),
+    };
+    RobotModel::from_urdf_file(
+        &dir.join("cube.urdf"),
+        &PackageResolver::with_roots_only([]),
+        config,
+    )
+    .unwrap()
+}
+
+#[test]
+fn mesh_visuals_are_sampled_on_their_triangles_and_coloured_by_their_texture() {
+    use super::appearance::*;
+    let dir = tempfile::tempdir().unwrap();
+    let model = textured_cube_robot(dir.path());
+    let surfaces = link_surfaces(&model, 0.005, 3).unwrap();
+    let cube = surfaces.iter().find(|s| s.link == "box").unwrap();
+    // f32 vertices: areas to about 1e-7 m².
+    assert!((cube.area - 6.0 * 0.01).abs() < 1e-6, "{}", cube.area);
+    let (mut red, mut blue) = (0, 0);
+    for s in &cube.samples {
+        let m = s.position.coords.amax();
+        assert!((m - 0.05).abs() < 1e-7, "a sample {m} m from the centre");
+        // Texture coordinates interpolate across a face: samples well inside a half take its
+        // colour.
+        if s.position.x < -0.02 {
+            assert_eq!(s.color, [1.0, 0.0, 0.0], "at {:?}", s.position);
+            red += 1;
+        } else if s.position.x > 0.02 {
+            assert_eq!(s.color, [0.0, 0.0, 1.0], "at {:?}", s.position);
+            blue += 1;
+        }
+    }
+    assert!(red > 100 && blue > 100, "{red} red, {blue} blue");
+    // The distance points of robot removal cover the mesh too.
+    let points = mesh_surface_points(&model, 0.003).unwrap();
+    assert_eq!(points.len(), 1);
+    assert!(
+        points[0]
+            .1
+            .iter()
+            .all(|p| (p.coords.amax() - 0.05).abs() < 1e-7)
+    );
+}
+
+#[test]
+fn unseen_links_are_completed_and_an_appearance_asset_reads_back() {
+    use super::appearance::*;
+    use drema_splat::cloud::{GaussianCloud, SplatKind};
+    let panda = RobotModel::panda();
+    let surfaces = link_surfaces(&panda, 0.004, 0).unwrap();
+    let links: Vec<String> = panda.urdf.links.iter().map(|l| l.name.clone()).collect();
+    // "Seen": Gaussians on link 1's whole surface, nothing elsewhere.
+    let k1 = links.iter().position(|l| l == "panda_link1").unwrap();
+    let mut seen = GaussianCloud::new(SplatKind::Gaussian3d, 0);
+    for s in &surfaces[k1].samples {
+        let p = s.position;
+        seen.push(
+            [p.x as f32, p.y as f32, p.z as f32],
+            [-6.0; 3],
+            [0.0, 0.0, 0.0, 1.0],
+            3.0,
+            &[[0.5, 0.5, 0.5]],
+            Some(k1 as u16),
+        );
+    }
+    let (whole, coverage) =
+        complete_robot(&seen, &links, &surfaces, &[], &CompletionOptions::default());
+    let c1 = &coverage[k1];
+    assert!(c1.seen_fraction > 0.99 && c1.urdf_gaussians == 0, "{c1:?}");
+    let hand = coverage.iter().find(|c| c.link == "panda_hand").unwrap();
+    assert_eq!(hand.seen_fraction, 0.0);
+    assert!(
+        hand.urdf_gaussians > 500 && hand.fill_color == "material",
+        "{hand:?}"
+    );
+    assert_eq!(whole.labels.as_ref().unwrap().len(), whole.len());
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("panda.ply");
+    let asset = RobotAppearance {
+        robot: panda.urdf.name.clone(),
+        links: links.clone(),
+        gaussians: whole.clone(),
+    };
+    asset.save(&path).unwrap();
+    let back = RobotAppearance::load(&path).unwrap();
+    assert_eq!(back.links, links);
+    assert_eq!(back.robot, panda.urdf.name);
+    assert_eq!(back.gaussians.len(), whole.len());
+    // Relabelled to another link order by name; unknown links dropped.
+    let other = vec!["panda_hand".to_string(), "elsewhere".to_string()];
+    let hand_only = back.for_links(&other);
+    assert_eq!(hand_only.len(), hand.urdf_gaussians);
+    assert!(hand_only.labels.unwrap().iter().all(|&l| l == 0));
+    // A plain 3DGS PLY is not an asset.
+    drema_splat::ply::write_ply(&path, &whole).unwrap();
+    let err = RobotAppearance::load(&path).unwrap_err().to_string();
+    assert!(
+        err.contains("panda.ply") && err.contains("not a drema robot appearance"),
+        "{err}"
+    );
+}
+
+#[test]
+fn an_ik_failure_names_the_joint_limit_that_blocked_it() {
+    // One revolute joint limited to ±1 rad: a TCP turned 1.5 rad is reachable only 0.5 rad
+    // past the upper limit.
+    let dir = tempfile::tempdir().unwrap();
+    let model = textured_cube_robot(dir.path());
+    let target = model.fk(&[1.5]);
+    let e = model
+        .inverse_kinematics(&target, &[0.0], &IkOptions::default())
+        .unwrap_err();
+    assert_eq!(e.blocked_by.len(), 1, "{:?}", e.blocked_by);
+    assert_eq!(e.blocked_by[0].0, "j1");
+    assert!((e.blocked_by[0].1 - 0.5).abs() < 1e-3, "{:?}", e.blocked_by);
+    // Out of reach altogether: no joint limit is to blame.
+    let panda = RobotModel::panda();
+    let far = Isometry3::translation(2.0, 0.0, 0.5) * panda.fk(&PANDA_REST).rotation;
+    let e = panda
+        .inverse_kinematics(&far, &PANDA_REST, &IkOptions::default())
+        .unwrap_err();
+    assert!(e.blocked_by.is_empty(), "{:?}", e.blocked_by);
+}
