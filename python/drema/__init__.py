@@ -212,14 +212,32 @@ def build(
     *,
     use_masks: bool = True,
     density: float = 700.0,
+    friction: float = 0.5,
+    object_props: str | os.PathLike[str] | None = None,
+    robot_splats: str | os.PathLike[str] | None = None,
+    complete_robot: bool = True,
+    fill_table: bool = True,
     progress: Callable[[str, int, int, str], None] | None = None,
 ) -> WorldModel:
     """Build the world model of ``scan`` into ``out`` (docs/world.md) and load it.
 
-    ``progress(stage, done, total, message)`` is called as the build goes. The GIL is released
-    while it runs. Raises :class:`WorldError` naming the file and the problem."""
+    ``object_props``: a TOML or JSON file of per-object friction, density or mass, restitution
+    and ``fixed`` (``default`` for all). ``robot_splats``: a robot appearance asset from
+    ``drema-cli robot`` to dress the robot with. ``complete_robot`` and ``fill_table`` switch
+    the completion of unseen robot links and table parts. ``progress(stage, done, total,
+    message)`` is called as the build goes. The GIL is released while it runs. Raises
+    :class:`WorldError` naming the file and the problem."""
     _drema.build(
-        os.fspath(scan), os.fspath(out), use_masks=use_masks, density=density, progress=progress
+        os.fspath(scan),
+        os.fspath(out),
+        use_masks=use_masks,
+        density=density,
+        friction=friction,
+        object_props=None if object_props is None else os.fspath(object_props),
+        robot_splats=None if robot_splats is None else os.fspath(robot_splats),
+        complete_robot=complete_robot,
+        fill_table=fill_table,
+        progress=progress,
     )
     return WorldModel.load(out)
 

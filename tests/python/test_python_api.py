@@ -226,3 +226,35 @@ def test_errors_are_drema_exceptions_naming_the_problem(tmp_path):
     for e in (drema.FormatError, drema.WorldError, drema.SimError):
         assert issubclass(e, drema.DremaError)
     assert json.loads(json.dumps({"ok": True}))
+
+
+def test_robot_appearance_asset_and_object_properties_from_python(sample_dataset, tmp_path):
+    """`drema-cli robot` writes an asset that plyfile reads as a 3DGS PLY; `drema.build` takes it
+    and a properties file."""
+    from plyfile import PlyData
+
+    from conftest import drema_cli
+
+    root = sample_dataset[0]
+    asset = tmp_path / "panda.ply"
+    run = drema_cli("robot", str(root / "scan.mcap"), "-o", str(asset))
+    assert run.returncode == 0, run.stderr
+    assert "panda_hand" in run.stdout
+    ply = PlyData.read(str(asset))
+    vertex = ply["vertex"]
+    names = {p.name for p in vertex.properties}
+    assert {"x", "f_dc_0", "opacity", "scale_0", "rot_0", "label"} <= names
+    links = [c.split(" ", 2)[2] for c in ply.comments if c.startswith("drema.robot_link ")]
+    assert "panda_hand" in links and "panda_leftfinger" in links
+    assert int(vertex["label"].max()) < len(links)
+    props = tmp_path / "props.toml"
+    props.write_text("[default]\nfriction = 0.9\n[block]\nmass = 0.25\n")
+    drema.build(root / "scan.mcap", tmp_path / "world", object_props=props, robot_splats=asset)
+    manifest = json.loads((tmp_path / "world" / "world.json").read_text())
+    block = next(o for o in manifest["objects"] if o["name"] == "block")
+    assert block["mass"] == 0.25 and block["friction"] == 0.9
+    hand = next(c for c in manifest["robot"]["link_coverage"] if c["link"] == "panda_hand")
+    assert hand["seen_fraction"] > 0.9, hand
+    props.write_text("[block]\nmass = -1\n")
+    with pytest.raises(drema.DremaError, match="props.toml"):
+        drema.build(root / "scan.mcap", tmp_path / "world2", object_props=props)

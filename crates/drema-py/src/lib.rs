@@ -358,26 +358,47 @@ fn camera_of(c: &Bound<'_, PyDict>, i: usize) -> PyResult<CameraFrame> {
 }
 
 /// Builds the world model of the scan at `scan` into `out` (see docs/world.md); `progress`
-/// (optional) is called with (stage, done, total, message). Returns the manifest as JSON.
+/// (optional) is called with (stage, done, total, message). `object_props` is a TOML/JSON
+/// properties file, `robot_splats` a robot appearance asset (`drema-cli robot`). Returns the
+/// manifest as JSON.
 #[pyfunction]
-#[pyo3(signature = (scan, out, *, use_masks = true, density = 700.0, progress = None))]
+#[allow(clippy::too_many_arguments)]
+#[pyo3(signature = (scan, out, *, use_masks = true, density = 700.0, friction = 0.5,
+    object_props = None, robot_splats = None, complete_robot = true, fill_table = true,
+    progress = None))]
 fn build(
     py: Python<'_>,
     scan: PathBuf,
     out: PathBuf,
     use_masks: bool,
     density: f64,
+    friction: f64,
+    object_props: Option<PathBuf>,
+    robot_splats: Option<PathBuf>,
+    complete_robot: bool,
+    fill_table: bool,
     progress: Option<Py<PyAny>>,
 ) -> PyResult<String> {
     let result = py.detach(|| -> Result<String, String> {
         let episode = drema_core::format::EpisodeReader::open(&scan)
             .and_then(|r| r.read_episode())
             .map_err(|e| e.to_string())?;
-        let options = drema_sim::build::BuildOptions {
+        let mut options = drema_sim::build::BuildOptions {
             use_masks,
             density,
+            friction,
+            complete_robot,
+            fill_table,
             ..Default::default()
         };
+        if let Some(path) = &object_props {
+            options.object_props =
+                drema_sim::world::read_object_props(path).map_err(|e| e.to_string())?;
+        }
+        if let Some(path) = &robot_splats {
+            let asset = drema_sim::robot::RobotAppearance::load(path).map_err(|e| e.to_string())?;
+            options.robot_splats = Some((path.display().to_string(), asset));
+        }
         let mut on_event = |e: drema_sim::build::BuildEvent| {
             if let Some(cb) = &progress {
                 Python::attach(|py| {
