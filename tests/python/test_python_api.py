@@ -231,9 +231,8 @@ def test_errors_are_drema_exceptions_naming_the_problem(tmp_path):
 def test_robot_appearance_asset_and_object_properties_from_python(sample_dataset, tmp_path):
     """`drema-cli robot` writes an asset that plyfile reads as a 3DGS PLY; `drema.build` takes it
     and a properties file."""
-    from plyfile import PlyData
-
     from conftest import drema_cli
+    from plyfile import PlyData
 
     root = sample_dataset[0]
     asset = tmp_path / "panda.ply"
