@@ -42,6 +42,9 @@ pub struct FrameFidelity {
     pub camera: String,
     /// PSNR of the colour over the pixels with reality depth, dB.
     pub psnr: f64,
+    /// The same over the pixels where neither frame shows the robot, dB: the scene without
+    /// the arm, whose baked shading follows the scan's posture.
+    pub psnr_without_robot: f64,
     /// Mean SSIM of the luma over windows centred on pixels with reality depth.
     pub ssim: f64,
     /// IoU of the robot masks (`None` when neither frame shows the robot).
@@ -63,6 +66,8 @@ pub struct FidelitySummary {
     pub frames: usize,
     /// Mean PSNR, dB.
     pub psnr: f64,
+    /// Mean PSNR without the robot's pixels, dB.
+    pub psnr_without_robot: f64,
     /// Mean SSIM.
     pub ssim: f64,
     /// Mean and lowest robot-mask IoU.
@@ -233,16 +238,39 @@ pub fn ssim(a: &RgbImage, b: &RgbImage, valid: &[bool]) -> f64 {
     if n == 0 { f64::NAN } else { sum / n as f64 }
 }
 
+/// One frame's measures (see [`FrameFidelity`]).
+#[derive(Debug, Clone, Copy)]
+pub struct FrameMeasures {
+    /// PSNR over the pixels with reality depth, dB.
+    pub psnr: f64,
+    /// PSNR over those where neither frame shows the robot, dB.
+    pub psnr_without_robot: f64,
+    /// Mean SSIM.
+    pub ssim: f64,
+    /// Robot-mask IoU.
+    pub robot_iou: Option<f64>,
+    /// Mean object-mask IoU.
+    pub object_iou: Option<f64>,
+    /// Fraction of seen pixels without imagined depth.
+    pub depth_missing: f64,
+}
+
 /// Compares one imagined frame with its reality frame; `objects` pairs each object's label in
 /// the imagined mask with its label in the reality mask.
 pub fn compare_frame(
     imagined: (&RgbImage, &DepthImage, &MaskImage),
     reality: (&RgbImage, &DepthImage, &MaskImage),
     objects: &[(u16, u16)],
-) -> (f64, f64, Option<f64>, Option<f64>, f64) {
+) -> FrameMeasures {
     let (w, h) = (reality.0.width() as usize, reality.0.height() as usize);
     let valid: Vec<bool> = reality.1.data().iter().map(|&z| z > 0.0).collect();
     let p = psnr(imagined.0, reality.0, &valid);
+    let scene: Vec<bool> = (0..valid.len())
+        .map(|i| {
+            valid[i] && imagined.2.data()[i] != ROBOT_LABEL && reality.2.data()[i] != ROBOT_LABEL
+        })
+        .collect();
+    let p_scene = psnr(imagined.0, reality.0, &scene);
     let s = ssim(imagined.0, reality.0, &valid);
     let of = |m: &MaskImage, l: u16| -> Vec<bool> { m.data().iter().map(|&v| v == l).collect() };
     let robot = iou(
@@ -262,7 +290,14 @@ pub fn compare_frame(
         .zip(imagined.1.data())
         .filter(|(v, z)| **v && z.partial_cmp(&&0.0) != Some(std::cmp::Ordering::Greater))
         .count();
-    (p, s, robot, object, missing as f64 / seen.max(1) as f64)
+    FrameMeasures {
+        psnr: p,
+        psnr_without_robot: p_scene,
+        ssim: s,
+        robot_iou: robot,
+        object_iou: object,
+        depth_missing: missing as f64 / seen.max(1) as f64,
+    }
 }
 
 /// Every frame of an imagined `episode` (of `instance`'s scene, built as `world`) against the
@@ -332,8 +367,7 @@ pub fn compare_episode(
                 .collect();
             let items = view.items_at(&objects, &step.links, &t_table);
             let (rr, rd, rm) = reality_render(&obs.camera, &items, &view.options);
-            let (p, s, robot, object, missing) =
-                compare_frame((rgb, depth, mask), (&rr, &rd, &rm), &pairs);
+            let m = compare_frame((rgb, depth, mask), (&rr, &rd, &rm), &pairs);
             if let Some(dir) = previews {
                 let name = format!(
                     "{}_c{candidate}_{camera}_{snapshot}.png",
@@ -350,11 +384,12 @@ pub fn compare_episode(
                 transform: kind(&transform).into(),
                 snapshot,
                 camera: camera.clone(),
-                psnr: p,
-                ssim: s,
-                robot_iou: robot,
-                object_iou: object,
-                depth_missing: missing,
+                psnr: m.psnr,
+                psnr_without_robot: m.psnr_without_robot,
+                ssim: m.ssim,
+                robot_iou: m.robot_iou,
+                object_iou: m.object_iou,
+                depth_missing: m.depth_missing,
             });
         }
     }
@@ -374,6 +409,9 @@ pub struct FidelityOptions {
     pub generate: GenerateOptions,
     /// Folder for side-by-side previews of every frame (imagined left, reality right).
     pub previews: Option<std::path::PathBuf>,
+    /// A world model of the task's scene built elsewhere (another build, another version) to
+    /// measure instead of scanning and building here.
+    pub world: Option<WorldModel>,
 }
 
 impl Default for FidelityOptions {
@@ -384,6 +422,7 @@ impl Default for FidelityOptions {
             candidates: 8,
             generate: GenerateOptions::default(),
             previews: None,
+            world: None,
         }
     }
 }
@@ -412,6 +451,7 @@ pub fn summarize(frames: &[FrameFidelity]) -> Vec<FidelitySummary> {
         .map(|((camera, transform), g)| FidelitySummary {
             frames: g.len(),
             psnr: mean(g.iter().map(|f| f.psnr)).unwrap_or(f64::NAN),
+            psnr_without_robot: mean(g.iter().map(|f| f.psnr_without_robot)).unwrap_or(f64::NAN),
             ssim: mean(g.iter().map(|f| f.ssim)).unwrap_or(f64::NAN),
             robot_iou: mean(g.iter().filter_map(|f| f.robot_iou)),
             robot_iou_min: g.iter().filter_map(|f| f.robot_iou).min_by(f64::total_cmp),
@@ -439,14 +479,16 @@ pub fn measure(
     progress: &mut dyn FnMut(String),
 ) -> Result<FidelityReport, FidelityError> {
     let instance = task.instance(0, 0, Placement::InDistribution);
-    let scan = record_scan(&instance, &options.scan)?;
-    progress(format!(
-        "{}: scan of {} views",
-        task.name(),
-        scan.observations.values().map(Vec::len).sum::<usize>()
-    ));
-    let world = build(&scan, "scan", &options.build, &mut |_| {})?;
-    progress(format!("{}: world model built", task.name()));
+    let world = match &options.world {
+        Some(w) => w.clone(),
+        None => {
+            let scan = record_scan(&instance, &options.scan)?;
+            progress(format!("{}: scan recorded", task.name()));
+            let world = build(&scan, "scan", &options.build, &mut |_| {})?;
+            progress(format!("{}: world model built", task.name()));
+            world
+        }
+    };
     let demo = record_demo(&instance, &RecordOptions::default())?;
     demo.success
         .clone()

@@ -156,6 +156,10 @@ pub(crate) struct ImagesRequest {
     /// Write every frame side by side (imagined left, reality right) as PNGs into this folder.
     #[arg(long)]
     pub(crate) previews: Option<PathBuf>,
+    /// Measure this world model of the task's scene (seed 0, variation 0; built by any
+    /// version of `drema-cli build`) instead of scanning and building it here.
+    #[arg(long)]
+    pub(crate) world: Option<PathBuf>,
 }
 
 /// `tasks images`: imagined frames against reality frames of the same states.
@@ -176,6 +180,9 @@ pub(crate) fn images(request: ImagesRequest) -> anyhow::Result<()> {
         options.scan.robot_views = request.robot_views;
         options.build.complete_robot = !request.no_robot_completion;
         options.build.fill_table = !request.no_table_fill;
+        if let Some(dir) = &request.world {
+            options.world = Some(drema_sim::world::WorldModel::load(dir)?);
+        }
         if let Some(dir) = &request.previews {
             std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
             options.previews = Some(dir.clone());
@@ -193,11 +200,12 @@ pub(crate) fn images(request: ImagesRequest) -> anyhow::Result<()> {
             if report.fill_table { "on" } else { "off" },
         );
         println!(
-            "  {:<8} {:<16} {:>6} {:>7} {:>6} {:>9} {:>9} {:>10} {:>8} {:>9}",
+            "  {:<14} {:<15} {:>6} {:>6} {:>8} {:>5} {:>9} {:>9} {:>10} {:>8} {:>9}",
             "camera",
             "transform",
             "frames",
             "PSNR",
+            "no robot",
             "SSIM",
             "robot IoU",
             "robot min",
@@ -208,11 +216,12 @@ pub(crate) fn images(request: ImagesRequest) -> anyhow::Result<()> {
         let f = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.3}"));
         for s in &report.summary {
             println!(
-                "  {:<8} {:<16} {:>6} {:>7.2} {:>6.3} {:>9} {:>9} {:>10} {:>7.1}% {:>9.2}",
+                "  {:<14} {:<15} {:>6} {:>6.2} {:>8.2} {:>5.3} {:>9} {:>9} {:>10} {:>7.1}% {:>9.2}",
                 s.camera,
                 s.transform,
                 s.frames,
                 s.psnr,
+                s.psnr_without_robot,
                 s.ssim,
                 f(s.robot_iou),
                 f(s.robot_iou_min),
