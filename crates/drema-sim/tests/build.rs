@@ -575,7 +575,7 @@ fn a_robot_appearance_from_one_scan_dresses_the_robot_of_another() {
     let (instance, scan, _) = slide_block();
     let (asset, coverage, _) =
         drema_sim::build::robot_appearance(scan, "scan", &BuildOptions::default()).expect("asset");
-    let hand = |c: &[drema_sim::robot::LinkCoverage]| {
+    let hand = |c: &[drema_sim::world::LinkCoverage]| {
         c.iter()
             .find(|c| c.link == "panda_hand")
             .cloned()

@@ -5,7 +5,8 @@
 use drema_core::camera::CameraFrame;
 use drema_splat::cloud::GaussianCloud;
 
-use crate::robot::{CompletionOptions, LinkCoverage, RobotModel, complete_robot, link_surfaces};
+use crate::robot::{CompletionOptions, RobotModel, complete_robot, link_surfaces};
+use crate::world::LinkCoverage;
 
 use super::options::*;
 use super::robot::RobotGeometry;

@@ -5,7 +5,8 @@
 use drema_core::episode::Episode;
 use drema_core::geometry::Pose;
 
-use crate::robot::{LinkCoverage, PANDA_URDF, RobotAppearance};
+use crate::robot::{PANDA_URDF, RobotAppearance};
+use crate::world::LinkCoverage;
 use crate::world::robot_model;
 
 use super::appearance::*;

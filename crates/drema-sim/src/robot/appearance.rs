@@ -20,6 +20,7 @@ use rapier3d_urdf::urdf_rs;
 
 use super::chain::{RobotModel, urdf_pose};
 use crate::SimError;
+use crate::world::{LinkCoverage, append, subset};
 
 /// Colour of visual geometry that names no material, RGB 0–1.
 pub const DEFAULT_ROBOT_COLOR: [f64; 3] = [0.7, 0.7, 0.7];
@@ -402,24 +403,6 @@ pub(crate) fn mesh_surface_points(
     Ok(out)
 }
 
-/// How much of one link the scan saw, and where its Gaussians came from.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct LinkCoverage {
-    /// URDF link name.
-    pub link: String,
-    /// Fraction of the link's visual surface with a scan (or asset) Gaussian within the cover
-    /// radius, 0–1 (1 for a link without visual geometry).
-    pub seen_fraction: f64,
-    /// Gaussians that came from the scan or the asset.
-    pub seen_gaussians: usize,
-    /// Gaussians sampled from the URDF's visual geometry where nothing was seen.
-    pub urdf_gaussians: usize,
-    /// Where the colour of the URDF Gaussians came from: `seen` (the median colour of the
-    /// link's seen Gaussians), `material` (texture or material colour, scaled by the
-    /// brightness gain measured on the seen links) or `none` (no URDF Gaussians).
-    pub fill_color: String,
-}
-
 /// How unseen parts of the robot are completed.
 #[derive(Debug, Clone, Copy)]
 pub struct CompletionOptions {
@@ -558,16 +541,16 @@ pub fn complete_robot(
             let color = own.unwrap_or_else(|| s.color.map(|c| (c * gain).clamp(0.0, 1.0)));
             fusion.add_surfel(k as u32, &s.position, &s.normal, color, spacing);
         }
-        crate::world::append(&mut synthetic, &fusion.into_cloud(), 0);
+        append(&mut synthetic, &fusion.into_cloud(), 0);
     }
     let redrawn: Vec<bool> = links.iter().map(|l| redraw.contains(l)).collect();
-    let mut out = crate::world::subset(seen, |i| {
+    let mut out = subset(seen, |i| {
         !redrawn.get(label_of(i)).copied().unwrap_or(false)
     });
     if out.labels.is_none() {
         out.labels = Some(vec![0; out.len()]);
     }
-    crate::world::append(&mut out, &synthetic, seen.sh_degree);
+    append(&mut out, &synthetic, seen.sh_degree);
     let synth_labels = synthetic.labels.unwrap_or_default();
     let coverage = links
         .iter()
@@ -665,7 +648,7 @@ impl RobotAppearance {
             .iter()
             .map(|l| index.get(l.as_str()).copied())
             .collect();
-        let mut out = crate::world::subset(&self.gaussians, |i| map[labels[i] as usize].is_some());
+        let mut out = subset(&self.gaussians, |i| map[labels[i] as usize].is_some());
         out.labels = Some(labels.iter().filter_map(|&l| map[l as usize]).collect());
         out
     }

@@ -18,8 +18,8 @@ mod package;
 mod tests;
 
 pub use appearance::{
-    CompletionOptions, DEFAULT_ROBOT_COLOR, LinkCoverage, LinkSurface, RobotAppearance,
-    SurfaceSample, complete_robot, link_surfaces,
+    CompletionOptions, DEFAULT_ROBOT_COLOR, LinkSurface, RobotAppearance, SurfaceSample,
+    complete_robot, link_surfaces,
 };
 pub use chain::{ChainJoint, RobotModel};
 pub use config::{DEFAULT_ARMATURE, PANDA_ARMATURE, PANDA_REST, PANDA_URDF, RobotConfig};

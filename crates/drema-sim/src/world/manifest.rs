@@ -124,7 +124,26 @@ pub struct RobotRecord {
     /// Per link: how much of it the scan (or robot appearance asset) saw and how many
     /// Gaussians were completed from the URDF's visual geometry.
     #[serde(default)]
-    pub link_coverage: Vec<crate::robot::LinkCoverage>,
+    pub link_coverage: Vec<LinkCoverage>,
+}
+
+/// How much of one link the scan saw, and where its Gaussians came from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LinkCoverage {
+    /// URDF link name.
+    pub link: String,
+    /// Fraction of the link's visual surface with a scan (or asset) Gaussian within the cover
+    /// radius, 0–1 (1 for a link without visual geometry).
+    pub seen_fraction: f64,
+    /// Gaussians that came from the scan or the asset.
+    pub seen_gaussians: usize,
+    /// Gaussians sampled from the URDF's visual geometry where nothing was seen.
+    pub urdf_gaussians: usize,
+    /// Where the colour of the URDF Gaussians came from: `seen` (the median colour of the
+    /// link's seen Gaussians), `material` (texture or material colour, scaled by the
+    /// brightness gain measured on the seen links) or `none` (no URDF Gaussians).
+    pub fill_color: String,
 }
 
 /// A pinhole camera (no distortion is kept: scans are undistorted on input).
