@@ -101,6 +101,12 @@ def test_trained_splats_are_split_by_mask_voting(tmp_path):
     bg = PlyData.read(str(world / built["background"]))["vertex"]
     assert len(bg.data) >= 0.98 * (owner == "background").sum()
     rb = PlyData.read(str(world / built["robot"]["gaussians"]))["vertex"]
-    assert len(rb.data) == (owner == "robot").sum()
+    # Every trained Gaussian on the robot is the robot's (at its base: links 0 and 1), and the
+    # links the trained cloud does not cover are completed from the URDF's visual geometry.
+    coverage = built["robot"]["link_coverage"]
+    assert sum(c["seen_gaussians"] for c in coverage) == (owner == "robot").sum()
+    assert len(rb.data) == sum(c["seen_gaussians"] + c["urdf_gaussians"] for c in coverage)
+    hand = next(c for c in coverage if c["link"] == "panda_hand")
+    assert hand["seen_gaussians"] == 0 and hand["urdf_gaussians"] > 1000
     # Robot Gaussians are stored in their link's frame, labelled with the link index.
     assert set(np.unique(rb["label"])) <= set(range(len(built["robot"]["links"])))
