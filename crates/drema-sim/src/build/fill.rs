@@ -2,7 +2,9 @@
 //! around the robot's base, between the sparse samples of far views — completed on the fitted
 //! plane by nearest-colour fill. Every cell of a grid over the table's hull that no seen table
 //! Gaussian covers gets a flat surfel on the plane, coloured like the nearest seen one, so a
-//! moved object leaves the table as it looks around it, not a hole.
+//! moved object leaves the table as it looks around it, not a hole. The surfels under an
+//! object's footprint carry its label in the background: they are drawn only once the object
+//! has left its scan pose (a decal-thin marker would otherwise fight the table under it).
 
 use drema_splat::cloud::GaussianCloud;
 use drema_splat::recon::{SurfelFusion, SurfelOptions};
@@ -10,17 +12,24 @@ use drema_splat::sh::SH_C0;
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use nalgebra::{Point3, Vector3};
 
-use crate::world::append;
+use crate::world::{WorldObject, append};
 
-use super::table::Table;
+use super::table::{Table, convex_hull_2d};
 
 /// Background Gaussians closer than this to the plane are the table's, metres.
 const ON_TABLE: f64 = 0.01;
 
 /// Completes `background` (world frame) on `table`'s plane at `voxel` spacing, metres; a grid
-/// point is empty when no table Gaussian lies within 1.5 voxels. Returns the number of
-/// Gaussians added.
-pub(super) fn complete_table(background: &mut GaussianCloud, table: &Table, voxel: f64) -> usize {
+/// point is empty when no table Gaussian lies within 1.5 voxels. Cells under an object (its
+/// mesh's outline on the plane, widened by `margin`) are labelled with the object's label,
+/// the others 0. Returns the number of Gaussians added.
+pub(super) fn complete_table(
+    background: &mut GaussianCloud,
+    table: &Table,
+    objects: &[WorldObject],
+    voxel: f64,
+    margin: f64,
+) -> usize {
     let on_table: Vec<usize> = (0..background.len())
         .filter(|&i| {
             let m = background.means[i];
@@ -64,6 +73,25 @@ pub(super) fn complete_table(background: &mut GaussianCloud, table: &Table, voxe
         opacity: 0.99,
         ..Default::default()
     });
+    let flat = |p: &Point3<f64>| ((p - origin).dot(&e1), (p - origin).dot(&e2));
+    let outlines: Vec<(u16, Vec<(f64, f64)>)> = objects
+        .iter()
+        .map(|o| {
+            let mut pts: Vec<(f64, f64)> = o
+                .mesh
+                .vertices
+                .iter()
+                .map(|v| flat(&(o.pose * Point3::from(*v))))
+                .collect();
+            (o.record.label, convex_hull_2d(&mut pts))
+        })
+        .collect();
+    let under = |q: (f64, f64)| -> u32 {
+        outlines
+            .iter()
+            .find(|(_, hull)| inside_convex(hull, q, margin))
+            .map_or(0, |(l, _)| *l as u32)
+    };
     let steps = [0, 1].map(|a| ((hi[a] - lo[a]) / voxel).ceil() as usize);
     let mut added = 0;
     for i in 0..=steps[0] {
@@ -85,18 +113,28 @@ pub(super) fn complete_table(background: &mut GaussianCloud, table: &Table, voxe
             let color = dc.map(|c| (c as f64 * SH_C0 + 0.5).clamp(0.0, 1.0));
             // One layer of surfels: a larger footprint than the voxel overlaps them enough to
             // be as opaque as the seen table, where views stack several layers.
-            fusion.add_surfel(0, &p, &n, color, 1.5 * voxel);
+            fusion.add_surfel(under(flat(&p)), &p, &n, color, 1.5 * voxel);
             added += 1;
         }
     }
-    let mut fill = fusion.into_cloud();
-    fill.labels = None;
+    let fill = fusion.into_cloud();
     let sh = background.sh_degree;
-    let labels = background.labels.take();
+    if background.labels.is_none() {
+        background.labels = Some(vec![0; background.len()]);
+    }
     append(background, &fill, sh);
-    background.labels = labels.map(|mut l| {
-        l.resize(background.len(), 0);
-        l
-    });
     added
+}
+
+/// Whether `q` lies inside the counter-clockwise convex polygon `hull`, or within `margin` of
+/// it.
+fn inside_convex(hull: &[(f64, f64)], q: (f64, f64), margin: f64) -> bool {
+    let n = hull.len();
+    n >= 3
+        && (0..n).all(|i| {
+            let (a, b) = (hull[i], hull[(i + 1) % n]);
+            let (ex, ey) = (b.0 - a.0, b.1 - a.1);
+            let cross = ex * (q.1 - a.1) - ey * (q.0 - a.0);
+            cross / ex.hypot(ey).max(1e-12) >= -margin
+        })
 }

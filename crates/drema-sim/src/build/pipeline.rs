@@ -178,7 +178,13 @@ pub fn build(
 
     // 6b. The table where the scan never saw it.
     if options.fill_table {
-        let added = complete_table(&mut background, &table, options.background_voxel);
+        let added = complete_table(
+            &mut background,
+            &table,
+            &objects,
+            options.background_voxel,
+            options.object_margin,
+        );
         say(
             BuildStage::Background,
             1,

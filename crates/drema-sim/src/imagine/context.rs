@@ -104,7 +104,10 @@ pub fn policy_cameras(demo: &Episode) -> Vec<PolicyCamera> {
 /// What rendering an imagined episode needs besides the world: its (transformed, augmented)
 /// background, distractors and the snapshots to render.
 pub(super) struct Scenery {
+    /// The background moved by `t_env` (table patches under objects included).
     pub(super) background: GaussianCloud,
+    /// The environment transform of the candidate (identity for object rotations).
+    pub(super) t_env: Pose,
     pub(super) distractors: Vec<Distractor>,
     pub(super) snapshots: Vec<Snapshot>,
 }

@@ -10,10 +10,13 @@ use drema_splat::cloud::GaussianCloud;
 use drema_splat::filter::{gradient_filter, radius_outlier_removal};
 use drema_splat::render::{RenderOptions, StaticLayer, render_layered};
 
-use crate::world::{WorldModel, append};
+use crate::world::{WorldModel, append, subset};
 
 use super::context::*;
 use super::options::*;
+
+/// Accumulated opacity from which a pixel counts as drawn (its colour is mostly the scene's).
+const DRAWN_ALPHA: f32 = 0.25;
 
 /// Renders every snapshot from the demo's cameras into `episode`'s observations.
 pub(super) fn render_observations(
@@ -26,7 +29,23 @@ pub(super) fn render_observations(
     let base_label = world.objects.len() as u16 + 1;
     // The background does not move during an episode: its projection into each fixed camera
     // is computed once (the images are the same as rendering everything together).
-    let layer = StaticLayer::new(scenery.background.clone());
+    // The table patches under objects are drawn only once their object has moved: they are
+    // not part of the static layer.
+    // Flat objects (markers) stay where they are during an episode, so the table under them
+    // is left out of the static layer once, from the first snapshot.
+    let labels = scenery.background.labels.as_deref();
+    let patch = |i: usize| labels.is_some_and(|l| l[i] != 0);
+    let first = scenery
+        .snapshots
+        .first()
+        .map(|s| s.objects.clone())
+        .unwrap_or_default();
+    let layer = StaticLayer::new(world.visible_background(
+        &subset(&scenery.background, |i| !patch(i)),
+        &first,
+        &scenery.t_env,
+    ));
+    let patches = subset(&scenery.background, patch);
     let empty = GaussianCloud::new(scenery.background.kind, scenery.background.sh_degree);
     let rendered: Vec<Vec<CameraObservation>> = scenery
         .snapshots
@@ -34,6 +53,9 @@ pub(super) fn render_observations(
         .map(|snap| {
             let mut cloud = world.compose_with(&empty, &snap.objects, &snap.links);
             let sh = cloud.sh_degree;
+            let mut visible = world.visible_background(&patches, &snap.objects, &scenery.t_env);
+            visible.labels = Some(vec![0; visible.len()]);
+            append(&mut cloud, &visible, sh);
             for (k, d) in scenery.distractors.iter().enumerate() {
                 if let Some(p) = snap.objects.get(&d.spec.name) {
                     let mut g = d.gaussians.clone();
@@ -61,7 +83,9 @@ pub(super) fn render_observations(
                 .into_iter()
                 .zip(outs)
                 .map(|(frame, out)| {
-                    let (rgb, depth, mask) = out.to_images();
+                    let (rgb, _, mask) = out.to_images();
+                    // Where a pixel shows colour it has depth, as a depth camera's would.
+                    let depth = out.depth_where_drawn(DRAWN_ALPHA);
                     let depth = match options.depth_filter {
                         DepthFilter::None => depth,
                         DepthFilter::Radius => radius_outlier_removal(&depth, &frame, 0.05, 16),

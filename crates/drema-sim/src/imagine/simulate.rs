@@ -114,6 +114,7 @@ pub(super) fn simulate(
         if outcome.reason.is_some() {
             let scenery = Scenery {
                 background,
+                t_env,
                 distractors,
                 snapshots,
             };
@@ -147,6 +148,7 @@ pub(super) fn simulate(
         outcome,
         Scenery {
             background,
+            t_env,
             distractors,
             snapshots,
         },

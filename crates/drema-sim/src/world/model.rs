@@ -54,7 +54,8 @@ pub struct WorldModel {
     pub manifest: WorldManifest,
     /// Objects in label order.
     pub objects: Vec<WorldObject>,
-    /// Background Gaussians, world frame.
+    /// Background Gaussians, world frame; label 0, or an object's label for the completed
+    /// table patch under it (see [`WorldModel::visible_background`]).
     pub background: GaussianCloud,
     /// The robot.
     pub robot: Option<WorldRobot>,
@@ -87,15 +88,96 @@ impl WorldModel {
         self.compose_with(&self.background, objects, links)
     }
 
+    /// Whether the table patch under object `label` (background Gaussians carrying that label,
+    /// completed where the scan could not see) is hidden: the object stands where the scan saw
+    /// it — within 2 mm and 2° of its scan pose moved by `t_env` — or is not in `objects`.
+    pub fn footprint_hidden(&self, label: u16, objects: &ObjectStates, t_env: &Pose) -> bool {
+        let Some(o) = self.objects.iter().find(|o| o.record.label == label) else {
+            return false;
+        };
+        objects.get(&o.record.name).is_none_or(|p| {
+            let scan = t_env * o.pose;
+            (p.translation.vector - scan.translation.vector).norm() < 0.002
+                && p.rotation.angle_to(&scan.rotation) < 2f64.to_radians()
+        })
+    }
+
+    /// The Gaussians of `background` (moved by `t_env`) that are drawn with the objects at
+    /// `objects`: all but the table patches under objects still at their scan pose, and but
+    /// the table under flat objects (markers, decal-thin: drawn over the table at nearly its
+    /// depth, they would blend with it) where they are now.
+    pub fn visible_background(
+        &self,
+        background: &GaussianCloud,
+        objects: &ObjectStates,
+        t_env: &Pose,
+    ) -> GaussianCloud {
+        let labels = background.labels.as_deref();
+        let hidden: BTreeMap<u16, bool> = labels
+            .unwrap_or(&[])
+            .iter()
+            .filter(|&&l| l != 0)
+            .map(|&l| (l, self.footprint_hidden(l, objects, t_env)))
+            .collect();
+        // Outlines of the flat objects where they are now, in the (moved) table's plane.
+        let plane = self.manifest.table.plane;
+        let up = t_env.rotation * nalgebra::Vector3::new(plane[0], plane[1], plane[2]);
+        let on_plane = t_env
+            * nalgebra::Point3::from(
+                -nalgebra::Vector3::new(plane[0], plane[1], plane[2]) * plane[3],
+            );
+        let e1 = {
+            let x = if up.x.abs() < 0.9 {
+                nalgebra::Vector3::x()
+            } else {
+                nalgebra::Vector3::y()
+            };
+            (x - up * up.dot(&x)).normalize()
+        };
+        let e2 = up.cross(&e1);
+        let flat = |p: &nalgebra::Point3<f64>| ((p - on_plane).dot(&e1), (p - on_plane).dot(&e2));
+        let decals: Vec<Vec<(f64, f64)>> = self
+            .objects
+            .iter()
+            .filter(|o| !o.record.collidable)
+            .filter_map(|o| {
+                let pose = objects.get(&o.record.name)?;
+                let mut pts: Vec<(f64, f64)> = o
+                    .mesh
+                    .vertices
+                    .iter()
+                    .map(|v| flat(&(pose * nalgebra::Point3::from(*v))))
+                    .collect();
+                Some(convex_hull(&mut pts))
+            })
+            .collect();
+        subset(background, |i| {
+            let l = labels.map_or(0, |l| l[i]);
+            if l != 0 && hidden[&l] {
+                return false;
+            }
+            if decals.is_empty() {
+                return true;
+            }
+            let m = background.means[i];
+            let p = nalgebra::Point3::new(m[0] as f64, m[1] as f64, m[2] as f64);
+            if up.dot(&(p - on_plane)).abs() > 0.01 {
+                return true;
+            }
+            let q = flat(&p);
+            !decals.iter().any(|hull| inside(hull, q))
+        })
+    }
+
     /// [`WorldModel::compose`] with another background (a transformed or augmented copy of
-    /// [`WorldModel::background`], world frame).
+    /// [`WorldModel::background`], world frame, not moved).
     pub fn compose_with(
         &self,
         background: &GaussianCloud,
         objects: &ObjectStates,
         links: &[(String, Pose)],
     ) -> GaussianCloud {
-        let mut out = background.clone();
+        let mut out = self.visible_background(background, objects, &Pose::identity());
         out.labels = Some(vec![0; out.len()]);
         let sh = out.sh_degree;
         for o in &self.objects {
@@ -157,6 +239,43 @@ pub(crate) fn robot_model(urdf: &str, path: &Path) -> Result<RobotModel, SimErro
             other => other,
         }
     })
+}
+
+/// The counter-clockwise convex hull of `points` (Andrew's monotone chain).
+fn convex_hull(points: &mut [(f64, f64)]) -> Vec<(f64, f64)> {
+    points.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.total_cmp(&b.1)));
+    let cross = |o: (f64, f64), a: (f64, f64), b: (f64, f64)| {
+        (a.0 - o.0) * (b.1 - o.1) - (a.1 - o.1) * (b.0 - o.0)
+    };
+    let mut hull: Vec<(f64, f64)> = Vec::new();
+    for pass in 0..2 {
+        let start = hull.len();
+        let iter: Box<dyn Iterator<Item = &(f64, f64)>> = if pass == 0 {
+            Box::new(points.iter())
+        } else {
+            Box::new(points.iter().rev())
+        };
+        for &p in iter {
+            while hull.len() >= start + 2
+                && cross(hull[hull.len() - 2], hull[hull.len() - 1], p) <= 0.0
+            {
+                hull.pop();
+            }
+            hull.push(p);
+        }
+        hull.pop();
+    }
+    hull
+}
+
+/// Whether `q` is inside the counter-clockwise convex polygon `hull`.
+fn inside(hull: &[(f64, f64)], q: (f64, f64)) -> bool {
+    let n = hull.len();
+    n >= 3
+        && (0..n).all(|i| {
+            let (a, b) = (hull[i], hull[(i + 1) % n]);
+            (b.0 - a.0) * (q.1 - a.1) - (b.1 - a.1) * (q.0 - a.0) >= 0.0
+        })
 }
 
 /// Gaussians `i` of `cloud` for which `keep(i)` holds.

@@ -98,6 +98,28 @@ impl RenderOutput {
         self.labels[i] = l;
     }
 
+    /// Depth wherever colour is drawn: the median depth, and where transmittance never crosses
+    /// ½ but accumulated opacity reaches `min_alpha` (silhouettes, thin or sparse surfaces),
+    /// the expected depth; 0 elsewhere. Metres, row-major.
+    pub fn depth_where_drawn(&self, min_alpha: f32) -> DepthImage {
+        let z = self
+            .depth_median
+            .iter()
+            .zip(&self.depth_expected)
+            .zip(&self.alpha)
+            .map(|((&m, &e), &a)| {
+                if m > 0.0 {
+                    m
+                } else if a >= min_alpha {
+                    e
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        DepthImage::new(self.width, self.height, z).expect("sized")
+    }
+
     /// RGB (8-bit), median depth (metres, 0 = none) and labels as drema images.
     pub fn to_images(&self) -> (RgbImage, DepthImage, MaskImage) {
         let rgb = self

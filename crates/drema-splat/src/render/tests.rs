@@ -655,3 +655,39 @@ fn surfels_are_rendered_by_ray_plane_intersection() {
         out.alpha[24 * 64 + 29]
     );
 }
+
+#[test]
+fn depth_is_given_wherever_colour_is_drawn() {
+    // One Gaussian of opacity 0.8: its median depth exists only where alpha reaches ½; its
+    // tails are drawn with less, and keep their depth where alpha reaches the threshold.
+    let mut cloud = GaussianCloud::new(SplatKind::Gaussian3d, 0);
+    cloud.push(
+        [0.0, 0.0, 2.0],
+        [(0.05f32).ln(); 3],
+        [0.0, 0.0, 0.0, 1.0],
+        logit(0.8),
+        &[dc([0.9, 0.2, 0.1])],
+        None,
+    );
+    let out = &render(
+        &cloud,
+        &[camera(64, 48, 20.0, 12.0)],
+        &RenderOptions::native(),
+    )[0];
+    let depth = out.depth_where_drawn(0.25);
+    let mut tails = 0;
+    for i in 0..out.alpha.len() {
+        let z = depth.data()[i];
+        if out.alpha[i] >= 0.25 {
+            assert!(
+                (z - 2.0).abs() < 1e-5,
+                "pixel {i}: alpha {} depth {z}",
+                out.alpha[i]
+            );
+            tails += usize::from(out.depth_median[i] == 0.0);
+        } else {
+            assert_eq!(z, out.depth_median[i]);
+        }
+    }
+    assert!(tails > 0, "no pixel drawn without a median depth");
+}
