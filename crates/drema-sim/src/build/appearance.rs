@@ -58,7 +58,8 @@ pub(super) fn whole_robot(
         ..Default::default()
     };
     // Links near the TCP are what a wrist camera sees from a few centimetres: they are drawn
-    // from the URDF at a quarter of the voxel, in the colour of their seen parts.
+    // from the URDF at a third of the voxel, in the colour of their seen parts (a quarter
+    // gains 0.01 of wrist robot-mask IoU for 10 % of generate's throughput).
     let tcp = geometry
         .links
         .iter()
@@ -68,7 +69,7 @@ pub(super) fn whole_robot(
         tcp.is_some_and(|t| (geometry.links[k].1.translation.vector - t).norm() < NEAR_TCP)
     };
     let coarse = link_surfaces(model, completion.voxel, completion.seed)?;
-    let fine = link_surfaces(model, completion.voxel / 4.0, completion.seed)?;
+    let fine = link_surfaces(model, completion.voxel / 3.0, completion.seed)?;
     let surfaces: Vec<_> = coarse
         .into_iter()
         .zip(fine)
