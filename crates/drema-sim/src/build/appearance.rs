@@ -58,8 +58,9 @@ pub(super) fn whole_robot(
         ..Default::default()
     };
     // Links near the TCP are what a wrist camera sees from a few centimetres: they are drawn
-    // from the URDF at a third of the voxel, in the colour of their seen parts (a quarter
-    // gains 0.01 of wrist robot-mask IoU for 10 % of generate's throughput).
+    // from the URDF at a quarter of the voxel, in the colour of their seen parts (a third
+    // gives back 10 % of generate's throughput but blurs the hand that occludes objects:
+    // wrist object-mask IoU on slide_block 0.93 → 0.84).
     let tcp = geometry
         .links
         .iter()
@@ -69,7 +70,7 @@ pub(super) fn whole_robot(
         tcp.is_some_and(|t| (geometry.links[k].1.translation.vector - t).norm() < NEAR_TCP)
     };
     let coarse = link_surfaces(model, completion.voxel, completion.seed)?;
-    let fine = link_surfaces(model, completion.voxel / 3.0, completion.seed)?;
+    let fine = link_surfaces(model, completion.voxel / 4.0, completion.seed)?;
     let surfaces: Vec<_> = coarse
         .into_iter()
         .zip(fine)
