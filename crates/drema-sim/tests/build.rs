@@ -272,7 +272,12 @@ fn progress_covers_every_stage() {
 
 #[test]
 fn robot_gaussians_follow_their_links_and_objects_their_poses() {
-    let (_, _, world) = slide_block();
+    let (_, _, built) = slide_block();
+    // Moving the block uncovers the table patch under it (checked at the end); without the
+    // patches' labels every Gaussian keeps its place in the composed cloud.
+    let mut world = built.clone();
+    world.background.labels = None;
+    let world = &world;
     let links = world.initial_link_poses();
     let objects = world.initial_object_poses();
     let at_scan = world.compose(&objects, &links);
@@ -316,6 +321,24 @@ fn robot_gaussians_follow_their_links_and_objects_their_poses() {
         lifted > 100 && lifted < robot,
         "{lifted} of {robot} robot Gaussians lifted"
     );
+    // With the labels, the table patch under the block is drawn only once the block moved,
+    // and it lies where the block stood.
+    let hidden = built.compose(&objects, &links);
+    let shown = built.compose(&moved_objects, &links);
+    let patch: Vec<usize> = (0..built.background.len())
+        .filter(|&i| built.background.labels.as_ref().unwrap()[i] == block_label)
+        .collect();
+    assert!(patch.len() > 20, "{} patch Gaussians", patch.len());
+    assert_eq!(shown.len(), hidden.len() + patch.len());
+    let at = built.objects[0].pose.translation.vector;
+    for &i in &patch {
+        let m = built.background.means[i];
+        assert!(m[2].abs() < 0.003, "a patch Gaussian off the table: {m:?}");
+        assert!(
+            (m[0] as f64 - at.x).hypot(m[1] as f64 - at.y) < 0.06,
+            "a patch Gaussian far from the block: {m:?}"
+        );
+    }
 }
 
 /// Colour distance of every pixel of `region` to the mean of `ring`, and the same for the
