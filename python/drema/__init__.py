@@ -44,6 +44,7 @@ __all__ = [
     "CameraStream",
     "WorldModel",
     "build",
+    "robot_surface",
     "generate",
 ]
 
@@ -240,6 +241,20 @@ def build(
         progress=progress,
     )
     return WorldModel.load(out)
+
+
+def robot_surface(
+    urdf: str | os.PathLike[str],
+    spacing: float = 0.004,
+    package_path: Sequence[str | os.PathLike[str]] = (),
+) -> tuple[list[str], np.ndarray, np.ndarray, np.ndarray]:
+    """The visual surface of every link of ``urdf`` as drema's build draws the robot where a
+    scan did not see it (docs/world.md): samples about ``spacing`` metres apart.
+
+    Returns ``(links, link_index uint32 [N], points float64 [N, 3] in each sample's link frame,
+    metres, colors float64 [N, 3] in 0–1)``. ``package_path`` roots resolve ``package://``
+    mesh URIs first. Raises :class:`WorldError` naming the file and the problem."""
+    return _drema.robot_surface(os.fspath(urdf), spacing, [os.fspath(p) for p in package_path])
 
 
 def generate(

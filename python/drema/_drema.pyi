@@ -28,8 +28,16 @@ def build(
     *,
     use_masks: bool = True,
     density: float = 700.0,
+    friction: float = 0.5,
+    object_props: str | None = None,
+    robot_splats: str | None = None,
+    complete_robot: bool = True,
+    fill_table: bool = True,
     progress: Callable[[str, int, int, str], None] | None = None,
 ) -> str: ...
+def robot_surface(
+    urdf: str, spacing: float = 0.004, package_path: list[str] = ...
+) -> tuple[list[str], Any, Any, Any]: ...
 def generate(
     world: str,
     demos: list[str],

@@ -422,6 +422,51 @@ fn build(
     result.map_err(world_err)
 }
 
+/// The visual surface of every link of the URDF at `urdf`, sampled about `spacing` metres apart
+/// as drema's build draws it (docs/world.md): (link names, link index per sample uint32 [N],
+/// points in their link's frame float64 [N, 3] metres, colours float64 [N, 3] in 0–1).
+/// `package_path` roots resolve `package://` mesh URIs before `DREMA_PACKAGE_PATH` and
+/// `ROS_PACKAGE_PATH`.
+#[pyfunction]
+#[pyo3(signature = (urdf, spacing = 0.004, package_path = Vec::new()))]
+#[allow(clippy::type_complexity)]
+fn robot_surface<'py>(
+    py: Python<'py>,
+    urdf: PathBuf,
+    spacing: f64,
+    package_path: Vec<PathBuf>,
+) -> PyResult<(
+    Vec<String>,
+    Bound<'py, PyAny>,
+    Bound<'py, PyAny>,
+    Bound<'py, PyAny>,
+)> {
+    if !(spacing.is_finite() && spacing >= 0.0005) {
+        return Err(DremaError::new_err("spacing must be at least 0.0005 m"));
+    }
+    let resolver = drema_sim::robot::PackageResolver::new(package_path);
+    let surfaces = py
+        .detach(|| drema_sim::robot::urdf_link_surfaces(&urdf, &resolver, spacing, 0))
+        .map_err(world_err)?;
+    let (mut names, mut index, mut points, mut colors) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    for (k, s) in surfaces.iter().enumerate() {
+        names.push(s.link.clone());
+        for p in &s.samples {
+            index.push(k as u32);
+            points.extend([p.position.x, p.position.y, p.position.z]);
+            colors.extend(p.color);
+        }
+    }
+    let n = index.len();
+    Ok((
+        names,
+        array(py, index, &[n])?,
+        array(py, points, &[n, 3])?,
+        array(py, colors, &[n, 3])?,
+    ))
+}
+
 /// Generates a dataset (see docs/generate.md): `demos` are episode files, `options_toml` the
 /// gen.toml text (empty for the defaults); `progress` (optional) is called with (done, total,
 /// accepted) after each candidate. Returns dataset.json's text.
@@ -655,6 +700,7 @@ fn _drema(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(inspect_json, m)?)?;
     m.add_function(wrap_pyfunction!(read_episode, m)?)?;
     m.add_function(wrap_pyfunction!(build, m)?)?;
+    m.add_function(wrap_pyfunction!(robot_surface, m)?)?;
     m.add_function(wrap_pyfunction!(generate, m)?)?;
     m.add_function(wrap_pyfunction!(tasks_record, m)?)?;
     m.add_function(wrap_pyfunction!(tasks_scan, m)?)?;

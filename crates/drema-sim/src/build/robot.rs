@@ -183,3 +183,93 @@ pub(super) fn to_link_frames(robot: &mut GaussianCloud, links: &[(String, Pose)]
         robot.transform(&pose.inverse(), Some(k as u16));
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::robot::{PackageResolver, RobotConfig};
+
+    /// A one-link robot whose only geometry is an OBJ cube of 10 cm, at x = 0.5 m.
+    fn mesh_robot(dir: &std::path::Path) -> RobotModel {
+        let mut obj = String::new();
+        for z in [-0.05, 0.05] {
+            for (x, y) in [(-0.05, -0.05), (0.05, -0.05), (0.05, 0.05), (-0.05, 0.05)] {
+                obj += &format!("v {x} {y} {z}\n");
+            }
+        }
+        for f in [
+            [1, 3, 2],
+            [1, 4, 3],
+            [5, 6, 7],
+            [5, 7, 8],
+            [1, 2, 6],
+            [1, 6, 5],
+            [2, 3, 7],
+            [2, 7, 6],
+            [3, 4, 8],
+            [3, 8, 7],
+            [4, 1, 5],
+            [4, 5, 8],
+        ] {
+            obj += &format!("f {} {} {}\n", f[0], f[1], f[2]);
+        }
+        std::fs::write(dir.join("cube.obj"), obj).unwrap();
+        let urdf = r#"<robot name="cube">
+  <link name="base"/>
+  <link name="box">
+    <visual><geometry><mesh filename="cube.obj"/></geometry></visual>
+    <collision><geometry><mesh filename="cube.obj"/></geometry></collision>
+  </link>
+  <joint name="j1" type="revolute"><parent link="base"/><child link="box"/>
+    <origin xyz="0.5 0 0.1"/>
+    <axis xyz="0 0 1"/><limit lower="-1" upper="1" effort="10" velocity="1"/></joint>
+</robot>"#;
+        std::fs::write(dir.join("cube.urdf"), urdf).unwrap();
+        let config = RobotConfig {
+            tcp_link: "box".into(),
+            gripper_joints: Vec::new(),
+            gripper_open: 0.0,
+            gripper_closed: 0.0,
+            rest: Vec::new(),
+            arm_armature: Vec::new(),
+        };
+        RobotModel::from_urdf_file(
+            &dir.join("cube.urdf"),
+            &PackageResolver::with_roots_only([]),
+            config,
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn points_near_a_mesh_link_are_the_robots() {
+        let dir = tempfile::tempdir().unwrap();
+        let model = mesh_robot(dir.path());
+        let joints = JointState::from_positions(vec!["j1".into()], vec![0.0]);
+        let geometry = RobotGeometry::new(&model, &Pose::identity(), &joints).unwrap();
+        let box_link = geometry.links.iter().position(|(n, _)| n == "box").unwrap();
+        // 1 cm above the cube's top face (z = 0.15), and on its side face.
+        let (d, link) = geometry
+            .nearest(&Point3::new(0.52, 0.01, 0.16), 0.02)
+            .expect("near the mesh");
+        assert_eq!(link, box_link);
+        // The distance stands for the surface to within the sample spacing.
+        assert!((d - 0.01).abs() < 0.003, "{d}");
+        assert!(
+            geometry
+                .nearest(&Point3::new(0.55, 0.0, 0.1), 0.02)
+                .is_some()
+        );
+        // 5 cm away: the scene's.
+        assert!(
+            geometry
+                .nearest(&Point3::new(0.5, 0.0, 0.2), 0.02)
+                .is_none()
+        );
+        assert!(
+            geometry
+                .nearest(&Point3::new(0.65, 0.0, 0.1), 0.02)
+                .is_none()
+        );
+    }
+}

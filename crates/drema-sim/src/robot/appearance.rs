@@ -353,6 +353,44 @@ pub fn link_surfaces(
     Ok(out)
 }
 
+/// [`link_surfaces`] of a URDF file on its own (no TCP, no gripper asked for): what drema
+/// would draw of that robot, for tools and for checks against other renderers.
+pub fn urdf_link_surfaces(
+    path: &Path,
+    resolver: &super::PackageResolver,
+    spacing: f64,
+    seed: u64,
+) -> Result<Vec<LinkSurface>, SimError> {
+    let file = path.display().to_string();
+    let text = std::fs::read_to_string(path).map_err(|e| SimError::Urdf {
+        file: file.clone(),
+        problem: e.to_string(),
+    })?;
+    let robot = urdf_rs::read_from_string(&text).map_err(|e| SimError::Urdf {
+        file: file.clone(),
+        problem: e.to_string(),
+    })?;
+    let root = robot
+        .links
+        .iter()
+        .find(|l| !robot.joints.iter().any(|j| j.child.link == l.name))
+        .map(|l| l.name.clone())
+        .ok_or_else(|| SimError::Urdf {
+            file: file.clone(),
+            problem: "no root link".into(),
+        })?;
+    let config = super::RobotConfig {
+        tcp_link: root,
+        gripper_joints: Vec::new(),
+        gripper_open: 0.0,
+        gripper_closed: 0.0,
+        rest: Vec::new(),
+        arm_armature: Vec::new(),
+    };
+    let model = RobotModel::from_urdf_file(path, resolver, config)?;
+    link_surfaces(&model, spacing, seed)
+}
+
 /// A link's name and points on its geometry, link frame.
 pub(crate) type LinkPoints = (String, Vec<Point3<f64>>);
 
