@@ -1,0 +1,239 @@
+"""A keyframe policy that can use equivariant data: the next TCP translation as a heatmap over
+a top-down grid of the table, the rotation as discrete Euler-angle bins, the gripper and
+collision flags as logits.
+
+What it follows: the top-down orthographic heightmap input and per-pixel translation output
+of Transporter Networks (Zeng et al., CoRL 2020) — a fully convolutional network, so a
+translated scene gives a translated heatmap — with PerAct's discretisation of the rest of the
+action (Shridhar et al., CoRL 2022: 5° bins per Euler angle, gripper and collision logits; a
+height bin here, where PerAct has a voxel grid). Every camera's back-projected points are
+fused into the grid (per cell: the highest point's height and colour, and occupancy), so the
+policy sees the scene in the world frame whatever the cameras.
+
+Shapes: a grid of ``G × G`` cells over ``bounds`` (x and y in metres, world frame); inputs
+``rgb`` [B, C, 3, H, W] in 0–1 and ``points`` [B, C, 3, H, W] metres as
+:class:`drema.torch.KeyframeDataset` gives them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+ROTATION_BINS = 72  # 5° per bin, as PerAct
+
+
+@dataclass(frozen=True)
+class TopDownGrid:
+    """The workspace seen from above: ``cells × cells`` over x ∈ [x0, x1], y ∈ [y0, y1] metres
+    (world frame), heights z ∈ [z0, z1] in ``height_bins`` bins."""
+
+    x0: float = 0.0
+    x1: float = 0.9
+    y0: float = -0.45
+    y1: float = 0.45
+    z0: float = 0.0
+    z1: float = 0.45
+    cells: int = 64
+    height_bins: int = 32
+
+    def cell_size(self) -> tuple[float, float]:
+        return (self.x1 - self.x0) / self.cells, (self.y1 - self.y0) / self.cells
+
+    def cell_of(self, xy: torch.Tensor) -> torch.Tensor:
+        """[..., 2] metres → flat cell index [...] (row = x, column = y), clamped to the grid."""
+        dx, dy = self.cell_size()
+        i = ((xy[..., 0] - self.x0) / dx).floor().long().clamp(0, self.cells - 1)
+        j = ((xy[..., 1] - self.y0) / dy).floor().long().clamp(0, self.cells - 1)
+        return i * self.cells + j
+
+    def centre_of(self, cell: torch.Tensor) -> torch.Tensor:
+        """Flat cell index [...] → its centre [..., 2] metres."""
+        dx, dy = self.cell_size()
+        i, j = cell // self.cells, cell % self.cells
+        return torch.stack([self.x0 + (i + 0.5) * dx, self.y0 + (j + 0.5) * dy], dim=-1)
+
+    def height_bin(self, z: torch.Tensor) -> torch.Tensor:
+        dz = (self.z1 - self.z0) / self.height_bins
+        return ((z - self.z0) / dz).floor().long().clamp(0, self.height_bins - 1)
+
+    def height_of(self, b: torch.Tensor) -> torch.Tensor:
+        dz = (self.z1 - self.z0) / self.height_bins
+        return self.z0 + (b.float() + 0.5) * dz
+
+
+def top_down(rgb: torch.Tensor, points: torch.Tensor, grid: TopDownGrid) -> torch.Tensor:
+    """Fuses every camera's points into the grid: [B, 5, G, G] = height of the highest point
+    above z0 (metres, 0 where empty), its RGB, and occupancy (0/1)."""
+    b = rgb.shape[0]
+    g = grid.cells
+    pts = points.permute(0, 1, 3, 4, 2).reshape(b, -1, 3)
+    col = rgb.permute(0, 1, 3, 4, 2).reshape(b, -1, 3)
+    valid = (pts.abs().sum(-1) > 0) & (pts[..., 2] >= grid.z0) & (pts[..., 2] <= grid.z1)
+    dx, dy = grid.cell_size()
+    i = ((pts[..., 0] - grid.x0) / dx).floor().long()
+    j = ((pts[..., 1] - grid.y0) / dy).floor().long()
+    valid &= (i >= 0) & (i < g) & (j >= 0) & (j < g)
+    cell = torch.where(valid, i * g + j, torch.zeros_like(i))
+    height = torch.where(valid, pts[..., 2] - grid.z0, torch.full_like(pts[..., 2], -1.0))
+    top = torch.full((b, g * g), -1.0).scatter_reduce(1, cell, height, reduce="amax")
+    # The colour of the highest point of each cell: the points that reach the cell's top.
+    at_top = valid & (height >= top.gather(1, cell) - 1e-6)
+    weight = at_top.float()
+    count = torch.zeros(b, g * g).scatter_add(1, cell, weight)
+    colour = torch.zeros(b, g * g, 3).scatter_add(
+        1, cell.unsqueeze(-1).expand(-1, -1, 3), col * weight.unsqueeze(-1)
+    ) / count.clamp(min=1).unsqueeze(-1)
+    occupied = (top >= 0).float()
+    out = torch.cat(
+        [(top.clamp(min=0) * occupied).unsqueeze(-1), colour, occupied.unsqueeze(-1)], dim=-1
+    )
+    return out.view(b, g, g, 5).permute(0, 3, 1, 2).contiguous()
+
+
+def quaternion_to_euler(q: torch.Tensor) -> torch.Tensor:
+    """Unit quaternions [..., 4] (x, y, z, w) → fixed-axis roll, pitch, yaw [..., 3] radians
+    (R = Rz(yaw)·Ry(pitch)·Rx(roll), as URDF rpy)."""
+    x, y, z, w = q.unbind(-1)
+    roll = torch.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = torch.asin((2 * (w * y - z * x)).clamp(-1.0, 1.0))
+    yaw = torch.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return torch.stack([roll, pitch, yaw], dim=-1)
+
+
+def euler_to_quaternion(e: torch.Tensor) -> torch.Tensor:
+    """Inverse of :func:`quaternion_to_euler`; w ≥ 0."""
+    r, p, y = (e[..., k] / 2 for k in range(3))
+    cr, sr, cp, sp, cy, sy = r.cos(), r.sin(), p.cos(), p.sin(), y.cos(), y.sin()
+    q = torch.stack(
+        [
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+            cr * cp * cy + sr * sp * sy,
+        ],
+        dim=-1,
+    )
+    return torch.where(q[..., 3:4] < 0, -q, q)
+
+
+def encode_action(action: torch.Tensor, grid: TopDownGrid) -> dict[str, torch.Tensor]:
+    """Keyframe actions [B, 9] (position, quaternion x y z w, gripper_open, ignore_collisions)
+    → class targets: ``cell`` [B], ``height`` [B], ``rotation`` [B, 3] bins, ``flags`` [B, 2]."""
+    euler = quaternion_to_euler(action[:, 3:7])
+    rotation = ((euler + math.pi) / (2 * math.pi) * ROTATION_BINS).floor().long()
+    return {
+        "cell": grid.cell_of(action[:, :2]),
+        "height": grid.height_bin(action[:, 2]),
+        "rotation": rotation.clamp(0, ROTATION_BINS - 1),
+        "flags": action[:, 7:9],
+    }
+
+
+def decode_action(
+    cell: torch.Tensor,
+    height: torch.Tensor,
+    rotation: torch.Tensor,
+    flags: torch.Tensor,
+    grid: TopDownGrid,
+) -> torch.Tensor:
+    """Bins back to keyframe actions [B, 9] (bin centres; flags thresholded at 0.5)."""
+    xy = grid.centre_of(cell)
+    z = grid.height_of(height)
+    euler = (rotation.float() + 0.5) / ROTATION_BINS * 2 * math.pi - math.pi
+    q = euler_to_quaternion(euler)
+    return torch.cat([xy, z.unsqueeze(-1), q, (flags > 0.5).float()], dim=-1)
+
+
+def _block(cin: int, cout: int) -> nn.Sequential:
+    return nn.Sequential(
+        nn.Conv2d(cin, cout, 3, padding=1),
+        nn.ReLU(),
+        nn.Conv2d(cout, cout, 3, padding=1),
+        nn.ReLU(),
+    )
+
+
+class HeatmapPolicy(nn.Module):
+    """Top-down grid [B, 5, G, G] + state [B, S] → translation heatmap logits [B, G·G], height
+    [B, height_bins], rotation [B, 3, 72] and flag [B, 2] logits. A small U-Net: the heatmap is
+    translation-equivariant; the other heads read its pooled bottleneck and the state."""
+
+    def __init__(self, state_dim: int, grid: TopDownGrid = TopDownGrid(), width: int = 32) -> None:
+        super().__init__()
+        self.grid = grid
+        w = width
+        self.down1 = _block(5, w)
+        self.down2 = _block(w, 2 * w)
+        self.down3 = _block(2 * w, 4 * w)
+        self.pool = nn.MaxPool2d(2)
+        self.up2 = _block(4 * w + 2 * w, 2 * w)
+        self.up1 = _block(2 * w + w, w)
+        self.heatmap = nn.Conv2d(w, 1, 1)
+        self.head = nn.Sequential(
+            nn.Linear(4 * w + state_dim, 256),
+            nn.ReLU(),
+            nn.Linear(256, grid.height_bins + 3 * ROTATION_BINS + 2),
+        )
+
+    def forward(self, grid_input: torch.Tensor, state: torch.Tensor) -> dict[str, torch.Tensor]:
+        d1 = self.down1(grid_input)
+        d2 = self.down2(self.pool(d1))
+        d3 = self.down3(self.pool(d2))
+        u2 = self.up2(torch.cat([nn.functional.interpolate(d3, scale_factor=2), d2], dim=1))
+        u1 = self.up1(torch.cat([nn.functional.interpolate(u2, scale_factor=2), d1], dim=1))
+        heat = self.heatmap(u1).flatten(1)
+        pooled = d3.amax(dim=(2, 3))
+        out = self.head(torch.cat([pooled, state], dim=1))
+        h = self.grid.height_bins
+        return {
+            "cell": heat,
+            "height": out[:, :h],
+            "rotation": out[:, h : h + 3 * ROTATION_BINS].view(-1, 3, ROTATION_BINS),
+            "flags": out[:, h + 3 * ROTATION_BINS :],
+        }
+
+    def act(self, grid_input: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        """The most likely keyframe actions [B, 9]."""
+        out = self.forward(grid_input, state)
+        return decode_action(
+            out["cell"].argmax(1),
+            out["height"].argmax(1),
+            out["rotation"].argmax(2),
+            torch.sigmoid(out["flags"]),
+            self.grid,
+        )
+
+
+def heatmap_loss(out: dict[str, torch.Tensor], target: dict[str, torch.Tensor]) -> torch.Tensor:
+    """Cross-entropy of the heatmap, height and each rotation angle; BCE of the flags."""
+    ce = nn.functional.cross_entropy
+    rotation = sum(ce(out["rotation"][:, k], target["rotation"][:, k]) for k in range(3))
+    return (
+        ce(out["cell"], target["cell"])
+        + ce(out["height"], target["height"])
+        + rotation / 3
+        + nn.functional.binary_cross_entropy_with_logits(out["flags"], target["flags"])
+    )
+
+
+def batch_inputs(batch: dict, grid: TopDownGrid) -> tuple[torch.Tensor, torch.Tensor]:
+    """A :class:`drema.torch.KeyframeDataset` batch → (top-down grid, state)."""
+    return top_down(batch["rgb"], batch["points"], grid), batch["observation.state"]
+
+
+__all__ = [
+    "ROTATION_BINS",
+    "TopDownGrid",
+    "top_down",
+    "quaternion_to_euler",
+    "euler_to_quaternion",
+    "encode_action",
+    "decode_action",
+    "HeatmapPolicy",
+    "heatmap_loss",
+    "batch_inputs",
+]

@@ -1,0 +1,125 @@
+"""The top-down heatmap policy (drema.heatmap): its grid fusion, its action coding, the
+translation equivariance of its heatmap, and that it learns where to go."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from drema.heatmap import (
+    HeatmapPolicy,
+    TopDownGrid,
+    decode_action,
+    encode_action,
+    euler_to_quaternion,
+    heatmap_loss,
+    quaternion_to_euler,
+    top_down,
+)
+
+
+def test_euler_angles_round_trip_and_match_urdf_rpy():
+    torch.manual_seed(0)
+    e = torch.rand(100, 3) * torch.tensor([2 * math.pi, 3.0, 2 * math.pi]) - torch.tensor(
+        [math.pi, 1.5, math.pi]
+    )
+    q = euler_to_quaternion(e)
+    assert torch.allclose(q.norm(dim=1), torch.ones(100), atol=1e-6)
+    back = euler_to_quaternion(quaternion_to_euler(q))
+    assert torch.allclose((back * q).sum(1).abs(), torch.ones(100), atol=1e-5)
+    # A yaw of 90°: x → y.
+    q = euler_to_quaternion(torch.tensor([[0.0, 0.0, math.pi / 2]]))
+    assert torch.allclose(q, torch.tensor([[0.0, 0.0, math.sqrt(0.5), math.sqrt(0.5)]]), atol=1e-6)
+
+
+def test_actions_come_back_within_their_bins():
+    grid = TopDownGrid()
+    torch.manual_seed(1)
+    n = 200
+    position = torch.stack(
+        [torch.rand(n) * 0.9, torch.rand(n) * 0.9 - 0.45, torch.rand(n) * 0.45], dim=1
+    )
+    euler = torch.stack(
+        [torch.rand(n) * 6 - 3, torch.rand(n) * 2.8 - 1.4, torch.rand(n) * 6 - 3], dim=1
+    )
+    flags = (torch.rand(n, 2) > 0.5).float()
+    action = torch.cat([position, euler_to_quaternion(euler), flags], dim=1)
+    t = encode_action(action, grid)
+    back = decode_action(t["cell"], t["height"], t["rotation"], t["flags"], grid)
+    dx, dy = grid.cell_size()
+    assert ((back[:, 0] - action[:, 0]).abs() <= dx / 2 + 1e-6).all()
+    assert ((back[:, 1] - action[:, 1]).abs() <= dy / 2 + 1e-6).all()
+    dz = (grid.z1 - grid.z0) / grid.height_bins
+    assert ((back[:, 2] - action[:, 2]).abs() <= dz / 2 + 1e-6).all()
+    angle = 2 * torch.acos((back[:, 3:7] * action[:, 3:7]).sum(1).abs().clamp(max=1))
+    assert angle.max() < math.radians(8), math.degrees(angle.max())
+    assert torch.equal(back[:, 7:], flags)
+
+
+def test_the_grid_keeps_the_highest_point_of_each_cell_and_its_colour():
+    grid = TopDownGrid(cells=8)
+    # One camera, three points: two in one cell (the higher is red), one elsewhere.
+    points = torch.tensor([[0.05, -0.40, 0.02], [0.06, -0.41, 0.10], [0.50, 0.10, 0.05]])
+    rgb = torch.tensor([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    as_image = lambda v: v.T.reshape(1, 1, 3, 1, 3)  # noqa: E731 — [B, C, 3, H, W]
+    out = top_down(as_image(rgb), as_image(points), grid)
+    assert out.shape == (1, 5, 8, 8)
+    assert torch.isclose(out[0, 0, 0, 0], torch.tensor(0.10))
+    assert torch.equal(out[0, 1:4, 0, 0], torch.tensor([1.0, 0.0, 0.0]))
+    i, j = int(0.50 / 0.1125), int((0.10 + 0.45) / 0.1125)
+    assert torch.isclose(out[0, 0, i, j], torch.tensor(0.05))
+    assert out[0, 4].sum() == 2  # two occupied cells, the rest empty
+
+
+def test_a_translated_scene_gives_a_translated_heatmap():
+    torch.manual_seed(2)
+    policy = HeatmapPolicy(state_dim=4, grid=TopDownGrid(cells=32)).eval()
+    scene = torch.zeros(1, 5, 32, 32)
+    scene[0, :, 8:12, 6:10] = torch.rand(5, 4, 4)
+    moved = torch.roll(scene, shifts=(8, 12), dims=(2, 3))
+    state = torch.zeros(1, 4)
+    with torch.no_grad():
+        a = policy(scene, state)["cell"].view(32, 32)
+        b = policy(moved, state)["cell"].view(32, 32)
+        empty = policy(torch.zeros_like(scene), state)["cell"].view(32, 32)
+    # Around the object the heatmap moves with it, 8 and 12 cells on; what differs is the
+    # zero padding at the borders, seen through the bottleneck, and it is small next to what
+    # the object itself does to the heatmap.
+    effect = (a[4:16, 2:14] - empty[4:16, 2:14]).abs().max()
+    mismatch = (a[4:16, 2:14] - b[12:24, 14:26]).abs().max()
+    assert mismatch < 0.1 * effect, (mismatch, effect)
+
+
+def test_it_learns_to_go_to_the_block():
+    grid = TopDownGrid(cells=32)
+    torch.manual_seed(3)
+
+    def scenes(n):
+        block = torch.stack([torch.rand(n) * 0.7 + 0.1, torch.rand(n) * 0.7 - 0.35], dim=1)
+        x = torch.zeros(n, 5, 32, 32)
+        cells = grid.cell_of(block)
+        i, j = cells // 32, cells % 32
+        for k in range(n):
+            x[k, 0, i[k], j[k]] = 0.05
+            x[k, 1:4, i[k], j[k]] = torch.tensor([0.8, 0.2, 0.1])
+            x[k, 4, i[k], j[k]] = 1.0
+        q = euler_to_quaternion(torch.tensor([[math.pi, 0.0, 0.0]])).expand(n, 4)
+        action = torch.cat([block, torch.full((n, 1), 0.03), q, torch.ones(n, 2)], dim=1)
+        return x, action
+
+    policy = HeatmapPolicy(state_dim=1, grid=grid, width=16)
+    opt = torch.optim.Adam(policy.parameters(), lr=3e-3)
+    x, action = scenes(64)
+    target = encode_action(action, grid)
+    state = torch.zeros(64, 1)
+    for _ in range(60):
+        loss = heatmap_loss(policy(x, state), target)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    test_x, test_action = scenes(32)
+    with torch.no_grad():
+        got = policy.act(test_x, torch.zeros(32, 1))
+    error = (got[:, :2] - test_action[:, :2]).norm(dim=1)
+    dx, _ = grid.cell_size()
+    assert (error < 1.5 * dx).float().mean() > 0.9, error
