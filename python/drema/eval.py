@@ -12,6 +12,7 @@ import numpy as np
 import torch
 
 import drema.tasks
+from drema.heatmap import HeatmapPolicy, TopDownGrid, top_down
 from drema.torch import observation_features, quaternion_to_matrix
 from drema.train import KeyframePolicy
 
@@ -22,7 +23,13 @@ class CheckpointPolicy:
     def __init__(self, checkpoint: str | os.PathLike[str]) -> None:
         data = torch.load(os.fspath(checkpoint), map_location="cpu", weights_only=False)
         self.config: dict[str, Any] = data["config"]
-        self.model = KeyframePolicy(len(self.config["cameras"]), self.config["state_dim"])
+        self.kind = self.config.get("policy", "cnn")
+        self.grid = TopDownGrid()
+        self.model: torch.nn.Module
+        if self.kind == "heatmap":
+            self.model = HeatmapPolicy(self.config["state_dim"], self.grid)
+        else:
+            self.model = KeyframePolicy(len(self.config["cameras"]), self.config["state_dim"])
         self.model.load_state_dict(data["model"])
         self.model.eval()
         self.gripper_open = 1.0
@@ -37,12 +44,20 @@ class CheckpointPolicy:
         ]
         state = np.array(joints + [self.gripper_open], dtype=np.float32)
         with torch.no_grad():
-            out = self.model(
-                torch.from_numpy(rgb)[None],
-                torch.from_numpy(depth)[None],
-                torch.from_numpy(points)[None],
-                torch.from_numpy(state)[None],
-            )[0].numpy()
+            if self.kind == "heatmap":
+                grid_input = top_down(
+                    torch.from_numpy(rgb)[None], torch.from_numpy(points)[None], self.grid
+                )
+                out = self.model.act(grid_input, torch.from_numpy(state)[None])[0].numpy()
+                # act() gives 0/1 flags; as logits they are ±1.
+                out[7:] = out[7:] * 2 - 1
+            else:
+                out = self.model(
+                    torch.from_numpy(rgb)[None],
+                    torch.from_numpy(depth)[None],
+                    torch.from_numpy(points)[None],
+                    torch.from_numpy(state)[None],
+                )[0].numpy()
         self.gripper_open = float(out[7] > 0)
         return {
             "t_world_tcp": quaternion_to_matrix(out[3:7], out[:3]),

@@ -20,7 +20,10 @@ import torch
 from torch import nn
 from torch.utils.data import DataLoader
 
+from drema.heatmap import HeatmapPolicy, TopDownGrid, batch_inputs, encode_action, heatmap_loss
 from drema.torch import KeyframeDataset
+
+POLICIES = ("cnn", "heatmap")
 
 
 class KeyframePolicy(nn.Module):
@@ -72,9 +75,14 @@ def train(
     workers: int = 2,
     seed: int = 0,
     log_every: int = 20,
+    policy: str = "cnn",
 ) -> list[float]:
-    """Train a :class:`KeyframePolicy` on the episodes under ``dataset`` for ``steps`` steps and
-    save a checkpoint to ``out`` (when given). Returns the loss of every step."""
+    """Train a policy on the episodes under ``dataset`` for ``steps`` steps and save a
+    checkpoint to ``out`` (when given): ``policy`` is ``cnn`` (:class:`KeyframePolicy`, the small
+    regressor) or ``heatmap`` (:class:`drema.heatmap.HeatmapPolicy`). Returns every step's
+    loss."""
+    if policy not in POLICIES:
+        raise ValueError(f"unknown policy {policy!r}; the policies are {', '.join(POLICIES)}")
     torch.manual_seed(seed)
     data = KeyframeDataset(dataset)
     loader = DataLoader(
@@ -85,14 +93,25 @@ def train(
         drop_last=False,
         persistent_workers=workers > 0,
     )
-    model = KeyframePolicy(len(data.cameras), len(data.joint_names) + 1)
+    grid = TopDownGrid()
+    model: nn.Module
+    if policy == "heatmap":
+        model = HeatmapPolicy(len(data.joint_names) + 1, grid)
+    else:
+        model = KeyframePolicy(len(data.cameras), len(data.joint_names) + 1)
     optimiser = torch.optim.Adam(model.parameters(), lr=lr)
     losses: list[float] = []
     start = time.time()
     while len(losses) < steps:
         for batch in loader:
-            pred = model(batch["rgb"], batch["depth"], batch["points"], batch["observation.state"])
-            loss = loss_fn(pred, batch["action"])
+            if policy == "heatmap":
+                x, state = batch_inputs(batch, grid)
+                loss = heatmap_loss(model(x, state), encode_action(batch["action"], grid))
+            else:
+                pred = model(
+                    batch["rgb"], batch["depth"], batch["points"], batch["observation.state"]
+                )
+                loss = loss_fn(pred, batch["action"])
             optimiser.zero_grad()
             loss.backward()
             optimiser.step()
@@ -105,14 +124,17 @@ def train(
             if len(losses) >= steps:
                 break
     if out is not None:
-        save(model, data, out)
+        save(model, data, out, policy)
     return losses
 
 
-def save(model: KeyframePolicy, data: KeyframeDataset, out: str | os.PathLike[str]) -> None:
+def save(
+    model: nn.Module, data: KeyframeDataset, out: str | os.PathLike[str], policy: str = "cnn"
+) -> None:
     """A checkpoint: weights plus what the evaluator needs to rebuild the inputs."""
     sample = data[0]
     config: dict[str, Any] = {
+        "policy": policy,
         "cameras": data.cameras,
         "joint_names": data.joint_names,
         "image_size": list(sample["rgb"].shape[-2:]),
@@ -130,8 +152,16 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--workers", type=int, default=2, help="DataLoader workers (default: 2)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--policy",
+        default="cnn",
+        choices=POLICIES,
+        help="cnn (a small regressor) or heatmap (top-down translation heatmap; default: cnn)",
+    )
     a = p.parse_args(argv)
-    losses = train(a.dataset, a.out, a.steps, a.batch_size, a.lr, a.workers, a.seed)
+    losses = train(
+        a.dataset, a.out, a.steps, a.batch_size, a.lr, a.workers, a.seed, policy=a.policy
+    )
     last = losses[-min(10, len(losses)) :]
     print(f"trained {len(losses)} steps; final loss {sum(last) / len(last):.4f}; wrote {a.out}")
     if not all(math.isfinite(v) for v in losses):

@@ -192,6 +192,27 @@ def test_two_training_steps_are_finite_and_the_loss_falls_on_a_tiny_set(sample_d
     assert "slide_block: success rate" in run.stdout
 
 
+def test_the_heatmap_policy_trains_from_the_dataset_and_runs_closed_loop(sample_dataset, tmp_path):
+    import drema.train
+
+    root = sample_dataset[0]
+    losses = drema.train.train(
+        root / "dataset", tmp_path / "heat.pt", steps=3, batch_size=16, workers=0,
+        log_every=0, policy="heatmap",
+    )  # fmt: skip
+    assert len(losses) == 3 and all(math.isfinite(v) for v in losses)
+    assert losses[2] < losses[0], losses
+    run = subprocess.run(
+        [sys.executable, "-m", "drema.eval", "--checkpoint", str(tmp_path / "heat.pt"),
+         "--task", "slide_block", "--episodes", "1", "--max-keyframes", "2"],
+        capture_output=True, text=True,
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    assert "slide_block: success rate" in run.stdout
+    with pytest.raises(ValueError, match="unknown policy"):
+        drema.train.train(root / "dataset", steps=1, policy="perceiver")
+
+
 def test_a_python_policy_runs_closed_loop_and_its_errors_come_back():
     calls = []
 
