@@ -75,6 +75,8 @@ struct Header {
     binary: bool,
     elements: Vec<Element>,
     body_offset: usize,
+    /// The text after `comment ` of every comment line, in order.
+    comments: Vec<String>,
 }
 
 fn parse_header(source: &str, bytes: &[u8]) -> Result<Header, SplatError> {
@@ -101,10 +103,15 @@ fn parse_header(source: &str, bytes: &[u8]) -> Result<Header, SplatError> {
     }
     let mut binary = None;
     let mut elements: Vec<Element> = Vec::new();
+    let mut comments = Vec::new();
     for line in lines {
         let words: Vec<&str> = line.split_whitespace().collect();
         match words.as_slice() {
-            [] | ["comment", ..] | ["obj_info", ..] => {}
+            ["comment", ..] => {
+                let text = line.trim().strip_prefix("comment").unwrap_or_default();
+                comments.push(text.strip_prefix(' ').unwrap_or(text).to_string());
+            }
+            [] | ["obj_info", ..] => {}
             ["format", "binary_little_endian", _] => binary = Some(true),
             ["format", "ascii", _] => binary = Some(false),
             ["format", other, _] => {
@@ -140,22 +147,13 @@ fn parse_header(source: &str, bytes: &[u8]) -> Result<Header, SplatError> {
         binary: binary.ok_or_else(|| bad("no format line".into()))?,
         elements,
         body_offset,
+        comments,
     })
 }
 
 /// The header's `comment` lines (text after `comment `), in order; `source` names it in errors.
 pub fn ply_comments(source: &str, bytes: &[u8]) -> Result<Vec<String>, SplatError> {
-    parse_header(source, bytes)?;
-    let end = bytes
-        .windows(10)
-        .position(|w| w == b"end_header")
-        .unwrap_or(bytes.len());
-    let text = String::from_utf8_lossy(&bytes[..end]);
-    Ok(text
-        .lines()
-        .filter_map(|l| l.trim_end().strip_prefix("comment "))
-        .map(str::to_string)
-        .collect())
+    Ok(parse_header(source, bytes)?.comments)
 }
 
 /// Reads a Gaussian PLY from memory; `source` names it in errors.

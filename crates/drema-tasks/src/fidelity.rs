@@ -40,19 +40,9 @@ pub struct FrameFidelity {
     pub snapshot: usize,
     /// Policy camera.
     pub camera: String,
-    /// PSNR of the colour over the pixels with reality depth, dB.
-    pub psnr: f64,
-    /// The same over the pixels where neither frame shows the robot, dB: the scene without
-    /// the arm, whose baked shading follows the scan's posture.
-    pub psnr_without_robot: f64,
-    /// Mean SSIM of the luma over windows centred on pixels with reality depth.
-    pub ssim: f64,
-    /// IoU of the robot masks (`None` when neither frame shows the robot).
-    pub robot_iou: Option<f64>,
-    /// Mean IoU over the objects either frame shows (`None` when none).
-    pub object_iou: Option<f64>,
-    /// Fraction of the pixels with reality depth that have no imagined depth.
-    pub depth_missing: f64,
+    /// What was measured.
+    #[serde(flatten)]
+    pub measures: FrameMeasures,
 }
 
 /// Means over a group of frames.
@@ -172,30 +162,10 @@ fn luma(rgb: &RgbImage) -> Vec<f64> {
 
 /// PSNR (dB) of `a` against `b` over `valid` pixels (255 peak; 99 dB when identical).
 pub fn psnr(a: &RgbImage, b: &RgbImage, valid: &[bool]) -> f64 {
-    let (mut se, mut n) = (0.0, 0usize);
-    for (i, (pa, pb)) in a
-        .data()
-        .chunks_exact(3)
-        .zip(b.data().chunks_exact(3))
-        .enumerate()
-    {
-        if !valid[i] {
-            continue;
-        }
-        for c in 0..3 {
-            let d = pa[c] as f64 - pb[c] as f64;
-            se += d * d;
-        }
-        n += 3;
-    }
-    if n == 0 {
-        return f64::NAN;
-    }
-    let mse = se / n as f64;
-    if mse <= 0.0 {
-        99.0
-    } else {
-        10.0 * (255.0 * 255.0 / mse).log10()
+    match crate::quality::mean_squared_error(a, b, Some(valid)) {
+        None => f64::NAN,
+        Some(mse) if mse <= 0.0 => 99.0,
+        Some(mse) => 10.0 * (255.0 * 255.0 / mse).log10(),
     }
 }
 
@@ -238,20 +208,21 @@ pub fn ssim(a: &RgbImage, b: &RgbImage, valid: &[bool]) -> f64 {
     if n == 0 { f64::NAN } else { sum / n as f64 }
 }
 
-/// One frame's measures (see [`FrameFidelity`]).
-#[derive(Debug, Clone, Copy)]
+/// One frame's measures.
+#[derive(Debug, Clone, Copy, Serialize)]
 pub struct FrameMeasures {
-    /// PSNR over the pixels with reality depth, dB.
+    /// PSNR of the colour over the pixels with reality depth, dB.
     pub psnr: f64,
-    /// PSNR over those where neither frame shows the robot, dB.
+    /// The same over the pixels where neither frame shows the robot, dB: the scene without
+    /// the arm, whose baked shading follows the scan's posture.
     pub psnr_without_robot: f64,
-    /// Mean SSIM.
+    /// Mean SSIM of the luma over windows centred on pixels with reality depth.
     pub ssim: f64,
-    /// Robot-mask IoU.
+    /// IoU of the robot masks (`None` when neither frame shows the robot).
     pub robot_iou: Option<f64>,
-    /// Mean object-mask IoU.
+    /// Mean IoU over the objects either frame shows (`None` when none).
     pub object_iou: Option<f64>,
-    /// Fraction of seen pixels without imagined depth.
+    /// Fraction of the pixels with reality depth that have no imagined depth.
     pub depth_missing: f64,
 }
 
@@ -384,12 +355,7 @@ pub fn compare_episode(
                 transform: kind(&transform).into(),
                 snapshot,
                 camera: camera.clone(),
-                psnr: m.psnr,
-                psnr_without_robot: m.psnr_without_robot,
-                ssim: m.ssim,
-                robot_iou: m.robot_iou,
-                object_iou: m.object_iou,
-                depth_missing: m.depth_missing,
+                measures: m,
             });
         }
     }
@@ -437,7 +403,7 @@ pub fn summarize(frames: &[FrameFidelity]) -> Vec<FidelitySummary> {
     let identity: BTreeMap<(&str, usize), f64> = frames
         .iter()
         .filter(|f| f.transform == "identity")
-        .map(|f| ((f.camera.as_str(), f.snapshot), f.psnr))
+        .map(|f| ((f.camera.as_str(), f.snapshot), f.measures.psnr))
         .collect();
     let mut groups: BTreeMap<(String, String), Vec<&FrameFidelity>> = BTreeMap::new();
     for f in frames {
@@ -450,17 +416,21 @@ pub fn summarize(frames: &[FrameFidelity]) -> Vec<FidelitySummary> {
         .into_iter()
         .map(|((camera, transform), g)| FidelitySummary {
             frames: g.len(),
-            psnr: mean(g.iter().map(|f| f.psnr)).unwrap_or(f64::NAN),
-            psnr_without_robot: mean(g.iter().map(|f| f.psnr_without_robot)).unwrap_or(f64::NAN),
-            ssim: mean(g.iter().map(|f| f.ssim)).unwrap_or(f64::NAN),
-            robot_iou: mean(g.iter().filter_map(|f| f.robot_iou)),
-            robot_iou_min: g.iter().filter_map(|f| f.robot_iou).min_by(f64::total_cmp),
-            object_iou: mean(g.iter().filter_map(|f| f.object_iou)),
-            depth_missing: mean(g.iter().map(|f| f.depth_missing)).unwrap_or(f64::NAN),
+            psnr: mean(g.iter().map(|f| f.measures.psnr)).unwrap_or(f64::NAN),
+            psnr_without_robot: mean(g.iter().map(|f| f.measures.psnr_without_robot))
+                .unwrap_or(f64::NAN),
+            ssim: mean(g.iter().map(|f| f.measures.ssim)).unwrap_or(f64::NAN),
+            robot_iou: mean(g.iter().filter_map(|f| f.measures.robot_iou)),
+            robot_iou_min: g
+                .iter()
+                .filter_map(|f| f.measures.robot_iou)
+                .min_by(f64::total_cmp),
+            object_iou: mean(g.iter().filter_map(|f| f.measures.object_iou)),
+            depth_missing: mean(g.iter().map(|f| f.measures.depth_missing)).unwrap_or(f64::NAN),
             psnr_drop: mean(g.iter().filter_map(|f| {
                 identity
                     .get(&(f.camera.as_str(), f.snapshot))
-                    .map(|i| i - f.psnr)
+                    .map(|i| i - f.measures.psnr)
             }))
             .unwrap_or(f64::NAN),
             camera,

@@ -169,19 +169,31 @@ pub fn assess(
 
 /// PSNR of two RGB images, dB.
 pub fn psnr(a: &RgbImage, b: &RgbImage) -> f64 {
-    let n = a.data().len().max(1) as f64;
-    let mse: f64 = a
-        .data()
-        .iter()
-        .zip(b.data())
-        .map(|(&x, &y)| (x as f64 - y as f64).powi(2))
-        .sum::<f64>()
-        / n;
-    if mse == 0.0 {
-        f64::INFINITY
-    } else {
-        10.0 * (255.0f64 * 255.0 / mse).log10()
+    match mean_squared_error(a, b, None) {
+        Some(mse) if mse > 0.0 => 10.0 * (255.0f64 * 255.0 / mse).log10(),
+        _ => f64::INFINITY,
     }
+}
+
+/// Mean squared difference of two RGB images' channels (8-bit levels²) over the pixels where
+/// `valid` holds (every pixel without it); `None` when no pixel counts.
+pub fn mean_squared_error(a: &RgbImage, b: &RgbImage, valid: Option<&[bool]>) -> Option<f64> {
+    let (mut se, mut n) = (0.0, 0usize);
+    for (i, (pa, pb)) in a
+        .data()
+        .chunks_exact(3)
+        .zip(b.data().chunks_exact(3))
+        .enumerate()
+    {
+        if valid.is_some_and(|v| !v[i]) {
+            continue;
+        }
+        for c in 0..3 {
+            se += (pa[c] as f64 - pb[c] as f64).powi(2);
+        }
+        n += 3;
+    }
+    (n > 0).then(|| se / n as f64)
 }
 
 /// (mean absolute difference where both have depth, fraction of all pixels where both have

@@ -44,7 +44,7 @@ fn a_scan_that_never_sees_the_hand_still_draws_the_whole_robot_at_every_keyframe
     assert!(transforms.len() >= 2, "only {transforms:?}");
     let mut compared = 0;
     for f in &report.frames {
-        if let Some(iou) = f.robot_iou {
+        if let Some(iou) = f.measures.robot_iou {
             compared += 1;
             assert!(
                 iou >= 0.9,
@@ -70,7 +70,7 @@ fn a_scan_that_never_sees_the_hand_still_draws_the_whole_robot_at_every_keyframe
         before
             .frames
             .iter()
-            .filter_map(|f| f.robot_iou)
+            .filter_map(|f| f.measures.robot_iou)
             .any(|iou| iou < 0.5)
     );
 }

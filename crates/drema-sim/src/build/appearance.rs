@@ -5,7 +5,7 @@
 use drema_core::camera::CameraFrame;
 use drema_splat::cloud::GaussianCloud;
 
-use crate::robot::{CompletionOptions, RobotModel, complete_robot, link_surfaces};
+use crate::robot::{CompletionOptions, RobotModel, complete_robot, link_surfaces_spaced};
 use crate::world::LinkCoverage;
 
 use super::options::*;
@@ -69,16 +69,14 @@ pub(super) fn whole_robot(
     let near_tcp = |k: usize| {
         tcp.is_some_and(|t| (geometry.links[k].1.translation.vector - t).norm() < NEAR_TCP)
     };
-    let coarse = link_surfaces(model, completion.voxel, completion.seed)?;
-    let fine = link_surfaces(model, completion.voxel / 4.0, completion.seed)?;
-    let surfaces: Vec<_> = coarse
-        .into_iter()
-        .zip(fine)
-        .map(|(c, f)| {
-            let k = links.iter().position(|l| *l == c.link);
-            if k.is_some_and(near_tcp) { f } else { c }
-        })
-        .collect();
+    let surfaces = link_surfaces_spaced(
+        model,
+        |name| match links.iter().position(|l| l == name) {
+            Some(k) if near_tcp(k) => completion.voxel / 4.0,
+            _ => completion.voxel,
+        },
+        completion.seed,
+    )?;
     let redraw: Vec<String> = (0..links.len())
         .filter(|&k| near_tcp(k))
         .map(|k| links[k].clone())

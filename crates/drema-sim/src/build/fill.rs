@@ -10,11 +10,13 @@ use drema_splat::cloud::GaussianCloud;
 use drema_splat::recon::{SurfelFusion, SurfelOptions};
 use drema_splat::sh::SH_C0;
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
-use nalgebra::{Point3, Vector3};
+use nalgebra::Point3;
 
 use crate::world::{WorldObject, append};
 
-use super::table::{Table, convex_hull_2d};
+use crate::world::outline::{convex_hull_2d, inside_convex, plane_basis};
+
+use super::table::Table;
 
 /// Background Gaussians closer than this to the plane are the table's, metres.
 const ON_TABLE: f64 = 0.01;
@@ -49,15 +51,8 @@ pub(super) fn complete_table(
     let Ok(tree) = ImmutableKdTree::<f64, 3>::new_from_slice(&pts) else {
         return 0;
     };
-    // An orthonormal basis of the plane.
     let n = table.normal;
-    let e1 = if n.x.abs() < 0.9 {
-        Vector3::x()
-    } else {
-        Vector3::y()
-    };
-    let e1 = (e1 - n * n.dot(&e1)).normalize();
-    let e2 = n.cross(&e1);
+    let (e1, e2) = plane_basis(&n);
     let origin = Point3::from(-n * table.d);
     let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
     for p in &table.hull {
@@ -124,17 +119,4 @@ pub(super) fn complete_table(
     }
     append(background, &fill, sh);
     added
-}
-
-/// Whether `q` lies inside the counter-clockwise convex polygon `hull`, or within `margin` of
-/// it.
-fn inside_convex(hull: &[(f64, f64)], q: (f64, f64), margin: f64) -> bool {
-    let n = hull.len();
-    n >= 3
-        && (0..n).all(|i| {
-            let (a, b) = (hull[i], hull[(i + 1) % n]);
-            let (ex, ey) = (b.0 - a.0, b.1 - a.1);
-            let cross = ex * (q.1 - a.1) - ey * (q.0 - a.0);
-            cross / ex.hypot(ey).max(1e-12) >= -margin
-        })
 }

@@ -11,6 +11,8 @@ use nalgebra::{Point3, Vector3};
 
 use crate::world::{ObjectRecord, WorldObject};
 
+use crate::world::outline::*;
+
 use super::options::*;
 use super::table::*;
 use super::views::*;
@@ -333,14 +335,7 @@ pub(super) fn relabel_densely(objects: &mut [WorldObject], labels: Labels) -> La
 
 /// Area of the convex hull of `points` projected on the table plane, m².
 fn footprint_area(points: impl Iterator<Item = Point3<f64>>, table: &Table) -> f64 {
-    let n = table.normal;
-    let e1 = if n.x.abs() < 0.9 {
-        Vector3::x()
-    } else {
-        Vector3::y()
-    };
-    let e1 = (e1 - n * n.dot(&e1)).normalize();
-    let e2 = n.cross(&e1);
+    let (e1, e2) = plane_basis(&table.normal);
     let mut flat: Vec<(f64, f64)> = points
         .map(|p| (p.coords.dot(&e1), p.coords.dot(&e2)))
         .collect();

@@ -225,14 +225,7 @@ mod tests {
     <axis xyz="0 0 1"/><limit lower="-1" upper="1" effort="10" velocity="1"/></joint>
 </robot>"#;
         std::fs::write(dir.join("cube.urdf"), urdf).unwrap();
-        let config = RobotConfig {
-            tcp_link: "box".into(),
-            gripper_joints: Vec::new(),
-            gripper_open: 0.0,
-            gripper_closed: 0.0,
-            rest: Vec::new(),
-            arm_armature: Vec::new(),
-        };
+        let config = RobotConfig::without_gripper("box");
         RobotModel::from_urdf_file(
             &dir.join("cube.urdf"),
             &PackageResolver::with_roots_only([]),

@@ -5,6 +5,8 @@ use nalgebra::{Matrix3, Point3, SymmetricEigen, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+use crate::world::outline::*;
+
 use super::options::*;
 use super::views::*;
 
@@ -126,31 +128,4 @@ pub(super) fn fit_table(points: &[ViewPoints], options: &BuildOptions) -> Result
         hull,
         inlier_fraction: fraction,
     })
-}
-
-/// Andrew's monotone chain: the counter-clockwise hull of `points`.
-pub(super) fn convex_hull_2d(points: &mut [(f64, f64)]) -> Vec<(f64, f64)> {
-    points.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.total_cmp(&b.1)));
-    let cross = |o: (f64, f64), a: (f64, f64), b: (f64, f64)| {
-        (a.0 - o.0) * (b.1 - o.1) - (a.1 - o.1) * (b.0 - o.0)
-    };
-    let mut hull: Vec<(f64, f64)> = Vec::new();
-    for pass in 0..2 {
-        let start = hull.len();
-        let iter: Box<dyn Iterator<Item = &(f64, f64)>> = if pass == 0 {
-            Box::new(points.iter())
-        } else {
-            Box::new(points.iter().rev())
-        };
-        for &p in iter {
-            while hull.len() >= start + 2
-                && cross(hull[hull.len() - 2], hull[hull.len() - 1], p) <= 0.0
-            {
-                hull.pop();
-            }
-            hull.push(p);
-        }
-        hull.pop();
-    }
-    hull
 }

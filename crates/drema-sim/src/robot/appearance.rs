@@ -293,9 +293,19 @@ pub fn link_surfaces(
     spacing: f64,
     seed: u64,
 ) -> Result<Vec<LinkSurface>, SimError> {
+    link_surfaces_spaced(model, |_| spacing, seed)
+}
+
+/// [`link_surfaces`] with each link's spacing (metres) given by `spacing_of(link name)`.
+pub fn link_surfaces_spaced(
+    model: &RobotModel,
+    spacing_of: impl Fn(&str) -> f64,
+    seed: u64,
+) -> Result<Vec<LinkSurface>, SimError> {
     let mut textures = Textures::default();
     let mut out = Vec::new();
     for (k, link) in model.urdf.links.iter().enumerate() {
+        let spacing = spacing_of(&link.name);
         let visuals = link_visuals(&model.urdf, link);
         let tris = link_triangles(&model.urdf, link, visuals, &mut textures)?;
         let areas: Vec<f64> = tris
@@ -379,14 +389,7 @@ pub fn urdf_link_surfaces(
             file: file.clone(),
             problem: "no root link".into(),
         })?;
-    let config = super::RobotConfig {
-        tcp_link: root,
-        gripper_joints: Vec::new(),
-        gripper_open: 0.0,
-        gripper_closed: 0.0,
-        rest: Vec::new(),
-        arm_armature: Vec::new(),
-    };
+    let config = super::RobotConfig::without_gripper(&root);
     let model = RobotModel::from_urdf_file(path, resolver, config)?;
     link_surfaces(&model, spacing, seed)
 }

@@ -54,6 +54,19 @@ pub const PANDA_ARMATURE: [f64; 7] = [
 ];
 
 impl RobotConfig {
+    /// A robot with its TCP at `tcp_link` and no gripper; rest posture mid-range, default
+    /// armature.
+    pub fn without_gripper(tcp_link: &str) -> Self {
+        Self {
+            tcp_link: tcp_link.to_string(),
+            gripper_joints: Vec::new(),
+            gripper_open: 0.0,
+            gripper_closed: 0.0,
+            rest: Vec::new(),
+            arm_armature: Vec::new(),
+        }
+    }
+
     /// The configuration of the bundled Panda (and of URDFs that follow franka_description's
     /// names, such as pybullet_data's, with their TCP link named `tcp_link`).
     pub fn panda(tcp_link: &str) -> Self {

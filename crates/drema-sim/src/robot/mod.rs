@@ -19,7 +19,7 @@ mod tests;
 
 pub use appearance::{
     CompletionOptions, DEFAULT_ROBOT_COLOR, LinkSurface, RobotAppearance, SurfaceSample,
-    complete_robot, link_surfaces, urdf_link_surfaces,
+    complete_robot, link_surfaces, link_surfaces_spaced, urdf_link_surfaces,
 };
 pub use chain::{ChainJoint, RobotModel};
 pub use config::{DEFAULT_ARMATURE, PANDA_ARMATURE, PANDA_REST, PANDA_URDF, RobotConfig};

@@ -267,14 +267,7 @@ fn textured_cube_robot(dir: &Path) -> RobotModel {
   <joint name="j2" type="fixed"><parent link="box"/><child link="tip"/></joint>
 </robot>"#;
     std::fs::write(dir.join("cube.urdf"), urdf).unwrap();
-    let config = RobotConfig {
-        tcp_link: "tip".into(),
-        gripper_joints: Vec::new(),
-        gripper_open: 0.0,
-        gripper_closed: 0.0,
-        rest: Vec::new(),
-        arm_armature: Vec::new(),
-    };
+    let config = RobotConfig::without_gripper("tip");
     RobotModel::from_urdf_file(
         &dir.join("cube.urdf"),
         &PackageResolver::with_roots_only([]),

@@ -14,6 +14,7 @@
 mod directory;
 mod manifest;
 mod model;
+pub(crate) mod outline;
 mod props;
 mod scene;
 

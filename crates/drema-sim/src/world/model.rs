@@ -12,6 +12,7 @@ use drema_splat::render::{RenderOptions, RenderOutput, render};
 use drema_splat::tsdf::Mesh;
 
 use super::manifest::*;
+use super::outline::{convex_hull_2d, inside_convex, plane_basis};
 use crate::SimError;
 use crate::robot::{PackageResolver, RobotConfig, RobotModel};
 
@@ -126,15 +127,7 @@ impl WorldModel {
             * nalgebra::Point3::from(
                 -nalgebra::Vector3::new(plane[0], plane[1], plane[2]) * plane[3],
             );
-        let e1 = {
-            let x = if up.x.abs() < 0.9 {
-                nalgebra::Vector3::x()
-            } else {
-                nalgebra::Vector3::y()
-            };
-            (x - up * up.dot(&x)).normalize()
-        };
-        let e2 = up.cross(&e1);
+        let (e1, e2) = plane_basis(&up);
         let flat = |p: &nalgebra::Point3<f64>| ((p - on_plane).dot(&e1), (p - on_plane).dot(&e2));
         let decals: Vec<Vec<(f64, f64)>> = self
             .objects
@@ -148,7 +141,7 @@ impl WorldModel {
                     .iter()
                     .map(|v| flat(&(pose * nalgebra::Point3::from(*v))))
                     .collect();
-                Some(convex_hull(&mut pts))
+                Some(convex_hull_2d(&mut pts))
             })
             .collect();
         subset(background, |i| {
@@ -165,7 +158,7 @@ impl WorldModel {
                 return true;
             }
             let q = flat(&p);
-            !decals.iter().any(|hull| inside(hull, q))
+            !decals.iter().any(|hull| inside_convex(hull, q, 0.0))
         })
     }
 
@@ -239,43 +232,6 @@ pub(crate) fn robot_model(urdf: &str, path: &Path) -> Result<RobotModel, SimErro
             other => other,
         }
     })
-}
-
-/// The counter-clockwise convex hull of `points` (Andrew's monotone chain).
-fn convex_hull(points: &mut [(f64, f64)]) -> Vec<(f64, f64)> {
-    points.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.total_cmp(&b.1)));
-    let cross = |o: (f64, f64), a: (f64, f64), b: (f64, f64)| {
-        (a.0 - o.0) * (b.1 - o.1) - (a.1 - o.1) * (b.0 - o.0)
-    };
-    let mut hull: Vec<(f64, f64)> = Vec::new();
-    for pass in 0..2 {
-        let start = hull.len();
-        let iter: Box<dyn Iterator<Item = &(f64, f64)>> = if pass == 0 {
-            Box::new(points.iter())
-        } else {
-            Box::new(points.iter().rev())
-        };
-        for &p in iter {
-            while hull.len() >= start + 2
-                && cross(hull[hull.len() - 2], hull[hull.len() - 1], p) <= 0.0
-            {
-                hull.pop();
-            }
-            hull.push(p);
-        }
-        hull.pop();
-    }
-    hull
-}
-
-/// Whether `q` is inside the counter-clockwise convex polygon `hull`.
-fn inside(hull: &[(f64, f64)], q: (f64, f64)) -> bool {
-    let n = hull.len();
-    n >= 3
-        && (0..n).all(|i| {
-            let (a, b) = (hull[i], hull[(i + 1) % n]);
-            (b.0 - a.0) * (q.1 - a.1) - (b.1 - a.1) * (q.0 - a.0) >= 0.0
-        })
 }
 
 /// Gaussians `i` of `cloud` for which `keep(i)` holds.
