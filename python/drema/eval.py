@@ -10,60 +10,69 @@ from typing import Any
 
 import numpy as np
 import torch
+from torch import nn
 
 import drema.tasks
+from drema.features import camera_images, conditioning
 from drema.heatmap import HeatmapPolicy, TopDownGrid, top_down
 from drema.torch import observation_features, quaternion_to_matrix
-from drema.train import KeyframePolicy
+from drema.train import make_policy
 
 
-class CheckpointPolicy:
-    """A checkpoint of :mod:`drema.train` as a :func:`drema.tasks.evaluate` policy."""
+class ModelPolicy:
+    """A trained policy (:func:`drema.train.make_policy`) as a :func:`drema.tasks.evaluate`
+    policy: the observation goes through the same features as training
+    (:mod:`drema.features`); ``config`` is a checkpoint's (cameras, joint names)."""
 
-    def __init__(self, checkpoint: str | os.PathLike[str]) -> None:
-        data = torch.load(os.fspath(checkpoint), map_location="cpu", weights_only=False)
-        self.config: dict[str, Any] = data["config"]
-        self.kind = self.config.get("policy", "cnn")
-        self.grid = TopDownGrid()
-        self.model: torch.nn.Module
-        if self.kind == "heatmap":
-            self.model = HeatmapPolicy(self.config["state_dim"], self.grid)
-        else:
-            self.model = KeyframePolicy(len(self.config["cameras"]), self.config["state_dim"])
-        self.model.load_state_dict(data["model"])
-        self.model.eval()
+    def __init__(self, model: nn.Module, config: dict[str, Any]) -> None:
+        self.model = model.eval()
+        self.config = config
         self.gripper_open = 1.0
 
     def __call__(self, observation: dict[str, Any]) -> dict[str, Any] | None:
-        if observation["keyframe_index"] == 0:
+        k = observation["keyframe_index"]
+        if k == 0:
             self.gripper_open = 1.0
-        rgb, depth, points = observation_features(observation["cameras"], self.config["cameras"], 0)
+        rgb, depth, points = (
+            torch.from_numpy(a)[None]
+            for a in observation_features(observation["cameras"], self.config["cameras"], 0)
+        )
         names = observation["joint_names"]
         joints = [
             observation["joint_positions"][names.index(n)] for n in self.config["joint_names"]
         ]
-        state = np.array(joints + [self.gripper_open], dtype=np.float32)
+        state = torch.tensor([joints + [self.gripper_open]], dtype=torch.float32)
+        cond = conditioning(state, torch.tensor([k]), [observation["instruction"]])
         with torch.no_grad():
-            if self.kind == "heatmap":
-                grid_input = top_down(
-                    torch.from_numpy(rgb)[None], torch.from_numpy(points)[None], self.grid
-                )
-                out = self.model.act(grid_input, torch.from_numpy(state)[None])[0].numpy()
-                # act() gives 0/1 flags; as logits they are ±1.
-                out[7:] = out[7:] * 2 - 1
+            if isinstance(self.model, HeatmapPolicy):
+                x = top_down(rgb, points, self.model.grid).half().float()
             else:
-                out = self.model(
-                    torch.from_numpy(rgb)[None],
-                    torch.from_numpy(depth)[None],
-                    torch.from_numpy(points)[None],
-                    torch.from_numpy(state)[None],
-                )[0].numpy()
-        self.gripper_open = float(out[7] > 0)
+                x = camera_images(rgb, depth, points).half().float()
+            out = self.model.act(x, cond)[0].numpy().astype(np.float64)
+        self.gripper_open = float(out[7] > 0.5)
         return {
             "t_world_tcp": quaternion_to_matrix(out[3:7], out[:3]),
-            "gripper_open": bool(out[7] > 0),
-            "ignore_collisions": bool(out[8] > 0),
+            "gripper_open": bool(out[7] > 0.5),
+            "ignore_collisions": bool(out[8] > 0.5),
         }
+
+
+class CheckpointPolicy(ModelPolicy):
+    """A checkpoint of :mod:`drema.train` as a :func:`drema.tasks.evaluate` policy."""
+
+    def __init__(self, checkpoint: str | os.PathLike[str]) -> None:
+        data = torch.load(os.fspath(checkpoint), map_location="cpu", weights_only=False)
+        config: dict[str, Any] = data["config"]
+        grid = TopDownGrid(**config.get("grid", {}))
+        model = make_policy(
+            config.get("policy", "cnn"),
+            len(config["cameras"]),
+            config["state_dim"],
+            grid,
+            config.get("width"),
+        )
+        model.load_state_dict(data["model"])
+        super().__init__(model, config)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -158,11 +158,16 @@ def _block(cin: int, cout: int) -> nn.Sequential:
 
 
 class HeatmapPolicy(nn.Module):
-    """Top-down grid [B, 5, G, G] + state [B, S] → translation heatmap logits [B, G·G], height
-    [B, height_bins], rotation [B, 3, 72] and flag [B, 2] logits. A small U-Net: the heatmap is
-    translation-equivariant; the other heads read its pooled bottleneck and the state."""
+    """Top-down grid [B, 5, G, G] + conditioning [B, D] (:func:`drema.features.conditioning`:
+    state, keyframe index, instruction) → translation heatmap logits [B, G·G], height
+    [B, height_bins], rotation [B, 3, 72] and flag [B, 2] logits.
 
-    def __init__(self, state_dim: int, grid: TopDownGrid = TopDownGrid(), width: int = 32) -> None:
+    A small U-Net: the heatmap is translation-equivariant; the conditioning modulates the
+    bottleneck and the first decoder stage (FiLM: per-channel scale and shift), so the
+    instruction picks which object the heatmap lights up; the other heads read the pooled
+    bottleneck and the conditioning."""
+
+    def __init__(self, cond_dim: int, grid: TopDownGrid = TopDownGrid(), width: int = 16) -> None:
         super().__init__()
         self.grid = grid
         w = width
@@ -170,24 +175,35 @@ class HeatmapPolicy(nn.Module):
         self.down2 = _block(w, 2 * w)
         self.down3 = _block(2 * w, 4 * w)
         self.pool = nn.MaxPool2d(2)
+        self.film3 = nn.Linear(cond_dim, 2 * 4 * w)
+        self.film2 = nn.Linear(cond_dim, 2 * 2 * w)
+        for film in (self.film3, self.film2):  # start as the identity modulation
+            nn.init.zeros_(film.weight)
+            nn.init.zeros_(film.bias)
         self.up2 = _block(4 * w + 2 * w, 2 * w)
         self.up1 = _block(2 * w + w, w)
         self.heatmap = nn.Conv2d(w, 1, 1)
         self.head = nn.Sequential(
-            nn.Linear(4 * w + state_dim, 256),
+            nn.Linear(4 * w + cond_dim, 256),
             nn.ReLU(),
             nn.Linear(256, grid.height_bins + 3 * ROTATION_BINS + 2),
         )
 
-    def forward(self, grid_input: torch.Tensor, state: torch.Tensor) -> dict[str, torch.Tensor]:
+    @staticmethod
+    def _film(x: torch.Tensor, film: nn.Linear, cond: torch.Tensor) -> torch.Tensor:
+        scale, shift = film(cond).chunk(2, dim=1)
+        return x * (1 + scale[:, :, None, None]) + shift[:, :, None, None]
+
+    def forward(self, grid_input: torch.Tensor, cond: torch.Tensor) -> dict[str, torch.Tensor]:
         d1 = self.down1(grid_input)
         d2 = self.down2(self.pool(d1))
-        d3 = self.down3(self.pool(d2))
+        d3 = self._film(self.down3(self.pool(d2)), self.film3, cond)
         u2 = self.up2(torch.cat([nn.functional.interpolate(d3, scale_factor=2), d2], dim=1))
+        u2 = self._film(u2, self.film2, cond)
         u1 = self.up1(torch.cat([nn.functional.interpolate(u2, scale_factor=2), d1], dim=1))
         heat = self.heatmap(u1).flatten(1)
         pooled = d3.amax(dim=(2, 3))
-        out = self.head(torch.cat([pooled, state], dim=1))
+        out = self.head(torch.cat([pooled, cond], dim=1))
         h = self.grid.height_bins
         return {
             "cell": heat,
@@ -196,9 +212,9 @@ class HeatmapPolicy(nn.Module):
             "flags": out[:, h + 3 * ROTATION_BINS :],
         }
 
-    def act(self, grid_input: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
-        """The most likely keyframe actions [B, 9]."""
-        out = self.forward(grid_input, state)
+    def act(self, grid_input: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+        """The most likely keyframe actions [B, 9] (flags 0/1)."""
+        out = self.forward(grid_input, cond)
         return decode_action(
             out["cell"].argmax(1),
             out["height"].argmax(1),
@@ -221,8 +237,11 @@ def heatmap_loss(out: dict[str, torch.Tensor], target: dict[str, torch.Tensor]) 
 
 
 def batch_inputs(batch: dict, grid: TopDownGrid) -> tuple[torch.Tensor, torch.Tensor]:
-    """A :class:`drema.torch.KeyframeDataset` batch → (top-down grid, state)."""
-    return top_down(batch["rgb"], batch["points"], grid), batch["observation.state"]
+    """A :class:`drema.torch.KeyframeDataset` batch → (top-down grid, conditioning)."""
+    from drema.features import conditioning
+
+    cond = conditioning(batch["observation.state"], batch["frame_index"], batch["task"])
+    return top_down(batch["rgb"], batch["points"], grid), cond
 
 
 __all__ = [

@@ -53,15 +53,45 @@ def quaternion_to_matrix(q: np.ndarray, position: np.ndarray) -> np.ndarray:
     return m
 
 
-def episode_files(path: str | os.PathLike[str]) -> list[str]:
+TRANSFORM_KINDS = ("identity", "translation", "environment_rotation", "object_rotation")
+
+
+def transform_kind(transform: dict[str, Any]) -> str:
+    """The kind of a dataset record's ``transform`` (docs/generate.md): ``identity``,
+    ``translation`` (an environment transform without yaw), ``environment_rotation`` or
+    ``object_rotation``."""
+    kind = transform["kind"]
+    if kind == "environment":
+        return "translation" if transform["yaw"] == 0.0 else "environment_rotation"
+    return kind
+
+
+def episode_files(
+    path: str | os.PathLike[str] | Sequence[str | os.PathLike[str]],
+    kinds: Sequence[str] | None = None,
+) -> list[str]:
     """The episodes of a generated dataset (its accepted files, from dataset.json) or every
-    ``*.mcap`` in a folder (e.g. demos), sorted."""
+    ``*.mcap`` in a folder (e.g. demos), sorted; a list of such folders (or of episode files)
+    gives their files in order. ``kinds`` keeps only a generated dataset's episodes whose
+    transform is of one of those kinds (:data:`TRANSFORM_KINDS`); it does not filter demos."""
+    if not isinstance(path, (str, os.PathLike)):
+        return [f for p in path for f in episode_files(p, kinds)]
     p = os.fspath(path)
+    if os.path.isfile(p):
+        return [p]
+    if kinds is not None:
+        unknown = sorted(set(kinds) - set(TRANSFORM_KINDS))
+        if unknown:
+            raise ValueError(f"unknown transform kind {unknown[0]!r}; kinds: {TRANSFORM_KINDS}")
     manifest = os.path.join(p, "dataset.json")
     if os.path.isfile(manifest):
         with open(manifest) as f:
             data = json.load(f)
-        return [os.path.join(p, r["file"]) for r in data["candidates"] if r["accepted"]]
+        return [
+            os.path.join(p, r["file"])
+            for r in data["candidates"]
+            if r["accepted"] and (kinds is None or transform_kind(r["transform"]) in kinds)
+        ]
     return sorted(os.path.join(p, f) for f in os.listdir(p) if f.endswith(".mcap"))
 
 
@@ -83,7 +113,9 @@ def observation_features(
 
 
 class KeyframeDataset(Dataset):
-    """One sample per keyframe of every episode under ``dataset_dir``.
+    """One sample per keyframe of every episode under ``dataset_dir`` — a generated dataset, a
+    folder of episodes, or a list of either (:func:`episode_files`; ``kinds`` filters a
+    generated dataset's episodes by transform kind).
 
     Sample ``(episode e, keyframe k)`` holds what the cameras saw before keyframe ``k`` (the
     observation at the start for k = 0, after keyframe k − 1 otherwise) and keyframe ``k`` as the
@@ -104,11 +136,19 @@ class KeyframeDataset(Dataset):
     """
 
     def __init__(
-        self, dataset_dir: str | os.PathLike[str], cameras: Sequence[str] | None = None
+        self,
+        dataset_dir: str | os.PathLike[str] | Sequence[str | os.PathLike[str]],
+        cameras: Sequence[str] | None = None,
+        kinds: Sequence[str] | None = None,
     ) -> None:
-        self.files = episode_files(dataset_dir)
+        self.files = episode_files(dataset_dir, kinds)
         if not self.files:
-            raise drema.DremaError(f"{os.fspath(dataset_dir)}: no episodes")
+            where = (
+                os.fspath(dataset_dir)
+                if isinstance(dataset_dir, (str, os.PathLike))
+                else ", ".join(os.fspath(d) for d in dataset_dir)
+            )
+            raise drema.DremaError(f"{where}: no episodes")
         first = drema.inspect(self.files[0])
         available = sorted(c["name"] for c in first["cameras"])
         self.cameras = list(cameras) if cameras is not None else available

@@ -1,11 +1,18 @@
-"""A small keyframe policy and its trainer: ``python -m drema.train --dataset DIR``.
+"""Keyframe policies and their trainer: ``python -m drema.train --dataset DIR``.
 
-The policy sees each camera's RGB, depth and world-frame points (7 channels) through a shared
-small CNN, concatenates the camera features with the proprioceptive state and predicts the next
-keyframe: TCP position (metres), quaternion (x, y, z, w), gripper-open and ignore-collisions
-logits. It trains on the CPU in minutes on a generated dataset; it is an example to copy and
-grow, not a state-of-the-art policy (PerAct, RVT and the like plug into
-:class:`drema.torch.KeyframeDataset` the same way).
+Two policies read the same data (:class:`drema.torch.KeyframeDataset`, through the in-memory
+:class:`drema.features.FeatureCache`) and the same conditioning (state, keyframe index,
+instruction; :func:`drema.features.conditioning`):
+
+- ``cnn`` (:class:`KeyframePolicy`): each camera's RGB, depth and world-frame points (7
+  channels, every second pixel) through a shared small CNN, concatenated with the conditioning,
+  regress the next keyframe: TCP position (metres), quaternion (x, y, z, w), gripper-open and
+  ignore-collisions logits;
+- ``heatmap`` (:class:`drema.heatmap.HeatmapPolicy`): the PerAct-family policy — a top-down
+  translation heatmap, discrete rotation and height bins, flag logits.
+
+It trains on the CPU in minutes; PerAct, RVT and the like plug into
+:class:`drema.torch.KeyframeDataset` the same way.
 """
 
 from __future__ import annotations
@@ -14,22 +21,24 @@ import argparse
 import math
 import os
 import time
+from dataclasses import asdict
 from typing import Any
 
 import torch
 from torch import nn
-from torch.utils.data import DataLoader
 
-from drema.heatmap import HeatmapPolicy, TopDownGrid, batch_inputs, encode_action, heatmap_loss
+from drema.features import FeatureCache, conditioning_dim
+from drema.heatmap import HeatmapPolicy, TopDownGrid, encode_action, heatmap_loss
 from drema.torch import KeyframeDataset
 
 POLICIES = ("cnn", "heatmap")
 
 
 class KeyframePolicy(nn.Module):
-    """cams × [7, H, W] images + state [S] → action [9] (position, quaternion, two logits)."""
+    """cams × [7, H, W] images + conditioning [D] → action [9] (position, quaternion, two
+    logits)."""
 
-    def __init__(self, cameras: int, state_dim: int, width: int = 32) -> None:
+    def __init__(self, cameras: int, cond_dim: int, width: int = 32) -> None:
         super().__init__()
         self.encoder = nn.Sequential(
             nn.Conv2d(7, width, 5, stride=2, padding=2),
@@ -42,20 +51,22 @@ class KeyframePolicy(nn.Module):
             nn.Flatten(),
         )
         self.head = nn.Sequential(
-            nn.Linear(cameras * width * 16 + state_dim, 256),
+            nn.Linear(cameras * width * 16 + cond_dim, 256),
             nn.ReLU(),
             nn.Linear(256, 9),
         )
 
-    def forward(
-        self, rgb: torch.Tensor, depth: torch.Tensor, points: torch.Tensor, state: torch.Tensor
-    ) -> torch.Tensor:
-        b, c = rgb.shape[:2]
-        x = torch.cat([rgb, depth, points], dim=2).flatten(0, 1)
-        features = self.encoder(x).view(b, -1)
-        out = self.head(torch.cat([features, state], dim=1))
+    def forward(self, images: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+        b = images.shape[0]
+        features = self.encoder(images.flatten(0, 1)).view(b, -1)
+        out = self.head(torch.cat([features, cond], dim=1))
         quaternion = nn.functional.normalize(out[:, 3:7], dim=1)
         return torch.cat([out[:, :3], quaternion, out[:, 7:]], dim=1)
+
+    def act(self, images: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+        """The keyframe actions [B, 9] (flags 0/1)."""
+        out = self.forward(images, cond)
+        return torch.cat([out[:, :7], (out[:, 7:] > 0).float()], dim=1)
 
 
 def loss_fn(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -66,52 +77,50 @@ def loss_fn(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     return position + rotation + flags
 
 
-def train(
-    dataset: str | os.PathLike[str],
-    out: str | os.PathLike[str] | None = None,
-    steps: int = 300,
-    batch_size: int = 8,
-    lr: float = 1e-3,
-    workers: int = 2,
-    seed: int = 0,
-    log_every: int = 20,
-    policy: str = "cnn",
-) -> list[float]:
-    """Train a policy on the episodes under ``dataset`` for ``steps`` steps and save a
-    checkpoint to ``out`` (when given): ``policy`` is ``cnn`` (:class:`KeyframePolicy`, the small
-    regressor) or ``heatmap`` (:class:`drema.heatmap.HeatmapPolicy`). Returns every step's
-    loss."""
-    if policy not in POLICIES:
-        raise ValueError(f"unknown policy {policy!r}; the policies are {', '.join(POLICIES)}")
-    torch.manual_seed(seed)
-    data = KeyframeDataset(dataset)
-    loader = DataLoader(
-        data,
-        batch_size=batch_size,
-        shuffle=True,
-        num_workers=workers,
-        drop_last=False,
-        persistent_workers=workers > 0,
-    )
-    grid = TopDownGrid()
-    model: nn.Module
+def make_policy(
+    policy: str, cameras: int, state_dim: int, grid: TopDownGrid, width: int | None = None
+) -> nn.Module:
+    """A fresh ``cnn`` or ``heatmap`` policy for ``cameras`` cameras and a state of
+    ``state_dim``; ``width`` channels (default 32 and 16)."""
     if policy == "heatmap":
-        model = HeatmapPolicy(len(data.joint_names) + 1, grid)
-    else:
-        model = KeyframePolicy(len(data.cameras), len(data.joint_names) + 1)
+        return HeatmapPolicy(conditioning_dim(state_dim), grid, width or 16)
+    if policy == "cnn":
+        return KeyframePolicy(cameras, conditioning_dim(state_dim), width or 32)
+    raise ValueError(f"unknown policy {policy!r}; the policies are {', '.join(POLICIES)}")
+
+
+def fit(
+    model: nn.Module,
+    cache: FeatureCache,
+    steps: int,
+    batch_size: int = 16,
+    lr: float = 1e-3,
+    seed: int = 0,
+    log_every: int = 0,
+) -> list[float]:
+    """Trains ``model`` on ``cache`` for ``steps`` Adam steps of ``batch_size`` samples
+    (reshuffled each epoch by a generator seeded with ``seed``); returns every step's loss."""
+    generator = torch.Generator().manual_seed(seed)
     optimiser = torch.optim.Adam(model.parameters(), lr=lr)
+    heatmap = isinstance(model, HeatmapPolicy)
+    grid = model.grid if heatmap else None
+    t = cache.tensors
+    n = len(cache)
     losses: list[float] = []
     start = time.time()
+    model.train()
     while len(losses) < steps:
-        for batch in loader:
-            if policy == "heatmap":
-                x, state = batch_inputs(batch, grid)
-                loss = heatmap_loss(model(x, state), encode_action(batch["action"], grid))
-            else:
-                pred = model(
-                    batch["rgb"], batch["depth"], batch["points"], batch["observation.state"]
+        order = torch.randperm(n, generator=generator)
+        for i in range(0, n, batch_size):
+            rows = order[i : i + batch_size]
+            cond = cache.conditioning(rows)
+            action = t["action"][rows]
+            if heatmap:
+                loss = heatmap_loss(
+                    model(t["grid"][rows].float(), cond), encode_action(action, grid)
                 )
-                loss = loss_fn(pred, batch["action"])
+            else:
+                loss = loss_fn(model(t["images"][rows].float(), cond), action)
             optimiser.zero_grad()
             loss.backward()
             optimiser.step()
@@ -123,32 +132,78 @@ def train(
                 )
             if len(losses) >= steps:
                 break
+    model.eval()
+    return losses
+
+
+def train(
+    dataset: Any,
+    out: str | os.PathLike[str] | None = None,
+    steps: int = 300,
+    batch_size: int = 16,
+    lr: float = 1e-3,
+    workers: int = 2,
+    seed: int = 0,
+    log_every: int = 20,
+    policy: str = "cnn",
+) -> list[float]:
+    """Train a policy on the episodes under ``dataset`` (anything
+    :class:`~drema.torch.KeyframeDataset` takes) for ``steps`` steps and save a checkpoint to
+    ``out`` (when given): ``policy`` is ``cnn`` (:class:`KeyframePolicy`, the small regressor)
+    or ``heatmap`` (:class:`drema.heatmap.HeatmapPolicy`). The samples are read once into a
+    :class:`~drema.features.FeatureCache` (``workers`` reader processes). Returns every step's
+    loss."""
+    if policy not in POLICIES:
+        raise ValueError(f"unknown policy {policy!r}; the policies are {', '.join(POLICIES)}")
+    torch.manual_seed(seed)
+    data = KeyframeDataset(dataset)
+    grid = TopDownGrid()
+    cache = FeatureCache.of(data, grid, images=policy == "cnn", workers=workers)
+    model = make_policy(policy, len(data.cameras), len(data.joint_names) + 1, grid)
+    losses = fit(model, cache, steps, batch_size, lr, seed, log_every)
     if out is not None:
-        save(model, data, out, policy)
+        save(model, policy, data.cameras, data.joint_names, list(data[0]["rgb"].shape[-2:]), out)
     return losses
 
 
 def save(
-    model: nn.Module, data: KeyframeDataset, out: str | os.PathLike[str], policy: str = "cnn"
+    model: nn.Module,
+    policy: str,
+    cameras: list[str],
+    joint_names: list[str],
+    image_size: list[int],
+    out: str | os.PathLike[str],
 ) -> None:
-    """A checkpoint: weights plus what the evaluator needs to rebuild the inputs."""
-    sample = data[0]
+    """A checkpoint: weights plus what the evaluator needs to rebuild the inputs (temporary
+    file, then rename)."""
     config: dict[str, Any] = {
         "policy": policy,
-        "cameras": data.cameras,
-        "joint_names": data.joint_names,
-        "image_size": list(sample["rgb"].shape[-2:]),
-        "state_dim": len(data.joint_names) + 1,
+        "cameras": list(cameras),
+        "joint_names": list(joint_names),
+        "image_size": list(image_size),
+        "state_dim": len(joint_names) + 1,
+        "width": model.encoder[0].out_channels
+        if isinstance(model, KeyframePolicy)
+        else model.heatmap.in_channels,
     }
-    torch.save({"model": model.state_dict(), "config": config}, os.fspath(out))
+    if isinstance(model, HeatmapPolicy):
+        config["grid"] = asdict(model.grid)
+    tmp = f"{os.fspath(out)}.tmp"
+    torch.save({"model": model.state_dict(), "config": config}, tmp)
+    os.replace(tmp, os.fspath(out))
 
 
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(prog="python -m drema.train", description=__doc__.splitlines()[0])
-    p.add_argument("--dataset", required=True, help="a generated dataset (or a folder of episodes)")
+    p.add_argument(
+        "--dataset",
+        required=True,
+        nargs="+",
+        help="generated datasets or folders of episodes (demos); several are joined",
+    )
     p.add_argument("--out", default="policy.pt", help="checkpoint to write (default: policy.pt)")
     p.add_argument("--steps", type=int, default=300, help="optimiser steps (default: 300)")
-    p.add_argument("--batch-size", type=int, default=8)
+    p.add_argument("--batch-size", type=int, default=16)
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--workers", type=int, default=2, help="DataLoader workers (default: 2)")
     p.add_argument("--seed", type=int, default=0)

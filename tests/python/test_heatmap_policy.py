@@ -73,7 +73,7 @@ def test_the_grid_keeps_the_highest_point_of_each_cell_and_its_colour():
 
 def test_a_translated_scene_gives_a_translated_heatmap():
     torch.manual_seed(2)
-    policy = HeatmapPolicy(state_dim=4, grid=TopDownGrid(cells=32)).eval()
+    policy = HeatmapPolicy(cond_dim=4, grid=TopDownGrid(cells=32), width=32).eval()
     scene = torch.zeros(1, 5, 32, 32)
     scene[0, :, 8:12, 6:10] = torch.rand(5, 4, 4)
     moved = torch.roll(scene, shifts=(8, 12), dims=(2, 3))
@@ -107,7 +107,7 @@ def test_it_learns_to_go_to_the_block():
         action = torch.cat([block, torch.full((n, 1), 0.03), q, torch.ones(n, 2)], dim=1)
         return x, action
 
-    policy = HeatmapPolicy(state_dim=1, grid=grid, width=16)
+    policy = HeatmapPolicy(cond_dim=1, grid=grid, width=16)
     opt = torch.optim.Adam(policy.parameters(), lr=3e-3)
     x, action = scenes(64)
     target = encode_action(action, grid)
@@ -123,3 +123,70 @@ def test_it_learns_to_go_to_the_block():
     error = (got[:, :2] - test_action[:, :2]).norm(dim=1)
     dx, _ = grid.cell_size()
     assert (error < 1.5 * dx).float().mean() > 0.9, error
+
+
+def test_the_instruction_picks_which_object_the_heatmap_lights_up():
+    # Two blocks, red and blue, anywhere; the instruction names one. A policy that ignored
+    # the instruction could not beat 50 %.
+    from drema.features import conditioning, conditioning_dim, instruction_features
+
+    a, b = instruction_features(["go to the red block", "go to the blue block"])
+    assert not torch.allclose(a, b)
+    assert torch.equal(instruction_features(["Go to the RED block"])[0], a)
+    g = 16
+    grid = TopDownGrid(cells=g)
+    torch.manual_seed(4)
+
+    def scenes(n):
+        x = torch.zeros(n, 5, g, g)
+        cells = torch.stack([torch.randperm(g * g)[:2] for _ in range(n)])
+        red = torch.rand(n) < 0.5
+        for k in range(n):
+            for c, colour in zip(cells[k], ([0.9, 0.1, 0.1], [0.1, 0.1, 0.9])):
+                i, j = c // g, c % g
+                x[k, 0, i, j] = 0.05
+                x[k, 1:4, i, j] = torch.tensor(colour)
+                x[k, 4, i, j] = 1.0
+        target = torch.where(red, cells[:, 0], cells[:, 1])
+        texts = ["go to the red block" if r else "go to the blue block" for r in red]
+        cond = conditioning(torch.zeros(n, 1), torch.zeros(n, dtype=torch.long), texts)
+        return x, cond, target
+
+    policy = HeatmapPolicy(cond_dim=conditioning_dim(1), grid=grid, width=16)
+    opt = torch.optim.Adam(policy.parameters(), lr=3e-3)
+    x, cond, target = scenes(256)
+    for _ in range(200):
+        rows = torch.randint(0, 256, (32,))
+        loss = torch.nn.functional.cross_entropy(policy(x[rows], cond[rows])["cell"], target[rows])
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    tx, tcond, ttarget = scenes(128)
+    with torch.no_grad():
+        got = policy(tx, tcond)["cell"].argmax(1)
+    assert (got == ttarget).float().mean() > 0.85, (got == ttarget).float().mean()
+
+
+def test_a_feature_cache_selects_and_joins_episodes():
+    from drema.features import FeatureCache
+
+    def cache(n, files):
+        return FeatureCache(
+            {
+                "grid": torch.rand(n, 5, 4, 4).half(),
+                "state": torch.rand(n, 3),
+                "keyframe": torch.arange(n),
+                "action": torch.rand(n, 9),
+                "episode": torch.arange(n) % len(files),
+                "instructions": [f"t{i}" for i in range(n)],
+            },
+            files,
+        )
+
+    a, b = cache(4, ["a0", "a1"]), cache(3, ["b0"])
+    joined = FeatureCache.concat([a, b])
+    assert len(joined) == 7 and joined.files == ["a0", "a1", "b0"]
+    assert joined.tensors["episode"].tolist() == [0, 1, 0, 1, 2, 2, 2]
+    only = joined.episodes_of({"a1", "b0"})
+    assert only.tensors["instructions"] == ["t1", "t3", "t0", "t1", "t2"]
+    assert only.conditioning(torch.arange(5)).shape == (5, 3 + 16 + 32)

@@ -266,6 +266,60 @@ fn augmentations_add_distractors_and_recolour_the_table() {
 }
 
 #[test]
+fn replays_repeat_the_original_with_their_own_augmentations() {
+    let (world, demo) = setup();
+    let out = tempfile::tempdir().expect("tempdir");
+    let options = GenerateOptions {
+        candidates: CandidateSource::Replays { count: 2 },
+        augment: Augmentations {
+            patches: 2,
+            table_color: true,
+            distractors: 0,
+        },
+        ..small(0)
+    };
+    let m = generate(
+        world,
+        "world",
+        std::slice::from_ref(demo),
+        &options,
+        out.path(),
+        &|_| {},
+    )
+    .expect("replays");
+    assert_eq!(m.candidates.len(), 2);
+    assert!(
+        m.candidates.iter().all(|c| c.accepted),
+        "{:?}",
+        m.candidates
+    );
+    let front = |i: usize| {
+        EpisodeReader::open(
+            out.path()
+                .join(m.candidates[i].file.as_ref().expect("file")),
+        )
+        .expect("open")
+        .read_episode()
+        .expect("read")
+        .observations["front"][0]
+            .rgb
+            .clone()
+            .expect("rgb")
+    };
+    let (a, b) = (front(0), front(1));
+    let changed = a
+        .data()
+        .chunks(3)
+        .zip(b.data().chunks(3))
+        .filter(|(x, y)| x.iter().zip(*y).any(|(p, q)| p.abs_diff(*q) > 30))
+        .count();
+    assert!(
+        changed > a.data().len() / 3 / 10,
+        "only {changed} pixels differ"
+    );
+}
+
+#[test]
 fn robust_verification_keeps_only_what_survives_perturbed_physics() {
     use drema_sim::imagine::Robustness;
     let (world, demo) = setup();

@@ -104,5 +104,11 @@ pub fn candidates(
             options.seed ^ (demo_index as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
             &final_tcp,
         ),
+        CandidateSource::Replays { count } => (0..count.max(1) as u32)
+            .map(|id| Candidate {
+                id,
+                transform: EquivariantTransform::Identity,
+            })
+            .collect(),
     }
 }

@@ -15,6 +15,13 @@ pub enum CandidateSource {
         /// Random candidates per demo.
         count: usize,
     },
+    /// The original replayed `count` times (candidates 0..count, all the identity), each with
+    /// its own seeded augmentations: the invariant-augmentation baseline of the paper's
+    /// comparison (`[augment]`), rendered through the same path as imagined episodes.
+    Replays {
+        /// Replays per demo.
+        count: usize,
+    },
 }
 
 /// How rendered depth is cleaned.

@@ -1,0 +1,748 @@
+"""Does imagination pay off? The policy-learning experiment (DreMa's Table 1, docs/experiment.md):
+``python -m drema.experiment --tasks slide_block,place_cube,pick_cup,put_in_box --out results/``.
+
+Per task: record one expert demo per variation (``--demos N`` for more), scan each demo's scene
+and build its world model, imagine each demo (the paper's 37-transform grid plus seeded random
+transforms), render the invariant-augmentation baseline through the same path (the original
+replayed with random table patches, table colour and distractor cubes), then train policies
+under each condition and evaluate them closed-loop in the reference task, out of distribution
+(the held-out region of docs/tasks.md) and in distribution. Conditions:
+
+- ``a`` original demos only; ``b`` original + invariant augmentations; ``c`` original +
+  imagined; ``d`` imagined only;
+- ``c_translation``, ``c_environment_rotation``, ``c_object_rotation``: original + the imagined
+  episodes of one transform kind (the ablation, on ``--ablation-tasks``).
+
+Every stage and every (task, condition, policy, seed) cell is written when done (under
+``OUT/stages`` and ``OUT/cells``), so a run cut off picks up where it stopped and never
+recomputes a finished cell. The results go to ``OUT/results.json``, ``OUT/report.md`` and
+``OUT/success.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shutil
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+
+import drema
+import drema.tasks
+from drema.eval import ModelPolicy
+from drema.features import FeatureCache
+from drema.heatmap import HeatmapPolicy, TopDownGrid
+from drema.results import CellStore, wilson_interval
+from drema.torch import KeyframeDataset, transform_kind
+from drema.train import fit, make_policy, save
+
+VARIATIONS = {
+    "slide_block": 4,
+    "place_cube": 3,
+    "pick_cup": 2,
+    "stack_blocks": 2,
+    "put_in_box": 2,
+    "lid_on_jar": 2,
+}
+CONDITIONS = ("a", "b", "c", "d")
+ABLATION = ("c_translation", "c_environment_rotation", "c_object_rotation")
+# The workspace the experiment's heatmap covers: every reference-task placement, in and out of
+# distribution (docs/tasks.md), with room for the keyframes around them; 48 cells of 1.46 cm.
+GRID = TopDownGrid(x0=0.15, x1=0.85, y0=-0.35, y1=0.35, cells=48)
+STAGES = (
+    "record demos",
+    "scan and build",
+    "generate augmented",
+    "generate imagined_grid",
+    "generate imagined_random",
+    "cache original",
+    "cache augmented",
+    "cache imagined",
+)
+CONDITION_NAMES = {
+    "a": "original only",
+    "b": "original + invariant augmentations",
+    "c": "original + imagined",
+    "d": "imagined only",
+    "c_translation": "original + imagined translations",
+    "c_environment_rotation": "original + imagined environment rotations",
+    "c_object_rotation": "original + imagined object rotations",
+}
+
+
+@dataclass
+class Settings:
+    """Everything that decides the numbers (stored in results.json)."""
+
+    tasks: list[str]
+    demos_per_variation: int = 1
+    seeds: int = 2
+    policies: list[str] = field(default_factory=lambda: ["heatmap", "cnn"])
+    cnn_conditions: list[str] = field(default_factory=lambda: ["a", "c"])
+    conditions: list[str] = field(default_factory=lambda: list(CONDITIONS))
+    ablation_tasks: list[str] = field(default_factory=lambda: ["slide_block", "place_cube"])
+    random_transforms: int = 20
+    grid: bool = True
+    replays: int = 12
+    steps: int = 500
+    batch_size: int = 16
+    lr: float = 1e-3
+    ood_episodes: int = 25
+    id_episodes: int = 10
+    image_size: int = 128
+    eval_seed: int = 10_000
+    train_scenes: bool = True
+    threads: int = 2
+
+
+def quick_settings(tasks: list[str]) -> Settings:
+    """``--quick``: one task, one seed, one demo, a few transforms, steps and episodes — the
+    whole pipeline in CI minutes; it proves the plumbing, not the result."""
+    return Settings(
+        tasks=tasks[:1],
+        seeds=1,
+        policies=["heatmap", "cnn"],
+        cnn_conditions=["a"],
+        ablation_tasks=[],
+        random_transforms=4,
+        grid=False,
+        replays=2,
+        steps=6,
+        ood_episodes=2,
+        id_episodes=1,
+        image_size=64,
+    )
+
+
+def log(message: str) -> None:
+    print(f"[{time.strftime('%H:%M:%S')}] {message}", flush=True)
+
+
+def _fresh(path: Path) -> Path:
+    """A clean temporary sibling of ``path`` (a killed run's leftover is removed)."""
+    tmp = path.with_name(path.name + ".tmp")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    return tmp
+
+
+class TaskRun:
+    """The stages of one task, each done once (``OUT/stages``) and timed."""
+
+    def __init__(self, out: Path, task: str, s: Settings, stages: CellStore) -> None:
+        self.out, self.task, self.s, self.stages = out / task, task, s, stages
+        self.root = out
+        self.out.mkdir(parents=True, exist_ok=True)
+
+    def stage(self, name: str, compute: Any) -> dict[str, Any]:
+        def timed() -> dict[str, Any]:
+            log(f"{self.task}: {name} …")
+            start = time.time()
+            result = compute()
+            result["wall_s"] = round(time.time() - start, 2)
+            log(f"{self.task}: {name} done in {result['wall_s']:.1f} s")
+            return result
+
+        return self.stages.run(timed, task=self.task, stage=name)
+
+    # -- data ---------------------------------------------------------------------------------
+
+    def demos(self) -> list[Path]:
+        def record() -> dict[str, Any]:
+            final = self.out / "demos"
+            tmp = _fresh(final)
+            n = VARIATIONS[self.task] * self.s.demos_per_variation
+            files = drema.tasks.record(self.task, tmp, n, seed=0, size=self.s.image_size)
+            if final.exists():
+                shutil.rmtree(final)
+            tmp.rename(final)
+            return {"asked": n, "recorded": len(files)}
+
+        self.stage("record demos", record)
+        return sorted((self.out / "demos").glob("*.mcap"))
+
+    @staticmethod
+    def demo_seed(demo: Path) -> int:
+        return int(demo.stem.rsplit("_", 1)[1])
+
+    def worlds(self, demos: list[Path]) -> None:
+        def scan_and_build() -> dict[str, Any]:
+            times: dict[str, float] = {"scan_s": 0.0, "build_s": 0.0}
+            for demo in demos:
+                seed = self.demo_seed(demo)
+                world = self.out / "worlds" / f"{seed:06d}"
+                if world.exists():
+                    continue
+                world.parent.mkdir(parents=True, exist_ok=True)
+                scan = self.out / "worlds" / f"{seed:06d}.scan.mcap"
+                start = time.time()
+                drema.tasks.scan(self.task, scan, seed=seed, variation=seed % VARIATIONS[self.task])
+                times["scan_s"] += time.time() - start
+                start = time.time()
+                tmp = _fresh(world)
+                drema.build(scan, tmp)
+                tmp.rename(world)
+                times["build_s"] += time.time() - start
+                scan.unlink()
+            return {k: round(v, 2) for k, v in times.items()}
+
+        self.stage("scan and build", scan_and_build)
+
+    def generate(self, demos: list[Path], kind: str, options: str) -> list[Path]:
+        """One dataset per demo under ``OUT/<task>/<kind>/<seed>`` (generate is resumable)."""
+
+        def run() -> dict[str, Any]:
+            accepted = candidates = 0
+            for demo in demos:
+                seed = self.demo_seed(demo)
+                dataset = drema.generate(
+                    self.out / "worlds" / f"{seed:06d}",
+                    [demo],
+                    self.out / kind / f"{seed:06d}",
+                    options=options.replace("SEED", str(seed)),
+                )
+                candidates += len(dataset["candidates"])
+                accepted += sum(r["accepted"] for r in dataset["candidates"])
+            return {"candidates": candidates, "accepted": accepted}
+
+        self.stage(f"generate {kind}", run)
+        return [self.out / kind / f"{self.demo_seed(d):06d}" for d in demos]
+
+    def caches(self) -> dict[str, FeatureCache]:
+        """The policies' inputs of every source, read once (``OUT/<task>/cache/*.pt``)."""
+        demos = self.demos()
+        self.worlds(demos)
+        sources: dict[str, list[Path]] = {"original": [self.out / "demos"]}
+        if "b" in self.s.conditions:
+            sources["augmented"] = self.generate(
+                demos,
+                "augmented",
+                f'seed = SEED\n[candidates]\nkind = "replays"\ncount = {self.s.replays}\n'
+                "[augment]\npatches = 3\ntable_color = true\ndistractors = 2\n",
+            )
+        imagined: list[Path] = []
+        if self.s.grid:
+            imagined += self.generate(
+                demos, "imagined_grid", 'seed = SEED\n[candidates]\nkind = "grid"\n'
+            )
+        if self.s.random_transforms:
+            imagined += self.generate(
+                demos,
+                "imagined_random",
+                f'seed = SEED\n[candidates]\nkind = "random"\ncount = {self.s.random_transforms}\n',
+            )
+        sources["imagined"] = imagined
+        grid = GRID
+        out: dict[str, FeatureCache] = {}
+        for name, dirs in sources.items():
+            path = self.out / "cache" / f"{name}.pt"
+
+            def read(dirs: list[Path] = dirs, path: Path = path) -> dict[str, Any]:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                data = KeyframeDataset(dirs)
+                cache = FeatureCache.of(data, grid, images=True, workers=0)
+                cache.save(os.fspath(path))
+                return {"episodes": len(data.files), "samples": len(cache)}
+
+            self.stage(f"cache {name}", read)
+            out[name] = FeatureCache.load(os.fspath(path))
+        kinds: dict[str, str] = {}
+        for d in imagined:
+            manifest = json.loads((d / "dataset.json").read_text())
+            for r in manifest["candidates"]:
+                if r["accepted"]:
+                    kinds[os.path.join(os.fspath(d), r["file"])] = transform_kind(r["transform"])
+        self.kinds = kinds
+        return out
+
+    def training_set(self, condition: str, c: dict[str, FeatureCache]) -> FeatureCache:
+        if condition == "a":
+            return c["original"]
+        if condition == "b":
+            return FeatureCache.concat([c["original"], c["augmented"]])
+        if condition == "c":
+            return FeatureCache.concat([c["original"], c["imagined"]])
+        if condition == "d":
+            return c["imagined"]
+        kind = condition.removeprefix("c_")
+        files = {f for f, k in self.kinds.items() if k == kind}
+        return FeatureCache.concat([c["original"], c["imagined"].episodes_of(files)])
+
+    # -- cells --------------------------------------------------------------------------------
+
+    def cell(
+        self, condition: str, policy: str, seed: int, c: dict[str, FeatureCache], meta: dict
+    ) -> dict[str, Any]:
+        s = self.s
+        data = self.training_set(condition, c)
+        torch.manual_seed(seed)
+        model = make_policy(policy, len(meta["cameras"]), len(meta["joint_names"]) + 1, GRID)
+        start = time.time()
+        losses = fit(model, data, s.steps, s.batch_size, s.lr, seed)
+        train_s = time.time() - start
+        result: dict[str, Any] = {
+            "samples": len(data),
+            "episodes": len(data.files),
+            "train_s": round(train_s, 2),
+            "final_loss": sum(losses[-10:]) / len(losses[-10:]),
+        }
+        checkpoints = self.out / "checkpoints"
+        checkpoints.mkdir(exist_ok=True)
+        save(
+            model,
+            policy,
+            meta["cameras"],
+            meta["joint_names"],
+            [s.image_size, s.image_size],
+            checkpoints / f"{condition}_{policy}_{seed}.pt",
+        )
+        # What the policy makes of the same states in the reference renderer's images (the
+        # original demos) and in the splats' (the world model's identity replays of them).
+        identity = {f for f, k in self.kinds.items() if k == "identity"}
+        result["offline"] = {
+            "reality": offline_errors(model, c["original"]),
+            "splats": offline_errors(model, c["imagined"].episodes_of(identity)),
+        }
+        policy_fn = ModelPolicy(model, meta)
+        # "train": the demos' own scenes (seeds 0…, as recorded) — can the policy redo what it
+        # was shown?
+        demos = len(c["original"].files)
+        for placement, n, first in (
+            ("ood", s.ood_episodes, s.eval_seed + 1000 * seed),
+            ("id", s.id_episodes, s.eval_seed + 1000 * seed),
+            ("train", demos if s.train_scenes else 0, 0),
+        ):
+            if n == 0:
+                continue
+            start = time.time()
+            r = drema.tasks.evaluate(
+                policy_fn,
+                self.task,
+                n,
+                first,
+                "id" if placement == "train" else placement,
+                meta["max_keyframes"],
+                s.image_size,
+            )
+            successes = sum(o["success"] for o in r["outcomes"])
+            result[placement] = {
+                "successes": successes,
+                "episodes": n,
+                "eval_s": round(time.time() - start, 2),
+                "outcomes": [
+                    [o["seed"], bool(o["success"]), o["keyframes"]] for o in r["outcomes"]
+                ],
+            }
+        return result
+
+
+def offline_errors(model: torch.nn.Module, cache: FeatureCache) -> dict[str, float] | None:
+    """The policy's next-keyframe predictions on ``cache``'s samples against their actions:
+    mean and median TCP position error (metres) and gripper-flag accuracy."""
+    if len(cache) == 0:
+        return None
+    t = cache.tensors
+    rows = torch.arange(len(cache))
+    with torch.no_grad():
+        x = t["grid"] if isinstance(model, HeatmapPolicy) else t["images"]
+        got = model.act(x.float(), cache.conditioning(rows))
+    error = (got[:, :3] - t["action"][:, :3]).norm(dim=1)
+    gripper = (got[:, 7] == t["action"][:, 7]).float().mean()
+    return {
+        "samples": len(cache),
+        "position_error_mean_m": round(float(error.mean()), 5),
+        "position_error_median_m": round(float(error.median()), 5),
+        "gripper_accuracy": round(float(gripper), 4),
+    }
+
+
+def cells_of(s: Settings, task: str) -> list[tuple[str, str, int]]:
+    out = []
+    conditions = list(s.conditions)
+    if task in s.ablation_tasks:
+        conditions += list(ABLATION)
+    for seed in range(s.seeds):
+        for policy in s.policies:
+            for condition in conditions:
+                if policy == "cnn" and condition not in s.cnn_conditions:
+                    continue
+                out.append((condition, policy, seed))
+    return out
+
+
+def summarise(out: Path, s: Settings, cells: CellStore, stages: CellStore) -> dict[str, Any]:
+    """Pools each (task, condition, policy) over seeds: successes, episodes, Wilson interval."""
+    table: dict[str, dict[str, Any]] = {}
+    for key, r in cells.cells():
+        if key["task"] not in s.tasks:
+            continue
+        row = table.setdefault(f"{key['task']}|{key['condition']}|{key['policy']}", {
+            "task": key["task"], "condition": key["condition"], "policy": key["policy"],
+            "seeds": [], "train_s": [], "samples": r["samples"],
+        })  # fmt: skip
+        row["seeds"].append(key["seed"])
+        row["train_s"].append(r["train_s"])
+        for source, v in r.get("offline", {}).items():
+            if v is not None:
+                row.setdefault("offline", {}).setdefault(source, []).append(v)
+        for placement in ("ood", "id", "train"):
+            if placement in r:
+                p = row.setdefault(placement, {"successes": 0, "episodes": 0, "eval_s": 0.0})
+                p["successes"] += r[placement]["successes"]
+                p["episodes"] += r[placement]["episodes"]
+                p["eval_s"] += r[placement]["eval_s"]
+    for row in table.values():
+        for source, vs in row.get("offline", {}).items():
+            row["offline"][source] = {
+                k: sum(v[k] for v in vs) / len(vs) for k in vs[0] if k != "samples"
+            }
+        for placement in ("ood", "id", "train"):
+            if placement in row:
+                p = row[placement]
+                p["rate"] = p["successes"] / p["episodes"]
+                p["wilson95"] = list(wilson_interval(p["successes"], p["episodes"]))
+    averages: dict[str, dict[str, float]] = {}
+    for policy in s.policies:
+        for condition in list(s.conditions) + list(ABLATION):
+            for placement in ("ood", "id", "train"):
+                rates = [
+                    r[placement]["rate"]
+                    for r in table.values()
+                    if r["policy"] == policy and r["condition"] == condition and placement in r
+                ]
+                tasks = {
+                    r["task"]
+                    for r in table.values()
+                    if r["policy"] == policy and r["condition"] == condition
+                }
+                if rates and (condition in ABLATION or tasks == set(s.tasks)):
+                    averages.setdefault(f"{policy}|{condition}", {})[placement] = sum(rates) / len(
+                        rates
+                    )
+    summary = {
+        "settings": s.__dict__,
+        "rows": sorted(table.values(), key=lambda r: (r["policy"], r["task"], r["condition"])),
+        "averages": averages,
+        "stages": sorted(
+            (dict(k, **v) for k, v in stages.cells() if k["task"] in s.tasks),
+            key=lambda st: (s.tasks.index(st["task"]), STAGES.index(st["stage"])),
+        ),
+        "machine": {
+            "platform": platform.platform(),
+            "processor": platform.processor() or platform.machine(),
+            "cpus": os.cpu_count(),
+            "python": sys.version.split()[0],
+            "torch": torch.__version__,
+            "torch_threads": torch.get_num_threads(),
+        },
+    }
+    return summary
+
+
+def ratio(
+    averages: dict[str, dict[str, float]], policy: str, placement: str = "ood"
+) -> float | None:
+    a = averages.get(f"{policy}|a", {}).get(placement)
+    c = averages.get(f"{policy}|c", {}).get(placement)
+    if a is None or c is None:
+        return None
+    return float("inf") if a == 0 and c > 0 else (c / a if a > 0 else None)
+
+
+def report(summary: dict[str, Any], command: str, wall_s: float) -> str:
+    """The results as Markdown: per task and condition with Wilson 95 % intervals, averages,
+    the (c)/(a) ratio, stage wall times, the command and the machine."""
+    s = summary["settings"]
+    lines = [
+        "# Policy-learning experiment: results",
+        "",
+        f"Command: `{command}`  ",
+        f"Wall time: {wall_s / 60:.1f} min (this invocation; cells already done were not rerun)  ",
+        "Machine: {platform}, {cpus} CPUs, Python {python}, torch {torch} "
+        "({torch_threads} threads)".format(**summary["machine"]),
+        "",
+        f"Per cell: {s['steps']} training steps of {s['batch_size']}; "
+        f"{s['ood_episodes']} out-of-distribution and {s['id_episodes']} in-distribution test "
+        f"episodes per training seed, {s['seeds']} seeds (pooled below: "
+        f"{s['ood_episodes'] * s['seeds']} and {s['id_episodes'] * s['seeds']} episodes).",
+        "",
+    ]
+    for policy in s["policies"]:
+        rows = [r for r in summary["rows"] if r["policy"] == policy]
+        if not rows:
+            continue
+        lines += [
+            f"## {policy} policy",
+            "",
+            "| task | condition | training samples | OOD success [95 % CI] "
+            "| ID success [95 % CI] | the demos' own scenes |",
+            "|---|---|---|---|---|---|",
+        ]
+        for r in rows:
+            cells = []
+            for placement in ("ood", "id", "train"):
+                p = r.get(placement)
+                cells.append(
+                    "–"
+                    if p is None
+                    else f"{p['successes']}/{p['episodes']} = {100 * p['rate']:.0f} % "
+                    f"[{100 * p['wilson95'][0]:.0f}, {100 * p['wilson95'][1]:.0f}]"
+                )
+            name = f"({r['condition']}) {CONDITION_NAMES[r['condition']]}"
+            lines.append(f"| {r['task']} | {name} | {r['samples']} | " + " | ".join(cells) + " |")
+        lines += [
+            "",
+            "| average over the tasks | OOD | ID | the demos' own scenes |",
+            "|---|---|---|---|",
+        ]
+        for condition in list(CONDITIONS) + list(ABLATION):
+            a = summary["averages"].get(f"{policy}|{condition}")
+            if a:
+                cells = [f"{100 * a[k]:.1f} %" if k in a else "–" for k in ("ood", "id", "train")]
+                lines.append(
+                    f"| ({condition}) {CONDITION_NAMES[condition]} | " + " | ".join(cells) + " |"
+                )
+        offline = [r for r in rows if "offline" in r]
+        if offline:
+            lines += [
+                "",
+                "What the policy predicts for the demos' states, seen in the reference "
+                "renderer's images (reality) and in the world model's splats (its identity "
+                "replays): mean TCP position error of the next keyframe, gripper-flag accuracy "
+                "(mean over seeds).",
+                "",
+                "| task | condition | position error, reality | position error, splats "
+                "| gripper, reality | gripper, splats |",
+                "|---|---|---|---|---|---|",
+            ]
+            for r in offline:
+                o = r["offline"]
+                re_, sp = o.get("reality"), o.get("splats")
+                if re_ is None or sp is None:
+                    continue
+                lines.append(
+                    f"| {r['task']} | ({r['condition']}) | "
+                    f"{100 * re_['position_error_mean_m']:.1f} cm | "
+                    f"{100 * sp['position_error_mean_m']:.1f} cm | "
+                    f"{100 * re_['gripper_accuracy']:.0f} % | "
+                    f"{100 * sp['gripper_accuracy']:.0f} % |"
+                )
+        q = ratio(summary["averages"], policy)
+        if q is not None:
+            lines += ["", f"Ratio (c)/(a), out of distribution: **{q:.2f}**"]
+        lines.append("")
+    lines += [
+        "## Stage wall times",
+        "",
+        "| task | stage | wall time | detail |",
+        "|---|---|---|---|",
+    ]
+    for st in summary["stages"]:
+        detail = ", ".join(
+            f"{k} {v}" for k, v in st.items() if k not in ("task", "stage", "wall_s")
+        )
+        lines.append(f"| {st['task']} | {st['stage']} | {st['wall_s']:.1f} s | {detail} |")
+    train = [(r["policy"], t) for r in summary["rows"] for t in r["train_s"]]
+    lines += [
+        "",
+        "| policy | cells | training time per cell (mean) | training samples per second | "
+        "time per epoch of (c) | evaluation episodes per minute |",
+        "|---|---|---|---|---|---|",
+    ]
+    for policy in s["policies"]:
+        ts = [t for p, t in train if p == policy]
+        episodes = sum(
+            r[pl]["episodes"]
+            for r in summary["rows"]
+            if r["policy"] == policy
+            for pl in ("ood", "id")
+            if pl in r
+        )
+        seconds = sum(
+            r[pl]["eval_s"]
+            for r in summary["rows"]
+            if r["policy"] == policy
+            for pl in ("ood", "id")
+            if pl in r
+        )
+        if ts:
+            rate = s["steps"] * s["batch_size"] / (sum(ts) / len(ts))
+            c_rows = [
+                r["samples"]
+                for r in summary["rows"]
+                if r["policy"] == policy and r["condition"] == "c"
+            ]
+            epoch = f"{sum(c_rows) / len(c_rows) / rate:.1f} s" if c_rows else "–"
+            lines.append(
+                f"| {policy} | {len(ts)} | {sum(ts) / len(ts):.1f} s | {rate:.0f} | {epoch} | "
+                f"{60 * episodes / max(seconds, 1e-9):.1f} |"
+            )
+    return "\n".join(lines) + "\n"
+
+
+def bar_chart(summary: dict[str, Any], path: Path) -> None:
+    """Success out of distribution per task and condition (Wilson 95 % error bars) as a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    s = summary["settings"]
+    policies = [p for p in s["policies"] if any(r["policy"] == p for r in summary["rows"])]
+    fig, axes = plt.subplots(len(policies), 1, figsize=(10, 3.6 * len(policies)), squeeze=False)
+    conditions = list(CONDITIONS) + list(ABLATION)
+    colours = ["#7f7f7f", "#ff7f0e", "#1f77b4", "#9467bd", "#17becf", "#2ca02c", "#bcbd22"]
+    for ax, policy in zip(axes[:, 0], policies):
+        tasks = s["tasks"] + ["average"]
+        width = 0.8 / len(conditions)
+        for k, condition in enumerate(conditions):
+            xs, ys, lo, hi = [], [], [], []
+            for t, task in enumerate(tasks):
+                if task == "average":
+                    a = summary["averages"].get(f"{policy}|{condition}", {}).get("ood")
+                    if a is None:
+                        continue
+                    xs.append(t), ys.append(a), lo.append(0), hi.append(0)
+                    continue
+                row = next(
+                    (r for r in summary["rows"] if r["policy"] == policy and r["task"] == task
+                     and r["condition"] == condition and "ood" in r),
+                    None,
+                )  # fmt: skip
+                if row is None:
+                    continue
+                p = row["ood"]
+                xs.append(t)
+                ys.append(p["rate"])
+                lo.append(p["rate"] - p["wilson95"][0])
+                hi.append(p["wilson95"][1] - p["rate"])
+            if xs:
+                ax.bar(
+                    [x + (k - len(conditions) / 2 + 0.5) * width for x in xs],
+                    ys,
+                    width,
+                    yerr=[lo, hi],
+                    capsize=2,
+                    color=colours[k],
+                    label=f"({condition}) {CONDITION_NAMES[condition]}",
+                )
+        ax.set_xticks(range(len(tasks)), tasks)
+        ax.set_ylim(0, 1)
+        ax.set_ylabel("success, out of distribution")
+        ax.set_title(f"{policy} policy")
+        ax.legend(fontsize=7, loc="upper left", ncol=2)
+    fig.tight_layout()
+    tmp = path.with_name(path.name + ".tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def run(s: Settings, out: Path, command: str) -> dict[str, Any]:
+    """Runs (or resumes) the experiment under ``out``; returns the summary."""
+    torch.set_num_threads(s.threads)
+    out.mkdir(parents=True, exist_ok=True)
+    settings = out / "settings.json"
+    text = json.dumps(s.__dict__, indent=1, sort_keys=True)
+    if settings.is_file() and settings.read_text() != text:
+        raise SystemExit(
+            f"{settings}: this folder holds an experiment with other settings; "
+            "resume it with the same arguments or choose another --out"
+        )
+    settings.write_text(text)
+    start = time.time()
+    stages = CellStore(out / "stages")
+    cells = CellStore(out / "cells")
+    for task in s.tasks:
+        t = TaskRun(out, task, s, stages)
+        plan = [
+            (condition, policy, seed)
+            for condition, policy, seed in cells_of(s, task)
+            if cells.get(task=task, condition=condition, policy=policy, seed=seed) is None
+        ]
+        if not plan:
+            log(f"{task}: every cell is done")
+            continue
+        caches = t.caches()
+        demos = sorted((out / task / "demos").glob("*.mcap"))
+        first = KeyframeDataset(demos[:1])
+        meta = {
+            "cameras": first.cameras,
+            "joint_names": first.joint_names,
+            "max_keyframes": max(len(drema.inspect(d)["keyframes"]) for d in demos) + 2,
+        }
+        for condition, policy, seed in plan:
+            log(f"{task}: cell ({condition}, {policy}, seed {seed}) …")
+            r = cells.run(
+                lambda t=t, c=condition, p=policy, s=seed, k=caches, m=meta: t.cell(c, p, s, k, m),
+                task=task,
+                condition=condition,
+                policy=policy,
+                seed=seed,
+            )
+            log(
+                f"{task}: ({condition}, {policy}, seed {seed}): OOD "
+                f"{r['ood']['successes']}/{r['ood']['episodes']}, train {r['train_s']:.0f} s"
+            )
+    wall = time.time() - start
+    summary = summarise(out, s, cells, stages)
+    summary["wall_s"] = wall
+    (out / "results.json").write_text(json.dumps(summary, indent=1))
+    (out / "report.md").write_text(report(summary, command, wall))
+    bar_chart(summary, out / "success.png")
+    log(f"wrote {out / 'report.md'}, {out / 'results.json'} and {out / 'success.png'}")
+    return summary
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(
+        prog="python -m drema.experiment", description=__doc__.splitlines()[0]
+    )
+    p.add_argument("--tasks", default="slide_block,place_cube,pick_cup,put_in_box",
+                   help="comma-separated reference tasks (default: %(default)s)")  # fmt: skip
+    p.add_argument("--out", default="results", help="results folder (default: results/)")
+    p.add_argument("--demos", type=int, default=1, help="demos per variation (default: 1)")
+    p.add_argument("--seeds", type=int, default=2, help="training seeds per cell (default: 2)")
+    p.add_argument("--steps", type=int, default=None, help="training steps per cell")
+    p.add_argument("--ood-episodes", type=int, default=None, help="OOD test episodes per seed")
+    p.add_argument("--id-episodes", type=int, default=None, help="ID test episodes per seed")
+    p.add_argument("--policies", default=None, help="comma-separated: heatmap,cnn")
+    p.add_argument("--ablation-tasks", default=None, help="tasks that get the ablation")
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help="one task, one seed, a few episodes: the whole pipeline in CI minutes",
+    )
+    a = p.parse_args(argv)
+    tasks = [t for t in a.tasks.split(",") if t]
+    unknown = [t for t in tasks if t not in VARIATIONS]
+    if unknown:
+        p.error(f"unknown task {unknown[0]!r}; the tasks are {', '.join(VARIATIONS)}")
+    s = quick_settings(tasks) if a.quick else Settings(tasks=tasks, seeds=a.seeds)
+    s.demos_per_variation = a.demos
+    if a.steps is not None:
+        s.steps = a.steps
+    if a.ood_episodes is not None:
+        s.ood_episodes = a.ood_episodes
+    if a.id_episodes is not None:
+        s.id_episodes = a.id_episodes
+    if a.policies:
+        s.policies = a.policies.split(",")
+    if a.ablation_tasks is not None:
+        s.ablation_tasks = [t for t in a.ablation_tasks.split(",") if t]
+    command = "python -m drema.experiment " + " ".join(argv if argv is not None else sys.argv[1:])
+    summary = run(s, Path(a.out), command)
+    for key, v in summary["averages"].items():
+        ood, idd = (100 * v.get(k, float("nan")) for k in ("ood", "id"))
+        print(f"{key}: OOD {ood:.1f} %, ID {idd:.1f} %")
+
+
+if __name__ == "__main__":
+    main()
