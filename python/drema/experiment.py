@@ -91,9 +91,9 @@ class Settings:
     random_transforms: int = 20
     grid: bool = True
     replays: int = 12
-    steps: int = 500
+    steps: int = 600
     batch_size: int = 16
-    lr: float = 1e-3
+    lr: float = 2e-3
     ood_episodes: int = 25
     id_episodes: int = 10
     image_size: int = 128
@@ -363,6 +363,43 @@ def offline_errors(model: torch.nn.Module, cache: FeatureCache) -> dict[str, flo
     }
 
 
+# docs/tasks.md: in-distribution placements and the out-of-distribution rectangle around them.
+ID_REGION = ((0.35, 0.60), (-0.20, 0.20))
+OOD_REGION = ((0.30, 0.72), (-0.30, 0.30))
+
+
+def coverage(out: Path, task: str, radius: float = 0.05) -> dict[str, float] | None:
+    """How much of the held-out region the training data's object start positions reach: the
+    fraction of the out-of-distribution area (1 cm grid) within ``radius`` metres of where some
+    object started in a training episode — the demos alone (their identity replays) and the
+    demos with every accepted imagined episode."""
+    import numpy as np
+
+    starts: dict[str, list[list[float]]] = {"original": [], "imagined": []}
+    for kind in ("imagined_grid", "imagined_random"):
+        for manifest in sorted((out / task / kind).glob("*/dataset.json")):
+            for r in json.loads(manifest.read_text())["candidates"]:
+                if not r["accepted"]:
+                    continue
+                xy = [p[:2] for p in r["objects"].values()]
+                starts["imagined"] += xy
+                if transform_kind(r["transform"]) == "identity":
+                    starts["original"] += xy
+    if not starts["original"]:
+        return None
+    (x0, x1), (y0, y1) = OOD_REGION
+    (i0, i1), (j0, j1) = ID_REGION
+    x, y = np.meshgrid(np.arange(x0, x1, 0.01) + 0.005, np.arange(y0, y1, 0.01) + 0.005)
+    held_out = ~((x >= i0) & (x <= i1) & (y >= j0) & (y <= j1))
+    cells = np.stack([x[held_out], y[held_out]], axis=1)
+    result = {}
+    for name, xy in starts.items():
+        p = np.asarray(xy)
+        d = np.sqrt(((cells[:, None, :] - p[None, :, :]) ** 2).sum(-1)).min(1)
+        result[name] = float((d <= radius).mean())
+    return result
+
+
 def cells_of(s: Settings, task: str) -> list[tuple[str, str, int]]:
     out = []
     conditions = list(s.conditions)
@@ -427,6 +464,7 @@ def summarise(out: Path, s: Settings, cells: CellStore, stages: CellStore) -> di
                         rates
                     )
     summary = {
+        "coverage": {t: coverage(out, t) for t in s.tasks},
         "settings": s.__dict__,
         "rows": sorted(table.values(), key=lambda r: (r["policy"], r["task"], r["condition"])),
         "averages": averages,
@@ -537,6 +575,20 @@ def report(summary: dict[str, Any], command: str, wall_s: float) -> str:
         q = ratio(summary["averages"], policy)
         if q is not None:
             lines += ["", f"Ratio (c)/(a), out of distribution: **{q:.2f}**"]
+        lines.append("")
+    cov = {t: c for t, c in summary.get("coverage", {}).items() if c}
+    if cov:
+        lines += [
+            "## Coverage of the held-out region",
+            "",
+            "The fraction of the out-of-distribution area within 5 cm of where some object "
+            "started in a training episode.",
+            "",
+            "| task | the demos | the demos + imagined |",
+            "|---|---|---|",
+        ]
+        for t, c in cov.items():
+            lines.append(f"| {t} | {100 * c['original']:.0f} % | {100 * c['imagined']:.0f} % |")
         lines.append("")
     lines += [
         "## Stage wall times",
@@ -650,7 +702,10 @@ def run(s: Settings, out: Path, command: str) -> dict[str, Any]:
     torch.set_num_threads(s.threads)
     out.mkdir(parents=True, exist_ok=True)
     settings = out / "settings.json"
-    text = json.dumps(s.__dict__, indent=1, sort_keys=True)
+    # Tasks and threads may differ between invocations sharing a folder (tasks run in
+    # parallel processes, then one invocation over all of them writes the report).
+    fixed = {k: v for k, v in s.__dict__.items() if k not in ("tasks", "threads")}
+    text = json.dumps(fixed, indent=1, sort_keys=True)
     if settings.is_file() and settings.read_text() != text:
         raise SystemExit(
             f"{settings}: this folder holds an experiment with other settings; "
@@ -715,6 +770,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--id-episodes", type=int, default=None, help="ID test episodes per seed")
     p.add_argument("--policies", default=None, help="comma-separated: heatmap,cnn")
     p.add_argument("--ablation-tasks", default=None, help="tasks that get the ablation")
+    p.add_argument("--threads", type=int, default=2, help="torch threads (default: 2)")
     p.add_argument(
         "--quick",
         action="store_true",
@@ -735,6 +791,7 @@ def main(argv: list[str] | None = None) -> None:
         s.id_episodes = a.id_episodes
     if a.policies:
         s.policies = a.policies.split(",")
+    s.threads = a.threads
     if a.ablation_tasks is not None:
         s.ablation_tasks = [t for t in a.ablation_tasks.split(",") if t]
     command = "python -m drema.experiment " + " ".join(argv if argv is not None else sys.argv[1:])

@@ -164,7 +164,8 @@ class HeatmapPolicy(nn.Module):
 
     A small U-Net: the heatmap is translation-equivariant; the conditioning modulates the
     bottleneck and the first decoder stage (FiLM: per-channel scale and shift), so the
-    instruction picks which object the heatmap lights up; the other heads read the pooled
+    instruction picks which object the heatmap lights up; the other heads read the decoder's
+    features at the chosen cell (as Transporter Networks read a crop there), the pooled
     bottleneck and the conditioning."""
 
     def __init__(self, cond_dim: int, grid: TopDownGrid = TopDownGrid(), width: int = 16) -> None:
@@ -184,7 +185,7 @@ class HeatmapPolicy(nn.Module):
         self.up1 = _block(2 * w + w, w)
         self.heatmap = nn.Conv2d(w, 1, 1)
         self.head = nn.Sequential(
-            nn.Linear(4 * w + cond_dim, 256),
+            nn.Linear(4 * w + w + cond_dim, 256),
             nn.ReLU(),
             nn.Linear(256, grid.height_bins + 3 * ROTATION_BINS + 2),
         )
@@ -194,7 +195,12 @@ class HeatmapPolicy(nn.Module):
         scale, shift = film(cond).chunk(2, dim=1)
         return x * (1 + scale[:, :, None, None]) + shift[:, :, None, None]
 
-    def forward(self, grid_input: torch.Tensor, cond: torch.Tensor) -> dict[str, torch.Tensor]:
+    def forward(
+        self, grid_input: torch.Tensor, cond: torch.Tensor, cell: torch.Tensor | None = None
+    ) -> dict[str, torch.Tensor]:
+        """The logits; the height, rotation and flag heads read the decoder's features at
+        ``cell`` [B] (flat cell indices: the target's in training) or, when None, at the
+        heatmap's most likely cell."""
         d1 = self.down1(grid_input)
         d2 = self.down2(self.pool(d1))
         d3 = self._film(self.down3(self.pool(d2)), self.film3, cond)
@@ -202,8 +208,11 @@ class HeatmapPolicy(nn.Module):
         u2 = self._film(u2, self.film2, cond)
         u1 = self.up1(torch.cat([nn.functional.interpolate(u2, scale_factor=2), d1], dim=1))
         heat = self.heatmap(u1).flatten(1)
+        if cell is None:
+            cell = heat.argmax(1)
+        local = u1.flatten(2).gather(2, cell.view(-1, 1, 1).expand(-1, u1.shape[1], 1))[..., 0]
         pooled = d3.amax(dim=(2, 3))
-        out = self.head(torch.cat([pooled, cond], dim=1))
+        out = self.head(torch.cat([pooled, local, cond], dim=1))
         h = self.grid.height_bins
         return {
             "cell": heat,
@@ -225,7 +234,8 @@ class HeatmapPolicy(nn.Module):
 
 
 def heatmap_loss(out: dict[str, torch.Tensor], target: dict[str, torch.Tensor]) -> torch.Tensor:
-    """Cross-entropy of the heatmap, height and each rotation angle; BCE of the flags."""
+    """``out`` from ``policy(x, cond, target["cell"])``. Cross-entropy of the heatmap, height
+    and each rotation angle; BCE of the flags."""
     ce = nn.functional.cross_entropy
     rotation = sum(ce(out["rotation"][:, k], target["rotation"][:, k]) for k in range(3))
     return (

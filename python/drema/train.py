@@ -116,9 +116,8 @@ def fit(
             cond = cache.conditioning(rows)
             action = t["action"][rows]
             if heatmap:
-                loss = heatmap_loss(
-                    model(t["grid"][rows].float(), cond), encode_action(action, grid)
-                )
+                target = encode_action(action, grid)
+                loss = heatmap_loss(model(t["grid"][rows].float(), cond, target["cell"]), target)
             else:
                 loss = loss_fn(model(t["images"][rows].float(), cond), action)
             optimiser.zero_grad()

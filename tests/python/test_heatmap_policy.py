@@ -113,7 +113,7 @@ def test_it_learns_to_go_to_the_block():
     target = encode_action(action, grid)
     state = torch.zeros(64, 1)
     for _ in range(60):
-        loss = heatmap_loss(policy(x, state), target)
+        loss = heatmap_loss(policy(x, state, target["cell"]), target)
         opt.zero_grad()
         loss.backward()
         opt.step()

@@ -166,6 +166,27 @@ def test_keyframe_dataset_batches_with_two_workers(sample_dataset):
     assert float(z[z != 0].min()) > -0.01 and float(z.max()) < 1.0
 
 
+def test_keyframe_dataset_joins_folders_and_filters_transform_kinds(sample_dataset):
+    from drema.torch import KeyframeDataset, episode_files, transform_kind
+
+    root, _, manifest, _ = sample_dataset
+    accepted = [r for r in manifest["candidates"] if r["accepted"]]
+    both = KeyframeDataset([root / "demos", root / "dataset"])
+    assert len(both.files) == 1 + len(accepted)
+    assert both.files[0].startswith(str(root / "demos"))
+    identity = episode_files(root / "dataset", kinds=["identity"])
+    expected = [r["file"] for r in accepted if transform_kind(r["transform"]) == "identity"]
+    assert [f.rsplit("/", 2)[-2] + "/" + f.rsplit("/", 1)[-1] for f in identity] == expected
+    assert transform_kind({"kind": "environment", "yaw": 0.0}) == "translation"
+    assert transform_kind({"kind": "environment", "yaw": 0.3}) == "environment_rotation"
+    with pytest.raises(ValueError, match="unknown transform kind"):
+        episode_files(root / "dataset", kinds=["shear"])
+    empty = root / "empty"
+    empty.mkdir(exist_ok=True)
+    with pytest.raises(drema.DremaError, match="empty: no episodes"):
+        KeyframeDataset([empty])
+
+
 def test_two_training_steps_are_finite_and_the_loss_falls_on_a_tiny_set(sample_dataset, tmp_path):
     import drema.train
 
