@@ -18,9 +18,8 @@ import json
 import time
 from pathlib import Path
 
-import torch
-
 import drema.tasks
+import torch
 from drema.eval import CheckpointPolicy
 from drema.experiment import GRID
 from drema.features import FeatureCache
