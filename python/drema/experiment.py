@@ -494,6 +494,16 @@ def ratio(
     return float("inf") if a == 0 and c > 0 else (c / a if a > 0 else None)
 
 
+def compute_minutes(summary: dict[str, Any]) -> float:
+    """The wall time of every stage, training and evaluation, summed (minutes): the whole
+    experiment's cost however many processes shared it."""
+    seconds = sum(st["wall_s"] for st in summary["stages"])
+    for r in summary["rows"]:
+        seconds += sum(r["train_s"])
+        seconds += sum(r[p]["eval_s"] for p in ("ood", "id", "train") if p in r)
+    return seconds / 60
+
+
 def report(summary: dict[str, Any], command: str, wall_s: float) -> str:
     """The results as Markdown: per task and condition with Wilson 95 % intervals, averages,
     the (c)/(a) ratio, stage wall times, the command and the machine."""
@@ -503,6 +513,7 @@ def report(summary: dict[str, Any], command: str, wall_s: float) -> str:
         "",
         f"Command: `{command}`  ",
         f"Wall time: {wall_s / 60:.1f} min (this invocation; cells already done were not rerun)  ",
+        f"Compute in its stages and cells, one after another: {compute_minutes(summary):.1f} min  ",
         "Machine: {platform}, {cpus} CPUs, Python {python}, torch {torch} "
         "({torch_threads} threads)".format(**summary["machine"]),
         "",
