@@ -153,7 +153,9 @@ def test_the_instruction_picks_which_object_the_heatmap_lights_up():
         return x, cond, target
 
     policy = HeatmapPolicy(cond_dim=conditioning_dim(1), grid=grid, width=16)
-    opt = torch.optim.Adam(policy.parameters(), lr=3e-3)
+    # 6e-3: at 3e-3 one seed in four stays at 50 % for 200 steps; at 6e-3 four of four
+    # reach ≥ 98 %.
+    opt = torch.optim.Adam(policy.parameters(), lr=6e-3)
     x, cond, target = scenes(256)
     for _ in range(200):
         rows = torch.randint(0, 256, (32,))
