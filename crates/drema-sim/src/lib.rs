@@ -21,6 +21,7 @@ mod convert;
 pub mod execute;
 pub mod imagine;
 pub mod physics;
+mod quiet;
 
 pub mod rig;
 pub mod robot;

@@ -137,11 +137,10 @@ pub(super) fn convex_parts(
             resolution,
             ..params
         };
-        std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        crate::quiet::catch_quietly(|| {
             VHACD::decompose(&params, &points, &mesh.triangles, true)
                 .compute_exact_convex_hulls(&points, &mesh.triangles)
-        }))
-        .ok()
+        })
         .or_else(|| {
             warnings.push(format!(
                 "object {name}: parry's VHACD failed at resolution {resolution} (a caught panic in its convex hull); retried"
