@@ -405,3 +405,91 @@ def test_an_mcap_that_is_not_a_ros2_bag_is_refused(tmp_path):
     demo = sorted(sample.glob("**/*.mcap"))[0]
     r = run_import(tmp_path, demo, MAP.replace("{extra}", ""), out="y")
     assert r.returncode == 2 and 'not "ros2"' in r.stderr, r.stderr
+
+
+def split_into_rosbag2_folder(bag, folder, parts=2, metadata=True):
+    """Rewrites a one-file bag as a rosbag2 folder: `parts` MCAP files split by log time (as
+    `ros2 bag record --max-bag-duration` splits), each with the schemas and channels it uses,
+    and a metadata.yaml listing them in order."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer as RawWriter
+
+    with open(bag, "rb") as f:
+        reader = make_reader(f)
+        messages = list(reader.iter_messages())
+    t0, t1 = messages[0][2].log_time, messages[-1][2].log_time
+    folder.mkdir()
+    names = [f"{folder.name}_{k}.mcap" for k in range(parts)]
+    for k, name in enumerate(names):
+        lo = t0 + (t1 - t0 + 1) * k // parts
+        hi = t0 + (t1 - t0 + 1) * (k + 1) // parts
+        with open(folder / name, "wb") as out:
+            w = RawWriter(out)
+            w.start(profile="ros2", library="test")
+            schemas, channels = {}, {}
+            for schema, channel, message in messages:
+                if not lo <= message.log_time < hi:
+                    continue
+                if schema.id not in schemas:
+                    schemas[schema.id] = w.register_schema(
+                        schema.name, schema.encoding, schema.data
+                    )
+                if channel.id not in channels:
+                    channels[channel.id] = w.register_channel(
+                        channel.topic, channel.message_encoding, schemas[schema.id]
+                    )
+                w.add_message(
+                    channels[channel.id], message.log_time, message.data, message.publish_time
+                )
+            w.finish()
+    if metadata:
+        listed = "".join(f"    - {n}\n" for n in names)
+        (folder / "metadata.yaml").write_text(
+            "rosbag2_bagfile_information:\n  version: 5\n  storage_identifier: mcap\n"
+            f"  relative_file_paths:\n{listed}  duration:\n    nanoseconds: {t1 - t0}\n"
+        )
+    return names
+
+
+@pytest.mark.parametrize("metadata", [True, False])
+def test_a_rosbag2_folder_of_split_files_imports_like_the_single_file(tmp_path, metadata):
+    bag = tmp_path / "demo.mcap"
+    write_bag(bag, keyframe_topic=False)
+    folder = tmp_path / "demo_bag"
+    # Three parts named _0, _1, _2 … read by metadata.yaml, or by their numeric suffix.
+    split_into_rosbag2_folder(bag, folder, parts=3, metadata=metadata)
+    mapping = MAP.replace("{extra}", "")
+    one = run_import(tmp_path, bag, mapping, out="one")
+    assert one.returncode == 0, one.stderr
+    many = run_import(tmp_path, folder, mapping, out="many")
+    assert many.returncode == 0, many.stderr
+    a = drema.read_episode(tmp_path / "one" / "demo.mcap")
+    b = drema.read_episode(tmp_path / "many" / "demo_bag.mcap")
+    assert np.array_equal(a.keyframe_time_ns, b.keyframe_time_ns)
+    assert np.array_equal(a.keyframe_t_world_tcp, b.keyframe_t_world_tcp)
+    assert np.array_equal(a.joint_positions, b.joint_positions)
+    assert np.array_equal(a.cameras["front"].rgb, b.cameras["front"].rgb)
+    assert np.array_equal(a.cameras["front"].depth, b.cameras["front"].depth)
+
+
+def test_a_rosbag2_folder_that_is_not_readable_says_why(tmp_path):
+    bag = tmp_path / "demo.mcap"
+    write_bag(bag, keyframe_topic=False)
+    mapping = MAP.replace("{extra}", "")
+    folder = tmp_path / "gone"
+    names = split_into_rosbag2_folder(bag, folder)
+    (folder / names[1]).unlink()
+    r = run_import(tmp_path, folder, mapping)
+    assert r.returncode != 0 and f"{names[1]}, which is not there" in r.stderr, r.stderr
+    sqlite = tmp_path / "sqlite_bag"
+    sqlite.mkdir()
+    (sqlite / "metadata.yaml").write_text(
+        "rosbag2_bagfile_information:\n  storage_identifier: sqlite3\n"
+        "  relative_file_paths:\n    - sqlite_bag_0.db3\n"
+    )
+    r = run_import(tmp_path, sqlite, mapping)
+    assert r.returncode != 0 and "sqlite3 storage" in r.stderr and "-s mcap" in r.stderr
+    empty = tmp_path / "empty_bag"
+    empty.mkdir()
+    r = run_import(tmp_path, empty, mapping)
+    assert r.returncode != 0 and "not a rosbag2 bag" in r.stderr

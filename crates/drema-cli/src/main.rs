@@ -112,7 +112,8 @@ enum Import {
     /// A ROS 2 bag (MCAP storage plugin, CDR messages) → one drema episode in OUT/<bag>.mcap;
     /// the mapping names the topics, the TCP, the gripper and the keyframes (docs/ros2.md).
     Ros2 {
-        /// The bag (`.mcap`, profile `ros2`).
+        /// The bag: a `.mcap` file (profile `ros2`) or a rosbag2 folder (metadata.yaml and its
+        /// split `.mcap` files, read in order).
         bag: PathBuf,
         /// The mapping (TOML): cameras, joint states, TCP frame or topic, gripper, keyframes.
         #[arg(long)]

@@ -18,7 +18,68 @@ use super::messages::*;
 use super::report::*;
 use super::tf::*;
 
-/// Converts the bag at `bag` with `mapping` into one episode (URDF not attached) and a report.
+/// The MCAP files of a bag: the file itself, or a rosbag2 folder's split files in recording
+/// order (`metadata.yaml`'s `relative_file_paths`, else its `*.mcap` files by their numeric
+/// `_N` suffix).
+pub fn bag_files(bag: &Path) -> Result<Vec<std::path::PathBuf>, String> {
+    if !bag.is_dir() {
+        return Ok(vec![bag.to_path_buf()]);
+    }
+    let metadata = bag.join("metadata.yaml");
+    let mut files = Vec::new();
+    if let Ok(text) = std::fs::read_to_string(&metadata) {
+        if let Some(storage) = text
+            .lines()
+            .find_map(|l| l.trim().strip_prefix("storage_identifier:"))
+            .map(|v| v.trim().trim_matches(['"', '\''].as_ref()))
+            .filter(|v| *v != "mcap")
+        {
+            return Err(format!(
+                "a rosbag2 folder in {storage} storage; drema reads MCAP bags (record with \
+                 `ros2 bag record -s mcap` or convert with `ros2 bag convert`)"
+            ));
+        }
+        // The list under `relative_file_paths:`, one `- name` per line.
+        let mut lines = text
+            .lines()
+            .skip_while(|l| l.trim() != "relative_file_paths:");
+        lines.next();
+        for line in lines {
+            match line.trim().strip_prefix("- ") {
+                Some(name) => files.push(bag.join(name.trim().trim_matches(['"', '\''].as_ref()))),
+                None => break,
+            }
+        }
+    }
+    if files.is_empty() {
+        let entries = std::fs::read_dir(bag).map_err(|e| e.to_string())?;
+        files = entries
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
+            .collect();
+        let split = |p: &std::path::PathBuf| {
+            let stem = p
+                .file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_default();
+            let n = stem.rsplit('_').next().and_then(|n| n.parse::<u64>().ok());
+            (n, stem)
+        };
+        files.sort_by_key(split);
+    }
+    if files.is_empty() {
+        return Err("a folder without metadata.yaml or *.mcap files: not a rosbag2 bag".into());
+    }
+    if let Some(missing) = files.iter().find(|f| !f.is_file()) {
+        return Err(format!(
+            "metadata.yaml lists {}, which is not there",
+            missing.display()
+        ));
+    }
+    Ok(files)
+}
+
+/// Converts the bag at `bag` (an MCAP file or a rosbag2 folder) with `mapping` into one episode (URDF not attached) and a report.
 /// `kinematics` places a `[tcp] link` (the CLI passes the robot's URDF); without it such a
 /// mapping is refused.
 pub fn import_ros2(
@@ -30,7 +91,7 @@ pub fn import_ros2(
         path: bag.to_path_buf(),
         problem,
     };
-    let bytes = std::fs::read(bag).map_err(|e| bag_err(e.to_string()))?;
+    let files = bag_files(bag).map_err(bag_err)?;
     let mut report = Ros2Report::default();
     let mut tf = TfTree::default();
     let mut joints: Vec<(u64, JointStateMsg)> = Vec::new();
@@ -54,121 +115,124 @@ pub fn import_ros2(
         })
     };
     let mut problem: Option<String> = None;
-    crate::format::read::scan_messages(
-        bag,
-        &bytes,
-        |p| profile = Some(p.to_string()),
-        |m| {
-            if problem.is_some() {
-                return;
+    let mut on_profile = |p: &str| profile = Some(p.to_string());
+    let mut on_message = |m: crate::format::read::MessageView<'_>| {
+        if problem.is_some() {
+            return;
+        }
+        seen_topics.insert(m.topic.to_string(), m.schema_name.to_string());
+        if m.message_encoding != "cdr" {
+            *report
+                .skipped_types
+                .entry(format!("{} ({})", m.schema_name, m.message_encoding))
+                .or_default() += 1;
+            return;
+        }
+        let stamp_or = |h: &Header| {
+            if h.stamp.ns() > 0 {
+                h.stamp.ns()
+            } else {
+                m.log_time
             }
-            seen_topics.insert(m.topic.to_string(), m.schema_name.to_string());
-            if m.message_encoding != "cdr" {
-                *report
-                    .skipped_types
-                    .entry(format!("{} ({})", m.schema_name, m.message_encoding))
-                    .or_default() += 1;
-                return;
+        };
+        let fail = |what: &str, e: String| {
+            format!(
+                "{} ({}) at log time {} ns: {what}: {e}",
+                m.topic, m.schema_name, m.log_time
+            )
+        };
+        let result: Result<(), String> = (|| {
+            if mapping.keyframes.topic.as_deref() == Some(m.topic) {
+                keyframe_topic.push(m.log_time);
+                return Ok(());
             }
-            let stamp_or = |h: &Header| {
-                if h.stamp.ns() > 0 {
-                    h.stamp.ns()
-                } else {
-                    m.log_time
+            match m.schema_name {
+                "tf2_msgs/msg/TFMessage" | "tf2_msgs/TFMessage" => {
+                    let msg: TfMessage = decode(m.data).map_err(|e| fail("decode", e))?;
+                    tf.add(&msg, m.topic == "/tf_static");
                 }
-            };
-            let fail = |what: &str, e: String| {
-                format!(
-                    "{} ({}) at log time {} ns: {what}: {e}",
-                    m.topic, m.schema_name, m.log_time
-                )
-            };
-            let result: Result<(), String> = (|| {
-                if mapping.keyframes.topic.as_deref() == Some(m.topic) {
-                    keyframe_topic.push(m.log_time);
-                    return Ok(());
+                "sensor_msgs/msg/JointState" | "sensor_msgs/JointState"
+                    if m.topic == mapping.joint_states =>
+                {
+                    let msg: JointStateMsg = decode(m.data).map_err(|e| fail("decode", e))?;
+                    joints.push((stamp_or(&msg.header), msg));
                 }
-                match m.schema_name {
-                    "tf2_msgs/msg/TFMessage" | "tf2_msgs/TFMessage" => {
-                        let msg: TfMessage = decode(m.data).map_err(|e| fail("decode", e))?;
-                        tf.add(&msg, m.topic == "/tf_static");
-                    }
-                    "sensor_msgs/msg/JointState" | "sensor_msgs/JointState"
-                        if m.topic == mapping.joint_states =>
-                    {
-                        let msg: JointStateMsg = decode(m.data).map_err(|e| fail("decode", e))?;
-                        joints.push((stamp_or(&msg.header), msg));
-                    }
-                    "geometry_msgs/msg/PoseStamped" | "geometry_msgs/PoseStamped"
-                        if mapping.tcp.topic.as_deref() == Some(m.topic) =>
-                    {
-                        let msg: PoseStamped = decode(m.data).map_err(|e| fail("decode", e))?;
-                        let pose = pose_of(&msg.pose.position, &msg.pose.orientation)
-                            .ok_or_else(|| fail("pose", "non-finite or zero quaternion".into()))?;
-                        tcp_poses.push((stamp_or(&msg.header), (msg.header.frame_id, pose)));
-                    }
-                    "std_msgs/msg/Bool" | "std_msgs/Bool"
-                        if mapping.gripper.topic.as_deref() == Some(m.topic) =>
-                    {
-                        let v: bool = decode(m.data).map_err(|e| fail("decode", e))?;
-                        gripper_topic.push((m.log_time, if v { 1.0 } else { 0.0 }));
-                    }
-                    "std_msgs/msg/Float64" | "std_msgs/Float64"
-                        if mapping.gripper.topic.as_deref() == Some(m.topic) =>
-                    {
-                        let v: f64 = decode(m.data).map_err(|e| fail("decode", e))?;
-                        gripper_topic.push((
-                            m.log_time,
-                            if v > mapping.gripper.open_above {
-                                1.0
-                            } else {
-                                0.0
-                            },
-                        ));
-                    }
-                    "sensor_msgs/msg/CameraInfo" | "sensor_msgs/CameraInfo" => {
-                        if let Some(c) = mapping.cameras.iter().find(|c| c.camera_info == m.topic) {
-                            let msg: CameraInfo = decode(m.data).map_err(|e| fail("decode", e))?;
-                            infos
-                                .entry(c.name.clone())
-                                .or_default()
-                                .push((stamp_or(&msg.header), msg));
-                        }
-                    }
-                    "sensor_msgs/msg/Image" | "sensor_msgs/Image" => {
-                        if let Some((c, _)) = camera_of(m.topic) {
-                            let msg: Image = decode(m.data).map_err(|e| fail("decode", e))?;
-                            let f =
-                                decode_image(&msg, c.depth_scale).map_err(|e| fail("image", e))?;
-                            frames
-                                .entry(c.name.clone())
-                                .or_default()
-                                .push((stamp_or(&msg.header), f));
-                        }
-                    }
-                    "sensor_msgs/msg/CompressedImage" | "sensor_msgs/CompressedImage" => {
-                        if let Some((c, depth)) = camera_of(m.topic) {
-                            let msg: CompressedImage =
-                                decode(m.data).map_err(|e| fail("decode", e))?;
-                            let f = decode_compressed(&msg, depth, c.depth_scale)
-                                .map_err(|e| fail("image", e))?;
-                            frames
-                                .entry(c.name.clone())
-                                .or_default()
-                                .push((stamp_or(&msg.header), f));
-                        }
-                    }
-                    other => {
-                        *report.skipped_types.entry(other.to_string()).or_default() += 1;
+                "geometry_msgs/msg/PoseStamped" | "geometry_msgs/PoseStamped"
+                    if mapping.tcp.topic.as_deref() == Some(m.topic) =>
+                {
+                    let msg: PoseStamped = decode(m.data).map_err(|e| fail("decode", e))?;
+                    let pose = pose_of(&msg.pose.position, &msg.pose.orientation)
+                        .ok_or_else(|| fail("pose", "non-finite or zero quaternion".into()))?;
+                    tcp_poses.push((stamp_or(&msg.header), (msg.header.frame_id, pose)));
+                }
+                "std_msgs/msg/Bool" | "std_msgs/Bool"
+                    if mapping.gripper.topic.as_deref() == Some(m.topic) =>
+                {
+                    let v: bool = decode(m.data).map_err(|e| fail("decode", e))?;
+                    gripper_topic.push((m.log_time, if v { 1.0 } else { 0.0 }));
+                }
+                "std_msgs/msg/Float64" | "std_msgs/Float64"
+                    if mapping.gripper.topic.as_deref() == Some(m.topic) =>
+                {
+                    let v: f64 = decode(m.data).map_err(|e| fail("decode", e))?;
+                    gripper_topic.push((
+                        m.log_time,
+                        if v > mapping.gripper.open_above {
+                            1.0
+                        } else {
+                            0.0
+                        },
+                    ));
+                }
+                "sensor_msgs/msg/CameraInfo" | "sensor_msgs/CameraInfo" => {
+                    if let Some(c) = mapping.cameras.iter().find(|c| c.camera_info == m.topic) {
+                        let msg: CameraInfo = decode(m.data).map_err(|e| fail("decode", e))?;
+                        infos
+                            .entry(c.name.clone())
+                            .or_default()
+                            .push((stamp_or(&msg.header), msg));
                     }
                 }
-                Ok(())
-            })();
-            if let Err(e) = result {
-                problem = Some(e);
+                "sensor_msgs/msg/Image" | "sensor_msgs/Image" => {
+                    if let Some((c, _)) = camera_of(m.topic) {
+                        let msg: Image = decode(m.data).map_err(|e| fail("decode", e))?;
+                        let f = decode_image(&msg, c.depth_scale).map_err(|e| fail("image", e))?;
+                        frames
+                            .entry(c.name.clone())
+                            .or_default()
+                            .push((stamp_or(&msg.header), f));
+                    }
+                }
+                "sensor_msgs/msg/CompressedImage" | "sensor_msgs/CompressedImage" => {
+                    if let Some((c, depth)) = camera_of(m.topic) {
+                        let msg: CompressedImage = decode(m.data).map_err(|e| fail("decode", e))?;
+                        let f = decode_compressed(&msg, depth, c.depth_scale)
+                            .map_err(|e| fail("image", e))?;
+                        frames
+                            .entry(c.name.clone())
+                            .or_default()
+                            .push((stamp_or(&msg.header), f));
+                    }
+                }
+                other => {
+                    *report.skipped_types.entry(other.to_string()).or_default() += 1;
+                }
             }
-        },
-    )?;
+            Ok(())
+        })();
+        if let Err(e) = result {
+            problem = Some(e);
+        }
+    };
+    // A rosbag2 folder's split files are read one after the other, in recording order.
+    for file in &files {
+        let bytes = std::fs::read(file).map_err(|e| Ros2Error::Bag {
+            path: file.clone(),
+            problem: e.to_string(),
+        })?;
+        crate::format::read::scan_messages(file, &bytes, &mut on_profile, &mut on_message)?;
+    }
+    drop(on_message);
     if let Some(p) = problem {
         return Err(bag_err(p));
     }
