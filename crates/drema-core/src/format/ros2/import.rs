@@ -232,7 +232,6 @@ pub fn import_ros2(
         })?;
         crate::format::read::scan_messages(file, &bytes, &mut on_profile, &mut on_message)?;
     }
-    drop(on_message);
     if let Some(p) = problem {
         return Err(bag_err(p));
     }
