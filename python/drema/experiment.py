@@ -621,20 +621,15 @@ def report(summary: dict[str, Any], command: str, wall_s: float) -> str:
     ]
     for policy in s["policies"]:
         ts = [t for p, t in train if p == policy]
-        episodes = sum(
-            r[pl]["episodes"]
+        evaluations = [
+            r[pl]
             for r in summary["rows"]
             if r["policy"] == policy
             for pl in ("ood", "id")
             if pl in r
-        )
-        seconds = sum(
-            r[pl]["eval_s"]
-            for r in summary["rows"]
-            if r["policy"] == policy
-            for pl in ("ood", "id")
-            if pl in r
-        )
+        ]
+        episodes = sum(e["episodes"] for e in evaluations)
+        seconds = sum(e["eval_s"] for e in evaluations)
         if ts:
             rate = s["steps"] * s["batch_size"] / (sum(ts) / len(ts))
             c_rows = [
@@ -737,7 +732,7 @@ def run(s: Settings, out: Path, command: str) -> dict[str, Any]:
             log(f"{task}: every cell is done")
             continue
         caches = t.caches()
-        demos = sorted((out / task / "demos").glob("*.mcap"))
+        demos = t.demos()  # done already: the recorded files
         first = KeyframeDataset(demos[:1])
         meta = {
             "cameras": first.cameras,

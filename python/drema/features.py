@@ -16,6 +16,7 @@ the live observation with the same functions.
 
 from __future__ import annotations
 
+import os
 import re
 import zlib
 from collections.abc import Sequence
@@ -78,6 +79,7 @@ class FeatureCache:
     def __init__(self, tensors: dict[str, Any], files: list[str]) -> None:
         self.tensors = tensors
         self.files = files
+        self._conditioning: torch.Tensor | None = None
 
     @classmethod
     def of(
@@ -150,8 +152,6 @@ class FeatureCache:
 
     def save(self, path: str) -> None:
         """Writes the cache (torch.save; temporary file, then rename)."""
-        import os
-
         tmp = f"{path}.tmp"
         torch.save({"tensors": self.tensors, "files": self.files}, tmp)
         os.replace(tmp, path)
@@ -162,9 +162,12 @@ class FeatureCache:
         return cls(data["tensors"], data["files"])
 
     def conditioning(self, rows: torch.Tensor) -> torch.Tensor:
-        """:func:`conditioning` of the rows ``rows``."""
-        texts = [self.tensors["instructions"][i] for i in rows.tolist()]
-        return conditioning(self.tensors["state"][rows], self.tensors["keyframe"][rows], texts)
+        """:func:`conditioning` of the rows ``rows`` (computed for every row once, on first use:
+        training asks for it every step)."""
+        if self._conditioning is None:
+            t = self.tensors
+            self._conditioning = conditioning(t["state"], t["keyframe"], t["instructions"])
+        return self._conditioning[rows]
 
 
 __all__ = [
