@@ -95,12 +95,14 @@ def tcp_at(t: float) -> tuple[float, float, float]:
     return (0.4 + 0.1 * t, 0.0, 0.3 - 0.05 * t)
 
 
-def write_bag(path, *, keyframe_topic: bool, skipped: bool = True) -> dict:
+def write_bag(
+    path, *, keyframe_topic: bool, skipped: bool = True, chunk_size: int = 1 << 20
+) -> dict:
     """A 4 s recording at 50 Hz: the arm moves, rests at 1.5 s, the gripper closes at 2 s, it
     moves again and rests at the end. Returns the ground truth."""
     truth = {"images": {}, "depths": {}}
     with open(path, "wb") as f:
-        w = Writer(f)
+        w = Writer(f, chunk_size=chunk_size)
         s = {n: w.register_msgdef(n.replace("/", "/msg/"), msgdef(n)) for n in DEPS}
         static = {
             "transforms": [
@@ -493,3 +495,55 @@ def test_a_rosbag2_folder_that_is_not_readable_says_why(tmp_path):
     empty.mkdir()
     r = run_import(tmp_path, empty, mapping)
     assert r.returncode != 0 and "not a rosbag2 bag" in r.stderr
+
+
+def top_level_records(data: bytes) -> list[tuple[int, int, int]]:
+    """(opcode, offset, length with its 9-byte prefix) of every top-level MCAP record."""
+    import struct
+
+    out, pos = [], 8
+    while pos + 9 <= len(data):
+        op, n = struct.unpack_from("<BQ", data, pos)
+        out.append((op, pos, 9 + n))
+        pos += 9 + n
+    return out
+
+
+def test_a_bag_cut_off_mid_chunk_is_read_up_to_its_last_complete_chunk(tmp_path):
+    from mcap.exceptions import McapError
+    from mcap.stream_reader import StreamReader
+
+    whole = tmp_path / "whole.mcap"
+    write_bag(whole, keyframe_topic=False, skipped=False, chunk_size=16_000)
+    data = whole.read_bytes()
+    chunks = [(at, n) for op, at, n in top_level_records(data) if op == 0x06]
+    assert len(chunks) >= 6, len(chunks)
+    # The battery died 60 % into a chunk two thirds of the way through the recording.
+    at, n = chunks[len(chunks) * 2 // 3]
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: at + n * 6 // 10])
+    # What the Python mcap reader gets from the same file before it stops.
+    survived = {"/joint_states": 0}
+    with open(cut, "rb") as f:
+        try:
+            for record in StreamReader(f).records:
+                if type(record).__name__ == "Channel":
+                    survived.setdefault(record.id, record.topic)
+                if type(record).__name__ == "Message":
+                    if survived.get(record.channel_id) == "/joint_states":
+                        survived["/joint_states"] += 1
+        except (McapError, EOFError, ValueError):
+            pass
+    kept = survived["/joint_states"]
+    assert 0 < kept < 201
+    r = run_import(tmp_path, cut, MAP.replace("{extra}", ""))
+    assert r.returncode == 0, r.stderr
+    assert "cut.mcap was cut off (no footer)" in r.stderr, r.stderr
+    assert "lost: the cut chunk, log times" in r.stderr and "decoded from its" in r.stderr, r.stderr
+    ep = drema.read_episode(tmp_path / "demos" / "cut.mcap")
+    assert len(ep.step_time_ns) == kept
+    # Keyframes are discovered in what was recovered; the last one is its last joint state.
+    assert int(ep.keyframe_time_ns[-1]) == int(ep.step_time_ns[-1])
+    # The complete file reads without a warning.
+    r = run_import(tmp_path, whole, MAP.replace("{extra}", ""))
+    assert r.returncode == 0 and "cut off" not in r.stderr, r.stderr

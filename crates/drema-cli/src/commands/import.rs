@@ -49,6 +49,9 @@ pub(crate) fn ros2(bag: &Path, map: &Path, out: &Path, urdf: Option<&Path>) -> a
             "warning: skipped {n} message(s) of type {ty} (a type or topic the mapping does not use)"
         );
     }
+    for (file, t) in &report.truncated {
+        eprintln!("warning: {}", truncation_warning(file, t));
+    }
     for (_, camera, what) in &report.unmatched {
         eprintln!("warning: camera {camera}, {what}: no observation written there");
     }
@@ -76,4 +79,36 @@ pub(crate) fn ros2(bag: &Path, map: &Path, out: &Path, urdf: Option<&Path>) -> a
             .join(", ")
     );
     Ok(())
+}
+
+/// The warning for a bag file that was cut off and read up to its last complete record.
+fn truncation_warning(file: &Path, t: &drema_core::format::Truncation) -> String {
+    let start = t.kept_span_ns.map_or(0, |s| s.0);
+    let secs = |ns: u64| ns.saturating_sub(start) as f64 * 1e-9;
+    let head = format!(
+        "{} was cut off (no footer): read up to its last complete record, {} of {} bytes, {} \
+         messages",
+        file.display(),
+        t.readable_bytes,
+        t.file_bytes,
+        t.kept_messages
+    );
+    if !t.in_data {
+        return format!("{head}; the cut fell in the summary (indexes only): no message lost");
+    }
+    match (t.lost_span_ns, t.estimated_lost()) {
+        (Some((a, b)), Some(estimate)) => format!(
+            "{head}; lost: the cut chunk, log times {:.3}–{:.3} s after the first message: \
+             about {estimate} messages at the recording's rate ({} of them decoded from its \
+             surviving bytes)",
+            secs(a),
+            secs(b),
+            t.lost_messages_at_least
+        ),
+        _ => format!(
+            "{head}; lost: the record cut at byte {} (at least {} messages), and whatever \
+             followed it",
+            t.readable_bytes, t.lost_messages_at_least
+        ),
+    }
 }

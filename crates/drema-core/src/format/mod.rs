@@ -4,6 +4,7 @@
 
 mod read;
 mod records;
+mod recover;
 pub mod ros2;
 mod summary;
 mod write;
@@ -16,6 +17,7 @@ pub use records::{
     KEYFRAME_SCHEMA, KeyframeRecord, OBJECT_STATES_SCHEMA, ObjectStatesRecord, json_schema_of,
     record_schemas,
 };
+pub use recover::Truncation;
 pub use summary::{CameraSummary, EpisodeSummary, KeyframeSummary, TopicSummary};
 pub use write::{WriteOptions, write_episode, write_episode_to};
 

@@ -88,6 +88,17 @@ enum Item<'a> {
 fn scan(
     path: &Path,
     bytes: &[u8],
+    visit: impl FnMut(Item<'_>) -> Result<(), FormatError>,
+) -> Result<(), FormatError> {
+    scan_with(path, bytes, false, visit)
+}
+
+/// [`scan`], where `cut` says the bytes end after a complete record but before the footer (a
+/// recovered prefix of a cut-off file).
+fn scan_with(
+    path: &Path,
+    bytes: &[u8],
+    cut: bool,
     mut visit: impl FnMut(Item<'_>) -> Result<(), FormatError>,
 ) -> Result<(), FormatError> {
     use mcap::records::Record;
@@ -96,6 +107,7 @@ fn scan(
     let mut reader = LinearReader::new_with_options(
         LinearReaderOptions::default()
             .with_prevalidate_chunk_crcs(true)
+            .with_skip_end_magic(cut)
             .with_record_length_limit(MAX_CHUNK_BYTES as usize),
     );
     let mut rest = bytes;
@@ -169,31 +181,54 @@ pub(crate) struct MessageView<'a> {
 }
 
 /// Every message of an in-memory MCAP file in file order, with the same damage checks as the
-/// episode reader; `profile` gets the header's profile.
+/// episode reader; `profile` gets the header's profile. With `recover`, a file cut off before
+/// its footer (a recorder killed mid-chunk) is read up to its last complete record, as
+/// `mcap recover` does, and what was lost is returned; without it such a file is refused.
 pub(crate) fn scan_messages(
     path: &Path,
     bytes: &[u8],
+    recover: bool,
     mut profile: impl FnMut(&str),
     mut message: impl FnMut(MessageView<'_>),
-) -> Result<(), FormatError> {
-    scan(path, bytes, |item| {
+) -> Result<Option<super::recover::Truncation>, FormatError> {
+    let mut truncation = if recover {
+        super::recover::find_cut(bytes, MAX_CHUNK_BYTES + 1024)
+    } else {
+        None
+    };
+    let readable = truncation
+        .as_ref()
+        .map_or(bytes, |t| &bytes[..t.readable_bytes as usize]);
+    let (mut count, mut span) = (0u64, None::<(u64, u64)>);
+    scan_with(path, readable, truncation.is_some(), |item| {
         match item {
             Item::Profile(p) => profile(&p),
             Item::Message {
                 channel,
                 log_time,
                 data,
-            } => message(MessageView {
-                topic: &channel.topic,
-                schema_name: &channel.schema_name,
-                message_encoding: &channel.message_encoding,
-                log_time,
-                data,
-            }),
+            } => {
+                count += 1;
+                span = Some(span.map_or((log_time, log_time), |(a, b)| {
+                    (a.min(log_time), b.max(log_time))
+                }));
+                message(MessageView {
+                    topic: &channel.topic,
+                    schema_name: &channel.schema_name,
+                    message_encoding: &channel.message_encoding,
+                    log_time,
+                    data,
+                })
+            }
             _ => {}
         }
         Ok(())
-    })
+    })?;
+    if let Some(t) = &mut truncation {
+        t.kept_messages = count;
+        t.kept_span_ns = span;
+    }
+    Ok(truncation)
 }
 
 impl EpisodeReader {

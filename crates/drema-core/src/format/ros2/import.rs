@@ -230,7 +230,16 @@ pub fn import_ros2(
             path: file.clone(),
             problem: e.to_string(),
         })?;
-        crate::format::read::scan_messages(file, &bytes, &mut on_profile, &mut on_message)?;
+        // A cut-off recording is read up to its last complete chunk; what was lost is reported.
+        if let Some(t) = crate::format::read::scan_messages(
+            file,
+            &bytes,
+            true,
+            &mut on_profile,
+            &mut on_message,
+        )? {
+            report.truncated.push((file.clone(), t));
+        }
     }
     if let Some(p) = problem {
         return Err(bag_err(p));

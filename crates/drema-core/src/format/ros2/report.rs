@@ -39,4 +39,7 @@ pub struct Ros2Report {
     pub keyframe_times: Vec<u64>,
     /// Whether the keyframes came from the bag's keyframe topic (else discovered).
     pub explicit_keyframes: bool,
+    /// Files of the bag that were cut off (no footer) and read up to their last complete
+    /// record, with what was lost.
+    pub truncated: Vec<(PathBuf, crate::format::Truncation)>,
 }
