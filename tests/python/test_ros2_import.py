@@ -13,74 +13,7 @@ import pytest
 from conftest import drema_cli
 from mcap_ros2.writer import Writer
 from PIL import Image
-
-SEP = "\n" + "=" * 80 + "\n"
-
-# The ROS 2 (Humble) message definitions, in the concatenated form rosbag2 stores.
-DEFS = {
-    "builtin_interfaces/Time": "int32 sec\nuint32 nanosec",
-    "std_msgs/Header": "builtin_interfaces/Time stamp\nstring frame_id",
-    "sensor_msgs/Image": "std_msgs/Header header\nuint32 height\nuint32 width\nstring encoding\n"
-    "uint8 is_bigendian\nuint32 step\nuint8[] data",
-    "sensor_msgs/CompressedImage": "std_msgs/Header header\nstring format\nuint8[] data",
-    "sensor_msgs/RegionOfInterest": "uint32 x_offset\nuint32 y_offset\nuint32 height\n"
-    "uint32 width\nbool do_rectify",
-    "sensor_msgs/CameraInfo": "std_msgs/Header header\nuint32 height\nuint32 width\n"
-    "string distortion_model\nfloat64[] d\nfloat64[9] k\nfloat64[9] r\nfloat64[12] p\n"
-    "uint32 binning_x\nuint32 binning_y\nsensor_msgs/RegionOfInterest roi",
-    "sensor_msgs/JointState": "std_msgs/Header header\nstring[] name\nfloat64[] position\n"
-    "float64[] velocity\nfloat64[] effort",
-    "geometry_msgs/Vector3": "float64 x\nfloat64 y\nfloat64 z",
-    "geometry_msgs/Quaternion": "float64 x 0\nfloat64 y 0\nfloat64 z 0\nfloat64 w 1",
-    "geometry_msgs/Transform": "Vector3 translation\nQuaternion rotation",
-    "geometry_msgs/TransformStamped": "std_msgs/Header header\nstring child_frame_id\n"
-    "Transform transform",
-    "tf2_msgs/TFMessage": "geometry_msgs/TransformStamped[] transforms",
-    "geometry_msgs/Point": "float64 x\nfloat64 y\nfloat64 z",
-    "geometry_msgs/Pose": "Point position\nQuaternion orientation",
-    "geometry_msgs/PoseStamped": "std_msgs/Header header\nPose pose",
-    "std_msgs/Empty": "",
-    "diagnostic_msgs/KeyValue": "string key\nstring value",
-}
-DEPS = {
-    "sensor_msgs/Image": ["std_msgs/Header", "builtin_interfaces/Time"],
-    "sensor_msgs/CompressedImage": ["std_msgs/Header", "builtin_interfaces/Time"],
-    "sensor_msgs/CameraInfo": [
-        "std_msgs/Header",
-        "builtin_interfaces/Time",
-        "sensor_msgs/RegionOfInterest",
-    ],
-    "sensor_msgs/JointState": ["std_msgs/Header", "builtin_interfaces/Time"],
-    "tf2_msgs/TFMessage": [
-        "geometry_msgs/TransformStamped",
-        "std_msgs/Header",
-        "builtin_interfaces/Time",
-        "geometry_msgs/Transform",
-        "geometry_msgs/Vector3",
-        "geometry_msgs/Quaternion",
-    ],
-    "geometry_msgs/PoseStamped": [
-        "std_msgs/Header",
-        "builtin_interfaces/Time",
-        "geometry_msgs/Pose",
-        "geometry_msgs/Point",
-        "geometry_msgs/Quaternion",
-    ],
-    "std_msgs/Empty": [],
-    "diagnostic_msgs/KeyValue": [],
-}
-
-
-def msgdef(name: str) -> str:
-    text = DEFS[name]
-    for dep in DEPS[name]:
-        text += SEP + f"MSG: {dep}\n" + DEFS[dep]
-    return text
-
-
-def stamp(t_ns: int) -> dict:
-    return {"stamp": {"sec": t_ns // 10**9, "nanosec": t_ns % 10**9}}
-
+from ros2msgs import DEPS, msgdef, stamp
 
 JOINTS = [f"panda_joint{i}" for i in range(1, 8)] + ["panda_finger_joint1"]
 FX, FY, CX, CY, W, H = 40.0, 41.0, 15.5, 11.0, 32, 24
@@ -99,7 +32,7 @@ def write_bag(
     path, *, keyframe_topic: bool, skipped: bool = True, chunk_size: int = 1 << 20
 ) -> dict:
     """A 4 s recording at 50 Hz: the arm moves, rests at 1.5 s, the gripper closes at 2 s, it
-    moves again and rests at the end. Returns the ground truth."""
+    moves again at 2.52 s and rests from 3.5 s to the end. Returns the ground truth."""
     truth = {"images": {}, "depths": {}}
     with open(path, "wb") as f:
         w = Writer(f, chunk_size=chunk_size)
@@ -128,9 +61,9 @@ def write_bag(
         for i in range(201):
             t = i * 0.02
             t_ns = int(round(t * 1e9)) + 10**9
-            # Joint 1 moves in [0, 1.5) s and [2.5, 3.5) s, at rest otherwise.
-            moving = t < 1.5 or 2.5 <= t < 3.5
-            q1 = min(t, 1.5) + max(0.0, min(t, 3.5) - 2.5)
+            # Joint 1 moves in [0, 1.5) s and [2.52, 3.5) s, at rest otherwise.
+            moving = t < 1.5 or 2.52 - 1e-9 <= t < 3.5
+            q1 = min(t, 1.5) + max(0.0, min(t, 3.5) - 2.52)
             finger = 0.04 if t < 2.0 else 0.01
             js = {
                 "header": {**stamp(t_ns), "frame_id": ""},
@@ -280,20 +213,21 @@ def test_a_keyframe_less_bag_becomes_an_episode_with_discovered_keyframes(tmp_pa
     ep = drema.read_episode(tmp_path / "demos" / "demo.mcap")
     assert ep.task == "slide_block" and ep.robot_urdf and "panda" in ep.robot_urdf
     secs = [(int(t) - 10**9) / 1e9 for t in ep.keyframe_time_ns]
-    # Rest at 1.5 s, the gripper closes at 2.0 s, rest at 3.5 s, the end at 4.0 s.
-    assert [round(x, 2) for x in secs] == [1.5, 2.0, 3.5, 4.0], secs
-    assert list(ep.keyframe_gripper_open) == [True, False, False, False]
+    # The rest 1.5–2.5 s with the gripper closing at 2.0 s is one keyframe (the grasp), at the
+    # rest's last state; the rest from 3.5 s is the end at 4.0 s.
+    assert [round(x, 2) for x in secs] == [2.5, 4.0], secs
+    assert list(ep.keyframe_gripper_open) == [False, False]
     # Each keyframe's TCP pose is /tf's panda_hand_tcp at that time (180° about y).
     for x, pose in zip(secs, ep.keyframe_t_world_tcp):
         assert np.allclose(pose[:3, 3], tcp_at(x), atol=1e-9)
         assert np.allclose(pose[:3, :3], np.diag([-1.0, 1.0, -1.0]), atol=1e-9)
     # Every joint state is a step, with its values.
     assert len(ep.step_time_ns) == 201 and ep.joint_names == JOINTS
-    assert np.isclose(ep.joint_positions[-1, 0], 2.5)
+    assert np.isclose(ep.joint_positions[-1, 0], 2.48)
     assert np.isclose(ep.joint_positions[-1, 7], 0.01)
-    # The camera: the start and 4 keyframes, each paired with the frame 3 ms later.
+    # The camera: the start and 2 keyframes, each paired with the frame 3 ms later.
     front = ep.cameras["front"]
-    assert len(front.time_ns) == 5
+    assert len(front.time_ns) == 3
     for t, rgb, depth in zip(front.time_ns, front.rgb, front.depth):
         match = min(truth["depths"], key=lambda c: abs(c - int(t)))
         assert abs(match - int(t)) <= 3_000_000
@@ -379,7 +313,7 @@ def test_frames_without_a_match_are_reported_not_paired(tmp_path):
     # 2 ms is tighter than the camera's 3 ms offset: nothing may be paired.
     r = run_import(tmp_path, bag, MAP.replace("{extra}", "").replace("0.02\n", "0.002\n"))
     assert r.returncode == 0, r.stderr
-    assert r.stderr.count("no colour frame within 0.002 s") == 5, r.stderr
+    assert r.stderr.count("no colour frame within 0.002 s") == 3, r.stderr
     ep = drema.read_episode(tmp_path / "demos" / "tight.mcap")
     assert "front" not in ep.cameras or len(ep.cameras["front"].time_ns) == 0
 

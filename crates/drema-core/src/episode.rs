@@ -124,6 +124,9 @@ pub struct EpisodeMetadata {
     pub format_version: crate::format::FormatVersion,
     /// What each instance-mask label means: label → object name (0, background, is implicit).
     pub mask_labels: BTreeMap<u16, String>,
+    /// Why each keyframe was chosen (one per keyframe, e.g. `gripper closed`, `rest after
+    /// motion`), when the keyframes were discovered from a recording; empty otherwise.
+    pub keyframe_reasons: Vec<String>,
 }
 
 impl EpisodeMetadata {
@@ -140,6 +143,7 @@ impl EpisodeMetadata {
             drema_version: crate::VERSION.to_string(),
             format_version: crate::format::FORMAT_VERSION,
             mask_labels: BTreeMap::new(),
+            keyframe_reasons: Vec::new(),
         }
     }
 }

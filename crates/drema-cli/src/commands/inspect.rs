@@ -113,7 +113,7 @@ fn summary_text(s: &EpisodeSummary) -> String {
         let [x, y, z] = k.ee_pose.position;
         let _ = writeln!(
             out,
-            "  #{:<3} t={:>7.3} s  tcp ({x:+.3}, {y:+.3}, {z:+.3}) m  gripper {}{}",
+            "  #{:<3} t={:>7.3} s  tcp ({x:+.3}, {y:+.3}, {z:+.3}) m  gripper {}{}{}",
             k.index,
             k.time_s,
             if k.gripper_open { "open" } else { "closed" },
@@ -121,7 +121,10 @@ fn summary_text(s: &EpisodeSummary) -> String {
                 "  (ignore collisions)"
             } else {
                 ""
-            }
+            },
+            k.reason
+                .as_deref()
+                .map_or(String::new(), |r| format!("  — {r}"))
         );
     }
     out

@@ -840,9 +840,16 @@ fn parse_metadata(
         .transpose()
         .map_err(|e| bad("mask_labels", e.to_string()))?
         .unwrap_or_default();
+    let keyframe_reasons = map
+        .get("keyframe_reasons")
+        .map(|s| serde_json::from_str::<Vec<String>>(s))
+        .transpose()
+        .map_err(|e| bad("keyframe_reasons", e.to_string()))?
+        .unwrap_or_default();
     Ok(EpisodeMetadata {
         kind,
         mask_labels,
+        keyframe_reasons,
         task: get("task")?.clone(),
         instruction: map.get("instruction").cloned().unwrap_or_default(),
         variation,

@@ -57,6 +57,9 @@ pub struct KeyframeSummary {
     pub gripper_open: bool,
     /// Motion may ignore collisions.
     pub ignore_collisions: bool,
+    /// Why it was chosen, when it was discovered from a recording (`gripper closed`, …).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub reason: Option<String>,
 }
 
 /// What `inspect` reports about an episode file. Building it decodes the whole file, so a
@@ -136,12 +139,14 @@ impl EpisodeSummary {
             keyframes: episode
                 .keyframes
                 .iter()
-                .map(|k| KeyframeSummary {
+                .enumerate()
+                .map(|(i, k)| KeyframeSummary {
                     index: k.index,
                     time_s: k.time_ns.saturating_sub(start) as f64 * 1e-9,
                     ee_pose: PoseRecord::from_pose(&k.action.t_world_tcp),
                     gripper_open: k.action.gripper_open,
                     ignore_collisions: k.action.ignore_collisions,
+                    reason: episode.metadata.keyframe_reasons.get(i).cloned(),
                 })
                 .collect(),
         })

@@ -364,6 +364,12 @@ fn metadata_map(episode: &Episode) -> BTreeMap<String, String> {
             serde_json::to_string(&m.mask_labels).expect("a label map serialises"),
         );
     }
+    if !m.keyframe_reasons.is_empty() {
+        map.insert(
+            "keyframe_reasons".into(),
+            serde_json::to_string(&m.keyframe_reasons).expect("strings serialise"),
+        );
+    }
     if let Some(e) = m.verification_error {
         map.insert("verification_error".into(), format!("{e:?}"));
     }

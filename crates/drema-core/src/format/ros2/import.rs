@@ -316,27 +316,67 @@ pub fn import_ros2(
         .map(|i| gripper_at(i, times[i]))
         .collect::<Result<_, _>>()
         .map_err(bag_err)?;
-    let key_idx: Vec<usize> = if mapping.keyframes.topic.is_some() {
-        report.explicit_keyframes = true;
-        keyframe_topic
-            .iter()
-            .map(|&t| {
-                nearest(&joints, t)
-                    .filter(|(jt, _)| jt.abs_diff(t) <= tol)
-                    .map(|(jt, _)| times.partition_point(|x| *x < jt))
-                    .ok_or_else(|| {
-                        bag_err(format!(
-                            "keyframe at {t} ns has no joint state within {} s",
-                            mapping.tolerance_s
-                        ))
-                    })
-            })
-            .collect::<Result<_, _>>()?
-    } else {
-        let pos: Vec<Vec<f64>> = joints.iter().map(|(_, j)| j.position.clone()).collect();
-        let vel: Vec<Vec<f64>> = joints.iter().map(|(_, j)| j.velocity.clone()).collect();
-        discover_keyframes(&times, &pos, &vel, &open, &mapping.keyframes)
-    };
+    let (key_idx, reasons): (Vec<usize>, Vec<String>) =
+        if let Some(topic) = &mapping.keyframes.topic {
+            report.explicit_keyframes = true;
+            let idx = keyframe_topic
+                .iter()
+                .map(|&t| {
+                    nearest(&joints, t)
+                        .filter(|(jt, _)| jt.abs_diff(t) <= tol)
+                        .map(|(jt, _)| times.partition_point(|x| *x < jt))
+                        .ok_or_else(|| {
+                            bag_err(format!(
+                                "keyframe at {t} ns has no joint state within {} s",
+                                mapping.tolerance_s
+                            ))
+                        })
+                })
+                .collect::<Result<Vec<_>, _>>()?;
+            let reasons = vec![format!("a message on {topic}"); idx.len()];
+            (idx, reasons)
+        } else {
+            // The arm's joints only: finger motion is not arm motion.
+            let names = &joints[0].1.name;
+            let arm: Vec<String> = match &mapping.keyframes.arm_joints {
+                Some(list) => {
+                    if let Some(missing) = list.iter().find(|j| !names.contains(j)) {
+                        return Err(bag_err(format!(
+                            "[keyframes] arm_joints names {missing:?}, which is not in the joint \
+                         states ({})",
+                            names.join(", ")
+                        )));
+                    }
+                    list.clone()
+                }
+                None => names
+                    .iter()
+                    .filter(|n| Some(*n) != mapping.gripper.joint.as_ref() && !is_gripper_joint(n))
+                    .cloned()
+                    .collect(),
+            };
+            report.arm_joints = arm.clone();
+            let pick = |values: &[f64], names: &[String]| -> Vec<f64> {
+                if values.len() != names.len() {
+                    return Vec::new();
+                }
+                arm.iter()
+                    .filter_map(|a| names.iter().position(|n| n == a).map(|k| values[k]))
+                    .collect()
+            };
+            let pos: Vec<Vec<f64>> = joints
+                .iter()
+                .map(|(_, j)| pick(&j.position, &j.name))
+                .collect();
+            let vel: Vec<Vec<f64>> = joints
+                .iter()
+                .map(|(_, j)| pick(&j.velocity, &j.name))
+                .collect();
+            discover_keyframes(&times, &pos, &vel, &open, &mapping.keyframes)
+                .into_iter()
+                .map(|k| (k.index, k.reason()))
+                .unzip()
+        };
     if key_idx.is_empty() {
         return Err(bag_err("no keyframes found".into()));
     }
@@ -406,6 +446,7 @@ pub fn import_ros2(
             objects: BTreeMap::new(),
         });
         report.keyframe_times.push(t);
+        episode.metadata.keyframe_reasons.push(reasons[k].clone());
         obs_times.push((Some(k as u32), t));
     }
     for c in &mapping.cameras {

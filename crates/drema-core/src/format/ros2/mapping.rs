@@ -83,10 +83,12 @@ pub(super) fn default_open_above() -> f64 {
     0.5
 }
 
-/// Keyframe discovery (PerAct/ARM): a keyframe where the gripper state changes, and where all
-/// joint speeds fall below `velocity_threshold` (rad/s or m/s) after moving, at least
-/// `min_gap_s` after the previous keyframe; the last joint state is always one. A `topic`
-/// (any message type; each message's log time is a keyframe) overrides discovery.
+/// Keyframe discovery (PerAct/RLBench, [`discover_keyframes`](super::discover_keyframes)): a
+/// keyframe where the gripper state changes, and at the end of every rest (every arm joint
+/// slower than `velocity_threshold`, rad/s or m/s) once the arm moved more than `min_motion`
+/// since the previous keyframe, at least `min_gap_s` after it; the last joint state is always one;
+/// keyframes with no arm motion between them are merged into the later one. A `topic` (any
+/// message type; each message's log time is a keyframe) overrides discovery.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct KeyframeRule {
@@ -98,6 +100,13 @@ pub struct KeyframeRule {
     /// Shortest time between two discovered keyframes, seconds.
     #[serde(default = "default_min_gap")]
     pub min_gap_s: f64,
+    /// Largest arm-joint displacement that is not motion, rad (or m).
+    #[serde(default = "default_min_motion")]
+    pub min_motion: f64,
+    /// The arm's joints, whose motion and rests make keyframes. Default: every joint of the
+    /// joint states except the `[gripper] joint` and finger joints (names containing `finger`,
+    /// `gripper`, `knuckle` or `jaw`, and `drive_joint`).
+    pub arm_joints: Option<Vec<String>>,
 }
 
 impl Default for KeyframeRule {
@@ -106,12 +115,18 @@ impl Default for KeyframeRule {
             topic: None,
             velocity_threshold: default_velocity_threshold(),
             min_gap_s: default_min_gap(),
+            min_motion: default_min_motion(),
+            arm_joints: None,
         }
     }
 }
 
+pub(super) fn default_min_motion() -> f64 {
+    0.01
+}
+
 pub(super) fn default_velocity_threshold() -> f64 {
-    0.02
+    0.1 // RLBench's `keypoint_discovery` (`delta = 0.1` on the joint velocities)
 }
 
 pub(super) fn default_min_gap() -> f64 {

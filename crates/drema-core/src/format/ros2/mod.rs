@@ -26,6 +26,6 @@ mod tests;
 mod tf;
 
 pub use import::import_ros2;
-pub use keyframes::discover_keyframes;
+pub use keyframes::{DiscoveredKeyframe, KeyframeCause, discover_keyframes};
 pub use mapping::{CameraMapping, GripperSource, KeyframeRule, Ros2Mapping, TcpSource};
 pub use report::{Ros2Error, Ros2Report};

@@ -39,6 +39,9 @@ pub struct Ros2Report {
     pub keyframe_times: Vec<u64>,
     /// Whether the keyframes came from the bag's keyframe topic (else discovered).
     pub explicit_keyframes: bool,
+    /// The joints whose motion and rests made discovered keyframes (empty with a keyframe
+    /// topic).
+    pub arm_joints: Vec<String>,
     /// Files of the bag that were cut off (no footer) and read up to their last complete
     /// record, with what was lost.
     pub truncated: Vec<(PathBuf, crate::format::Truncation)>,

@@ -6,9 +6,9 @@ use super::mapping::*;
 use super::messages::*;
 use super::tf::*;
 
-#[test]
-fn keyframes_are_gripper_changes_rests_and_the_end() {
-    // 0–1 s moving, rest 1–2 s (gripper closes at 1.5 s), moving 2–3 s, rest to 4 s.
+/// 0–1 s moving at 0.5 rad/s, rest 1–2 s, moving 2–3 s, rest to 4 s; 10 Hz. Positions and
+/// velocities agree.
+fn two_moves() -> (Vec<u64>, Vec<Vec<f64>>, Vec<Vec<f64>>) {
     let times: Vec<u64> = (0..=40).map(|i| i * 100_000_000).collect();
     let vel: Vec<Vec<f64>> = times
         .iter()
@@ -21,11 +21,6 @@ fn keyframes_are_gripper_changes_rests_and_the_end() {
             }]
         })
         .collect();
-    let pos = vec![vec![0.0]; times.len()];
-    let open: Vec<bool> = times.iter().map(|&t| t < 1_500_000_000).collect();
-    let k = discover_keyframes(&times, &pos, &vel, &open, &KeyframeRule::default());
-    assert_eq!(k, vec![10, 15, 30, 40]);
-    // Without velocities, finite differences of the positions find the same rests.
     let mut q = 0.0;
     let pos: Vec<Vec<f64>> = vel
         .iter()
@@ -34,9 +29,70 @@ fn keyframes_are_gripper_changes_rests_and_the_end() {
             vec![q]
         })
         .collect();
+    (times, pos, vel)
+}
+
+fn indices(k: &[DiscoveredKeyframe]) -> Vec<usize> {
+    k.iter().map(|k| k.index).collect()
+}
+
+#[test]
+fn a_rest_then_a_gripper_change_without_motion_is_one_keyframe() {
+    let (times, pos, vel) = two_moves();
+    // The gripper closes at 1.5 s, in the middle of the first rest.
+    let open: Vec<bool> = times.iter().map(|&t| t < 1_500_000_000).collect();
+    let k = discover_keyframes(&times, &pos, &vel, &open, &KeyframeRule::default());
+    // The rest 1.0–1.9 s and the grasp at 1.5 s are one keyframe, where the arm moves on;
+    // the rest from 3.0 s is the end at 4.0 s.
+    assert_eq!(indices(&k), vec![19, 40]);
+    assert_eq!(
+        k[0].causes,
+        vec![KeyframeCause::GripperClosed, KeyframeCause::Rest]
+    );
+    assert_eq!(
+        k[0].reason(),
+        "gripper closed (merged with: rest after motion; no arm motion between)"
+    );
+    assert_eq!(k[1].causes, vec![KeyframeCause::Rest, KeyframeCause::End]);
+    // Without velocities, finite differences of the positions find the same keyframes.
     let none = vec![Vec::new(); times.len()];
     let k = discover_keyframes(&times, &pos, &none, &open, &KeyframeRule::default());
-    assert_eq!(k, vec![10, 15, 30, 40]);
+    assert_eq!(indices(&k), vec![19, 40]);
+}
+
+#[test]
+fn rests_after_motion_are_keyframes_and_jitter_at_rest_is_not_motion() {
+    let (times, pos, mut vel) = two_moves();
+    // A push: the gripper stays closed throughout.
+    let closed = vec![false; times.len()];
+    // Velocity noise above the threshold while at rest (the positions do not move).
+    for (i, v) in vel.iter_mut().enumerate() {
+        if v[0] == 0.0 && i % 3 == 0 {
+            v[0] = 0.15;
+        }
+    }
+    let k = discover_keyframes(&times, &pos, &vel, &closed, &KeyframeRule::default());
+    // The first rest stretch ends at the first spike (11); the later stretches are no motion.
+    assert_eq!(indices(&k), vec![11, 40], "{k:?}");
+    assert_eq!(k[0].reason(), "rest after motion");
+}
+
+#[test]
+fn two_gripper_changes_without_motion_stay_two_actions() {
+    let (times, pos, vel) = two_moves();
+    // Closes at 1.3 s and reopens at 1.7 s (a regrasp), both during the first rest.
+    let open: Vec<bool> = times
+        .iter()
+        .map(|&t| !(1_300_000_000..1_700_000_000).contains(&t))
+        .collect();
+    let k = discover_keyframes(&times, &pos, &vel, &open, &KeyframeRule::default());
+    // Both changes are actions at the same pose; the second merges with the rest's end at
+    // 1.9 s, where the arm moves on.
+    assert_eq!(indices(&k), vec![13, 19, 40], "{k:?}");
+    assert_eq!(
+        k[1].causes,
+        vec![KeyframeCause::GripperOpened, KeyframeCause::Rest]
+    );
 }
 
 #[test]
