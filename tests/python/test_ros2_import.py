@@ -29,10 +29,17 @@ def tcp_at(t: float) -> tuple[float, float, float]:
 
 
 def write_bag(
-    path, *, keyframe_topic: bool, skipped: bool = True, chunk_size: int = 1 << 20
+    path,
+    *,
+    keyframe_topic: bool,
+    skipped: bool = True,
+    chunk_size: int = 1 << 20,
+    camera_lag_ns: int = 0,
 ) -> dict:
     """A 4 s recording at 50 Hz: the arm moves, rests at 1.5 s, the gripper closes at 2 s, it
-    moves again at 2.52 s and rests from 3.5 s to the end. Returns the ground truth."""
+    moves again at 2.52 s and rests from 3.5 s to the end. `camera_lag_ns`: the camera's
+    header stamps run this far behind the recorder's clock (another machine's clock). Returns
+    the ground truth."""
     truth = {"images": {}, "depths": {}}
     with open(path, "wb") as f:
         w = Writer(f, chunk_size=chunk_size)
@@ -109,7 +116,7 @@ def write_bag(
                     "/cam/color/compressed",
                     s["sensor_msgs/CompressedImage"],
                     {
-                        "header": {**stamp(ct), "frame_id": "cam_optical"},
+                        "header": {**stamp(ct - camera_lag_ns), "frame_id": "cam_optical"},
                         "format": "rgb8; jpeg compressed bgr8",
                         "data": list(buf.getvalue()),
                     },
@@ -120,7 +127,7 @@ def write_bag(
                     "/cam/depth/image_rect_raw",
                     s["sensor_msgs/Image"],
                     {
-                        "header": {**stamp(ct), "frame_id": "cam_optical"},
+                        "header": {**stamp(ct - camera_lag_ns), "frame_id": "cam_optical"},
                         "height": H,
                         "width": W,
                         "encoding": "16UC1",
@@ -133,7 +140,7 @@ def write_bag(
                 truth["images"][ct] = rgb
                 truth["depths"][ct] = depth_mm.astype(np.float64) / 1000.0
                 info = {
-                    "header": {**stamp(ct), "frame_id": "cam_optical"},
+                    "header": {**stamp(ct - camera_lag_ns), "frame_id": "cam_optical"},
                     "height": H,
                     "width": W,
                     "distortion_model": "plumb_bob",
@@ -481,3 +488,43 @@ def test_a_bag_cut_off_mid_chunk_is_read_up_to_its_last_complete_chunk(tmp_path)
     # The complete file reads without a warning.
     r = run_import(tmp_path, whole, MAP.replace("{extra}", ""))
     assert r.returncode == 0 and "cut off" not in r.stderr, r.stderr
+
+
+def test_cameras_sharing_topics_each_get_their_observations(tmp_path):
+    bag = tmp_path / "shared.mcap"
+    write_bag(bag, keyframe_topic=False, skipped=False)
+    # A second camera naming the same colour, depth and camera_info topics (as two consumers
+    # of one RealSense stream do).
+    second = MAP.split("[[cameras]]")[1].replace('name = "front"', 'name = "front_copy"')
+    r = run_import(tmp_path, bag, MAP.replace("{extra}", "") + "[[cameras]]" + second)
+    assert r.returncode == 0, r.stderr
+    ep = drema.read_episode(tmp_path / "demos" / "shared.mcap")
+    a, b = ep.cameras["front"], ep.cameras["front_copy"]
+    assert len(a.time_ns) == len(b.time_ns) == 3
+    assert np.array_equal(a.depth, b.depth) and np.array_equal(a.rgb, b.rgb)
+    # Two cameras sharing a depth topic must agree on its scale.
+    clash = second + "depth_scale = 0.0001\n"
+    r = run_import(tmp_path, bag, MAP.replace("{extra}", "") + "[[cameras]]" + clash, out="x")
+    assert r.returncode == 2 and "different depth_scale" in r.stderr, r.stderr
+
+
+def test_a_camera_clock_offset_is_estimated_reported_and_correctable(tmp_path):
+    bag = tmp_path / "lag.mcap"
+    write_bag(bag, keyframe_topic=False, skipped=False, camera_lag_ns=40_000_000)
+    r = run_import(tmp_path, bag, MAP.replace("{extra}", ""))
+    assert r.returncode == 0, r.stderr
+    assert "camera front: its stamps are 40.0 ms behind the joint states' clock" in r.stderr
+    assert "stamp_offset_s = 0.040" in r.stderr
+    # 40 ms off: with a 20 ms tolerance the frames are not paired (and it says so) …
+    assert "no colour frame within 0.02 s" in r.stderr
+    # … with the offset set they are, and the warning is gone.
+    fixed = MAP.replace("{extra}", "") + "stamp_offset_s = 0.04\n"
+    r = run_import(tmp_path, bag, fixed, out="fixed")
+    assert r.returncode == 0 and "behind" not in r.stderr, r.stderr
+    ep = drema.read_episode(tmp_path / "fixed" / "lag.mcap")
+    assert len(ep.cameras["front"].time_ns) == 3
+    # A bag with synchronised clocks warns of nothing.
+    synced = tmp_path / "synced.mcap"
+    write_bag(synced, keyframe_topic=False, skipped=False)
+    r = run_import(tmp_path, synced, MAP.replace("{extra}", ""), out="synced")
+    assert r.returncode == 0 and "clock" not in r.stderr, r.stderr

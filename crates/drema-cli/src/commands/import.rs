@@ -4,6 +4,9 @@ use std::path::Path;
 
 use anyhow::Context;
 
+/// A camera clock offset (s) from the joint states' above which the import warns.
+const CLOCK_OFFSET_WARNING_S: f64 = 0.005;
+
 /// `drema-cli import ros2`: the bag as one episode in `out`, named after the bag.
 pub(crate) fn ros2(bag: &Path, map: &Path, out: &Path, urdf: Option<&Path>) -> anyhow::Result<()> {
     use drema_core::format::ros2::{Ros2Mapping, import_ros2};
@@ -51,6 +54,27 @@ pub(crate) fn ros2(bag: &Path, map: &Path, out: &Path, urdf: Option<&Path>) -> a
     }
     for (file, t) in &report.truncated {
         eprintln!("warning: {}", truncation_warning(file, t));
+    }
+    for (camera, offset, cam, joints) in &report.clock_offsets {
+        let set = mapping
+            .cameras
+            .iter()
+            .find(|c| &c.name == camera)
+            .map_or(0.0, |c| c.stamp_offset_s);
+        if (offset - set).abs() > CLOCK_OFFSET_WARNING_S {
+            eprintln!(
+                "warning: camera {camera}: its stamps are {:.1} ms {} the joint states' clock \
+                 (median log time − stamp: {:.1} ms for the camera, {:.1} ms for the joint \
+                 states); frames are paired with stamp_offset_s = {set} — check the clock \
+                 sync (chrony/PTP) of the machine that stamps the camera, or set \
+                 `stamp_offset_s = {:.3}` on the camera in the mapping",
+                offset.abs() * 1e3,
+                if *offset > 0.0 { "behind" } else { "ahead of" },
+                cam * 1e3,
+                joints * 1e3,
+                offset
+            );
+        }
     }
     for (_, camera, what) in &report.unmatched {
         eprintln!("warning: camera {camera}, {what}: no observation written there");

@@ -98,11 +98,17 @@ pub fn import_ros2(
     let mut tcp_poses: Vec<(u64, (String, Pose))> = Vec::new();
     let mut gripper_topic: Vec<(u64, f64)> = Vec::new();
     let mut keyframe_topic: Vec<u64> = Vec::new();
+    // By topic: one topic may feed several cameras (a shared camera_info or depth stream).
     let mut infos: BTreeMap<String, Vec<(u64, CameraInfo)>> = BTreeMap::new();
     let mut frames: BTreeMap<String, Vec<(u64, Frame)>> = BTreeMap::new();
+    // Per topic, log time − header stamp (ns, signed): each stream's latency on the recorder's
+    // clock, whose differences between streams estimate their clock offsets.
+    let mut latency: BTreeMap<String, Vec<i64>> = BTreeMap::new();
     let mut seen_topics: BTreeMap<String, String> = BTreeMap::new();
     let mut profile = None;
 
+    // The first camera naming a topic decodes it (cameras sharing a depth topic share its
+    // depth_scale: the mapping checks).
     let camera_of = |topic: &str| {
         mapping.cameras.iter().find_map(|c| {
             if c.image.as_deref() == Some(topic) {
@@ -128,8 +134,12 @@ pub fn import_ros2(
                 .or_default() += 1;
             return;
         }
-        let stamp_or = |h: &Header| {
+        let mut stamp_or = |h: &Header| {
             if h.stamp.ns() > 0 {
+                latency
+                    .entry(m.topic.to_string())
+                    .or_default()
+                    .push(m.log_time as i64 - h.stamp.ns() as i64);
                 h.stamp.ns()
             } else {
                 m.log_time
@@ -185,10 +195,10 @@ pub fn import_ros2(
                     ));
                 }
                 "sensor_msgs/msg/CameraInfo" | "sensor_msgs/CameraInfo" => {
-                    if let Some(c) = mapping.cameras.iter().find(|c| c.camera_info == m.topic) {
+                    if mapping.cameras.iter().any(|c| c.camera_info == m.topic) {
                         let msg: CameraInfo = decode(m.data).map_err(|e| fail("decode", e))?;
                         infos
-                            .entry(c.name.clone())
+                            .entry(m.topic.to_string())
                             .or_default()
                             .push((stamp_or(&msg.header), msg));
                     }
@@ -198,7 +208,7 @@ pub fn import_ros2(
                         let msg: Image = decode(m.data).map_err(|e| fail("decode", e))?;
                         let f = decode_image(&msg, c.depth_scale).map_err(|e| fail("image", e))?;
                         frames
-                            .entry(c.name.clone())
+                            .entry(m.topic.to_string())
                             .or_default()
                             .push((stamp_or(&msg.header), f));
                     }
@@ -209,7 +219,7 @@ pub fn import_ros2(
                         let f = decode_compressed(&msg, depth, c.depth_scale)
                             .map_err(|e| fail("image", e))?;
                         frames
-                            .entry(c.name.clone())
+                            .entry(m.topic.to_string())
                             .or_default()
                             .push((stamp_or(&msg.header), f));
                     }
@@ -449,23 +459,29 @@ pub fn import_ros2(
         episode.metadata.keyframe_reasons.push(reasons[k].clone());
         obs_times.push((Some(k as u32), t));
     }
+    report.clock_offsets = clock_offsets(mapping, &latency);
     for c in &mapping.cameras {
-        let list = frames.get(&c.name).map(Vec::as_slice).unwrap_or(&[]);
-        let rgbs: Vec<(u64, (&RgbImage, &str))> = list
+        let of_topic = |t: &Option<String>| {
+            t.as_ref()
+                .and_then(|t| frames.get(t))
+                .map(Vec::as_slice)
+                .unwrap_or(&[])
+        };
+        let rgbs: Vec<(u64, (&RgbImage, &str))> = of_topic(&c.image)
             .iter()
             .filter_map(|(t, f)| match f {
                 Frame::Rgb(i, fr) => Some((*t, (i, fr.as_str()))),
                 _ => None,
             })
             .collect();
-        let depths: Vec<(u64, (&DepthImage, &str))> = list
+        let depths: Vec<(u64, (&DepthImage, &str))> = of_topic(&c.depth)
             .iter()
             .filter_map(|(t, f)| match f {
                 Frame::Depth(i, fr) => Some((*t, (i, fr.as_str()))),
                 _ => None,
             })
             .collect();
-        let info_list = infos.get(&c.name).map(Vec::as_slice).unwrap_or(&[]);
+        let info_list = infos.get(&c.camera_info).map(Vec::as_slice).unwrap_or(&[]);
         let mut observations = Vec::new();
         for &(k, t) in &obs_times {
             let label = k.map_or("start".to_string(), |k| format!("keyframe {k}"));
@@ -476,8 +492,10 @@ pub fn import_ros2(
                     format!("{label}: {what}"),
                 ));
             };
-            let rgb = c.image.as_ref().and_then(|_| within(&rgbs, t, tol));
-            let depth = c.depth.as_ref().and_then(|_| within(&depths, t, tol));
+            // The camera's own clock: a frame stamped s was taken at s + stamp_offset_s.
+            let tc = (t as i128 - (c.stamp_offset_s * 1e9).round() as i128).max(0) as u64;
+            let rgb = c.image.as_ref().and_then(|_| within(&rgbs, tc, tol));
+            let depth = c.depth.as_ref().and_then(|_| within(&depths, tc, tol));
             if c.image.is_some() && rgb.is_none() {
                 missing(format!("no colour frame within {} s", mapping.tolerance_s));
             }
@@ -488,7 +506,7 @@ pub fn import_ros2(
             if (c.image.is_some() && rgb.is_none()) || (c.depth.is_some() && depth.is_none()) {
                 continue;
             }
-            let Some(info) = within(info_list, t, tol) else {
+            let Some(info) = within(info_list, tc, tol) else {
                 missing(format!("no camera_info within {} s", mapping.tolerance_s));
                 continue;
             };
@@ -543,4 +561,37 @@ pub fn import_ros2(
         episode.observations.insert(c.name.clone(), observations);
     }
     Ok((episode, report))
+}
+
+/// Each camera's clock offset from the joint states', estimated as the difference of the
+/// streams' median latency (log time − header stamp): a camera whose stamps come from another
+/// machine's clock, or a driver that stamps late, shows it. (camera, offset s, its median
+/// latency s, the joint states' median latency s); cameras with no stamped messages are left
+/// out.
+fn clock_offsets(
+    mapping: &Ros2Mapping,
+    latency: &BTreeMap<String, Vec<i64>>,
+) -> Vec<(String, f64, f64, f64)> {
+    let median = |topic: &str| -> Option<f64> {
+        let mut v = latency.get(topic)?.clone();
+        if v.is_empty() {
+            return None;
+        }
+        v.sort_unstable();
+        Some(v[v.len() / 2] as f64 * 1e-9)
+    };
+    let Some(joints) = median(&mapping.joint_states) else {
+        return Vec::new();
+    };
+    mapping
+        .cameras
+        .iter()
+        .filter_map(|c| {
+            let topic = c.image.as_ref().or(c.depth.as_ref())?;
+            let cam = median(topic)?;
+            // Latency cam − joints = (stamp_joints − stamp_cam) for simultaneous messages: the
+            // camera's stamps lag the joint states' clock by this much.
+            Some((c.name.clone(), cam - joints, cam, joints))
+        })
+        .collect()
 }

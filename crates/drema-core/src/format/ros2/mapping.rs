@@ -152,6 +152,10 @@ pub struct CameraMapping {
     /// Metres per unit of integer depth (0.001 for millimetres).
     #[serde(default = "default_depth_scale")]
     pub depth_scale: f64,
+    /// How far the camera's stamps are behind the joint states' clock, s (the import estimates
+    /// it and warns above 5 ms): a frame stamped `s` is paired as taken at `s + stamp_offset_s`.
+    #[serde(default)]
+    pub stamp_offset_s: f64,
 }
 
 pub(super) fn default_depth_scale() -> f64 {
@@ -193,6 +197,22 @@ impl Ros2Mapping {
                     "camera {:?} has neither image nor depth",
                     c.name
                 )));
+            }
+            if let Some(other) = m.cameras.iter().find(|o| {
+                o.name != c.name
+                    && o.depth.is_some()
+                    && o.depth == c.depth
+                    && o.depth_scale != c.depth_scale
+            }) {
+                return Err(bad(format!(
+                    "cameras {:?} and {:?} share the depth topic {} with different depth_scale",
+                    c.name,
+                    other.name,
+                    c.depth.as_deref().unwrap_or_default()
+                )));
+            }
+            if m.cameras.iter().filter(|o| o.name == c.name).count() > 1 {
+                return Err(bad(format!("two cameras are named {:?}", c.name)));
             }
             if c.name.is_empty() || c.name.contains('/') {
                 return Err(bad(format!(

@@ -39,6 +39,9 @@ pub struct Ros2Report {
     pub keyframe_times: Vec<u64>,
     /// Whether the keyframes came from the bag's keyframe topic (else discovered).
     pub explicit_keyframes: bool,
+    /// Per camera: (name, estimated clock offset of its stamps behind the joint states', s,
+    /// its median latency (log time − stamp) s, the joint states' median latency s).
+    pub clock_offsets: Vec<(String, f64, f64, f64)>,
     /// The joints whose motion and rests made discovered keyframes (empty with a keyframe
     /// topic).
     pub arm_joints: Vec<String>,
