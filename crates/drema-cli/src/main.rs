@@ -111,16 +111,23 @@ enum Command {
 enum Import {
     /// A ROS 2 bag (MCAP storage plugin, CDR messages) → one drema episode in OUT/<bag>.mcap;
     /// the mapping names the topics, the TCP, the gripper and the keyframes (docs/ros2.md).
+    /// With --scan, a scan bag (a moving wrist camera or fixed cameras) → the scan episode OUT
+    /// that `build` takes: frames chosen for sharpness and coverage, each with its camera pose
+    /// from tf and the robot's joint state.
     Ros2 {
         /// The bag: a `.mcap` file (profile `ros2`) or a rosbag2 folder (metadata.yaml and its
         /// split `.mcap` files, read in order).
         bag: PathBuf,
-        /// The mapping (TOML): cameras, joint states, TCP frame or topic, gripper, keyframes.
+        /// The mapping (TOML): cameras, joint states, TCP frame or topic, gripper, keyframes;
+        /// for a scan, the cameras, joint states and the [scan] frame rule.
         #[arg(long)]
         map: PathBuf,
-        /// Output folder (created).
+        /// Output folder (created); with --scan, the scan file to write.
         #[arg(short, long)]
         out: PathBuf,
+        /// The bag is a scan of the scene (the input of `build`), not a demonstration.
+        #[arg(long)]
+        scan: bool,
         /// The robot's URDF to attach to the episode (default: the bundled Franka Panda).
         #[arg(long)]
         urdf: Option<PathBuf>,
@@ -332,8 +339,15 @@ fn dispatch(command: Command) -> anyhow::Result<()> {
             bag,
             map,
             out,
+            scan,
             urdf,
-        }) => import::ros2(&bag, &map, &out, urdf.as_deref()),
+        }) => {
+            if scan {
+                import::ros2_scan(&bag, &map, &out, urdf.as_deref())
+            } else {
+                import::ros2(&bag, &map, &out, urdf.as_deref())
+            }
+        }
         Command::Render {
             file,
             out,

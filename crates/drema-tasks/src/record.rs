@@ -297,6 +297,10 @@ pub struct ScanOptions {
     /// Extra views after the orbit that circle the robot (1 m from its base, 0.6–1.1 m high,
     /// looking at its upper arm), so that its hand has Gaussians too (24 by default).
     pub robot_views: usize,
+    /// A wrist scan instead: the robot moves its hand camera (the policy rig's wrist camera)
+    /// through `views` poses around the table, the robot's joint state recorded at every frame
+    /// (`robot_views` is not used).
+    pub wrist: bool,
 }
 
 impl Default for ScanOptions {
@@ -310,6 +314,7 @@ impl Default for ScanOptions {
             fov: 55f64.to_radians(),
             depth_noise: 0.0,
             robot_views: 24,
+            wrist: false,
         }
     }
 }
@@ -329,6 +334,9 @@ pub fn record_scan(instance: &TaskInstance, options: &ScanOptions) -> Result<Epi
     let scene = instance.build_scene()?;
     let mut view = SceneView::of(instance);
     view.options.depth_noise = options.depth_noise;
+    if options.wrist {
+        return record_wrist_scan(instance, &scene, &view, options);
+    }
     let mut meta = metadata(instance);
     meta.kind = EpisodeKind::Scan;
     let mut episode = Episode::new(meta);
@@ -384,5 +392,100 @@ pub fn record_scan(instance: &TaskInstance, options: &ScanOptions) -> Result<Epi
         });
     }
     episode.observations.insert("scan".into(), list);
+    Ok(episode)
+}
+
+/// A wrist-camera scan: the hand camera aimed at the table centre from two rings of poses
+/// around it (28 cm out at 42 cm up, then 16 cm out at 56 cm up), each reached by IK from the
+/// previous; the arm's joint state at every frame is a step. Poses IK cannot reach are skipped.
+fn record_wrist_scan(
+    instance: &TaskInstance,
+    scene: &Scene,
+    view: &SceneView,
+    options: &ScanOptions,
+) -> Result<Episode, SimError> {
+    let model = RobotModel::panda();
+    let rig = CameraRig::default();
+    let (t_hand_camera, fov) = rig.wrist.expect("the default rig has a wrist camera");
+    let start = scene.joint_state();
+    let rest_links: BTreeMap<String, Pose> = model.link_poses_for(&start).into_iter().collect();
+    let t_hand_tcp = rest_links["panda_hand"].inverse() * rest_links[&model.config.tcp_link];
+    let mut meta = metadata(instance);
+    meta.kind = EpisodeKind::Scan;
+    let mut episode = Episode::new(meta);
+    episode.robot_urdf = Some(PANDA_URDF.to_string());
+    let objects = scene.object_poses();
+    let centre = Point3::new(0.45, 0.0, 0.0);
+    let arm = model.arm_joint_names();
+    let mut seed: Vec<f64> = arm
+        .iter()
+        .map(|n| start.position(n).unwrap_or(0.0))
+        .collect();
+    let mut list = Vec::with_capacity(options.views);
+    let ik = drema_sim::robot::IkOptions::default();
+    for i in 0..options.views {
+        let half = options.views.div_ceil(2).max(1);
+        let (ring, k) = if i < half { (0, i) } else { (1, i - half) };
+        let n = if ring == 0 {
+            half
+        } else {
+            options.views - half
+        };
+        let (radius, height) = if ring == 0 {
+            (0.28, 0.42)
+        } else {
+            (0.16, 0.56)
+        };
+        let angle = std::f64::consts::TAU * (k as f64 + 0.5 * ring as f64) / n.max(1) as f64
+            - std::f64::consts::PI;
+        let out = Vector3::new(angle.cos(), angle.sin(), 0.0);
+        let eye = centre + radius * out + Vector3::new(0.0, 0.0, height);
+        // Image "up" points away from the centre, so the hand turns with the azimuth.
+        let camera = look_at(eye, centre, out);
+        let tcp = camera * t_hand_camera.inverse() * t_hand_tcp;
+        let Ok(solution) = model.inverse_kinematics(&tcp, &seed, &ik) else {
+            continue;
+        };
+        seed = solution.q.clone();
+        let mut joints = start.clone();
+        for (name, q) in arm.iter().zip(&solution.q) {
+            if let Some(k) = joints.names.iter().position(|n| n == name) {
+                joints.positions[k] = *q;
+            }
+        }
+        let links: BTreeMap<String, Pose> = model.link_poses_for(&joints).into_iter().collect();
+        let frame = CameraFrame {
+            name: "wrist".into(),
+            t_world_camera: links["panda_hand"] * t_hand_camera,
+            intrinsics: PinholeIntrinsics::from_vertical_fov(fov, options.width, options.height),
+            width: options.width,
+            height: options.height,
+        };
+        let items = view.items_at(&objects, &links, &Pose::identity());
+        let mut o = view.options.clone();
+        o.seed = i as u64;
+        let (rgb, depth, mask) = render(&frame, &items, &o);
+        let time_ns = (list.len() as u64 + 1) * 500_000_000;
+        episode.steps.push(Step {
+            time_ns,
+            joints,
+            links,
+            objects: objects.clone(),
+        });
+        list.push(CameraObservation {
+            time_ns,
+            camera: frame,
+            rgb: Some(rgb),
+            depth: Some(depth),
+            mask: Some(mask),
+        });
+    }
+    if list.is_empty() {
+        return Err(SimError::InvalidObject {
+            object: "scan".into(),
+            problem: "no wrist-scan pose is reachable".into(),
+        });
+    }
+    episode.observations.insert("wrist".into(), list);
     Ok(episode)
 }

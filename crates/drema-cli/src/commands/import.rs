@@ -47,6 +47,39 @@ pub(crate) fn ros2(bag: &Path, map: &Path, out: &Path, urdf: Option<&Path>) -> a
     };
     let (mut episode, report) = import_ros2(bag, &mapping, Some(&fk))?;
     episode.robot_urdf = Some(urdf_text);
+    warn_about(&report, &mapping);
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let stem = bag
+        .file_stem()
+        .map_or("episode".into(), |s| s.to_string_lossy().into_owned());
+    let path = out.join(format!("{stem}.mcap"));
+    drema_core::format::write_episode(&path, &episode, &Default::default())?;
+    println!(
+        "{}: {} keyframes ({}), {} joint states, cameras: {}",
+        path.display(),
+        episode.keyframes.len(),
+        if report.explicit_keyframes {
+            "from the keyframe topic"
+        } else {
+            "discovered from gripper changes and rests"
+        },
+        episode.steps.len(),
+        episode
+            .observations
+            .iter()
+            .map(|(c, o)| format!("{c} ({} observations)", o.len()))
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+    Ok(())
+}
+
+/// The warnings every import prints: skipped types, cut-off files, clock offsets, unpaired
+/// frames.
+fn warn_about(
+    report: &drema_core::format::ros2::Ros2Report,
+    mapping: &drema_core::format::ros2::Ros2Mapping,
+) {
     for (ty, n) in &report.skipped_types {
         eprintln!(
             "warning: skipped {n} message(s) of type {ty} (a type or topic the mapping does not use)"
@@ -79,28 +112,62 @@ pub(crate) fn ros2(bag: &Path, map: &Path, out: &Path, urdf: Option<&Path>) -> a
     for (_, camera, what) in &report.unmatched {
         eprintln!("warning: camera {camera}, {what}: no observation written there");
     }
-    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    let stem = bag
-        .file_stem()
-        .map_or("episode".into(), |s| s.to_string_lossy().into_owned());
-    let path = out.join(format!("{stem}.mcap"));
-    drema_core::format::write_episode(&path, &episode, &Default::default())?;
+}
+
+/// `drema-cli import ros2 --scan`: the scan bag as one scan episode written to `out`.
+pub(crate) fn ros2_scan(
+    bag: &Path,
+    map: &Path,
+    out: &Path,
+    urdf: Option<&Path>,
+) -> anyhow::Result<()> {
+    use drema_core::format::ros2::{Ros2Mapping, import_ros2_scan};
+    let mapping = Ros2Mapping::load(map)?;
+    let urdf_text = match urdf {
+        Some(p) => std::fs::read_to_string(p)
+            .with_context(|| format!("reading the URDF {}", p.display()))?,
+        None => drema_sim::robot::PANDA_URDF.to_string(),
+    };
+    let (mut episode, report) = import_ros2_scan(bag, &mapping)?;
+    episode.robot_urdf = Some(urdf_text);
+    warn_about(&report, &mapping);
+    if let Some(parent) = out.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(parent)
+            .with_context(|| format!("creating {}", parent.display()))?;
+    }
+    drema_core::format::write_episode(out, &episode, &Default::default())?;
+    let cameras: Vec<String> = report
+        .scan_frames
+        .iter()
+        .map(|f| {
+            let unmatched: usize = f.unmatched.values().sum();
+            let why = f
+                .unmatched
+                .iter()
+                .map(|(w, n)| format!("{n} {w}"))
+                .collect::<Vec<_>>()
+                .join(", ");
+            format!(
+                "{}: {} frames, {} kept, {} blurred, {} redundant{}",
+                f.camera,
+                f.frames,
+                f.kept,
+                f.blurred,
+                f.redundant,
+                if unmatched > 0 {
+                    format!(", {unmatched} unusable ({why})")
+                } else {
+                    String::new()
+                }
+            )
+        })
+        .collect();
     println!(
-        "{}: {} keyframes ({}), {} joint states, cameras: {}",
-        path.display(),
-        episode.keyframes.len(),
-        if report.explicit_keyframes {
-            "from the keyframe topic"
-        } else {
-            "discovered from gripper changes and rests"
-        },
+        "{}: scan of {} views, {} joint states; {}",
+        out.display(),
+        episode.observations.values().map(Vec::len).sum::<usize>(),
         episode.steps.len(),
-        episode
-            .observations
-            .iter()
-            .map(|(c, o)| format!("{c} ({} observations)", o.len()))
-            .collect::<Vec<_>>()
-            .join(", ")
+        cameras.join("; ")
     );
     Ok(())
 }

@@ -97,6 +97,10 @@ pub(crate) struct ScanRequest {
     /// Depth noise coefficient: σ = k·z² metres.
     #[arg(long, default_value_t = 0.0)]
     pub(crate) depth_noise: f64,
+    /// A wrist-camera scan: the arm moves the hand camera through --views poses around the
+    /// table (two rings), its joint state recorded at every frame.
+    #[arg(long)]
+    pub(crate) wrist: bool,
 }
 
 /// The arguments of `tasks quality` (see its `--help`).
@@ -286,6 +290,7 @@ pub(crate) fn scan(request: ScanRequest) -> anyhow::Result<()> {
         width,
         height,
         depth_noise,
+        wrist,
     } = request;
     let task = task_named(&task)?;
     let instance = task.instance(variation, seed, Placement::InDistribution);
@@ -295,13 +300,15 @@ pub(crate) fn scan(request: ScanRequest) -> anyhow::Result<()> {
         width,
         height,
         depth_noise,
+        wrist,
         ..Default::default()
     };
     let scan = record_scan(&instance, &options)?;
     write_episode(&out, &scan, &WriteOptions::default())?;
     println!(
-        "wrote a {}-view {width}×{height} scan of {} to {}",
-        views + robot_views,
+        "wrote a {}-view {width}×{height} {}scan of {} to {}",
+        scan.observations.values().map(Vec::len).sum::<usize>(),
+        if wrist { "wrist-camera " } else { "" },
         task.name(),
         out.display()
     );

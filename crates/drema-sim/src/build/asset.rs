@@ -27,21 +27,23 @@ pub fn robot_appearance(
     let file = source.to_string();
     let views = collect_views(scan, &file, options)?;
     check_poses(&views, options, &file)?;
-    let joints = scan
-        .steps
-        .first()
-        .map(|s| s.joints.clone())
-        .ok_or_else(|| BuildError::Scan {
+    if scan.steps.is_empty() {
+        return Err(BuildError::Scan {
             file: file.clone(),
             problem: "the scan has no joint state, so the robot's pose is unknown".into(),
-        })?;
+        });
+    }
+    let steps: Vec<(u64, &drema_core::episode::JointState)> =
+        scan.steps.iter().map(|s| (s.time_ns, &s.joints)).collect();
     let urdf = scan
         .robot_urdf
         .clone()
         .unwrap_or_else(|| PANDA_URDF.to_string());
     let model = robot_model(&urdf, std::path::Path::new("robot/robot.urdf"))?;
-    let geometry = RobotGeometry::new(&model, &Pose::identity(), &joints)?;
-    let points = back_project(&views, Some(&geometry), options);
+    let times: Vec<u64> = views.iter().map(|v| v.time_ns).collect();
+    let postures = RobotPostures::new(&model, &Pose::identity(), &steps, &times)?;
+    let geometry = postures.first();
+    let points = back_project(&views, Some(&postures), options);
     let table = fit_table(&points, options).map_err(|problem| BuildError::NoTable {
         file: file.clone(),
         problem,
@@ -59,13 +61,13 @@ pub fn robot_appearance(
         })
         .collect();
     let nothing = ObjectNeighbourhood::new(&[], options.object_margin);
-    let (_, seen) = fuse_background(&views, &labels, &table, Some(&geometry), &nothing, options);
+    let (_, seen) = fuse_background(&views, &labels, &table, Some(&postures), &nothing, options);
     let mut warnings = Vec::new();
     let own = BuildOptions {
         robot_splats: None,
         ..options.clone()
     };
-    let (gaussians, coverage) = whole_robot(&model, &geometry, seen, &table, &own, &mut warnings)?;
+    let (gaussians, coverage) = whole_robot(&model, geometry, seen, &table, &own, &mut warnings)?;
     let appearance = RobotAppearance {
         robot: model.urdf.name.clone(),
         links: geometry.links.iter().map(|(n, _)| n.clone()).collect(),

@@ -79,7 +79,7 @@ pub(super) fn fuse_background(
     views: &[View],
     labels: &Labels,
     table: &Table,
-    geometry: Option<&RobotGeometry>,
+    robot: Option<&RobotPostures>,
     near_objects: &ObjectNeighbourhood,
     options: &BuildOptions,
 ) -> (GaussianCloud, GaussianCloud) {
@@ -90,7 +90,9 @@ pub(super) fn fuse_background(
     let per_view: Vec<(SurfelFusion, SurfelFusion)> = views
         .par_iter()
         .zip(labels)
-        .map(|(v, lab)| {
+        .enumerate()
+        .map(|(i, (v, lab))| {
+            let geometry = robot.map(|r| r.at(i));
             let w = v.depth.width();
             let mut bg = SurfelFusion::new(surfel(options.background_voxel));
             let mut rb = SurfelFusion::new(surfel(options.robot_voxel));
@@ -122,17 +124,50 @@ pub(super) fn fuse_background(
         .collect();
     let mut bg = SurfelFusion::new(surfel(options.background_voxel));
     let mut rb = SurfelFusion::new(surfel(options.robot_voxel));
-    for (b, r) in per_view {
+    // A robot that moved during the scan: each view's robot surfels go to the link frames of
+    // that view's posture before they are joined (in the world they do not line up).
+    let moving = robot.is_some_and(|r| r.moves());
+    let mut in_links = robot.map(|_| SurfelFusion::new(surfel(options.robot_voxel)).into_cloud());
+    for (i, (b, r)) in per_view.into_iter().enumerate() {
         bg.merge(b);
-        rb.merge(r);
+        match (&mut in_links, robot) {
+            (Some(all), Some(postures)) if moving => {
+                let mut cloud = r.into_cloud();
+                to_link_frames(&mut cloud, &postures.at(i).links);
+                append(all, &cloud);
+            }
+            _ => rb.merge(r),
+        }
     }
     let mut background = bg.into_cloud();
     background.labels = None;
-    let mut robot = rb.into_cloud();
-    if let Some(g) = geometry {
-        to_link_frames(&mut robot, &g.links);
+    let robot_cloud = match (in_links, robot) {
+        (Some(all), Some(_)) if moving => all,
+        (_, postures) => {
+            let mut cloud = rb.into_cloud();
+            if let Some(p) = postures {
+                to_link_frames(&mut cloud, &p.first().links);
+            }
+            cloud
+        }
+    };
+    (background, robot_cloud)
+}
+
+/// Appends `other`'s Gaussians (same kind and SH degree) to `all`, labels included.
+fn append(all: &mut GaussianCloud, other: &GaussianCloud) {
+    if all.is_empty() {
+        *all = other.clone();
+        return;
     }
-    (background, robot)
+    all.means.extend_from_slice(&other.means);
+    all.log_scales.extend_from_slice(&other.log_scales);
+    all.rotations.extend_from_slice(&other.rotations);
+    all.opacity_logits.extend_from_slice(&other.opacity_logits);
+    all.sh.extend_from_slice(&other.sh);
+    if let (Some(a), Some(b)) = (&mut all.labels, &other.labels) {
+        a.extend_from_slice(b);
+    }
 }
 
 /// Splits a trained cloud by multi-view mask voting: each Gaussian's mean is projected into
@@ -142,7 +177,7 @@ pub(super) fn split_splats(
     cloud: &GaussianCloud,
     views: &[View],
     labels: &Labels,
-    geometry: Option<&RobotGeometry>,
+    robot: Option<&RobotPostures>,
     near_objects: &ObjectNeighbourhood,
     objects: &mut [WorldObject],
     options: &BuildOptions,
@@ -154,6 +189,8 @@ pub(super) fn split_splats(
         Robot(usize),
         Drop,
     }
+    // Trained splats have no view of their own: the robot is taken at its first posture.
+    let geometry = robot.map(|r| r.first());
     let owners: Vec<Owner> = (0..cloud.len())
         .into_par_iter()
         .map(|i| {

@@ -50,23 +50,38 @@ pub fn build(
     check_poses(&views, options, &file)?;
     say(BuildStage::Views, 1, 1, "camera poses agree".into());
 
-    // 2. Robot.
-    let joints = scan.steps.first().map(|s| s.joints.clone());
-    let robot = match (&scan.robot_urdf, &joints) {
-        (_, None) => {
+    // 2. Robot: posed at every view's joint state (a wrist scan moves the arm).
+    let steps: Vec<(u64, &drema_core::episode::JointState)> =
+        scan.steps.iter().map(|s| (s.time_ns, &s.joints)).collect();
+    let robot = match (&scan.robot_urdf, steps.is_empty()) {
+        (_, true) => {
             warnings.push("the scan has no joint state: no robot in the world model".into());
             None
         }
-        (urdf, Some(j)) => {
+        (urdf, false) => {
             let text = urdf.clone().unwrap_or_else(|| PANDA_URDF.to_string());
             let model = robot_model(&text, std::path::Path::new("robot/robot.urdf"))?;
             let base = Pose::identity();
-            let geometry = RobotGeometry::new(&model, &base, j)?;
-            Some((text, model, base, j.clone(), geometry))
+            let times: Vec<u64> = views.iter().map(|v| v.time_ns).collect();
+            let postures = RobotPostures::new(&model, &base, &steps, &times)?;
+            if postures.moves() {
+                say(
+                    BuildStage::Views,
+                    1,
+                    1,
+                    format!(
+                        "the robot moves during the scan: {} postures, each view posed at its \
+                         own joint state",
+                        postures.count()
+                    ),
+                );
+            }
+            let joints = postures.first().joints.clone();
+            Some((text, model, base, joints, postures))
         }
     };
-    let geometry = robot.as_ref().map(|r| &r.4);
-    let points = back_project(&views, geometry, options);
+    let postures = robot.as_ref().map(|r| &r.4);
+    let points = back_project(&views, postures, options);
 
     // 3. Table.
     let table = fit_table(&points, options).map_err(|problem| BuildError::NoTable {
@@ -93,7 +108,7 @@ pub fn build(
     let (labels, mut names) = if from_masks {
         segment_by_masks(&views, &points, &table, scan, options)
     } else {
-        segment_by_clustering(&views, &points, &table, geometry, options)
+        segment_by_clustering(&views, &points, &table, postures, options)
     };
     if names.is_empty() {
         return Err(BuildError::Scan {
@@ -158,12 +173,12 @@ pub fn build(
     );
     let near_objects = ObjectNeighbourhood::new(&objects, options.object_margin);
     let (mut background, robot_gaussians) = match splats {
-        None => fuse_background(&views, &labels, &table, geometry, &near_objects, options),
+        None => fuse_background(&views, &labels, &table, postures, &near_objects, options),
         Some((_, cloud)) => split_splats(
             cloud,
             &views,
             &labels,
-            geometry,
+            postures,
             &near_objects,
             &mut objects,
             options,
@@ -194,9 +209,9 @@ pub fn build(
     }
     // 6c. The whole robot.
     let (robot_gaussians, link_coverage) = match &robot {
-        Some((_, model, _, _, geometry)) => whole_robot(
+        Some((_, model, _, _, postures)) => whole_robot(
             model,
-            geometry,
+            postures.first(),
             robot_gaussians,
             &table,
             options,
@@ -224,8 +239,13 @@ pub fn build(
         );
     }
 
-    let world_robot = robot.map(|(urdf, model, base, joints, geometry)| {
-        let links: Vec<String> = geometry.links.iter().map(|(n, _)| n.clone()).collect();
+    let world_robot = robot.map(|(urdf, model, base, joints, postures)| {
+        let links: Vec<String> = postures
+            .first()
+            .links
+            .iter()
+            .map(|(n, _)| n.clone())
+            .collect();
         WorldRobot {
             record: RobotRecord {
                 urdf: "robot/robot.urdf".into(),

@@ -70,6 +70,83 @@ pub(super) struct RobotGeometry {
     mesh_points: Option<(ImmutableKdTree<f64, 3>, Vec<usize>)>,
 }
 
+/// The robot's geometry at every view of a scan: one [`RobotGeometry`] per distinct joint state
+/// (a wrist scan moves the arm; a scan from other cameras has one), each view posed at the
+/// scan's step nearest to it in time.
+pub(super) struct RobotPostures {
+    postures: Vec<RobotGeometry>,
+    of_view: Vec<usize>,
+}
+
+impl RobotPostures {
+    /// The postures of `views` (their times, ns) from the scan's `steps` (time, joint state),
+    /// which must not be empty.
+    pub(super) fn new(
+        model: &RobotModel,
+        base: &Pose,
+        steps: &[(u64, &JointState)],
+        view_times: &[u64],
+    ) -> Result<Self, SimError> {
+        let nearest = |t: u64| {
+            steps
+                .iter()
+                .enumerate()
+                .min_by_key(|(_, (s, _))| s.abs_diff(t))
+                .map_or(0, |(i, _)| i)
+        };
+        let mut postures: Vec<RobotGeometry> = Vec::new();
+        let mut of_step: Vec<Option<usize>> = vec![None; steps.len()];
+        let mut of_view = Vec::with_capacity(view_times.len());
+        for &t in view_times {
+            let k = nearest(t);
+            let index = match of_step[k] {
+                Some(i) => i,
+                None => {
+                    let joints = steps[k].1;
+                    // A joint state seen before (a robot that stands still) shares its geometry.
+                    let same = postures.iter().position(|p| {
+                        p.joints.names == joints.names && p.joints.positions == joints.positions
+                    });
+                    let i = match same {
+                        Some(i) => i,
+                        None => {
+                            postures.push(RobotGeometry::new(model, base, joints)?);
+                            postures.len() - 1
+                        }
+                    };
+                    of_step[k] = Some(i);
+                    i
+                }
+            };
+            of_view.push(index);
+        }
+        if postures.is_empty() {
+            postures.push(RobotGeometry::new(model, base, steps[0].1)?);
+        }
+        Ok(Self { postures, of_view })
+    }
+
+    /// The robot as view `i` saw it.
+    pub(super) fn at(&self, i: usize) -> &RobotGeometry {
+        &self.postures[self.of_view.get(i).copied().unwrap_or(0)]
+    }
+
+    /// The posture of the first view: the world model's robot.
+    pub(super) fn first(&self) -> &RobotGeometry {
+        self.at(0)
+    }
+
+    /// Whether the robot moved during the scan (more than one posture).
+    pub(super) fn moves(&self) -> bool {
+        self.postures.len() > 1
+    }
+
+    /// How many distinct postures the views saw.
+    pub(super) fn count(&self) -> usize {
+        self.postures.len()
+    }
+}
+
 /// Spacing of the points that stand for mesh geometry in distance tests, metres.
 const MESH_POINT_SPACING: f64 = 0.003;
 

@@ -156,7 +156,7 @@ pub(super) fn segment_by_clustering(
     views: &[View],
     points: &[ViewPoints],
     table: &Table,
-    geometry: Option<&RobotGeometry>,
+    robot: Option<&RobotPostures>,
     options: &BuildOptions,
 ) -> (Labels, Vec<String>) {
     let vox = options.cluster_voxel;
@@ -222,7 +222,9 @@ pub(super) fn segment_by_clustering(
         .collect();
     let labels = views
         .par_iter()
-        .map(|v| {
+        .enumerate()
+        .map(|(i, v)| {
+            let geometry = robot.map(|r| r.at(i));
             let (w, h) = (v.depth.width(), v.depth.height());
             let mut out = vec![0u16; (w * h) as usize];
             for y in 0..h {

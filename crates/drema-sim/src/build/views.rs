@@ -9,9 +9,11 @@ use rayon::prelude::*;
 use drema_core::episode::{Episode, EpisodeKind};
 
 use super::options::*;
-use super::robot::RobotGeometry;
+use super::robot::RobotPostures;
 
 pub(super) struct View<'a> {
+    /// When the view was taken, ns (its robot posture is the scan's step nearest in time).
+    pub(super) time_ns: u64,
     pub(super) camera: &'a CameraFrame,
     pub(super) rgb: &'a RgbImage,
     pub(super) depth: &'a DepthImage,
@@ -123,6 +125,7 @@ pub(super) fn collect_views<'a>(
                 });
             }
             views.push(View {
+                time_ns: o.time_ns,
                 camera: &o.camera,
                 rgb,
                 depth,
@@ -144,13 +147,15 @@ pub(super) fn collect_views<'a>(
 /// whether it lies within `options.robot_margin` of the robot's geometry.
 pub(super) fn back_project(
     views: &[View],
-    geometry: Option<&RobotGeometry>,
+    robot: Option<&RobotPostures>,
     options: &BuildOptions,
 ) -> Vec<ViewPoints> {
     let stride = options.stride.max(1);
     views
         .par_iter()
-        .map(|v| {
+        .enumerate()
+        .map(|(i, v)| {
+            let geometry = robot.map(|r| r.at(i));
             let mut out = ViewPoints {
                 points: Vec::new(),
                 pixels: Vec::new(),

@@ -79,14 +79,23 @@ pub fn bag_files(bag: &Path) -> Result<Vec<std::path::PathBuf>, String> {
     Ok(files)
 }
 
-/// Converts the bag at `bag` (an MCAP file or a rosbag2 folder) with `mapping` into one episode (URDF not attached) and a report.
-/// `kinematics` places a `[tcp] link` (the CLI passes the robot's URDF); without it such a
-/// mapping is refused.
-pub fn import_ros2(
-    bag: &Path,
-    mapping: &Ros2Mapping,
-    kinematics: Option<TcpKinematics<'_>>,
-) -> Result<(Episode, Ros2Report), Ros2Error> {
+/// Everything an import reads from a bag, sorted by time.
+pub(super) struct BagData {
+    pub(super) report: Ros2Report,
+    pub(super) tf: TfTree,
+    pub(super) joints: Vec<(u64, JointStateMsg)>,
+    pub(super) tcp_poses: Vec<(u64, (String, Pose))>,
+    pub(super) gripper_topic: Vec<(u64, f64)>,
+    pub(super) keyframe_topic: Vec<u64>,
+    /// camera_info messages by topic.
+    pub(super) infos: BTreeMap<String, Vec<(u64, CameraInfo)>>,
+    /// Decoded colour and depth frames by topic.
+    pub(super) frames: BTreeMap<String, Vec<(u64, Frame)>>,
+}
+
+/// Reads every file of `bag` once: the messages of the topics `mapping` names, decoded; checks
+/// the profile and that every named topic is there.
+pub(super) fn read_bag(bag: &Path, mapping: &Ros2Mapping) -> Result<BagData, Ros2Error> {
     let bag_err = |problem: String| Ros2Error::Bag {
         path: bag.to_path_buf(),
         problem,
@@ -302,6 +311,45 @@ pub fn import_ros2(
             mapping.joint_states
         )));
     }
+    for (parent, child, pose) in mapping.static_transforms() {
+        tf.statics.insert(child, (parent, pose));
+    }
+    report.clock_offsets = clock_offsets(mapping, &latency);
+    Ok(BagData {
+        report,
+        tf,
+        joints,
+        tcp_poses,
+        gripper_topic,
+        keyframe_topic,
+        infos,
+        frames,
+    })
+}
+
+/// Converts the bag at `bag` (an MCAP file or a rosbag2 folder) with `mapping` into one episode (URDF not attached) and a report.
+/// `kinematics` places a `[tcp] link` (the CLI passes the robot's URDF); without it such a
+/// mapping is refused.
+pub fn import_ros2(
+    bag: &Path,
+    mapping: &Ros2Mapping,
+    kinematics: Option<TcpKinematics<'_>>,
+) -> Result<(Episode, Ros2Report), Ros2Error> {
+    let bag_err = |problem: String| Ros2Error::Bag {
+        path: bag.to_path_buf(),
+        problem,
+    };
+    mapping.check_demo().map_err(bag_err)?;
+    let BagData {
+        mut report,
+        tf,
+        joints,
+        tcp_poses,
+        gripper_topic,
+        keyframe_topic,
+        infos,
+        frames,
+    } = read_bag(bag, mapping)?;
     let tol = (mapping.tolerance_s * 1e9) as u64;
     let gripper_at = |i: usize, t: u64| -> Result<bool, String> {
         if let Some(j) = &mapping.gripper.joint {
@@ -459,7 +507,6 @@ pub fn import_ros2(
         episode.metadata.keyframe_reasons.push(reasons[k].clone());
         obs_times.push((Some(k as u32), t));
     }
-    report.clock_offsets = clock_offsets(mapping, &latency);
     for c in &mapping.cameras {
         let of_topic = |t: &Option<String>| {
             t.as_ref()

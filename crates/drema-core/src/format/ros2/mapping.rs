@@ -30,9 +30,11 @@ pub struct Ros2Mapping {
     pub tolerance_s: f64,
     /// The robot's `sensor_msgs/JointState` topic.
     pub joint_states: String,
-    /// Where the TCP pose comes from.
+    /// Where the TCP pose comes from (demos; a scan needs none).
+    #[serde(default)]
     pub tcp: TcpSource,
-    /// Where the gripper state comes from.
+    /// Where the gripper state comes from (demos; a scan needs none).
+    #[serde(default)]
     pub gripper: GripperSource,
     /// How keyframes are found.
     #[serde(default)]
@@ -40,6 +42,73 @@ pub struct Ros2Mapping {
     /// The cameras.
     #[serde(default)]
     pub cameras: Vec<CameraMapping>,
+    /// Transforms added to `/tf_static` (a hand–eye calibration the bag does not carry).
+    #[serde(default)]
+    pub static_transforms: Vec<StaticTransform>,
+    /// How `import ros2 --scan` chooses its frames.
+    #[serde(default)]
+    pub scan: ScanRule,
+}
+
+/// A fixed transform `T_parent_child` (metres; quaternion x, y, z, w), as a
+/// `static_transform_publisher` would publish it: typically the hand–eye calibration from the
+/// hand (or flange) link to the camera's `camera_link` or optical frame.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StaticTransform {
+    /// Parent frame.
+    pub parent: String,
+    /// Child frame.
+    pub child: String,
+    /// Translation, metres.
+    pub translation: [f64; 3],
+    /// Rotation, quaternion x, y, z, w.
+    #[serde(default = "identity_xyzw")]
+    pub rotation: [f64; 4],
+}
+
+fn identity_xyzw() -> [f64; 4] {
+    [0.0, 0.0, 0.0, 1.0]
+}
+
+/// Frame selection of a scan (`[scan]`): a frame is blurred, and dropped, when its gradient
+/// energy (mean squared intensity gradient) is below `blur_ratio` × the median of its camera's
+/// frames; of the sharp frames, sharpest first, a frame is kept when it differs from every kept
+/// frame by at least `min_baseline_m` of camera travel or `min_angle_deg` of viewing direction.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScanRule {
+    /// Smallest camera travel between two kept frames, metres.
+    #[serde(default = "default_min_baseline")]
+    pub min_baseline_m: f64,
+    /// Smallest angle between two kept frames' optical axes, degrees.
+    #[serde(default = "default_min_angle")]
+    pub min_angle_deg: f64,
+    /// A frame sharper than this fraction of its camera's median gradient energy is sharp.
+    #[serde(default = "default_blur_ratio")]
+    pub blur_ratio: f64,
+}
+
+impl Default for ScanRule {
+    fn default() -> Self {
+        Self {
+            min_baseline_m: default_min_baseline(),
+            min_angle_deg: default_min_angle(),
+            blur_ratio: default_blur_ratio(),
+        }
+    }
+}
+
+fn default_min_baseline() -> f64 {
+    0.02
+}
+
+fn default_min_angle() -> f64 {
+    5.0
+}
+
+fn default_blur_ratio() -> f64 {
+    0.5
 }
 
 pub(super) fn default_tolerance() -> f64 {
@@ -49,7 +118,7 @@ pub(super) fn default_tolerance() -> f64 {
 /// The TCP pose: a tf frame (`frame`), a `geometry_msgs/PoseStamped` topic (`topic`, its
 /// header frame must be the world frame or resolvable in tf), or a URDF link (`link`) placed by
 /// forward kinematics of the bag's joint states, its URDF root located in tf.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TcpSource {
     /// tf frame of the TCP (published by robot_state_publisher from the URDF).
@@ -77,6 +146,16 @@ pub struct GripperSource {
     /// Threshold: open above it.
     #[serde(default = "default_open_above")]
     pub open_above: f64,
+}
+
+impl Default for GripperSource {
+    fn default() -> Self {
+        Self {
+            joint: None,
+            topic: None,
+            open_above: default_open_above(),
+        }
+    }
 }
 
 pub(super) fn default_open_above() -> f64 {
@@ -163,6 +242,38 @@ pub(super) fn default_depth_scale() -> f64 {
 }
 
 impl Ros2Mapping {
+    /// What a demo import needs besides what every import does: exactly one TCP source and
+    /// one gripper source.
+    pub fn check_demo(&self) -> Result<(), String> {
+        let sources = [&self.tcp.frame, &self.tcp.topic, &self.tcp.link];
+        if sources.iter().filter(|s| s.is_some()).count() != 1 {
+            return Err(
+                "the mapping's [tcp] needs exactly one of `frame`, `topic` or `link`".into(),
+            );
+        }
+        if self.gripper.joint.is_some() == self.gripper.topic.is_some() {
+            return Err("the mapping's [gripper] needs exactly one of `joint` or `topic`".into());
+        }
+        Ok(())
+    }
+
+    /// The mapping's `[[static_transforms]]` as (parent, child, `T_parent_child`).
+    pub(super) fn static_transforms(&self) -> Vec<(String, String, Pose)> {
+        self.static_transforms
+            .iter()
+            .map(|t| {
+                let [x, y, z] = t.translation;
+                let [qx, qy, qz, qw] = t.rotation;
+                (
+                    t.parent.clone(),
+                    t.child.clone(),
+                    crate::geometry::pose_from_xyz_xyzw([x, y, z], [qx, qy, qz, qw])
+                        .expect("checked at load"),
+                )
+            })
+            .collect()
+    }
+
     /// Reads and checks a mapping file.
     pub fn load(path: &Path) -> Result<Self, Ros2Error> {
         let text = std::fs::read_to_string(path).map_err(|e| Ros2Error::Mapping {
@@ -177,16 +288,19 @@ impl Ros2Mapping {
             path: path.to_path_buf(),
             problem,
         };
-        let sources = [&m.tcp.frame, &m.tcp.topic, &m.tcp.link];
-        if sources.iter().filter(|s| s.is_some()).count() != 1 {
-            return Err(bad(
-                "[tcp] needs exactly one of `frame`, `topic` or `link`".into()
-            ));
-        }
-        if m.gripper.joint.is_some() == m.gripper.topic.is_some() {
-            return Err(bad(
-                "[gripper] needs exactly one of `joint` or `topic`".into()
-            ));
+        for t in &m.static_transforms {
+            let q = t.rotation;
+            let norm = q.iter().map(|x| x * x).sum::<f64>().sqrt();
+            if !norm.is_finite()
+                || (norm - 1.0).abs() >= 1e-3
+                || t.translation.iter().any(|x| !x.is_finite())
+            {
+                return Err(bad(format!(
+                    "static transform {} → {}: the rotation must be a unit quaternion x, y, z, w \
+                     and the translation finite",
+                    t.parent, t.child
+                )));
+            }
         }
         if m.tolerance_s.is_nan() || m.tolerance_s <= 0.0 {
             return Err(bad("tolerance_s must be positive".into()));

@@ -21,11 +21,15 @@ mod keyframes;
 mod mapping;
 mod messages;
 mod report;
+mod scan;
 #[cfg(test)]
 mod tests;
 mod tf;
 
 pub use import::import_ros2;
 pub use keyframes::{DiscoveredKeyframe, KeyframeCause, discover_keyframes};
-pub use mapping::{CameraMapping, GripperSource, KeyframeRule, Ros2Mapping, TcpSource};
+pub use mapping::{
+    CameraMapping, GripperSource, KeyframeRule, Ros2Mapping, ScanRule, StaticTransform, TcpSource,
+};
 pub use report::{Ros2Error, Ros2Report};
+pub use scan::{ScanFrames, import_ros2_scan};

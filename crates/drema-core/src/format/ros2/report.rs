@@ -39,6 +39,8 @@ pub struct Ros2Report {
     pub keyframe_times: Vec<u64>,
     /// Whether the keyframes came from the bag's keyframe topic (else discovered).
     pub explicit_keyframes: bool,
+    /// A scan import's frames, per camera: how many there were and what became of them.
+    pub scan_frames: Vec<super::ScanFrames>,
     /// Per camera: (name, estimated clock offset of its stamps behind the joint states', s,
     /// its median latency (log time − stamp) s, the joint states' median latency s).
     pub clock_offsets: Vec<(String, f64, f64, f64)>,

@@ -58,15 +58,8 @@ impl TfTree {
                 pose = p * pose;
                 current = parent.clone();
             } else if let Some((parent, list)) = self.dynamic.get(&current) {
-                let Some((t, p)) = nearest(list, time) else {
-                    return Err(format!("no transform {parent} → {current}"));
-                };
-                if t.abs_diff(time) > tolerance {
-                    return Err(format!(
-                        "no transform {parent} → {current} within the tolerance (nearest {:.3} s away)",
-                        t.abs_diff(time) as f64 * 1e-9
-                    ));
-                }
+                let p = sample_at(list, time, tolerance)
+                    .map_err(|e| format!("no transform {parent} → {current}{e}"))?;
                 pose = p * pose;
                 current = parent.clone();
             } else {
@@ -77,4 +70,43 @@ impl TfTree {
         }
         Err(format!("tf loop above {frame:?}"))
     }
+}
+
+/// Longest gap between two samples of a dynamic transform that is interpolated over, ns.
+const MAX_INTERPOLATION_GAP: u64 = 1_000_000_000;
+
+/// A dynamic transform at `time`, as tf2 gives it: interpolated between the samples before and
+/// after (linear in translation, slerp in rotation); outside the samples' span (tf2 would
+/// refuse to extrapolate) or across a gap over a second, the nearest sample within
+/// `tolerance`. The error is the tail of a message (`" within the tolerance …"`).
+pub(super) fn sample_at(list: &[(u64, Pose)], time: u64, tolerance: u64) -> Result<Pose, String> {
+    let i = list.partition_point(|(t, _)| *t < time);
+    if let Some((t, p)) = list.get(i) {
+        if *t == time {
+            return Ok(*p);
+        }
+    }
+    if i > 0 && i < list.len() {
+        let (a, pa) = &list[i - 1];
+        let (b, pb) = &list[i];
+        if b - a <= MAX_INTERPOLATION_GAP {
+            let s = (time - a) as f64 / (b - a) as f64;
+            let translation = pa.translation.vector.lerp(&pb.translation.vector, s);
+            let rotation = pa
+                .rotation
+                .try_slerp(&pb.rotation, s, 1e-9)
+                .unwrap_or(if s < 0.5 { pa.rotation } else { pb.rotation });
+            return Ok(Pose::from_parts(translation.into(), rotation));
+        }
+    }
+    let Some((t, p)) = nearest(list, time) else {
+        return Err(String::new());
+    };
+    if t.abs_diff(time) > tolerance {
+        return Err(format!(
+            " within the tolerance (nearest {:.3} s away)",
+            t.abs_diff(time) as f64 * 1e-9
+        ));
+    }
+    Ok(*p)
 }
