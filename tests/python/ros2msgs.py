@@ -4,6 +4,10 @@ mcap` writes them."""
 
 from __future__ import annotations
 
+import io
+
+import numpy as np
+
 SEP = "\n" + "=" * 80 + "\n"
 
 # The ROS 2 (Humble) message definitions, in the concatenated form rosbag2 stores.
@@ -90,13 +94,18 @@ def identity_tf(parent: str, child: str, t_ns: int = 0) -> dict:
     }
 
 
-def write_demo_bag(episode, path, *, t0_ns: int = 10**9, noise_rad: float = 0.0) -> list[float]:
+def write_demo_bag(
+    episode, path, *, t0_ns: int = 10**9, noise_rad: float = 0.0, cameras=()
+) -> list[float]:
     """A drema demo's joint states as a real robot's recording: `/joint_states` (positions
     only, as many drivers publish them), `/tf_static` placing the robot's base in the world and
     a `/gripper/open` `std_msgs/Bool` command that flips when the fingers start to move — no
     keyframe topic, no object poses. `noise_rad`: Gaussian noise on the published arm joint
-    positions (encoder and filter noise). Returns the times (s after the first state) at which
-    the command flips."""
+    positions (encoder and filter noise). `cameras`: fixed cameras of the episode (recorded with
+    `tasks record --stream`) published as `/<name>/color/image_raw/compressed` (JPEG),
+    `/<name>/aligned_depth_to_color/image_raw` (16UC1 mm) and `/<name>/color/camera_info`, their
+    optical frames `<name>_optical` on /tf_static. Returns the times (s after the first state)
+    at which the command flips."""
     import numpy as np
     from mcap_ros2.writer import Writer
 
@@ -108,12 +117,18 @@ def write_demo_bag(episode, path, *, t0_ns: int = 10**9, noise_rad: float = 0.0)
     with open(path, "wb") as f:
         w = Writer(f)
         s = register_all(w)
+        statics = [identity_tf("world", "panda_link0")]
+        for name in cameras:
+            pose = np.asarray(episode.cameras[name].t_world_camera)[0]
+            statics.append(_tf("world", f"{name}_optical", pose, 0))
         w.write_message(
-            "/tf_static",
-            s["tf2_msgs/TFMessage"],
-            {"transforms": [identity_tf("world", "panda_link0")]},
-            log_time=t0_ns,
+            "/tf_static", s["tf2_msgs/TFMessage"], {"transforms": statics}, log_time=t0_ns
         )
+        for name in cameras:
+            cam = episode.cameras[name]
+            for t, rgb, depth, k in zip(cam.time_ns, cam.rgb, cam.depth, cam.intrinsics):
+                t_ns = t0_ns + int(t) - times[0]
+                write_rgbd(w, s, f"/{name}", f"{name}_optical", t_ns, rgb, depth, k)
         command = True  # the demos start open
         for i, t in enumerate(times):
             t_ns = t0_ns + t - times[0]
@@ -143,3 +158,230 @@ def write_demo_bag(episode, path, *, t0_ns: int = 10**9, noise_rad: float = 0.0)
             )
         w.finish()
     return flips
+
+
+# realsense2_camera's frames: camera_link (x forward, z up) → camera_color_frame (15 mm to the
+# side) → camera_color_optical_frame (z forward, x right, y down).
+LINK_TO_COLOR = ((0.0, 0.015, 0.0), (0.0, 0.0, 0.0, 1.0))
+COLOR_TO_OPTICAL = ((0.0, 0.0, 0.0), (-0.5, 0.5, -0.5, 0.5))
+
+
+def _matrix(t, q):
+    """4×4 from a translation and a unit quaternion x, y, z, w."""
+    x, y, z, w = q
+    m = np.eye(4)
+    m[:3, :3] = [
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ]
+    m[:3, 3] = t
+    return m
+
+
+def _quat(r):
+    """Unit quaternion x, y, z, w of a rotation matrix (Shepperd's method)."""
+    tr = np.trace(r)
+    if tr > 0:
+        s = 2 * np.sqrt(tr + 1)
+        return ((r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s, s / 4)
+    i = int(np.argmax(np.diag(r)))
+    j, k = (i + 1) % 3, (i + 2) % 3
+    s = 2 * np.sqrt(1 + r[i, i] - r[j, j] - r[k, k])
+    q = [0.0] * 3
+    q[i] = s / 4
+    q[j] = (r[j, i] + r[i, j]) / s
+    q[k] = (r[k, i] + r[i, k]) / s
+    return (q[0], q[1], q[2], (r[k, j] - r[j, k]) / s)
+
+
+def _tf(parent: str, child: str, m, t_ns: int) -> dict:
+    x, y, z, w = _quat(m[:3, :3])
+    return {
+        "header": {**stamp(t_ns), "frame_id": parent},
+        "child_frame_id": child,
+        "transform": {
+            "translation": dict(zip("xyz", map(float, m[:3, 3]))),
+            "rotation": {"x": float(x), "y": float(y), "z": float(z), "w": float(w)},
+        },
+    }
+
+
+class PyBulletRobot:
+    """A URDF in PyBullet: per-joint parent → child transforms, as robot_state_publisher
+    publishes them on /tf, and link poses in the base frame."""
+
+    def __init__(self, urdf_text: str, folder):
+        import pybullet as pb
+
+        self.pb = pb
+        path = folder / "robot_for_tf.urdf"
+        path.write_text(urdf_text)
+        self.client = pb.connect(pb.DIRECT)
+        self.body = pb.loadURDF(str(path), useFixedBase=True, physicsClientId=self.client)
+        self.base = pb.getBodyInfo(self.body, physicsClientId=self.client)[0].decode()
+        n = pb.getNumJoints(self.body, physicsClientId=self.client)
+        self.joints = [pb.getJointInfo(self.body, j, physicsClientId=self.client) for j in range(n)]
+        self.index = {j[1].decode(): j[0] for j in self.joints}
+        self.link_names = [j[12].decode() for j in self.joints]
+
+    def set(self, names, positions):
+        for name, q in zip(names, positions):
+            if name in self.index:
+                self.pb.resetJointState(
+                    self.body, self.index[name], float(q), physicsClientId=self.client
+                )
+
+    def link_pose(self, link: str):
+        """T_base_link (4×4)."""
+        if link == self.base:
+            return np.eye(4)
+        j = self.link_names.index(link)
+        s = self.pb.getLinkState(
+            self.body, j, computeForwardKinematics=True, physicsClientId=self.client
+        )
+        return _matrix(s[4], s[5])
+
+    def transforms(self, t_ns: int) -> list[dict]:
+        """Every joint's T_parent_child at the current positions (robot_state_publisher)."""
+        out = []
+        for j in self.joints:
+            parent = self.base if j[16] < 0 else self.link_names[j[16]]
+            child = j[12].decode()
+            m = np.linalg.inv(self.link_pose(parent)) @ self.link_pose(child)
+            out.append(_tf(parent, child, m, t_ns))
+        return out
+
+    def close(self):
+        self.pb.disconnect(self.client)
+
+
+def write_scan_bag(scan, path, folder, *, t0_ns: int = 10**9) -> dict:
+    """A drema wrist-camera scan as a real robot records one with a RealSense on its hand:
+
+    - the arm dwells 0.2 s at each scan pose and moves on in 0.3 s; `/joint_states` at 100 Hz
+      (linear between poses) and `/tf` of every joint at the same rate (robot_state_publisher,
+      computed by PyBullet), `/tf_static` for the world → base and the hand–eye calibration
+      (panda_hand → camera_link) with realsense2_camera's camera_link → camera_color_frame →
+      camera_color_optical_frame;
+    - per pose, two sharp colour + aligned-depth frames 40 ms apart (the second redundant) and,
+      in the middle of the move to the next pose, one motion-blurred frame (Gaussian blur,
+      radius 2 px): JPEG CompressedImage colour, 16UC1 depth in millimetres, CameraInfo.
+
+    Returns the ground truth: per pose, the stamp of its first frame, the camera pose and the
+    joint positions."""
+    from mcap_ros2.writer import Writer
+    from PIL import Image, ImageFilter
+
+    cam = scan.cameras["wrist"]
+    poses = np.asarray(cam.t_world_camera)
+    rgbs, depths = np.asarray(cam.rgb), np.asarray(cam.depth)
+    k = np.asarray(cam.intrinsics).reshape(len(poses), -1)[0]
+    h, w = rgbs.shape[1:3]
+    names = list(scan.joint_names)
+    q = np.asarray(scan.joint_positions)
+    robot = PyBulletRobot(scan.robot_urdf, folder)
+    robot.set(names, q[0])
+    hand_eye = np.linalg.inv(robot.link_pose("panda_hand")) @ poses[0]
+    link_to_optical = _matrix(*LINK_TO_COLOR) @ _matrix(*COLOR_TO_OPTICAL)
+    hand_to_link = hand_eye @ np.linalg.inv(link_to_optical)
+    truth = {"stamps": [], "poses": poses, "joints": q}
+    period, dwell = 500_000_000, 200_000_000
+
+    def joints_at(t):
+        i, r = divmod(t, period)
+        i = min(int(i), len(q) - 1)
+        if r <= dwell or i + 1 >= len(q):
+            return q[i]
+        s = (r - dwell) / (period - dwell)
+        return q[i] + s * (q[i + 1] - q[i])
+
+    with open(path, "wb") as f:
+        wr = Writer(f)
+        s = register_all(wr)
+
+        def frame(t_ns, rgb, depth_m):
+            write_rgbd(wr, s, "/camera", "camera_color_optical_frame", t_ns, rgb, depth_m, k)
+
+        statics = [
+            identity_tf("world", "panda_link0", t0_ns),
+            _tf("panda_hand", "camera_link", hand_to_link, t0_ns),
+            _tf("camera_link", "camera_color_frame", _matrix(*LINK_TO_COLOR), t0_ns),
+            _tf(
+                "camera_color_frame",
+                "camera_color_optical_frame",
+                _matrix(*COLOR_TO_OPTICAL),
+                t0_ns,
+            ),
+        ]
+        wr.write_message(
+            "/tf_static", s["tf2_msgs/TFMessage"], {"transforms": statics}, log_time=t0_ns
+        )
+        end = len(q) * period
+        for t in range(0, end, 10_000_000):
+            qt = joints_at(t)
+            robot.set(names, qt)
+            js = {
+                "header": {**stamp(t0_ns + t), "frame_id": ""},
+                "name": names,
+                "position": [float(x) for x in qt],
+                "velocity": [],
+                "effort": [],
+            }
+            wr.write_message("/joint_states", s["sensor_msgs/JointState"], js, log_time=t0_ns + t)
+            tf = {"transforms": robot.transforms(t0_ns + t)}
+            wr.write_message("/tf", s["tf2_msgs/TFMessage"], tf, log_time=t0_ns + t)
+
+        for i in range(len(q)):
+            t = t0_ns + i * period + 55_000_000  # between two joint states: interpolated
+            truth["stamps"].append(t)
+            frame(t, rgbs[i], depths[i])
+            frame(t + 40_000_000, rgbs[i], depths[i])
+            if i + 1 < len(q):
+                blurred = np.asarray(Image.fromarray(rgbs[i]).filter(ImageFilter.GaussianBlur(2)))
+                frame(t0_ns + i * period + 350_000_000, blurred, depths[i])
+        wr.finish()
+    robot.close()
+    return truth
+
+
+def write_rgbd(writer, schemas, prefix, frame_id, t_ns, rgb, depth_m, k):
+    """One RealSense-style frame: `<prefix>/color/image_raw/compressed` (JPEG),
+    `<prefix>/aligned_depth_to_color/image_raw` (16UC1, mm) and `<prefix>/color/camera_info`
+    (k = fx, fy, cx, cy), all stamped `t_ns` in `frame_id`."""
+    from PIL import Image
+
+    h, w = rgb.shape[:2]
+    header = {**stamp(t_ns), "frame_id": frame_id}
+    buf = io.BytesIO()
+    Image.fromarray(np.asarray(rgb)).save(buf, format="JPEG", quality=95)
+    image = {"header": header, "format": "jpeg", "data": list(buf.getvalue())}
+    writer.write_message(
+        f"{prefix}/color/image_raw/compressed",
+        schemas["sensor_msgs/CompressedImage"],
+        image,
+        log_time=t_ns,
+    )
+    mm = np.nan_to_num(np.asarray(depth_m) * 1000.0).round().astype("<u2")
+    dep = {
+        "header": header, "height": h, "width": w, "encoding": "16UC1",
+        "is_bigendian": 0, "step": 2 * w, "data": list(mm.tobytes()),
+    }  # fmt: skip
+    writer.write_message(
+        f"{prefix}/aligned_depth_to_color/image_raw",
+        schemas["sensor_msgs/Image"],
+        dep,
+        log_time=t_ns,
+    )
+    fx, fy, cx, cy = (float(v) for v in k[:4])
+    info = {
+        "header": header, "height": h, "width": w, "distortion_model": "plumb_bob",
+        "d": [0.0] * 5, "k": [fx, 0, cx, 0, fy, cy, 0, 0, 1],
+        "r": [1, 0, 0, 0, 1, 0, 0, 0, 1],
+        "p": [fx, 0, cx, 0, 0, fy, cy, 0, 0, 0, 1, 0],
+        "binning_x": 0, "binning_y": 0,
+        "roi": {"x_offset": 0, "y_offset": 0, "height": 0, "width": 0, "do_rectify": False},
+    }  # fmt: skip
+    writer.write_message(
+        f"{prefix}/color/camera_info", schemas["sensor_msgs/CameraInfo"], info, log_time=t_ns
+    )

@@ -159,6 +159,10 @@ enum Tasks {
         /// Camera image size, pixels (square).
         #[arg(long, default_value_t = 128)]
         size: u32,
+        /// Render the cameras at every N-th recorded step (a camera stream, 15 Hz for N = 4)
+        /// instead of at the start and after each keyframe.
+        #[arg(long, default_value_t = 0)]
+        stream: usize,
     },
     /// Record a scan of a task's initial scene: an orbiting camera's RGB-D, masks and poses,
     /// and the robot's joint state (the input of `build`).
@@ -314,7 +318,8 @@ fn dispatch(command: Command) -> anyhow::Result<()> {
                 out,
                 placement,
                 size,
-            } => tasks::record(&task, episodes, seed, &out, &placement, size),
+                stream,
+            } => tasks::record(&task, episodes, seed, &out, &placement, size, stream),
             Tasks::Scan(request) => tasks::scan(request),
             Tasks::Check {
                 episodes,

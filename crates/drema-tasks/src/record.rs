@@ -195,6 +195,10 @@ pub struct RecordOptions {
     pub step_stride: usize,
     /// Keyframe execution settings.
     pub execution: ExecutionOptions,
+    /// 0: observations at the start and after each keyframe (as PerAct's data has them);
+    /// n > 0: a camera stream instead, every camera rendered at every n-th recorded step (as a
+    /// real robot's recording has it).
+    pub stream_stride: usize,
 }
 
 impl Default for RecordOptions {
@@ -203,6 +207,7 @@ impl Default for RecordOptions {
             cameras: CameraRig::default(),
             step_stride: 4,
             execution: ExecutionOptions::default(),
+            stream_stride: 0,
         }
     }
 }
@@ -274,7 +279,48 @@ pub fn record_demo(
     }
     // Steps are unique by time (a keyframe's last step may repeat as the next one's first).
     episode.steps.dedup_by(|b, a| a.time_ns == b.time_ns);
+    if options.stream_stride > 0 {
+        episode.observations = stream(&episode, &view, &options.cameras, options.stream_stride);
+    }
     Ok(RecordedDemo { episode, success })
+}
+
+/// Every camera of `rig` rendered at every `stride`-th step of `episode` (its link and object
+/// poses): a camera stream.
+fn stream(
+    episode: &Episode,
+    view: &SceneView,
+    rig: &CameraRig,
+    stride: usize,
+) -> BTreeMap<String, Vec<CameraObservation>> {
+    let mut out: BTreeMap<String, Vec<CameraObservation>> = BTreeMap::new();
+    for step in episode.steps.iter().step_by(stride) {
+        let mut cameras = rig.fixed_frames();
+        if let (Some((t_hand_camera, fov)), Some(hand)) = (&rig.wrist, step.links.get("panda_hand"))
+        {
+            cameras.push(CameraFrame {
+                name: "wrist".into(),
+                t_world_camera: hand * t_hand_camera,
+                intrinsics: PinholeIntrinsics::from_vertical_fov(*fov, rig.width, rig.height),
+                width: rig.width,
+                height: rig.height,
+            });
+        }
+        let items = view.items_at(&step.objects, &step.links, &Pose::identity());
+        for camera in cameras {
+            let (rgb, depth, mask) = render(&camera, &items, &view.options);
+            out.entry(camera.name.clone())
+                .or_default()
+                .push(CameraObservation {
+                    time_ns: step.time_ns,
+                    camera,
+                    rgb: Some(rgb),
+                    depth: Some(depth),
+                    mask: Some(mask),
+                });
+        }
+    }
+    out
 }
 
 /// How a scan is taken: an orbiting camera around the table centre.

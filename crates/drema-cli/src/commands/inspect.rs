@@ -137,10 +137,18 @@ pub(crate) fn world_summary(dir: &Path, world: &WorldModel) -> String {
     let _ = writeln!(s, "world      {}", dir.display());
     let _ = writeln!(
         s,
-        "source     {} (task {}, {} views, objects from {})",
+        "source     {} (task {}, {} views{}, objects from {})",
         m.source.scan,
         m.source.task,
         m.build.views,
+        if m.build.robot_postures > 1 {
+            format!(
+                " with the robot moving: each posed at its own joint state, {} postures",
+                m.build.robot_postures
+            )
+        } else {
+            String::new()
+        },
         if m.source.splats.is_some() {
             "trained splats split by mask voting"
         } else if m.build.from_masks {

@@ -24,6 +24,7 @@ pub(crate) fn sample(out: &Path) -> anyhow::Result<()> {
         0,
         Placement::InDistribution,
         128,
+        0,
         &out.join("demos"),
     )?;
     anyhow::ensure!(

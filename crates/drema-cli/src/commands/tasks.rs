@@ -39,12 +39,14 @@ pub(crate) fn record_demos(
     seed: u64,
     placement: Placement,
     size: u32,
+    stream: usize,
     out: &Path,
 ) -> anyhow::Result<usize> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let mut options = RecordOptions::default();
     options.cameras.width = size;
     options.cameras.height = size;
+    options.stream_stride = stream;
     let bar = progress(episodes, task.name());
     let mut written = 0;
     for i in 0..episodes {
@@ -266,10 +268,11 @@ pub(crate) fn record(
     out: &Path,
     placement: &str,
     size: u32,
+    stream: usize,
 ) -> anyhow::Result<()> {
     let task = task_named(task)?;
     let placement: Placement = placement.parse().map_err(anyhow::Error::msg)?;
-    let written = record_demos(task, episodes, seed, placement, size, out)?;
+    let written = record_demos(task, episodes, seed, placement, size, stream, out)?;
     println!(
         "wrote {written} of {episodes} {} demos to {}",
         task.name(),

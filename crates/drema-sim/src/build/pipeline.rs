@@ -239,6 +239,7 @@ pub fn build(
         );
     }
 
+    let robot_postures = postures.map_or(1, |p| p.count());
     let world_robot = robot.map(|(urdf, model, base, joints, postures)| {
         let links: Vec<String> = postures
             .first()
@@ -290,6 +291,7 @@ pub fn build(
             seconds: 0.0,
             views: views.len(),
             from_masks,
+            robot_postures,
             tsdf_voxel: options.tsdf_voxel,
             object_voxel: options.object_voxel,
             background_voxel: options.background_voxel,

@@ -206,6 +206,10 @@ pub struct CoverageRecord {
     pub fraction: f64,
 }
 
+fn one_posture() -> usize {
+    1
+}
+
 /// Build settings and timing.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -216,6 +220,10 @@ pub struct BuildRecord {
     pub views: usize,
     /// Whether objects came from the scan's masks (else from clustering).
     pub from_masks: bool,
+    /// Distinct robot postures the views were taken at (more than 1: the arm moved during the
+    /// scan, as in a wrist scan, and each view was posed at its own joint state).
+    #[serde(default = "one_posture")]
+    pub robot_postures: usize,
     /// TSDF voxel, metres.
     pub tsdf_voxel: f64,
     /// Object Gaussian voxel, metres.

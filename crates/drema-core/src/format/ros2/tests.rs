@@ -1,5 +1,7 @@
 //! Unit tests of the ROS 2 importer's pieces.
 
+use crate::geometry::Pose;
+
 use super::decode::*;
 use super::keyframes::*;
 use super::mapping::*;
@@ -130,7 +132,11 @@ fn tf_chains_compose_static_and_dynamic_transforms() {
         false,
     );
     tf.sort();
+    // Between two samples: interpolated, as tf2 does (0.5 → 0.7 over 100 → 200 ns).
     let p = tf.lookup("world", "/hand", 190, 50).unwrap();
+    assert!((p.translation.vector.x - 1.68).abs() < 1e-12);
+    // Past the last sample: the nearest one within the tolerance (tf2 would not extrapolate).
+    let p = tf.lookup("world", "hand", 240, 50).unwrap();
     assert!((p.translation.vector.x - 1.7).abs() < 1e-12);
     assert!(
         tf.lookup("world", "hand", 500, 50)
@@ -142,6 +148,27 @@ fn tf_chains_compose_static_and_dynamic_transforms() {
             .unwrap_err()
             .contains("not connected")
     );
+}
+
+#[test]
+fn tf_rotations_are_slerped_between_samples() {
+    use std::f64::consts::FRAC_PI_2;
+    let a = Pose::from_parts(
+        nalgebra::Translation3::new(0.0, 0.0, 0.0),
+        nalgebra::UnitQuaternion::identity(),
+    );
+    let b = Pose::from_parts(
+        nalgebra::Translation3::new(0.2, 0.0, 0.0),
+        nalgebra::UnitQuaternion::from_euler_angles(0.0, 0.0, FRAC_PI_2),
+    );
+    let list = vec![(1_000, a), (2_000, b)];
+    let mid = sample_at(&list, 1_250, 10).unwrap();
+    assert!((mid.translation.vector.x - 0.05).abs() < 1e-12);
+    let (_, _, yaw) = mid.rotation.euler_angles();
+    assert!((yaw - FRAC_PI_2 / 4.0).abs() < 1e-12, "{yaw}");
+    // Samples more than a second apart are a gap, not a motion: nearest within tolerance only.
+    let far = vec![(0, a), (5_000_000_000, b)];
+    assert!(sample_at(&far, 2_500_000_000, 10).is_err());
 }
 
 /// A message header at t = 0 in frame `cam`.
