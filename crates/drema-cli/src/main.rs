@@ -140,30 +140,7 @@ enum Tasks {
     List,
     /// Record expert demonstrations (keyframes, RGB-D from front, left_shoulder,
     /// right_shoulder and wrist at the start and after every keyframe, joint and object states).
-    Record {
-        /// Task name (see `tasks list`).
-        #[arg(long)]
-        task: String,
-        /// Number of demonstrations (seeds seed, seed+1, …; variations cycle).
-        #[arg(long, default_value_t = 5)]
-        episodes: usize,
-        /// First seed.
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        /// Output folder (created).
-        #[arg(long)]
-        out: PathBuf,
-        /// Placement distribution: id (where demos go) or ood (elsewhere).
-        #[arg(long, default_value = "id")]
-        placement: String,
-        /// Camera image size, pixels (square).
-        #[arg(long, default_value_t = 128)]
-        size: u32,
-        /// Render the cameras at every N-th recorded step (a camera stream, 15 Hz for N = 4)
-        /// instead of at the start and after each keyframe.
-        #[arg(long, default_value_t = 0)]
-        stream: usize,
-    },
+    Record(tasks::RecordRequest),
     /// Record a scan of a task's initial scene: an orbiting camera's RGB-D, masks and poses,
     /// and the robot's joint state (the input of `build`).
     Scan(tasks::ScanRequest),
@@ -217,6 +194,10 @@ enum Tasks {
         /// Print the reports as JSON.
         #[arg(long)]
         json: bool,
+        /// Sensor model of the scans and demos: clean, realistic, or one perturbation
+        /// (depth, hand-eye, colour, segmenter, no-masks); see docs/quality.md.
+        #[arg(long, default_value = "clean")]
+        sensor: String,
     },
     /// Render each task's start and goal (front camera) as PNG files.
     Pictures {
@@ -311,15 +292,7 @@ fn dispatch(command: Command) -> anyhow::Result<()> {
         }) => bench::render(gaussians, size, supersample, runs, backend, stages),
         Command::Tasks(command) => match command {
             Tasks::List => tasks::list(),
-            Tasks::Record {
-                task,
-                episodes,
-                seed,
-                out,
-                placement,
-                size,
-                stream,
-            } => tasks::record(&task, episodes, seed, &out, &placement, size, stream),
+            Tasks::Record(request) => tasks::record(request),
             Tasks::Scan(request) => tasks::scan(request),
             Tasks::Check {
                 episodes,
@@ -337,7 +310,8 @@ fn dispatch(command: Command) -> anyhow::Result<()> {
                 random,
                 robust,
                 json,
-            } => tasks::fidelity(&task, demos, seed, random, robust, json),
+                sensor,
+            } => tasks::fidelity(&task, demos, seed, random, robust, json, &sensor),
             Tasks::Pictures { out, width, height } => tasks::pictures(&out, width, height),
         },
         Command::Import(Import::Ros2 {

@@ -5,7 +5,8 @@
 //! Modules: [`tasks`] (ground-truth table-top scenes with variations, in- and
 //! out-of-distribution placements, scripted experts and success checks), [`reality`] (an
 //! independent triangle-mesh renderer of those scenes, the "real camera"), [`record`] (demos and
-//! scans in drema's episode format), [`evaluate`] (closed-loop policy evaluation), [`quality`]
+//! scans in drema's episode format), [`sensor`] (real cameras' depth noise, holes, calibration
+//! error, colour shifts and imperfect masks on top of its frames), [`evaluate`] (closed-loop policy evaluation), [`quality`]
 //! (world models and imagined episodes against the ground truth) and [`bench`](mod@bench) (the
 //! generate benchmark on the built-in sample).
 
@@ -15,4 +16,5 @@ pub mod fidelity;
 pub mod quality;
 pub mod reality;
 pub mod record;
+pub mod sensor;
 pub mod tasks;

@@ -301,6 +301,7 @@ pub fn fidelity(
     seed: u64,
     candidates: drema_sim::imagine::CandidateSource,
     robust: drema_sim::imagine::Robustness,
+    sensor: &crate::sensor::SensorModel,
 ) -> Result<FidelityReport, drema_sim::imagine::GenerateError> {
     use crate::record::{RecordOptions, ScanOptions, record_demo, record_scan};
     use drema_sim::imagine::{GenerateOptions, generate, prepare_demo};
@@ -322,6 +323,7 @@ pub fn fidelity(
     let mut record_options = RecordOptions::default();
     record_options.cameras.width = 32;
     record_options.cameras.height = 32;
+    record_options.sensor = sensor.clone();
     for s in seed..seed + demos as u64 {
         let instance = task.instance(
             s as u32 % task.variations(),
@@ -333,7 +335,11 @@ pub fn fidelity(
             continue;
         }
         report.demos += 1;
-        let scan = record_scan(&instance, &ScanOptions::default())?;
+        let scan_options = ScanOptions {
+            sensor: sensor.clone(),
+            ..ScanOptions::default()
+        };
+        let scan = record_scan(&instance, &scan_options)?;
         let world = drema_sim::build::build(
             &scan,
             "scan",

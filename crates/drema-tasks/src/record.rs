@@ -14,6 +14,7 @@ use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use rapier3d_urdf::urdf_rs;
 
 use crate::reality::{RealityOptions, RenderItem, TriangleMesh, render};
+pub use crate::sensor::SensorModel;
 use crate::tasks::{ROBOT_LABEL, SETTLE_S, TABLE_COLOR, TaskInstance, table};
 use drema_sim::SimError;
 use drema_sim::execute::{ExecutionOptions, execute_keyframes};
@@ -199,6 +200,8 @@ pub struct RecordOptions {
     /// n > 0: a camera stream instead, every camera rendered at every n-th recorded step (as a
     /// real robot's recording has it).
     pub stream_stride: usize,
+    /// What the sensor does to each frame; [`SensorModel::clean`] by default.
+    pub sensor: SensorModel,
 }
 
 impl Default for RecordOptions {
@@ -208,6 +211,7 @@ impl Default for RecordOptions {
             step_stride: 4,
             execution: ExecutionOptions::default(),
             stream_stride: 0,
+            sensor: SensorModel::clean(),
         }
     }
 }
@@ -244,8 +248,10 @@ pub fn record_demo(
     episode.robot_urdf = Some(PANDA_URDF.to_string());
     let observe = |scene: &Scene, episode: &mut Episode| {
         let cams = options.cameras.frames(scene);
-        for (name, obs) in view.observe(scene, &cams, scene.time_ns()) {
-            episode.observations.entry(name).or_default().push(obs);
+        for (name, mut obs) in view.observe(scene, &cams, scene.time_ns()) {
+            let list = episode.observations.entry(name).or_default();
+            options.sensor.apply(&mut obs, list.len() as u64);
+            list.push(obs);
         }
     };
     observe(&scene, &mut episode);
@@ -280,7 +286,7 @@ pub fn record_demo(
     // Steps are unique by time (a keyframe's last step may repeat as the next one's first).
     episode.steps.dedup_by(|b, a| a.time_ns == b.time_ns);
     if options.stream_stride > 0 {
-        episode.observations = stream(&episode, &view, &options.cameras, options.stream_stride);
+        episode.observations = stream(&episode, &view, options);
     }
     Ok(RecordedDemo { episode, success })
 }
@@ -290,11 +296,11 @@ pub fn record_demo(
 fn stream(
     episode: &Episode,
     view: &SceneView,
-    rig: &CameraRig,
-    stride: usize,
+    options: &RecordOptions,
 ) -> BTreeMap<String, Vec<CameraObservation>> {
+    let rig = &options.cameras;
     let mut out: BTreeMap<String, Vec<CameraObservation>> = BTreeMap::new();
-    for step in episode.steps.iter().step_by(stride) {
+    for step in episode.steps.iter().step_by(options.stream_stride) {
         let mut cameras = rig.fixed_frames();
         if let (Some((t_hand_camera, fov)), Some(hand)) = (&rig.wrist, step.links.get("panda_hand"))
         {
@@ -309,15 +315,16 @@ fn stream(
         let items = view.items_at(&step.objects, &step.links, &Pose::identity());
         for camera in cameras {
             let (rgb, depth, mask) = render(&camera, &items, &view.options);
-            out.entry(camera.name.clone())
-                .or_default()
-                .push(CameraObservation {
-                    time_ns: step.time_ns,
-                    camera,
-                    rgb: Some(rgb),
-                    depth: Some(depth),
-                    mask: Some(mask),
-                });
+            let list = out.entry(camera.name.clone()).or_default();
+            let mut obs = CameraObservation {
+                time_ns: step.time_ns,
+                camera,
+                rgb: Some(rgb),
+                depth: Some(depth),
+                mask: Some(mask),
+            };
+            options.sensor.apply(&mut obs, list.len() as u64);
+            list.push(obs);
         }
     }
     out
@@ -347,6 +354,9 @@ pub struct ScanOptions {
     /// through `views` poses around the table, the robot's joint state recorded at every frame
     /// (`robot_views` is not used).
     pub wrist: bool,
+    /// What the sensor does to each frame (depth noise and holes, hand–eye error, colour,
+    /// masks); [`SensorModel::clean`] by default.
+    pub sensor: SensorModel,
 }
 
 impl Default for ScanOptions {
@@ -361,6 +371,7 @@ impl Default for ScanOptions {
             depth_noise: 0.0,
             robot_views: 24,
             wrist: false,
+            sensor: SensorModel::clean(),
         }
     }
 }
@@ -429,13 +440,15 @@ pub fn record_scan(instance: &TaskInstance, options: &ScanOptions) -> Result<Epi
         let mut o = view.options.clone();
         o.seed = i as u64;
         let (rgb, depth, mask) = render(&camera, &items, &o);
-        list.push(CameraObservation {
+        let mut obs = CameraObservation {
             time_ns: (i as u64 + 1) * 33_333_333,
             camera,
             rgb: Some(rgb),
             depth: Some(depth),
             mask: Some(mask),
-        });
+        };
+        options.sensor.apply(&mut obs, i as u64);
+        list.push(obs);
     }
     episode.observations.insert("scan".into(), list);
     Ok(episode)
@@ -518,13 +531,15 @@ fn record_wrist_scan(
             links,
             objects: objects.clone(),
         });
-        list.push(CameraObservation {
+        let mut obs = CameraObservation {
             time_ns,
             camera: frame,
             rgb: Some(rgb),
             depth: Some(depth),
             mask: Some(mask),
-        });
+        };
+        options.sensor.apply(&mut obs, i as u64);
+        list.push(obs);
     }
     if list.is_empty() {
         return Err(SimError::InvalidObject {

@@ -23,8 +23,7 @@ pub(crate) fn sample(out: &Path) -> anyhow::Result<()> {
         1,
         0,
         Placement::InDistribution,
-        128,
-        0,
+        &drema_tasks::record::RecordOptions::default(),
         &out.join("demos"),
     )?;
     anyhow::ensure!(

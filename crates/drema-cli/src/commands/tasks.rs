@@ -12,7 +12,7 @@ use drema_sim::build::{BuildEvent, BuildOptions, build};
 use drema_sim::execute::{ExecutionOptions, execute_keyframes};
 use drema_sim::imagine::CandidateSource;
 use drema_tasks::record::{
-    CameraRig, RecordOptions, ScanOptions, SceneView, record_demo, record_scan,
+    CameraRig, RecordOptions, ScanOptions, SceneView, SensorModel, record_demo, record_scan,
 };
 use drema_tasks::tasks::{Placement, TaskKind, expert_success};
 
@@ -38,21 +38,16 @@ pub(crate) fn record_demos(
     episodes: usize,
     seed: u64,
     placement: Placement,
-    size: u32,
-    stream: usize,
+    options: &RecordOptions,
     out: &Path,
 ) -> anyhow::Result<usize> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    let mut options = RecordOptions::default();
-    options.cameras.width = size;
-    options.cameras.height = size;
-    options.stream_stride = stream;
     let bar = progress(episodes, task.name());
     let mut written = 0;
     for i in 0..episodes {
         let s = seed + i as u64;
         let instance = task.instance(i as u32 % task.variations(), s, placement);
-        let demo = record_demo(&instance, &options)?;
+        let demo = record_demo(&instance, options)?;
         match demo.success {
             Ok(()) => {
                 let path = out.join(format!("{}_{:06}.mcap", task.name(), s));
@@ -67,6 +62,37 @@ pub(crate) fn record_demos(
     }
     bar.finish_and_clear();
     Ok(written)
+}
+
+/// The arguments of `tasks record` (see its `--help`).
+#[derive(clap::Args)]
+pub(crate) struct RecordRequest {
+    /// Task name (see `tasks list`).
+    #[arg(long)]
+    pub(crate) task: String,
+    /// Number of demonstrations (seeds seed, seed+1, …; variations cycle).
+    #[arg(long, default_value_t = 5)]
+    pub(crate) episodes: usize,
+    /// First seed.
+    #[arg(long, default_value_t = 0)]
+    pub(crate) seed: u64,
+    /// Output folder (created).
+    #[arg(long)]
+    pub(crate) out: PathBuf,
+    /// Placement distribution: id (where demos go) or ood (elsewhere).
+    #[arg(long, default_value = "id")]
+    pub(crate) placement: String,
+    /// Camera image size, pixels (square).
+    #[arg(long, default_value_t = 128)]
+    pub(crate) size: u32,
+    /// Render the cameras at every N-th recorded step (a camera stream, 15 Hz for N = 4)
+    /// instead of at the start and after each keyframe.
+    #[arg(long, default_value_t = 0)]
+    pub(crate) stream: usize,
+    /// Sensor model of the cameras: clean, realistic, or one perturbation (depth, hand-eye,
+    /// colour, segmenter, no-masks); see docs/quality.md.
+    #[arg(long, default_value = "clean")]
+    pub(crate) sensor: String,
 }
 
 /// The arguments of `tasks scan` (see its `--help`).
@@ -103,6 +129,10 @@ pub(crate) struct ScanRequest {
     /// table (two rings), its joint state recorded at every frame.
     #[arg(long)]
     pub(crate) wrist: bool,
+    /// Sensor model: clean, realistic, or one perturbation (depth, hand-eye, colour,
+    /// segmenter, no-masks); see docs/quality.md.
+    #[arg(long, default_value = "clean")]
+    pub(crate) sensor: String,
 }
 
 /// The arguments of `tasks quality` (see its `--help`).
@@ -133,6 +163,13 @@ pub(crate) struct QualityRequest {
     /// Print the reports as JSON.
     #[arg(long)]
     pub(crate) json: bool,
+    /// Sensor model of the scan: clean, realistic, or one perturbation (depth, hand-eye,
+    /// colour, segmenter, no-masks); see docs/quality.md.
+    #[arg(long, default_value = "clean")]
+    pub(crate) sensor: String,
+    /// A wrist-camera scan (the arm moves the hand camera) instead of the orbiting camera.
+    #[arg(long)]
+    pub(crate) wrist: bool,
 }
 
 /// The arguments of `tasks images` (see its `--help`).
@@ -261,18 +298,25 @@ pub(crate) fn list() -> anyhow::Result<()> {
 }
 
 /// `tasks record`: expert demonstrations of `task` into `out`.
-pub(crate) fn record(
-    task: &str,
-    episodes: usize,
-    seed: u64,
-    out: &Path,
-    placement: &str,
-    size: u32,
-    stream: usize,
-) -> anyhow::Result<()> {
-    let task = task_named(task)?;
+pub(crate) fn record(request: RecordRequest) -> anyhow::Result<()> {
+    let RecordRequest {
+        task,
+        episodes,
+        seed,
+        out,
+        placement,
+        size,
+        stream,
+        sensor,
+    } = request;
+    let task = task_named(&task)?;
     let placement: Placement = placement.parse().map_err(anyhow::Error::msg)?;
-    let written = record_demos(task, episodes, seed, placement, size, stream, out)?;
+    let mut options = RecordOptions::default();
+    options.cameras.width = size;
+    options.cameras.height = size;
+    options.stream_stride = stream;
+    options.sensor = SensorModel::named(&sensor).map_err(anyhow::Error::msg)?;
+    let written = record_demos(task, episodes, seed, placement, &options, &out)?;
     println!(
         "wrote {written} of {episodes} {} demos to {}",
         task.name(),
@@ -294,6 +338,7 @@ pub(crate) fn scan(request: ScanRequest) -> anyhow::Result<()> {
         height,
         depth_noise,
         wrist,
+        sensor,
     } = request;
     let task = task_named(&task)?;
     let instance = task.instance(variation, seed, Placement::InDistribution);
@@ -304,6 +349,7 @@ pub(crate) fn scan(request: ScanRequest) -> anyhow::Result<()> {
         height,
         depth_noise,
         wrist,
+        sensor: SensorModel::named(&sensor).map_err(anyhow::Error::msg)?,
         ..Default::default()
     };
     let scan = record_scan(&instance, &options)?;
@@ -367,8 +413,11 @@ pub(crate) fn quality(request: QualityRequest) -> anyhow::Result<()> {
         depth_noise,
         out,
         json,
+        sensor,
+        wrist,
     } = request;
     let list = tasks_named(&task)?;
+    let sensor = SensorModel::named(&sensor).map_err(anyhow::Error::msg)?;
     let mut reports = Vec::new();
     for t in list {
         let instance = t.instance(0, seed, Placement::InDistribution);
@@ -379,6 +428,8 @@ pub(crate) fn quality(request: QualityRequest) -> anyhow::Result<()> {
                 width,
                 height,
                 depth_noise,
+                wrist,
+                sensor: sensor.clone(),
                 ..Default::default()
             },
         )?;
@@ -449,8 +500,10 @@ pub(crate) fn fidelity(
     random: Option<usize>,
     robust: usize,
     json: bool,
+    sensor: &str,
 ) -> anyhow::Result<()> {
     let list = tasks_named(task)?;
+    let sensor = SensorModel::named(sensor).map_err(anyhow::Error::msg)?;
     let robust = drema_sim::imagine::Robustness {
         trials: robust,
         ..Default::default()
@@ -461,7 +514,7 @@ pub(crate) fn fidelity(
             count,
         });
         let start = Instant::now();
-        let r = drema_tasks::quality::fidelity(t, demos, seed, source, robust.clone())?;
+        let r = drema_tasks::quality::fidelity(t, demos, seed, source, robust.clone(), &sensor)?;
         if !json {
             println!(
                 "{:<14} {} demos, {} candidates, {} accepted, {} succeed in reality: {:5.1} %  ({:.0} s)",
