@@ -33,6 +33,11 @@ pub struct SurfelOptions {
     /// Views from afar have large footprints; where many views fill every voxel anyway, a cap
     /// near the voxel keeps close-up renders sharp.
     pub max_sigma: f64,
+    /// A voxel becomes a Gaussian only when at least this many views put a pixel in it
+    /// (1: every voxel). Real surfaces are seen by many views of a scan; flying pixels and
+    /// other single-view depth errors are not, so 2 or 3 drops them. Surfels added by
+    /// [`add_surfel`](SurfelFusion::add_surfel) always count.
+    pub min_views: u32,
 }
 
 impl Default for SurfelOptions {
@@ -44,6 +49,7 @@ impl Default for SurfelOptions {
             opacity: 0.95,
             max_relative_jump: 0.03,
             max_sigma: f64::INFINITY,
+            min_views: 1,
         }
     }
 }
@@ -55,6 +61,10 @@ struct Cell {
     normal: Vector3<f64>,
     footprint: f64,
     count: u32,
+    /// Views that put a pixel in this voxel.
+    views: u32,
+    /// Added as a known surface (always kept).
+    known: bool,
 }
 
 /// Accumulates surfels of many views, one cell per voxel.
@@ -106,6 +116,7 @@ impl SurfelFusion {
             }
             Some(back_project(camera, u, v, dn))
         };
+        let mut touched: std::collections::HashSet<(u32, [i32; 3])> = Default::default();
         for v in (0..h).step_by(stride as usize) {
             for u in (0..w).step_by(stride as usize) {
                 let Some(d) = depth.depth(u, v) else {
@@ -162,6 +173,12 @@ impl SurfelFusion {
                 cell.normal += normal;
                 cell.footprint += d as f64 / f * stride as f64;
                 cell.count += 1;
+                touched.insert(key);
+            }
+        }
+        for key in touched {
+            if let Some(cell) = self.cells.get_mut(&key) {
+                cell.views += 1;
             }
         }
     }
@@ -188,6 +205,7 @@ impl SurfelFusion {
         cell.normal += normal.try_normalize(1e-12).unwrap_or_else(Vector3::z);
         cell.footprint += footprint;
         cell.count += 1;
+        cell.known = true;
     }
 
     /// Adds `other`'s accumulated surfels (fusing views in parallel, then merging them in view
@@ -200,6 +218,8 @@ impl SurfelFusion {
             cell.normal += c.normal;
             cell.footprint += c.footprint;
             cell.count += c.count;
+            cell.views += c.views;
+            cell.known |= c.known;
         }
     }
 
@@ -214,6 +234,9 @@ impl SurfelFusion {
         let logit = (opacity / (1.0 - opacity)).ln() as f32;
         for key in keys {
             let c = &self.cells[&key];
+            if !c.known && c.views < o.min_views {
+                continue;
+            }
             let cloud = out
                 .entry(key.0)
                 .or_insert_with(|| GaussianCloud::new(SplatKind::Gaussian3d, 0));

@@ -53,8 +53,12 @@ pub struct CameraQuality {
 pub struct QualityReport {
     /// Task name.
     pub task: String,
-    /// Per object (objects the build did not find are listed with infinite errors).
+    /// Per object (objects the build did not find are listed with infinite errors). A true
+    /// object is matched by name, else (a build without masks names its objects `object_N`)
+    /// by the nearest unmatched built object within 5 cm.
     pub objects: Vec<ObjectQuality>,
+    /// Built objects that match no true object: names and positions (metres, world frame).
+    pub spurious: Vec<(String, [f64; 3])>,
     /// Per policy camera.
     pub cameras: Vec<CameraQuality>,
 }
@@ -102,9 +106,45 @@ pub fn assess(
     cameras: &[CameraFrame],
 ) -> Result<(QualityReport, Previews), SimError> {
     let mut objects = Vec::new();
-    for o in &instance.objects {
+    // Matching: by name first, then the nearest unmatched built object within 5 cm.
+    let mut matched: Vec<Option<usize>> = instance
+        .objects
+        .iter()
+        .map(|o| {
+            world
+                .objects
+                .iter()
+                .position(|w| w.record.name == o.spec.name)
+        })
+        .collect();
+    for (i, o) in instance.objects.iter().enumerate() {
+        if matched[i].is_some() {
+            continue;
+        }
+        let truth = o.spec.pose.translation.vector;
+        matched[i] = world
+            .objects
+            .iter()
+            .enumerate()
+            .filter(|(k, _)| !matched.contains(&Some(*k)))
+            .map(|(k, w)| (k, (w.pose.translation.vector - truth).norm()))
+            .filter(|(_, d)| *d < 0.05)
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .map(|(k, _)| k);
+    }
+    let spurious = world
+        .objects
+        .iter()
+        .enumerate()
+        .filter(|(k, _)| !matched.contains(&Some(*k)))
+        .map(|(_, w)| {
+            let t = w.pose.translation.vector;
+            (w.record.name.clone(), [t.x, t.y, t.z])
+        })
+        .collect();
+    for (o, m) in instance.objects.iter().zip(&matched) {
         let truth = to_mesh(&TriangleMesh::from_shape(&o.spec.shape, 48), &o.spec.pose);
-        let Some(built) = world.objects.iter().find(|w| w.record.name == o.spec.name) else {
+        let Some(built) = m.map(|k| &world.objects[k]) else {
             objects.push(ObjectQuality {
                 name: o.spec.name.clone(),
                 position_error: f64::INFINITY,
@@ -161,6 +201,7 @@ pub fn assess(
         QualityReport {
             task: instance.task.name().into(),
             objects,
+            spurious,
             cameras: cams,
         },
         previews,

@@ -469,6 +469,11 @@ pub(crate) fn quality(request: QualityRequest) -> anyhow::Result<()> {
                     o.build_seconds
                 );
             }
+            for (name, [x, y, z]) in &report.spurious {
+                println!(
+                    "  {name:<14} spurious: no true object there, at ({x:.3}, {y:.3}, {z:.3}) m"
+                );
+            }
             for c in &report.cameras {
                 println!(
                     "  camera {:<14} PSNR {:5.1} dB  depth error {:5.1} mm  within 1 cm {:5.1} %  coverage {:5.1} %",

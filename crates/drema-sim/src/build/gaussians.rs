@@ -87,6 +87,10 @@ pub(super) fn fuse_background(
         voxel,
         ..Default::default()
     };
+    let background_surfel = SurfelOptions {
+        min_views: options.background_views,
+        ..surfel(options.background_voxel)
+    };
     let per_view: Vec<(SurfelFusion, SurfelFusion)> = views
         .par_iter()
         .zip(labels)
@@ -122,7 +126,7 @@ pub(super) fn fuse_background(
             (bg, rb)
         })
         .collect();
-    let mut bg = SurfelFusion::new(surfel(options.background_voxel));
+    let mut bg = SurfelFusion::new(background_surfel);
     let mut rb = SurfelFusion::new(surfel(options.robot_voxel));
     // A robot that moved during the scan: each view's robot surfels go to the link frames of
     // that view's posture before they are joined (in the world they do not line up).
@@ -141,6 +145,7 @@ pub(super) fn fuse_background(
     }
     let mut background = bg.into_cloud();
     background.labels = None;
+    onto_table(&mut background, table, options.table_band);
     let robot_cloud = match (in_links, robot) {
         (Some(all), Some(_)) if moving => all,
         (_, postures) => {
@@ -152,6 +157,41 @@ pub(super) fn fuse_background(
         }
     };
     (background, robot_cloud)
+}
+
+/// Background Gaussians within `band` of the table plane are the table: their means go onto
+/// the plane and their flat axis along its normal. Depth noise scatters a table's surfels
+/// above and below it and tilts the normals estimated from neighbouring noisy pixels; the
+/// fitted plane (RANSAC over every view) knows better.
+fn onto_table(cloud: &mut GaussianCloud, table: &Table, band: f64) {
+    if band <= 0.0 {
+        return;
+    }
+    let n = table.normal;
+    let rotation = nalgebra::UnitQuaternion::rotation_between(&nalgebra::Vector3::z(), &n)
+        .unwrap_or_else(|| {
+            nalgebra::UnitQuaternion::from_axis_angle(
+                &nalgebra::Vector3::x_axis(),
+                std::f64::consts::PI,
+            )
+        });
+    let q = rotation.quaternion();
+    let q = [q.i as f32, q.j as f32, q.k as f32, q.w as f32];
+    for i in 0..cloud.len() {
+        let m = cloud.means[i];
+        let p = Point3::new(m[0] as f64, m[1] as f64, m[2] as f64);
+        let h = table.height(&p);
+        if h.abs() > band {
+            continue;
+        }
+        let on = p - n * h;
+        cloud.means[i] = [on.x as f32, on.y as f32, on.z as f32];
+        cloud.rotations[i] = q;
+        // The flat axis is the smallest scale; keep the in-plane sizes.
+        let s = cloud.log_scales[i];
+        let (big, small) = (s[0].max(s[1]).max(s[2]), s[0].min(s[1]).min(s[2]));
+        cloud.log_scales[i] = [big, big, small];
+    }
 }
 
 /// Appends `other`'s Gaussians (same kind and SH degree) to `all`, labels included.
@@ -279,7 +319,11 @@ pub(super) fn object_surfels(
             f
         })
         .collect::<Vec<_>>();
-    let mut all = SurfelFusion::new(object_surfel_options(options));
+    // Only voxels several views saw (flying pixels at an object's outline are one view's).
+    let mut all = SurfelFusion::new(SurfelOptions {
+        min_views: options.background_views,
+        ..object_surfel_options(options)
+    });
     for f in fusion {
         all.merge(f);
     }

@@ -74,6 +74,65 @@ pub(super) fn fuse_mesh(
     Ok(grid.mesh(Some([n.x, n.y, n.z, table.d])))
 }
 
+/// A flat marker's own points among those its masks gave: the points within `band` of its
+/// median height `median` (a mask pixel that read a neighbour's depth — lateral depth noise at
+/// an object's edge, a flying pixel — lands centimetres away along its ray, at that
+/// neighbour's height), then the largest 8-connected patch of 5 mm footprint cells holding at
+/// least two points (isolated misreadings go). The prism is the hull of what is left, so one
+/// stray point no longer stretches it.
+pub(super) fn marker_points(
+    pts: &[Point3<f64>],
+    table: &Table,
+    median: f64,
+    band: f64,
+) -> Vec<Point3<f64>> {
+    const CELL: f64 = 0.005;
+    let near: Vec<Point3<f64>> = pts
+        .iter()
+        .filter(|p| (table.height(p) - median).abs() <= band)
+        .copied()
+        .collect();
+    let key = |p: &Point3<f64>| ((p.x / CELL).floor() as i64, (p.y / CELL).floor() as i64);
+    let mut cells: std::collections::HashMap<(i64, i64), usize> = Default::default();
+    for p in &near {
+        *cells.entry(key(p)).or_default() += 1;
+    }
+    let occupied: std::collections::BTreeSet<(i64, i64)> = cells
+        .iter()
+        .filter(|(_, n)| **n >= 2)
+        .map(|(k, _)| *k)
+        .collect();
+    let mut best: std::collections::HashSet<(i64, i64)> = Default::default();
+    let mut seen: std::collections::HashSet<(i64, i64)> = Default::default();
+    for &start in &occupied {
+        if !seen.insert(start) {
+            continue;
+        }
+        let mut component = vec![start];
+        let mut i = 0;
+        while i < component.len() {
+            let (x, y) = component[i];
+            i += 1;
+            for dx in -1..=1 {
+                for dy in -1..=1 {
+                    let n = (x + dx, y + dy);
+                    if occupied.contains(&n) && seen.insert(n) {
+                        component.push(n);
+                    }
+                }
+            }
+        }
+        if component.len() > best.len() {
+            best = component.into_iter().collect();
+        }
+    }
+    let kept: Vec<Point3<f64>> = near
+        .into_iter()
+        .filter(|p| best.contains(&key(p)))
+        .collect();
+    if kept.len() < 3 { pts.to_vec() } else { kept }
+}
+
 /// A thin prism on the table under a flat marker's points, `height` metres tall.
 pub(super) fn flat_prism(pts: &[Point3<f64>], table: &Table, height: f64) -> Mesh {
     let n = table.normal;
@@ -230,7 +289,8 @@ pub(super) fn reconstruct_objects(
         let median = heights[heights.len() / 2];
         let flat = p90 < options.flat_height;
         let (mesh, collider) = if flat {
-            let prism = flat_prism(&pts, inputs.table, median.max(0.001));
+            let top = marker_points(&pts, inputs.table, median, options.flat_height);
+            let prism = flat_prism(&top, inputs.table, median.max(0.001));
             (prism.clone(), vec![prism])
         } else {
             let mesh = fuse_mesh(

@@ -46,6 +46,12 @@ pub struct BuildOptions {
     pub object_voxel: f64,
     /// See `object_voxel`.
     pub background_voxel: f64,
+    /// A background voxel becomes a Gaussian only when this many views saw it (flying pixels
+    /// and other one-view depth errors are dropped; surfaces a scan sees are seen many times).
+    pub background_views: u32,
+    /// Background Gaussians within this of the fitted table plane are put onto it, their flat
+    /// axis along its normal (0: left where the depth put them), metres.
+    pub table_band: f64,
     /// See `object_voxel`.
     pub robot_voxel: f64,
     /// Object density, kg/m³, for mass = density × volume.
@@ -102,6 +108,8 @@ impl Default for BuildOptions {
             flat_height: 0.006,
             object_voxel: 0.002,
             background_voxel: 0.005,
+            background_views: 2,
+            table_band: 0.006,
             robot_voxel: 0.004,
             density: 700.0,
             friction: 0.5,

@@ -28,9 +28,13 @@ pub(super) fn segment_by_masks(
     let mut objects: Vec<HashSet<[i32; 3]>> = Vec::new();
     let mut votes: Vec<BTreeMap<String, usize>> = Vec::new();
     let mut maps: Vec<HashMap<u16, u16>> = Vec::new();
+    // Per view, per mask label: the voxels of the segment's main 3D part (pixels elsewhere —
+    // a segmenter's spurious blob, a dilated border reaching the wall behind — are not it).
+    let mut parts: Vec<HashMap<u16, HashSet<[i32; 3]>>> = Vec::new();
     for (v, vp) in views.iter().zip(points) {
         let Some(mask) = v.mask else {
             maps.push(HashMap::new());
+            parts.push(HashMap::new());
             continue;
         };
         let w = v.depth.width();
@@ -48,6 +52,7 @@ pub(super) fn segment_by_masks(
             }
         }
         let mut map = HashMap::new();
+        let mut part = HashMap::new();
         for (l, (pts, robot)) in segments {
             let not_an_object = scan
                 .metadata
@@ -57,7 +62,8 @@ pub(super) fn segment_by_masks(
             if pts.len() < 10 || robot > pts.len() || not_an_object {
                 continue; // too small, the robot, or the table or background
             }
-            let voxels: HashSet<[i32; 3]> = pts.iter().map(key).collect();
+            let voxels = largest_part(pts.iter().map(key).collect());
+            part.insert(l, voxels.clone());
             // A segment voxel overlaps an object when it or one of its 26 neighbours is the
             // object's: views of opposite sides of a thin object share few exact voxels.
             let best = objects
@@ -82,6 +88,7 @@ pub(super) fn segment_by_masks(
             map.insert(l, id as u16 + 1);
         }
         maps.push(map);
+        parts.push(part);
     }
     let _ = options;
     // Objects that grew into each other (first seen from views that shared little) are one.
@@ -127,14 +134,32 @@ pub(super) fn segment_by_masks(
         }
     }
     let labels = views
-        .iter()
+        .par_iter()
         .zip(&maps)
-        .map(|(v, map)| match v.mask {
-            Some(mask) => mask
-                .data()
-                .iter()
-                .map(|l| map.get(l).copied().unwrap_or(0))
-                .collect(),
+        .zip(&parts)
+        .map(|((v, map), part)| match v.mask {
+            Some(mask) => {
+                let w = v.depth.width();
+                mask.data()
+                    .iter()
+                    .enumerate()
+                    .map(|(i, l)| {
+                        let Some(&id) = map.get(l) else {
+                            return 0;
+                        };
+                        let (x, y) = (i as u32 % w, i as u32 / w);
+                        // A pixel whose point is outside its segment's main part is not the
+                        // object's (pixels without depth keep the label: nothing uses them).
+                        let inside = v.depth.depth(x, y).is_none_or(|d| {
+                            let p = v
+                                .camera
+                                .unproject_world(&Point2::new(x as f64, y as f64), d as f64);
+                            part.get(l).is_none_or(|vox| near_voxel(vox, &key(&p)))
+                        });
+                        if inside { id } else { 0 }
+                    })
+                    .collect()
+            }
             None => vec![0; (v.depth.width() * v.depth.height()) as usize],
         })
         .collect();
@@ -262,6 +287,39 @@ pub(super) fn segment_by_clustering(
 }
 
 /// Whether `k` or one of its 26 neighbours is in `set`.
+/// The largest 26-connected set of `voxels`.
+fn largest_part(voxels: HashSet<[i32; 3]>) -> HashSet<[i32; 3]> {
+    let mut seen: HashSet<[i32; 3]> = HashSet::new();
+    let mut best: Vec<[i32; 3]> = Vec::new();
+    let mut sorted: Vec<[i32; 3]> = voxels.iter().copied().collect();
+    sorted.sort_unstable();
+    for start in sorted {
+        if !seen.insert(start) {
+            continue;
+        }
+        let mut part = vec![start];
+        let mut i = 0;
+        while i < part.len() {
+            let c = part[i];
+            i += 1;
+            for dx in -1..=1 {
+                for dy in -1..=1 {
+                    for dz in -1..=1 {
+                        let n = [c[0] + dx, c[1] + dy, c[2] + dz];
+                        if voxels.contains(&n) && seen.insert(n) {
+                            part.push(n);
+                        }
+                    }
+                }
+            }
+        }
+        if part.len() > best.len() {
+            best = part;
+        }
+    }
+    best.into_iter().collect()
+}
+
 pub(super) fn near_voxel(set: &HashSet<[i32; 3]>, k: &[i32; 3]) -> bool {
     (-1..=1).any(|dx| {
         (-1..=1).any(|dy| (-1..=1).any(|dz| set.contains(&[k[0] + dx, k[1] + dy, k[2] + dz])))
