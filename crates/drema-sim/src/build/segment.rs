@@ -25,6 +25,7 @@ pub(super) fn segment_by_masks(
     options: &BuildOptions,
 ) -> (Labels, Vec<String>) {
     let key = |p: &Point3<f64>| [0, 1, 2].map(|a| (p[a] / 0.01).floor() as i32);
+    let coarse = |p: &Point3<f64>| [0, 1, 2].map(|a| (p[a] / 0.03).floor() as i32);
     let mut objects: Vec<HashSet<[i32; 3]>> = Vec::new();
     let mut votes: Vec<BTreeMap<String, usize>> = Vec::new();
     let mut maps: Vec<HashMap<u16, u16>> = Vec::new();
@@ -62,8 +63,15 @@ pub(super) fn segment_by_masks(
             if pts.len() < 10 || robot > pts.len() || not_an_object {
                 continue; // too small, the robot, or the table or background
             }
-            let voxels = largest_part(pts.iter().map(key).collect());
-            part.insert(l, voxels.clone());
+            // Connectivity on 3 cm cells: the points come every `stride` pixels, sparser than
+            // 1 cm on far surfaces, while a blob or the wall behind lies farther away.
+            let main = largest_part(pts.iter().map(coarse).collect());
+            let voxels: HashSet<[i32; 3]> = pts
+                .iter()
+                .filter(|p| main.contains(&coarse(p)))
+                .map(key)
+                .collect();
+            part.insert(l, main);
             // A segment voxel overlaps an object when it or one of its 26 neighbours is the
             // object's: views of opposite sides of a thin object share few exact voxels.
             let best = objects
@@ -154,7 +162,7 @@ pub(super) fn segment_by_masks(
                             let p = v
                                 .camera
                                 .unproject_world(&Point2::new(x as f64, y as f64), d as f64);
-                            part.get(l).is_none_or(|vox| near_voxel(vox, &key(&p)))
+                            part.get(l).is_none_or(|main| near_voxel(main, &coarse(&p)))
                         });
                         if inside { id } else { 0 }
                     })
