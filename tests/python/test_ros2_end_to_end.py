@@ -1,5 +1,7 @@
 """The real-robot path from bags only: a wrist-camera scan bag and demo bags, written with
-`mcap-ros2-support` from a reference scene (depth with RealSense-like noise, σ = 0.004·z²) →
+`mcap-ros2-support` from a reference scene seen through the realistic sensor model (RealSense-
+like depth noise, holes and flying pixels, a 3 mm / 0.3° hand–eye error, exposure and white-
+balance shifts; `drema_tasks::sensor`) →
 `import ros2 --scan` and `import ros2` → `build` → `generate` → verified episodes. Nothing but
 the bags reaches drema: the demos carry no keyframes and no object poses, the scan no masks."""
 
@@ -49,7 +51,7 @@ def test_bags_only_to_verified_imagined_episodes(tmp_path):
     reference = tmp_path / "reference_scan.mcap"
     r = drema_cli(
         "tasks", "scan", "--task", task, "--wrist", "--views", "40", "--width", "160",
-        "--height", "120", "--depth-noise", "0.004", "--out", str(reference),
+        "--height", "120", "--sensor", "realistic", "--out", str(reference),
     )  # fmt: skip
     assert r.returncode == 0, r.stderr
     scan_bag = tmp_path / "scan_bag.mcap"
@@ -57,7 +59,7 @@ def test_bags_only_to_verified_imagined_episodes(tmp_path):
     demos = tmp_path / "recorded"
     r = drema_cli(
         "tasks", "record", "--task", task, "--episodes", "1", "--size", "64", "--stream", "4",
-        "--out", str(demos),
+        "--sensor", "realistic", "--out", str(demos),
     )  # fmt: skip
     assert r.returncode == 0, r.stderr
     demo = drema.read_episode(next(demos.glob("*.mcap")))

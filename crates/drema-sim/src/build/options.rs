@@ -11,6 +11,9 @@ use crate::robot::RobotAppearance;
 pub struct BuildOptions {
     /// Fewest views accepted.
     pub min_views: usize,
+    /// With masks, an object must be segmented in at least this many views (mask voting: a
+    /// segmenter's spurious blob is one view's).
+    pub min_object_views: usize,
     /// Smallest fraction of a view's reprojected depth that must agree with a neighbouring
     /// view for its pose to count as consistent.
     pub min_pose_agreement: f64,
@@ -91,6 +94,7 @@ impl Default for BuildOptions {
         let policy_cameras = crate::rig::CameraRig::default().fixed_frames();
         Self {
             min_views: 8,
+            min_object_views: 3,
             min_pose_agreement: 0.5,
             stride: 2,
             use_masks: true,

@@ -98,7 +98,6 @@ pub(super) fn segment_by_masks(
         maps.push(map);
         parts.push(part);
     }
-    let _ = options;
     // Objects that grew into each other (first seen from views that shared little) are one.
     let mut parent: Vec<usize> = (0..objects.len()).collect();
     pub(super) fn root(parent: &mut [usize], mut i: usize) -> usize {
@@ -123,20 +122,38 @@ pub(super) fn segment_by_masks(
         }
     }
     let roots: Vec<usize> = (0..objects.len()).map(|i| root(&mut parent, i)).collect();
+    // Mask voting across views: an object is what at least `min_object_views` views segmented
+    // (a segmenter's blob, or a mislabelled patch, is one view's).
+    let mut support: BTreeMap<usize, HashSet<usize>> = BTreeMap::new();
+    for (view, map) in maps.iter().enumerate() {
+        for id in map.values() {
+            support
+                .entry(roots[*id as usize - 1])
+                .or_default()
+                .insert(view);
+        }
+    }
+    let needed = options.min_object_views.min(views.len()).max(1);
     let mut dense: BTreeMap<usize, u16> = BTreeMap::new();
     for &r in &roots {
+        if support.get(&r).map_or(0, HashSet::len) < needed {
+            continue;
+        }
         let next = dense.len() as u16 + 1;
         dense.entry(r).or_insert(next);
     }
     let mut merged_votes: Vec<BTreeMap<String, usize>> = vec![BTreeMap::new(); dense.len()];
     for (i, v) in votes.into_iter().enumerate() {
-        let to = dense[&roots[i]] as usize - 1;
+        let Some(&to) = dense.get(&roots[i]) else {
+            continue;
+        };
         for (name, n) in v {
-            *merged_votes[to].entry(name).or_default() += n;
+            *merged_votes[to as usize - 1].entry(name).or_default() += n;
         }
     }
     let votes = merged_votes;
     for map in &mut maps {
+        map.retain(|_, id| dense.contains_key(&roots[*id as usize - 1]));
         for id in map.values_mut() {
             *id = dense[&roots[*id as usize - 1]];
         }
