@@ -61,9 +61,31 @@ pub(super) fn fuse_mesh(
         }
     };
     for (v, lab) in views.iter().zip(labels) {
-        let w = v.depth.width();
+        let (w, h) = (v.depth.width(), v.depth.height());
+        // Pixels at a depth edge (a 4-neighbour over 1 cm or 2 % away, or without depth) are
+        // where real sensors read wrong — flying pixels, lateral noise — so they neither give
+        // the surface nor carve free space: carving with them eats objects' silhouettes.
+        let at_edge = |u: u32, y: u32| -> bool {
+            let Some(d) = v.depth.depth(u, y) else {
+                return true;
+            };
+            let jump = (0.01f32).max(0.02 * d);
+            [(0i64, 1i64), (0, -1), (1, 0), (-1, 0)]
+                .iter()
+                .any(|(dx, dy)| {
+                    let (x, yy) = (u as i64 + dx, y as i64 + dy);
+                    if x < 0 || yy < 0 || x >= w as i64 || yy >= h as i64 {
+                        return false;
+                    }
+                    v.depth
+                        .depth(x as u32, yy as u32)
+                        .is_none_or(|n| (n - d).abs() > jump)
+                })
+        };
         grid.integrate(v.camera, v.depth, |u, y| {
-            if lab[(y * w + u) as usize] == label {
+            if options.edge_aware_tsdf && at_edge(u, y) {
+                PixelClass::Unknown
+            } else if lab[(y * w + u) as usize] == label {
                 PixelClass::Surface
             } else {
                 PixelClass::Other

@@ -43,6 +43,10 @@ pub struct BuildOptions {
     pub tsdf_voxel: f64,
     /// See `tsdf_voxel`.
     pub truncation: f64,
+    /// Depth-edge pixels (a neighbour over 1 cm or 2 % away, or a hole) are left out of the
+    /// TSDF: real sensors misread them (flying pixels, lateral noise), and carving free space
+    /// with them erodes objects.
+    pub edge_aware_tsdf: bool,
     /// Objects lower than this above the table are flat markers, metres.
     pub flat_height: f64,
     /// Gaussian fusion voxel of objects, background and robot, metres.
@@ -109,6 +113,7 @@ impl Default for BuildOptions {
             min_cluster_voxels: 40,
             tsdf_voxel: 0.002,
             truncation: 0.006,
+            edge_aware_tsdf: true,
             flat_height: 0.006,
             object_voxel: 0.002,
             background_voxel: 0.005,
