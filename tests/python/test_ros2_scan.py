@@ -89,3 +89,72 @@ def test_a_wrist_scan_bag_imports_and_builds_like_the_reference_scan(tmp_path):
         nearest = min(np.linalg.norm(q - p) for q in a)
         assert nearest < 0.004, (p, a)
     assert len(a) <= len(b), (a, b)  # no spurious objects
+
+
+def test_fixed_cameras_keep_their_sharpest_frame_each(tmp_path):
+    """A scan from twelve fixed cameras (as a multi-camera rig records one): each publishes its
+    view three times, the robot stands still; each camera keeps one frame."""
+    from mcap_ros2.writer import Writer
+    from ros2msgs import _tf, identity_tf, register_all, stamp, write_rgbd
+
+    reference = tmp_path / "reference.mcap"
+    r = drema_cli(
+        "tasks", "scan", "--task", "place_cube", "--views", "12", "--robot-views", "0",
+        "--width", "160", "--height", "120", "--out", str(reference),
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    scan = drema.read_episode(reference)
+    cam = scan.cameras["scan"]
+    poses = np.asarray(cam.t_world_camera)
+    k = np.asarray(cam.intrinsics).reshape(len(poses), -1)[0]
+    bag = tmp_path / "rig.mcap"
+    t0 = 10**9
+    with open(bag, "wb") as f:
+        w = Writer(f)
+        s = register_all(w)
+        statics = [identity_tf("world", "panda_link0", t0)] + [
+            _tf("world", f"cam{i}_optical", poses[i], t0) for i in range(len(poses))
+        ]
+        w.write_message("/tf_static", s["tf2_msgs/TFMessage"], {"transforms": statics}, log_time=t0)
+        for j in range(31):  # the robot stands still: 10 Hz for 3 s
+            js = {
+                "header": {**stamp(t0 + j * 10**8), "frame_id": ""},
+                "name": list(scan.joint_names),
+                "position": [float(x) for x in scan.joint_positions[0]],
+                "velocity": [],
+                "effort": [],
+            }
+            w.write_message(
+                "/joint_states", s["sensor_msgs/JointState"], js, log_time=t0 + j * 10**8
+            )
+        for i in range(len(poses)):
+            for n in range(3):
+                t = t0 + 5 * 10**7 + n * 10**9 + i * 10**6
+                write_rgbd(w, s, f"/cam{i}", f"cam{i}_optical", t, cam.rgb[i], cam.depth[i], k)
+        w.finish()
+    mapping = 'task = "place_cube"\nworld_frame = "world"\njoint_states = "/joint_states"\n'
+    for i in range(len(poses)):
+        mapping += (
+            f'\n[[cameras]]\nname = "cam{i}"\nimage = "/cam{i}/color/image_raw/compressed"\n'
+            f'depth = "/cam{i}/aligned_depth_to_color/image_raw"\n'
+            f'camera_info = "/cam{i}/color/camera_info"\n'
+        )
+    (tmp_path / "map.toml").write_text(mapping)
+    out = tmp_path / "scan.mcap"
+    r = drema_cli(
+        "import", "ros2", "--scan", str(bag), "--map", str(tmp_path / "map.toml"), "-o", str(out)
+    )
+    assert r.returncode == 0, r.stderr
+    for i in range(len(poses)):
+        assert f"cam{i}: 3 frames, 1 kept, 0 blurred, 2 redundant" in r.stdout, r.stdout
+    got = drema.read_episode(out)
+    assert sorted(got.cameras) == sorted(f"cam{i}" for i in range(len(poses)))
+    for i in range(len(poses)):
+        assert np.allclose(
+            np.asarray(got.cameras[f"cam{i}"].t_world_camera)[0], poses[i], atol=1e-9
+        )
+    # One posture: the robot did not move.
+    r = drema_cli("build", str(out), "-o", str(tmp_path / "world"))
+    assert r.returncode == 0, r.stderr
+    assert "robot moving" not in r.stdout
+    assert len(positions(tmp_path / "world")) >= 3

@@ -86,7 +86,7 @@ pub(crate) fn find_cut(bytes: &[u8], max_record: u64) -> Option<Truncation> {
         if len > available {
             let partial = &bytes[body..];
             let (lost, span) = match opcode {
-                OP_CHUNK if in_data => chunk_loss(partial),
+                OP_CHUNK if in_data => chunk_loss(partial, max_record),
                 OP_MESSAGE if in_data => (1, message_time(partial).map(|t| (t, t))),
                 _ => (0, None),
             };
@@ -123,7 +123,7 @@ fn message_time(body: &[u8]) -> Option<u64> {
 }
 
 /// From the surviving start of a chunk's body: the messages known lost and the span it covered.
-fn chunk_loss(body: &[u8]) -> (u64, Option<(u64, u64)>) {
+fn chunk_loss(body: &[u8], max_record: u64) -> (u64, Option<(u64, u64)>) {
     // message_start_time u64, message_end_time u64, uncompressed_size u64,
     // uncompressed_crc u32, compression (u32 length + bytes), records (u64 length + bytes).
     let span = u64_at(body, 0).zip(u64_at(body, 8));
@@ -140,7 +140,7 @@ fn chunk_loss(body: &[u8]) -> (u64, Option<(u64, u64)>) {
     let Some(records) = body.get(name_end + 8..) else {
         return (0, span);
     };
-    let limit = uncompressed.min(super::read::MAX_CHUNK_BYTES);
+    let limit = uncompressed.min(max_record);
     let mut out = Vec::new();
     // Decompress as far as the surviving bytes go; the error at their end is expected.
     let _ = match compression {
