@@ -256,7 +256,7 @@ class PyBulletRobot:
         self.pb.disconnect(self.client)
 
 
-def write_scan_bag(scan, path, folder, *, t0_ns: int = 10**9) -> dict:
+def write_scan_bag(scan, path, folder, *, t0_ns: int = 10**9, masks: bool = False) -> dict:
     """A drema wrist-camera scan as a real robot records one with a RealSense on its hand:
 
     - the arm dwells 0.2 s at each scan pose and moves on in 0.3 s; `/joint_states` at 100 Hz
@@ -266,7 +266,9 @@ def write_scan_bag(scan, path, folder, *, t0_ns: int = 10**9) -> dict:
       camera_color_optical_frame;
     - per pose, two sharp colour + aligned-depth frames 40 ms apart (the second redundant) and,
       in the middle of the move to the next pose, one motion-blurred frame (Gaussian blur,
-      radius 2 px): JPEG CompressedImage colour, 16UC1 depth in millimetres, CameraInfo.
+      radius 2 px): JPEG CompressedImage colour, 16UC1 depth in millimetres, CameraInfo, and
+      with `masks` the scan's instance masks on `/camera/mask` (16UC1), as a segmenter node
+      would publish them.
 
     Returns the ground truth: per pose, the stamp of its first frame, the camera pose and the
     joint positions."""
@@ -300,8 +302,11 @@ def write_scan_bag(scan, path, folder, *, t0_ns: int = 10**9) -> dict:
         wr = Writer(f)
         s = register_all(wr)
 
-        def frame(t_ns, rgb, depth_m):
-            write_rgbd(wr, s, "/camera", "camera_color_optical_frame", t_ns, rgb, depth_m, k)
+        labels = np.asarray(cam.mask) if masks else None
+
+        def frame(t_ns, rgb, depth_m, i):
+            mask = None if labels is None else labels[i]
+            write_rgbd(wr, s, "/camera", "camera_color_optical_frame", t_ns, rgb, depth_m, k, mask)
 
         statics = [
             identity_tf("world", "panda_link0", t0_ns),
@@ -335,20 +340,21 @@ def write_scan_bag(scan, path, folder, *, t0_ns: int = 10**9) -> dict:
         for i in range(len(q)):
             t = t0_ns + i * period + 55_000_000  # between two joint states: interpolated
             truth["stamps"].append(t)
-            frame(t, rgbs[i], depths[i])
-            frame(t + 40_000_000, rgbs[i], depths[i])
+            frame(t, rgbs[i], depths[i], i)
+            frame(t + 40_000_000, rgbs[i], depths[i], i)
             if i + 1 < len(q):
                 blurred = np.asarray(Image.fromarray(rgbs[i]).filter(ImageFilter.GaussianBlur(2)))
-                frame(t0_ns + i * period + 350_000_000, blurred, depths[i])
+                frame(t0_ns + i * period + 350_000_000, blurred, depths[i], i)
         wr.finish()
     robot.close()
     return truth
 
 
-def write_rgbd(writer, schemas, prefix, frame_id, t_ns, rgb, depth_m, k):
+def write_rgbd(writer, schemas, prefix, frame_id, t_ns, rgb, depth_m, k, mask=None):
     """One RealSense-style frame: `<prefix>/color/image_raw/compressed` (JPEG),
     `<prefix>/aligned_depth_to_color/image_raw` (16UC1, mm) and `<prefix>/color/camera_info`
-    (k = fx, fy, cx, cy), all stamped `t_ns` in `frame_id`."""
+    (k = fx, fy, cx, cy), all stamped `t_ns` in `frame_id`; with `mask`, a segmenter's labels
+    on `<prefix>/mask` (16UC1)."""
     from PIL import Image
 
     h, w = rgb.shape[:2]
@@ -385,3 +391,10 @@ def write_rgbd(writer, schemas, prefix, frame_id, t_ns, rgb, depth_m, k):
     writer.write_message(
         f"{prefix}/color/camera_info", schemas["sensor_msgs/CameraInfo"], info, log_time=t_ns
     )
+    if mask is not None:
+        labels = np.asarray(mask).astype("<u2")
+        msg = {
+            "header": header, "height": h, "width": w, "encoding": "16UC1",
+            "is_bigendian": 0, "step": 2 * w, "data": list(labels.tobytes()),
+        }  # fmt: skip
+        writer.write_message(f"{prefix}/mask", schemas["sensor_msgs/Image"], msg, log_time=t_ns)

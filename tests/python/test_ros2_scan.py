@@ -158,3 +158,32 @@ def test_fixed_cameras_keep_their_sharpest_frame_each(tmp_path):
     assert r.returncode == 0, r.stderr
     assert "robot moving" not in r.stdout
     assert len(positions(tmp_path / "world")) >= 3
+
+
+def test_a_segmenter_mask_topic_gives_the_build_its_masks(tmp_path):
+    reference = tmp_path / "reference.mcap"
+    r = drema_cli(
+        "tasks", "scan", "--task", "place_cube", "--wrist", "--views", "24",
+        "--width", "160", "--height", "120", "--out", str(reference),
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    scan = drema.read_episode(reference)
+    bag = tmp_path / "scan_bag.mcap"
+    write_scan_bag(scan, bag, tmp_path, masks=True)
+    labels = "".join(f'{k} = "{v}"\n' for k, v in scan.metadata["mask_labels"].items())
+    mapping = MAP + 'mask = "/camera/mask"\n\n[mask_labels]\n' + labels
+    (tmp_path / "map.toml").write_text(mapping)
+    out = tmp_path / "scan.mcap"
+    r = drema_cli(
+        "import", "ros2", "--scan", str(bag), "--map", str(tmp_path / "map.toml"), "-o", str(out)
+    )
+    assert r.returncode == 0, r.stderr
+    got = drema.read_episode(out)
+    assert got.metadata["mask_labels"] == scan.metadata["mask_labels"]
+    assert all(m is not None for m in got.cameras["wrist"].mask)
+    r = drema_cli("build", str(out), "-o", str(tmp_path / "world"))
+    assert r.returncode == 0, r.stderr
+    assert "objects from instance masks" in r.stdout
+    manifest = json.loads((tmp_path / "world" / "world.json").read_text())
+    names = sorted(o["name"] for o in manifest["objects"])
+    assert names == ["blue_cube", "green_cube", "red_cube", "target_spot"], names

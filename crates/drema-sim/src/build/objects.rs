@@ -305,11 +305,13 @@ pub(super) fn reconstruct_objects(
         }
         let mut heights: Vec<f64> = pts.iter().map(|p| inputs.table.height(p)).collect();
         heights.sort_by(f64::total_cmp);
-        // Robust to depth noise: a marker's 90th-percentile height stays near its top, and its
-        // median height is its top (only the top face is seen).
-        let p90 = heights[(heights.len() * 9 / 10).min(heights.len() - 1)];
+        // Robust to depth noise: a marker's 75th-percentile height stays near its top (under
+        // RealSense-like noise and a hand–eye error the 90th went past 6 mm and the targets
+        // became 1 mm "blocks" the pushed block shoved), and its median height is its top
+        // (only the top face is seen).
+        let p75 = heights[(heights.len() * 3 / 4).min(heights.len() - 1)];
         let median = heights[heights.len() / 2];
-        let flat = p90 < options.flat_height;
+        let flat = p75 < options.flat_height;
         let (mesh, collider) = if flat {
             let top = marker_points(&pts, inputs.table, median, options.flat_height);
             let prism = flat_prism(&top, inputs.table, median.max(0.001));

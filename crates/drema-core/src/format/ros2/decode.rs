@@ -3,7 +3,7 @@
 
 use serde::Deserialize;
 
-use crate::image::{DepthImage, RgbImage};
+use crate::image::{DepthImage, MaskImage, RgbImage};
 
 use super::messages::*;
 
@@ -12,6 +12,44 @@ use super::messages::*;
 pub(super) enum Frame {
     Rgb(RgbImage, String),
     Depth(DepthImage, String),
+    Mask(MaskImage),
+}
+
+/// An instance-mask `sensor_msgs/Image` (a segmenter's labels: `mono8`/`8UC1` or
+/// `mono16`/`16UC1`, 0 = background).
+pub(super) fn decode_mask(img: &Image) -> Result<Frame, String> {
+    let (w, h) = (img.width as usize, img.height as usize);
+    let bytes = match img.encoding.as_str() {
+        "mono8" | "8UC1" => 1,
+        "mono16" | "16UC1" => 2,
+        other => {
+            return Err(format!(
+                "mask encoding {other:?} (masks are mono8, 8UC1, mono16 or 16UC1 labels)"
+            ));
+        }
+    };
+    if (img.step as usize) < w * bytes || img.data.len() < img.step as usize * h {
+        return Err(format!(
+            "{w}×{h} {} mask with step {} has {} bytes",
+            img.encoding,
+            img.step,
+            img.data.len()
+        ));
+    }
+    let mut labels = Vec::with_capacity(w * h);
+    for y in 0..h {
+        let row = &img.data[y * img.step as usize..y * img.step as usize + w * bytes];
+        for b in row.chunks(bytes) {
+            labels.push(match (bytes, img.is_bigendian != 0) {
+                (1, _) => b[0] as u16,
+                (_, true) => u16::from_be_bytes([b[0], b[1]]),
+                _ => u16::from_le_bytes([b[0], b[1]]),
+            });
+        }
+    }
+    MaskImage::new(img.width, img.height, labels)
+        .map(Frame::Mask)
+        .map_err(|e| e.to_string())
 }
 
 pub(super) fn decode_image(img: &Image, depth_scale: f64) -> Result<Frame, String> {

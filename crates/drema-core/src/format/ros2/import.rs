@@ -212,6 +212,19 @@ pub(super) fn read_bag(bag: &Path, mapping: &Ros2Mapping) -> Result<BagData, Ros
                             .push((stamp_or(&msg.header), msg));
                     }
                 }
+                "sensor_msgs/msg/Image" | "sensor_msgs/Image"
+                    if mapping
+                        .cameras
+                        .iter()
+                        .any(|c| c.mask.as_deref() == Some(m.topic)) =>
+                {
+                    let msg: Image = decode(m.data).map_err(|e| fail("decode", e))?;
+                    let f = decode_mask(&msg).map_err(|e| fail("mask", e))?;
+                    frames
+                        .entry(m.topic.to_string())
+                        .or_default()
+                        .push((stamp_or(&msg.header), f));
+                }
                 "sensor_msgs/msg/Image" | "sensor_msgs/Image" => {
                     if let Some((c, _)) = camera_of(m.topic) {
                         let msg: Image = decode(m.data).map_err(|e| fail("decode", e))?;
@@ -291,7 +304,7 @@ pub(super) fn read_bag(bag: &Path, mapping: &Ros2Mapping) -> Result<BagData, Ros
     }
     for c in &mapping.cameras {
         need(&c.camera_info, "camera_info")?;
-        for t in c.image.iter().chain(&c.depth) {
+        for t in c.image.iter().chain(&c.depth).chain(&c.mask) {
             need(t, "camera")?;
         }
     }

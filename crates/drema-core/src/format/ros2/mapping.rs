@@ -48,6 +48,10 @@ pub struct Ros2Mapping {
     /// How `import ros2 --scan` chooses its frames.
     #[serde(default)]
     pub scan: ScanRule,
+    /// What the mask labels mean: label → object name (`robot`, `table` and the like are
+    /// never objects; docs/world.md).
+    #[serde(default)]
+    pub mask_labels: std::collections::BTreeMap<u16, String>,
 }
 
 /// A fixed transform `T_parent_child` (metres; quaternion x, y, z, w), as a
@@ -226,6 +230,9 @@ pub struct CameraMapping {
     pub depth: Option<String>,
     /// `sensor_msgs/CameraInfo` topic (intrinsics, distortion, size).
     pub camera_info: String,
+    /// Optional instance-mask `sensor_msgs/Image` topic (a segmenter's labels, aligned with the
+    /// colour image: `mono8`/`8UC1`/`mono16`/`16UC1`, 0 = background); scans only.
+    pub mask: Option<String>,
     /// Optical frame of the camera in tf (default: the image header's `frame_id`).
     pub frame: Option<String>,
     /// Metres per unit of integer depth (0.001 for millimetres).

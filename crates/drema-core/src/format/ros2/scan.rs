@@ -10,7 +10,7 @@ use crate::episode::{
     CameraObservation, Episode, EpisodeKind, EpisodeMetadata, JointState, ObjectStates, Step,
 };
 use crate::geometry::Pose;
-use crate::image::{DepthImage, RgbImage};
+use crate::image::{DepthImage, MaskImage, RgbImage};
 
 use super::align::*;
 use super::decode::*;
@@ -44,6 +44,7 @@ struct Candidate<'a> {
     time: u64,
     rgb: &'a RgbImage,
     depth: &'a DepthImage,
+    mask: Option<&'a MaskImage>,
     info: &'a CameraInfo,
     pose: Pose,
     joints: JointState,
@@ -108,6 +109,13 @@ pub fn import_ros2_scan(
                 _ => None,
             })
             .collect();
+        let masks: Vec<(u64, &MaskImage)> = list(&c.mask)
+            .iter()
+            .filter_map(|(t, f)| match f {
+                Frame::Mask(m) => Some((*t, m)),
+                _ => None,
+            })
+            .collect();
         let info_list = infos.get(&c.camera_info).map(Vec::as_slice).unwrap_or(&[]);
         let offset = (c.stamp_offset_s * 1e9).round() as i128;
         let mut mine = Vec::new();
@@ -125,6 +133,19 @@ pub fn import_ros2_scan(
                 skip("no camera_info within the tolerance");
                 continue;
             };
+            // With a mask topic, every kept frame has its mask (build uses masks only when all
+            // views have them).
+            let mask = within(&masks, *t, tol).copied();
+            if c.mask.is_some() && mask.is_none() {
+                skip("no mask within the tolerance");
+                continue;
+            }
+            if mask.is_some_and(|m| (m.width(), m.height()) != (info.width, info.height)) {
+                return Err(bag_err(format!(
+                    "camera {}: its mask is not {}×{} as camera_info says",
+                    c.name, info.width, info.height
+                )));
+            }
             if (rgb.width(), rgb.height()) != (info.width, info.height)
                 || (depth.width(), depth.height()) != (info.width, info.height)
             {
@@ -162,6 +183,7 @@ pub fn import_ros2_scan(
                 time,
                 rgb,
                 depth,
+                mask,
                 info,
                 pose,
                 joints: joint_state,
@@ -209,6 +231,7 @@ pub fn import_ros2_scan(
 
     let mut meta = EpisodeMetadata::new(&mapping.task, &mapping.instruction, mapping.variation);
     meta.kind = EpisodeKind::Scan;
+    meta.mask_labels = mapping.mask_labels.clone();
     let mut episode = Episode::new(meta);
     for c in &kept {
         summaries[c.camera].kept += 1;
@@ -233,7 +256,7 @@ pub fn import_ros2_scan(
                 },
                 rgb: Some(c.rgb.clone()),
                 depth: Some(c.depth.clone()),
-                mask: None,
+                mask: c.mask.cloned(),
             });
         // The robot's joint state at every kept frame (one step per distinct time).
         if episode.steps.last().is_none_or(|s| s.time_ns != c.time) {
