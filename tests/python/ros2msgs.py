@@ -160,6 +160,20 @@ def write_demo_bag(
     return flips
 
 
+# The mapping of the wrist-scan bags `write_scan_bag` writes (`{task}` to fill in).
+SCAN_MAP = """
+task = "{task}"
+world_frame = "world"
+joint_states = "/joint_states"
+tolerance_s = 0.02
+
+[[cameras]]
+name = "wrist"
+image = "/camera/color/image_raw/compressed"
+depth = "/camera/aligned_depth_to_color/image_raw"
+camera_info = "/camera/color/camera_info"
+"""
+
 # realsense2_camera's frames: camera_link (x forward, z up) → camera_color_frame (15 mm to the
 # side) → camera_color_optical_frame (z forward, x right, y down).
 LINK_TO_COLOR = ((0.0, 0.015, 0.0), (0.0, 0.0, 0.0, 1.0))

@@ -11,20 +11,7 @@ import json
 
 import drema
 from conftest import drema_cli
-from ros2msgs import write_demo_bag, write_scan_bag
-
-SCAN_MAP = """
-task = "{task}"
-world_frame = "world"
-joint_states = "/joint_states"
-tolerance_s = 0.02
-
-[[cameras]]
-name = "wrist"
-image = "/camera/color/image_raw/compressed"
-depth = "/camera/aligned_depth_to_color/image_raw"
-camera_info = "/camera/color/camera_info"
-"""
+from ros2msgs import SCAN_MAP, write_demo_bag, write_scan_bag
 
 DEMO_MAP = """
 task = "{task}"

@@ -13,20 +13,9 @@ import json
 import drema
 import numpy as np
 from conftest import drema_cli
-from ros2msgs import write_scan_bag
+from ros2msgs import SCAN_MAP, write_scan_bag
 
-MAP = """
-task = "place_cube"
-world_frame = "world"
-joint_states = "/joint_states"
-tolerance_s = 0.02
-
-[[cameras]]
-name = "wrist"
-image = "/camera/color/image_raw/compressed"
-depth = "/camera/aligned_depth_to_color/image_raw"
-camera_info = "/camera/color/camera_info"
-"""
+MAP = SCAN_MAP.replace("{task}", "place_cube")
 
 
 def positions(world):
