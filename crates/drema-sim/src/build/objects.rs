@@ -60,6 +60,17 @@ pub(super) fn fuse_mesh(
             Err(e) => return Err(e.into()),
         }
     };
+    // Mask voting across views: where other views' masks put this object, a pixel labelled
+    // otherwise (a segmenter's eroded border) does not carve free space.
+    const VOTE_CELL: f64 = 0.004;
+    let cell = |p: &Point3<f64>| [0, 1, 2].map(|a| (p[a] / VOTE_CELL).floor() as i64);
+    let voted: std::collections::HashSet<[i64; 3]> = pts.iter().map(cell).collect();
+    let on_object = |p: &Point3<f64>| {
+        let k = cell(p);
+        (-1..=1).any(|dx| {
+            (-1..=1).any(|dy| (-1..=1).any(|dz| voted.contains(&[k[0] + dx, k[1] + dy, k[2] + dz])))
+        })
+    };
     for (v, lab) in views.iter().zip(labels) {
         let (w, h) = (v.depth.width(), v.depth.height());
         // Pixels at a depth edge (a 4-neighbour over 1 cm or 2 % away, or without depth) are
@@ -87,6 +98,15 @@ pub(super) fn fuse_mesh(
                 PixelClass::Unknown
             } else if lab[(y * w + u) as usize] == label {
                 PixelClass::Surface
+            } else if options.mask_voting
+                && v.depth.depth(u, y).is_some_and(|d| {
+                    let p = v
+                        .camera
+                        .unproject_world(&nalgebra::Point2::new(u as f64, y as f64), d as f64);
+                    table.height(&p) > 0.003 && on_object(&p)
+                })
+            {
+                PixelClass::Unknown
             } else {
                 PixelClass::Other
             }

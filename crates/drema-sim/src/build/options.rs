@@ -47,6 +47,10 @@ pub struct BuildOptions {
     /// TSDF: real sensors misread them (flying pixels, lateral noise), and carving free space
     /// with them erodes objects.
     pub edge_aware_tsdf: bool,
+    /// A pixel another object's mask does not claim, whose point lies where other views'
+    /// masks put this object (within 4–8 mm), does not carve this object's TSDF: a segmenter's
+    /// eroded border would (mask voting across views).
+    pub mask_voting: bool,
     /// Objects lower than this above the table are flat markers, metres.
     pub flat_height: f64,
     /// Gaussian fusion voxel of objects, background and robot, metres.
@@ -114,6 +118,7 @@ impl Default for BuildOptions {
             tsdf_voxel: 0.002,
             truncation: 0.006,
             edge_aware_tsdf: true,
+            mask_voting: true,
             flat_height: 0.006,
             object_voxel: 0.002,
             background_voxel: 0.005,
