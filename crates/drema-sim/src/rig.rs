@@ -88,22 +88,26 @@ impl CameraRig {
     /// The cameras' frames for the scene's current robot pose: the fixed ones, then the wrist
     /// camera on `panda_hand` where there is one.
     pub fn frames(&self, scene: &Scene) -> Vec<CameraFrame> {
-        let k = |fov| PinholeIntrinsics::from_vertical_fov(fov, self.width, self.height);
+        let hand = scene
+            .link_poses()
+            .into_iter()
+            .find(|(n, _)| n == "panda_hand")
+            .map(|(_, p)| p);
+        self.frames_with_hand(hand.as_ref())
+    }
+
+    /// The cameras' frames with the hand at `t_world_hand` (the wrist camera only when there is
+    /// one and the hand is given), fixed cameras first.
+    pub fn frames_with_hand(&self, t_world_hand: Option<&Pose>) -> Vec<CameraFrame> {
         let mut out = self.fixed_frames();
-        if let Some((t_hand_camera, fov)) = &self.wrist {
-            if let Some((_, hand)) = scene
-                .link_poses()
-                .into_iter()
-                .find(|(n, _)| n == "panda_hand")
-            {
-                out.push(CameraFrame {
-                    name: "wrist".into(),
-                    t_world_camera: hand * t_hand_camera,
-                    intrinsics: k(*fov),
-                    width: self.width,
-                    height: self.height,
-                });
-            }
+        if let (Some((t_hand_camera, fov)), Some(hand)) = (&self.wrist, t_world_hand) {
+            out.push(CameraFrame {
+                name: "wrist".into(),
+                t_world_camera: hand * t_hand_camera,
+                intrinsics: PinholeIntrinsics::from_vertical_fov(*fov, self.width, self.height),
+                width: self.width,
+                height: self.height,
+            });
         }
         out
     }

@@ -301,17 +301,7 @@ fn stream(
     let rig = &options.cameras;
     let mut out: BTreeMap<String, Vec<CameraObservation>> = BTreeMap::new();
     for step in episode.steps.iter().step_by(options.stream_stride) {
-        let mut cameras = rig.fixed_frames();
-        if let (Some((t_hand_camera, fov)), Some(hand)) = (&rig.wrist, step.links.get("panda_hand"))
-        {
-            cameras.push(CameraFrame {
-                name: "wrist".into(),
-                t_world_camera: hand * t_hand_camera,
-                intrinsics: PinholeIntrinsics::from_vertical_fov(*fov, rig.width, rig.height),
-                width: rig.width,
-                height: rig.height,
-            });
-        }
+        let cameras = rig.frames_with_hand(step.links.get("panda_hand"));
         let items = view.items_at(&step.objects, &step.links, &Pose::identity());
         for camera in cameras {
             let (rgb, depth, mask) = render(&camera, &items, &view.options);

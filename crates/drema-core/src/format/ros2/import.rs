@@ -212,23 +212,20 @@ pub(super) fn read_bag(bag: &Path, mapping: &Ros2Mapping) -> Result<BagData, Ros
                             .push((stamp_or(&msg.header), msg));
                     }
                 }
-                "sensor_msgs/msg/Image" | "sensor_msgs/Image"
-                    if mapping
+                "sensor_msgs/msg/Image" | "sensor_msgs/Image" => {
+                    let is_mask = mapping
                         .cameras
                         .iter()
-                        .any(|c| c.mask.as_deref() == Some(m.topic)) =>
-                {
-                    let msg: Image = decode(m.data).map_err(|e| fail("decode", e))?;
-                    let f = decode_mask(&msg).map_err(|e| fail("mask", e))?;
-                    frames
-                        .entry(m.topic.to_string())
-                        .or_default()
-                        .push((stamp_or(&msg.header), f));
-                }
-                "sensor_msgs/msg/Image" | "sensor_msgs/Image" => {
-                    if let Some((c, _)) = camera_of(m.topic) {
+                        .any(|c| c.mask.as_deref() == Some(m.topic));
+                    let camera = camera_of(m.topic);
+                    if is_mask || camera.is_some() {
                         let msg: Image = decode(m.data).map_err(|e| fail("decode", e))?;
-                        let f = decode_image(&msg, c.depth_scale).map_err(|e| fail("image", e))?;
+                        let f = match camera {
+                            Some((c, _)) if !is_mask => {
+                                decode_image(&msg, c.depth_scale).map_err(|e| fail("image", e))?
+                            }
+                            _ => decode_mask(&msg).map_err(|e| fail("mask", e))?,
+                        };
                         frames
                             .entry(m.topic.to_string())
                             .or_default()
