@@ -128,9 +128,20 @@ enum Import {
         /// The bag is a scan of the scene (the input of `build`), not a demonstration.
         #[arg(long)]
         scan: bool,
-        /// The robot's URDF to attach to the episode (default: the bundled Franka Panda).
+        /// The robot's URDF to attach to the episode (default: the bundled Franka Panda): any
+        /// arm; its `package://` meshes are found through --package-path (see below).
         #[arg(long)]
         urdf: Option<PathBuf>,
+        /// The robot's description (robot.toml) to attach beside the URDF (default: the
+        /// description's inferred from the URDF, with what was assumed printed; the bundled
+        /// Panda's without --urdf). Its `urdf` is used when --urdf is not given.
+        #[arg(long)]
+        robot: Option<PathBuf>,
+        /// A folder holding ROS packages, for the URDF's `package://<package>/…` meshes
+        /// (repeatable; searched before DREMA_PACKAGE_PATH, ROS_PACKAGE_PATH and
+        /// AMENT_PREFIX_PATH's share/, then the URDF's own folder).
+        #[arg(long = "package-path", value_name = "DIR")]
+        package_paths: Vec<PathBuf>,
     },
 }
 
@@ -161,6 +172,8 @@ enum Tasks {
         /// Print the results as JSON.
         #[arg(long)]
         json: bool,
+        #[command(flatten)]
+        robot: report::RobotArgs,
     },
     /// Scan a task's scene, build its world model and measure it against the ground truth:
     /// object position error, mesh Chamfer distance, render PSNR and depth error at the policy
@@ -300,7 +313,8 @@ fn dispatch(command: Command) -> anyhow::Result<()> {
                 placement,
                 task,
                 json,
-            } => tasks::check(episodes, seed, &placement, task, json),
+                robot,
+            } => tasks::check(episodes, seed, &placement, task, json, &robot),
             Tasks::Quality(request) => tasks::quality(request),
             Tasks::Images(request) => tasks::images(request),
             Tasks::Fidelity {
@@ -320,11 +334,18 @@ fn dispatch(command: Command) -> anyhow::Result<()> {
             out,
             scan,
             urdf,
+            robot,
+            package_paths,
         }) => {
+            let robot = import::ImportRobot {
+                urdf,
+                description: robot,
+                package_paths,
+            };
             if scan {
-                import::ros2_scan(&bag, &map, &out, urdf.as_deref())
+                import::ros2_scan(&bag, &map, &out, &robot)
             } else {
-                import::ros2(&bag, &map, &out, urdf.as_deref())
+                import::ros2(&bag, &map, &out, &robot)
             }
         }
         Command::Render {

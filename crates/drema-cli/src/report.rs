@@ -106,3 +106,42 @@ mod tests {
         );
     }
 }
+
+/// The robot of a command that takes one: `--robot robot.toml` (with its `urdf`, or
+/// `--robot-urdf`), and the package roots of its `package://` meshes.
+#[derive(clap::Args, Clone, Debug, Default)]
+pub(crate) struct RobotArgs {
+    /// The robot's description (robot.toml: base, TCP, arm joints, gripper, rest, gains; see
+    /// docs/simulation.md "Bring your own arm"). Default: the bundled Franka Panda.
+    #[arg(long)]
+    pub(crate) robot: Option<std::path::PathBuf>,
+    /// The robot's URDF (default: the `urdf` the description names, relative to it).
+    #[arg(long, requires = "robot")]
+    pub(crate) robot_urdf: Option<std::path::PathBuf>,
+    /// A folder holding ROS packages, for the URDF's `package://<package>/…` meshes (repeatable;
+    /// searched before DREMA_PACKAGE_PATH, ROS_PACKAGE_PATH and AMENT_PREFIX_PATH's share/, then
+    /// the URDF's own folder).
+    #[arg(long = "package-path", value_name = "DIR")]
+    pub(crate) package_paths: Vec<std::path::PathBuf>,
+}
+
+impl RobotArgs {
+    /// The task robot these arguments name (the bundled Panda without `--robot`), its loading
+    /// notes printed to stderr.
+    pub(crate) fn task_robot(
+        &self,
+    ) -> anyhow::Result<std::sync::Arc<drema_tasks::tasks::TaskRobot>> {
+        let Some(description) = &self.robot else {
+            return Ok(drema_tasks::tasks::TaskRobot::panda());
+        };
+        let robot = drema_tasks::tasks::TaskRobot::load(
+            description,
+            self.robot_urdf.as_deref(),
+            &self.package_paths,
+        )?;
+        for note in &robot.model.notes {
+            eprintln!("note: {note}");
+        }
+        Ok(std::sync::Arc::new(robot))
+    }
+}

@@ -155,6 +155,9 @@ pub struct Episode {
     pub metadata: EpisodeMetadata,
     /// The robot's URDF (XML text), when the file carries it as an attachment.
     pub robot_urdf: Option<String>,
+    /// The robot's description (`robot.toml` text: base, TCP, arm joints, gripper, rest,
+    /// gains; see drema-sim's `RobotDescription`), when the file carries it as an attachment.
+    pub robot_description: Option<String>,
     /// Recorded steps in time order.
     pub steps: Vec<Step>,
     /// Keyframes in order.
@@ -169,6 +172,7 @@ impl Episode {
         Self {
             metadata,
             robot_urdf: None,
+            robot_description: None,
             steps: Vec::new(),
             keyframes: Vec::new(),
             observations: BTreeMap::new(),
@@ -213,6 +217,7 @@ impl Episode {
         Episode {
             metadata,
             robot_urdf: self.robot_urdf.clone(),
+            robot_description: self.robot_description.clone(),
             steps: Vec::new(),
             keyframes,
             observations: BTreeMap::new(),

@@ -1,18 +1,23 @@
 //! Forward kinematics of any URDF as drema computes it, for comparison with other simulators:
 //!
-//!     cargo run -p drema-sim --example urdf_fk -- ROBOT.urdf PACKAGE_ROOT TCP_LINK CONFIGS.json
+//!     cargo run -p drema-sim --example urdf_fk -- ROBOT.urdf CONFIGS.json \
+//!         [--robot robot.toml] [--package-path DIR]...
 //!
-//! CONFIGS.json is a list of arm joint vectors (radians, base to tip). Prints, per
-//! configuration, every link's world pose `[x, y, z, qx, qy, qz, qw]` twice: from drema's f64
-//! kinematic chain (`chain`, the links on the base–TCP path) and from the rapier multibody the
-//! URDF was loaded into (`rapier`, every simulated link).
+//! The robot is driven by its description (`--robot`), else by the one drema infers from the
+//! URDF (what was assumed goes to stderr). CONFIGS.json is a list of joint states, each an
+//! object `{joint name: position}` (radians or metres; joints left out are at 0, mimic joints
+//! follow their leader). Prints, per configuration, every link's base-frame pose
+//! `[x, y, z, qx, qy, qz, qw]` three times: from drema's f64 kinematics of the whole URDF tree
+//! (`links`), from its base–TCP chain (`chain`, plus the TCP as `"tcp"`), and from the rapier
+//! multibody the URDF was loaded into (`rapier`, every simulated link, f32).
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
+use drema_core::episode::JointState;
 use drema_core::geometry::{Pose, position, xyzw};
 use drema_sim::physics::{Scene, SceneOptions};
-use drema_sim::robot::{PackageResolver, RobotConfig, RobotModel};
+use drema_sim::robot::{PackageResolver, RobotDescription, RobotModel};
 
 fn flat(p: &Pose) -> Vec<f64> {
     let mut v = position(p).to_vec();
@@ -20,31 +25,74 @@ fn flat(p: &Pose) -> Vec<f64> {
     v
 }
 
+const USAGE: &str =
+    "usage: urdf_fk ROBOT.urdf CONFIGS.json [--robot robot.toml] [--package-path DIR]...";
+
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let args: Vec<String> = std::env::args().skip(1).collect();
-    let [urdf, root, tcp, configs] = args.as_slice() else {
-        return Err("usage: urdf_fk ROBOT.urdf PACKAGE_ROOT TCP_LINK CONFIGS.json".into());
+    let mut args = std::env::args().skip(1);
+    let mut positional = Vec::new();
+    let mut description = None;
+    let mut roots = Vec::new();
+    while let Some(a) = args.next() {
+        match a.as_str() {
+            "--robot" => description = Some(PathBuf::from(args.next().ok_or(USAGE)?)),
+            "--package-path" => roots.push(PathBuf::from(args.next().ok_or(USAGE)?)),
+            _ => positional.push(a),
+        }
+    }
+    let [urdf, configs] = positional.as_slice() else {
+        return Err(USAGE.into());
     };
-    let resolver = PackageResolver::with_roots_only([PathBuf::from(root)]);
-    let model = RobotModel::from_urdf_file(urdf.as_ref(), &resolver, RobotConfig::panda(tcp))?;
-    let configs: Vec<Vec<f64>> = serde_json::from_str(&std::fs::read_to_string(configs)?)?;
+    let description = description
+        .map(|p| RobotDescription::load(&p))
+        .transpose()?;
+    let resolver = PackageResolver::with_roots_only(roots);
+    let model = RobotModel::from_urdf_file(urdf.as_ref(), &resolver, description)?;
+    for note in &model.notes {
+        eprintln!("note: {note}");
+    }
+    let configs: Vec<BTreeMap<String, f64>> =
+        serde_json::from_str(&std::fs::read_to_string(configs)?)?;
     let mut scene = Scene::new(&SceneOptions::default());
     scene.add_robot(&model, Pose::identity(), &model.rest())?;
+    let arm = model.arm_joint_names();
     let mut out = Vec::new();
-    for q in &configs {
-        scene.set_robot_configuration(q, 0.02)?;
-        let chain: BTreeMap<String, Vec<f64>> = model
-            .chain_poses(q)
+    for config in &configs {
+        let joints = JointState::from_positions(
+            config.keys().cloned().collect(),
+            config.values().copied().collect(),
+        );
+        let q: Vec<f64> = arm
+            .iter()
+            .map(|n| config.get(n).copied().unwrap_or(0.0))
+            .collect();
+        let links: BTreeMap<String, Vec<f64>> = model
+            .link_poses_for(&joints)
             .iter()
             .map(|(n, p)| (n.clone(), flat(p)))
             .collect();
+        let mut chain: BTreeMap<String, Vec<f64>> = model
+            .chain_poses(&q)
+            .iter()
+            .map(|(n, p)| (n.clone(), flat(p)))
+            .collect();
+        chain.insert("tcp".into(), flat(&model.fk(&q)));
+        scene.set_robot_configuration(&q, model.gripper_fraction(&joints).unwrap_or(1.0))?;
         let rapier: BTreeMap<String, Vec<f64>> = scene
             .link_poses()
             .iter()
             .map(|(n, p)| (n.clone(), flat(p)))
             .collect();
-        out.push(serde_json::json!({ "chain": chain, "rapier": rapier }));
+        out.push(serde_json::json!({ "links": links, "chain": chain, "rapier": rapier }));
     }
-    println!("{}", serde_json::to_string(&out)?);
+    println!(
+        "{}",
+        serde_json::json!({
+            "arm_joints": arm,
+            "gripper_joints": model.gripper.iter().map(|g| g.joint.name.clone()).collect::<Vec<_>>(),
+            "tcp_link": model.description.tcp.link,
+            "configs": out,
+        })
+    );
     Ok(())
 }

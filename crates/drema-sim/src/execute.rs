@@ -112,7 +112,8 @@ pub struct KeyframeReport {
     pub index: usize,
     /// How the motion ended.
     pub outcome: KeyframeOutcome,
-    /// Gripper joint positions after the keyframe's gripper action, metres per finger.
+    /// Gripper joint positions after the keyframe's gripper action (driven joints, then
+    /// mimic joints), m or rad.
     pub gripper: Vec<f64>,
     /// Simulated time when the keyframe ended, s.
     pub time: f64,
@@ -184,14 +185,7 @@ pub fn execute_keyframes(
     actions: &[KeyframeAction],
     options: &ExecutionOptions,
 ) -> Result<Execution, SimError> {
-    let (base, open_width, closed_width) = {
-        let r = scene.robot()?;
-        (
-            r.base,
-            r.model.config.gripper_open,
-            r.model.config.gripper_closed,
-        )
-    };
+    let base = scene.robot()?.base;
     let model = scene.robot()?.model.clone();
     let base_inv = base.inverse();
     let dt_ctrl = options.steps_per_control as f64 * scene.timestep();
@@ -322,12 +316,7 @@ pub fn execute_keyframes(
         };
         let reached = outcome.reached();
         if reached && action.gripper_open != gripper_open {
-            let width = if action.gripper_open {
-                open_width
-            } else {
-                closed_width
-            };
-            scene.command_gripper(width)?;
+            scene.command_gripper(if action.gripper_open { 1.0 } else { 0.0 })?;
             let max_steps = (options.gripper_timeout / scene.timestep()).ceil() as usize;
             let mut still = 0;
             for i in 0..max_steps {

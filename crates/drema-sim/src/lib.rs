@@ -40,8 +40,23 @@ pub enum SimError {
         /// What is wrong.
         problem: String,
     },
+    /// A robot description (`robot.toml`) is unreadable or does not fit its URDF.
+    #[error("robot description {file}: {problem}")]
+    Description {
+        /// The description file (or what it came with).
+        file: String,
+        /// What is wrong.
+        problem: String,
+    },
     /// A mesh the URDF references was not found.
-    #[error("mesh {uri} not found (searched: {})", searched.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", "))]
+    #[error(
+        "mesh {uri} not found (searched: {}); give the folder that holds its package with \
+         --package-path, or list it in DREMA_PACKAGE_PATH, ROS_PACKAGE_PATH or \
+         AMENT_PREFIX_PATH (a prefix whose share/<package> holds it)",
+        if searched.is_empty() { "no roots".to_string() } else {
+            searched.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ")
+        }
+    )]
     MissingMesh {
         /// The URI as written in the URDF.
         uri: String,

@@ -86,12 +86,14 @@ impl CameraRig {
     }
 
     /// The cameras' frames for the scene's current robot pose: the fixed ones, then the wrist
-    /// camera on `panda_hand` where there is one.
+    /// camera on the robot's wrist link (its description's `wrist_link`, `panda_hand` for the
+    /// Panda) where there is one.
     pub fn frames(&self, scene: &Scene) -> Vec<CameraFrame> {
+        let wrist = scene.robot_model().map(|m| m.wrist_link().to_string());
         let hand = scene
             .link_poses()
             .into_iter()
-            .find(|(n, _)| n == "panda_hand")
+            .find(|(n, _)| Some(n) == wrist.as_ref())
             .map(|(_, p)| p);
         self.frames_with_hand(hand.as_ref())
     }

@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use drema_core::geometry::Pose;
 use drema_sim::SimError;
 use drema_sim::physics::{Scene, SceneOptions};
-use drema_sim::robot::{PackageResolver, RobotConfig, RobotModel};
+use drema_sim::robot::{PackageResolver, RobotDescription, RobotModel};
 
 /// A two-link arm whose links use a mesh at `mesh_uri` and a box.
 fn two_link_urdf(mesh_uri: &str) -> String {
@@ -26,15 +26,8 @@ fn two_link_urdf(mesh_uri: &str) -> String {
     )
 }
 
-fn config() -> RobotConfig {
-    RobotConfig {
-        tcp_link: "tip".into(),
-        gripper_joints: vec![],
-        gripper_open: 0.0,
-        gripper_closed: 0.0,
-        rest: vec![],
-        arm_armature: vec![],
-    }
+fn config() -> Option<RobotDescription> {
+    Some(RobotDescription::without_gripper("tip"))
 }
 
 /// A closed tetrahedron as ASCII STL.
@@ -159,15 +152,26 @@ fn a_missing_mesh_names_the_uri_and_every_path_searched() {
     match &err {
         SimError::MissingMesh { uri, searched } => {
             assert_eq!(uri, "package://my_robot/meshes/forearm.stl");
-            assert_eq!(searched.len(), 2);
+            // Both roots, then the URDF's own folder: as the folder holding the package, as
+            // the package's root, and its parent as the package's root.
+            assert_eq!(searched.len(), 5, "{searched:?}");
+            assert_eq!(searched[0], root.join("my_robot/meshes/forearm.stl"));
+            assert_eq!(searched[2], dir.path().join("my_robot/meshes/forearm.stl"));
+            assert_eq!(searched[3], dir.path().join("meshes/forearm.stl"));
         }
         other => panic!("{other:?}"),
     }
     let text = err.to_string();
-    assert!(
-        text.contains("forearm.stl") && text.contains("share"),
-        "{text}"
-    );
+    for needle in [
+        "forearm.stl",
+        "share",
+        "--package-path",
+        "DREMA_PACKAGE_PATH",
+        "ROS_PACKAGE_PATH",
+        "AMENT_PREFIX_PATH",
+    ] {
+        assert!(text.contains(needle), "{needle}: {text}");
+    }
 }
 
 #[test]
@@ -226,14 +230,269 @@ fn a_bad_urdf_is_a_typed_error_naming_the_file() {
     )
     .unwrap_err();
     assert!(missing.to_string().contains("none.urdf"));
+    std::fs::write(dir.path().join("x.stl"), TETRA_STL).unwrap();
     let no_tcp = RobotModel::from_urdf_str(
         &two_link_urdf("x.stl"),
         dir.path(),
         &PackageResolver::with_roots_only([]),
-        RobotConfig {
-            tcp_link: "hand".into(),
-            ..config()
-        },
+        Some(RobotDescription::without_gripper("hand")),
     );
-    assert!(no_tcp.is_err());
+    let text = no_tcp.unwrap_err().to_string();
+    assert!(
+        text.contains("\"hand\"") && text.contains("TCP link"),
+        "{text}"
+    );
+}
+
+#[test]
+fn ament_prefixes_are_searched_in_their_share_folders() {
+    let (dir, _) = package_tree();
+    std::fs::create_dir_all(dir.path().join("elsewhere")).unwrap();
+    let urdf = write_urdf(
+        &dir.path().join("elsewhere"),
+        "package://my_robot/meshes/arm.stl",
+    );
+    // ROS 2 installs package `my_robot` at <prefix>/share/my_robot: the prefix is dir.
+    let prefixes =
+        std::env::join_paths([dir.path().join("nowhere"), dir.path().to_path_buf()]).unwrap();
+    let resolver = PackageResolver::with_roots_only([]).with_ament_prefixes(Some(prefixes));
+    assert_eq!(resolver.roots()[1], dir.path().join("share"));
+    let model = RobotModel::from_urdf_file(&urdf, &resolver, config()).unwrap();
+    assert!(model.notes.is_empty(), "{:?}", model.notes);
+}
+
+#[test]
+fn a_package_in_no_root_is_found_beside_the_urdf_as_pybullet_does_with_a_note() {
+    // pybullet_data's layout: franka_panda/panda.urdf names package://meshes/… and the
+    // meshes folder sits beside it.
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::create_dir_all(dir.path().join("meshes")).unwrap();
+    std::fs::write(dir.path().join("meshes/arm.stl"), TETRA_STL).unwrap();
+    let urdf = write_urdf(dir.path(), "package://meshes/arm.stl");
+    let model =
+        RobotModel::from_urdf_file(&urdf, &PackageResolver::with_roots_only([]), config()).unwrap();
+    assert_eq!(model.notes.len(), 1, "{:?}", model.notes);
+    assert!(
+        model.notes[0].contains("\"meshes\"") && model.notes[0].contains("--package-path"),
+        "{}",
+        model.notes[0]
+    );
+    // ROS's layout: <package>/urdf/robot.urdf names package://<package>/meshes/…
+    let ros = tempfile::tempdir().unwrap();
+    let package = ros.path().join("my_robot");
+    std::fs::create_dir_all(package.join("urdf")).unwrap();
+    std::fs::create_dir_all(package.join("meshes")).unwrap();
+    std::fs::write(package.join("meshes/arm.stl"), TETRA_STL).unwrap();
+    let urdf = write_urdf(&package.join("urdf"), "package://my_robot/meshes/arm.stl");
+    let model =
+        RobotModel::from_urdf_file(&urdf, &PackageResolver::with_roots_only([]), config()).unwrap();
+    let arm = &model.urdf.links[1].collision[0].geometry;
+    assert!(
+        matches!(arm, rapier3d_urdf::urdf_rs::Geometry::Mesh { filename, .. }
+            if filename.ends_with("my_robot/meshes/arm.stl")),
+        "{arm:?}"
+    );
+}
+
+/// A two-finger gripper arm: two revolute arm joints, a hand, a driven prismatic finger and a
+/// second finger that mimics it (the Panda's pattern), all primitives.
+fn gripper_arm_urdf() -> &'static str {
+    r#"<robot name="gripper_arm">
+  <link name="world"/>
+  <link name="base"><collision><geometry><box size="0.1 0.1 0.1"/></geometry></collision></link>
+  <link name="upper"><collision><geometry><box size="0.05 0.05 0.3"/></geometry></collision></link>
+  <link name="hand"><collision><geometry><box size="0.05 0.1 0.02"/></geometry></collision></link>
+  <link name="left"><collision><geometry><box size="0.01 0.01 0.04"/></geometry></collision></link>
+  <link name="right"><collision><geometry><box size="0.01 0.01 0.04"/></geometry></collision></link>
+  <link name="hand_tcp"/>
+  <joint name="mount" type="fixed"><parent link="world"/><child link="base"/><origin xyz="0 0 0.2"/></joint>
+  <joint name="shoulder" type="revolute"><parent link="base"/><child link="upper"/>
+    <origin xyz="0 0 0.05"/><axis xyz="0 0 1"/><limit lower="-3" upper="3" effort="10" velocity="1"/></joint>
+  <joint name="elbow" type="revolute"><parent link="upper"/><child link="hand"/>
+    <origin xyz="0 0 0.3"/><axis xyz="0 1 0"/><limit lower="-2" upper="2" effort="10" velocity="1"/></joint>
+  <joint name="finger_left" type="prismatic"><parent link="hand"/><child link="left"/>
+    <axis xyz="0 1 0"/><limit lower="0" upper="0.03" effort="20" velocity="0.2"/></joint>
+  <joint name="finger_right" type="prismatic"><parent link="hand"/><child link="right"/>
+    <axis xyz="0 -1 0"/><limit lower="0" upper="0.03" effort="20" velocity="0.2"/>
+    <mimic joint="finger_left"/></joint>
+  <joint name="grasp" type="fixed"><parent link="hand"/><child link="hand_tcp"/><origin xyz="0 0 0.05"/></joint>
+</robot>"#
+}
+
+fn load_gripper_arm(description: Option<&str>) -> Result<RobotModel, SimError> {
+    let d = description
+        .map(|t| RobotDescription::from_toml(t, "robot.toml"))
+        .transpose()?;
+    RobotModel::from_urdf_str(
+        gripper_arm_urdf(),
+        Path::new("."),
+        &PackageResolver::with_roots_only([]),
+        d,
+    )
+}
+
+#[test]
+fn without_a_description_the_chain_gripper_and_tcp_are_inferred_and_said() {
+    let model = load_gripper_arm(None).unwrap();
+    assert_eq!(model.arm_joint_names(), ["shoulder", "elbow"]);
+    assert_eq!(model.description.tcp.link, "hand_tcp");
+    let names: Vec<&str> = model
+        .gripper
+        .iter()
+        .map(|g| g.joint.name.as_str())
+        .collect();
+    assert_eq!(names, ["finger_left", "finger_right"]);
+    assert_eq!(
+        (model.gripper[0].open, model.gripper[0].closed),
+        (0.03, 0.0)
+    );
+    assert_eq!(model.gripper[1].mimics.as_ref().unwrap().0, "finger_left");
+    assert_eq!(model.rest(), [0.0, 0.0]);
+    let notes = model.notes.join("\n");
+    for needle in ["gripper", "TCP", "hand_tcp", "rest", "no robot description"] {
+        assert!(notes.contains(needle), "{needle}: {notes}");
+    }
+    // It simulates: the gripper opens and closes between its inferred positions.
+    let mut scene = Scene::new(&SceneOptions::default());
+    scene
+        .add_robot(&model, Pose::identity(), &[0.0, 0.0])
+        .unwrap();
+    let open = scene.gripper_positions().unwrap();
+    assert!(open.iter().all(|q| (q - 0.03).abs() < 1e-4), "{open:?}");
+    scene.command_gripper(0.0).unwrap();
+    scene.step_n(240);
+    let closed = scene.gripper_positions().unwrap();
+    assert!(closed.iter().all(|q| q.abs() < 2e-3), "{closed:?}");
+}
+
+#[test]
+fn a_description_drives_tcp_offset_base_link_rest_and_gains() {
+    let model = load_gripper_arm(Some(
+        r#"
+base_link = "base"
+rest = [0.1, 0.2]
+[tcp]
+link = "hand"
+xyz = [0.0, 0.0, 0.05]
+[gripper]
+joints = ["finger_left"]
+open = [0.025]
+closed = [0.0]
+effort = [5.0]
+[gains]
+arm_stiffness = 900.0
+armature = [0.1, 0.1]
+"#,
+    ))
+    .unwrap();
+    assert!(model.notes.is_empty(), "{:?}", model.notes);
+    // The base frame is `base`, 0.2 m above the URDF's root.
+    assert!((model.t_root_base.translation.vector.z - 0.2).abs() < 1e-12);
+    let links: std::collections::BTreeMap<String, Pose> = model
+        .link_poses_for(&drema_core::episode::JointState::from_positions(
+            vec!["shoulder".into(), "elbow".into()],
+            vec![0.0, 0.0],
+        ))
+        .into_iter()
+        .collect();
+    assert!(links["base"].translation.vector.norm() < 1e-12);
+    assert!((links["world"].translation.vector.z + 0.2).abs() < 1e-12);
+    // TCP offset 5 cm along the hand's z: at zero, 0.05 + 0.3 + 0.05 above the base.
+    let tcp = model.fk(&[0.0, 0.0]);
+    assert!((tcp.translation.vector.z - 0.40).abs() < 1e-12, "{tcp}");
+    // …and it is the same point as the hand_tcp link.
+    assert!((links["hand_tcp"].translation.vector - tcp.translation.vector).norm() < 1e-12);
+    assert_eq!(model.rest(), [0.1, 0.2]);
+    assert_eq!(model.gripper[1].open, 0.025);
+    assert_eq!(model.gripper[1].effort, 5.0);
+    // In physics the TCP rides on the hand with the same offset, the base where it is put.
+    let mut scene = Scene::new(&SceneOptions::default());
+    let base = Pose::translation(0.3, 0.0, 0.0);
+    scene.add_robot(&model, base, &[0.1, 0.2]).unwrap();
+    let expected = base * model.fk(&[0.1, 0.2]);
+    let got = scene.tcp_pose().unwrap();
+    assert!(
+        (got.translation.vector - expected.translation.vector).norm() < 1e-5,
+        "{got} vs {expected}"
+    );
+}
+
+#[test]
+fn descriptions_that_do_not_fit_their_urdf_are_typed_errors_naming_what_is_missing() {
+    let cases = [
+        (
+            "[tcp]\nlink = \"nose\"\n",
+            vec!["\"nose\"", "TCP link", "hand_tcp"],
+        ),
+        (
+            "base_link = \"left\"\n[tcp]\nlink = \"hand\"\n",
+            vec!["does not reach the base link", "\"left\""],
+        ),
+        (
+            "arm_joints = [\"shoulder\", \"wrist\"]\n[tcp]\nlink = \"hand\"\n",
+            vec!["\"wrist\"", "arm joint", "shoulder, elbow"],
+        ),
+        (
+            "arm_joints = [\"elbow\"]\n[tcp]\nlink = \"hand\"\n",
+            vec!["arm_joints", "shoulder, elbow"],
+        ),
+        (
+            "[tcp]\nlink = \"hand\"\n[gripper]\njoints = [\"jaw\"]\nopen = [0.1]\nclosed = [0.0]\n",
+            vec!["no joint named \"jaw\"", "gripper joint", "finger_left"],
+        ),
+        (
+            "[tcp]\nlink = \"hand\"\n[gripper]\njoints = [\"finger_left\"]\nopen = [0.1]\nclosed = []\n",
+            vec!["1 joints but 1 open and 0 closed"],
+        ),
+        (
+            "[tcp]\nlink = \"left\"\n[gripper]\njoints = [\"finger_left\"]\nopen = [0.1]\nclosed = [0.0]\n",
+            vec!["lies on the chain", "finger"],
+        ),
+        (
+            "rest = [0.0]\n[tcp]\nlink = \"hand\"\n",
+            vec!["rest posture has 1 values for 2 arm joints"],
+        ),
+        (
+            "[tcp]\nlink = \"hand\"\nxzy = [0, 0, 1]\n",
+            vec!["unknown field", "xzy"],
+        ),
+    ];
+    for (toml, needles) in cases {
+        let err = load_gripper_arm(Some(toml)).unwrap_err().to_string();
+        for n in needles {
+            assert!(err.contains(n), "{toml:?}: {n:?} not in {err}");
+        }
+    }
+}
+
+#[test]
+fn the_bundled_panda_is_one_description_and_round_trips_through_toml() {
+    let panda = RobotModel::panda();
+    let d = &panda.description;
+    assert_eq!(d.tcp.link, "panda_tcp");
+    assert_eq!(d.rest.as_deref(), Some(&drema_sim::robot::PANDA_REST[..]));
+    let names: Vec<&str> = panda
+        .gripper
+        .iter()
+        .map(|g| g.joint.name.as_str())
+        .collect();
+    assert_eq!(names, ["panda_finger_joint1", "panda_finger_joint2"]);
+    assert_eq!(
+        (panda.gripper[1].open, panda.gripper[1].closed),
+        (0.04, 0.0)
+    );
+    assert_eq!(panda.wrist_link(), "panda_hand");
+    let back = RobotDescription::from_toml(&d.to_toml(), "round trip").unwrap();
+    assert_eq!(&back, d);
+    // Inferred from the URDF alone, the Panda gets the same chain, gripper and TCP.
+    let inferred = RobotModel::from_urdf_str(
+        drema_sim::robot::PANDA_URDF,
+        Path::new("."),
+        &PackageResolver::with_roots_only([]),
+        None,
+    )
+    .unwrap();
+    assert_eq!(inferred.arm_joint_names(), panda.arm_joint_names());
+    assert_eq!(inferred.description.tcp.link, "panda_tcp");
+    assert_eq!(inferred.gripper.len(), 2);
 }

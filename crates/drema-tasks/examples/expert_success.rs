@@ -11,7 +11,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .unwrap_or(drema_tasks::tasks::Placement::InDistribution);
     for task in drema_tasks::tasks::TaskKind::ALL {
         let t = std::time::Instant::now();
-        let r = drema_tasks::tasks::expert_success(task, episodes, 0, placement)?;
+        let robot = drema_tasks::tasks::TaskRobot::panda();
+        let r = drema_tasks::tasks::expert_success(task, episodes, 0, placement, &robot)?;
         println!(
             "{:<14} {}/{} in {:.1} s",
             task.name(),

@@ -124,7 +124,7 @@ pub fn evaluate(
         let variation = i as u32 % task.variations();
         let instance = task.instance(variation, s, placement);
         let mut scene = instance.build_scene()?;
-        let view = SceneView::of(&instance);
+        let view = SceneView::of(&instance)?;
         policy.reset(&instance);
         let mut keyframes = 0;
         while keyframes < options.max_keyframes {

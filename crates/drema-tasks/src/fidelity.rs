@@ -281,8 +281,8 @@ pub fn compare_episode(
     episode: &Episode,
     candidate: u32,
     previews: Option<&Path>,
-) -> Vec<FrameFidelity> {
-    let view = SceneView::of(instance);
+) -> Result<Vec<FrameFidelity>, drema_sim::SimError> {
+    let view = SceneView::of(instance)?;
     let transform = episode
         .metadata
         .transform
@@ -359,7 +359,7 @@ pub fn compare_episode(
             });
         }
     }
-    out
+    Ok(out)
 }
 
 /// What [`measure`] does.
@@ -494,7 +494,7 @@ pub fn measure(
             &episode,
             grid[i].id,
             options.previews.as_deref(),
-        ));
+        )?);
         if n > 0 {
             accepted += 1;
         }

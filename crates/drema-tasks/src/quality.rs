@@ -171,7 +171,7 @@ pub fn assess(
         });
     }
     let scene = instance.build_scene()?;
-    let view = SceneView::of(instance);
+    let view = SceneView::of(instance)?;
     let items = view.items(&scene);
     // The reality renderer's empty background, so that uncovered pixels compare like for like.
     let background = view.options.background.map(|c| c as f32 / 255.0);

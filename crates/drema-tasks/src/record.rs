@@ -19,7 +19,7 @@ use crate::tasks::{ROBOT_LABEL, SETTLE_S, TABLE_COLOR, TaskInstance, table};
 use drema_sim::SimError;
 use drema_sim::execute::{ExecutionOptions, execute_keyframes};
 use drema_sim::physics::{Scene, Shape};
-use drema_sim::robot::{PANDA_URDF, RobotModel};
+use drema_sim::robot::link_visual_meshes;
 
 pub use drema_sim::rig::{CameraRig, look_at};
 
@@ -30,6 +30,8 @@ pub struct SceneView {
     table: RenderItem,
     objects: Vec<(String, Arc<TriangleMesh>, [u8; 3], u16)>,
     robot: Vec<(String, Pose, Arc<TriangleMesh>, [u8; 3])>,
+    /// The link the wrist camera rides on.
+    wrist: String,
     /// Renderer settings (light, noise, near plane).
     pub options: RealityOptions,
 }
@@ -50,8 +52,9 @@ fn urdf_color(robot: &urdf_rs::Robot, material: &Option<urdf_rs::Material>) -> [
 }
 
 impl SceneView {
-    /// The view of `instance` with the bundled Panda's visual primitives.
-    pub fn of(instance: &TaskInstance) -> Self {
+    /// The view of `instance`: table, objects and the robot's visual geometry (its meshes, or
+    /// the bundled Panda's primitives); an error when a visual mesh cannot be loaded.
+    pub fn of(instance: &TaskInstance) -> Result<Self, SimError> {
         let t = table();
         let slab = Shape::Cuboid {
             half_extents: [t.half_extents[0], t.half_extents[1], t.thickness / 2.0],
@@ -78,9 +81,35 @@ impl SceneView {
                 )
             })
             .collect();
-        let model = RobotModel::panda();
+        let model = &instance.robot.model;
         let mut robot = Vec::new();
-        for link in &model.urdf.links {
+        let has_meshes = model.urdf.links.iter().any(|l| {
+            l.visual
+                .iter()
+                .any(|v| matches!(v.geometry, urdf_rs::Geometry::Mesh { .. }))
+        });
+        // A URDF with meshes is drawn from them (the robot's own visual meshes and colours);
+        // the bundled Panda's primitives are tessellated here as they always were.
+        if has_meshes {
+            for (link, color, triangles) in link_visual_meshes(model)? {
+                let mut mesh = TriangleMesh {
+                    vertices: Vec::with_capacity(triangles.len() * 3),
+                    triangles: Vec::with_capacity(triangles.len()),
+                };
+                for t in triangles {
+                    let k = mesh.vertices.len() as u32;
+                    mesh.vertices.extend(t);
+                    mesh.triangles.push([k, k + 1, k + 2]);
+                }
+                robot.push((
+                    link,
+                    Pose::identity(),
+                    Arc::new(mesh),
+                    color.map(|c| (c * 255.0).round().clamp(0.0, 255.0) as u8),
+                ));
+            }
+        }
+        for link in model.urdf.links.iter().filter(|_| !has_meshes) {
             for v in &link.visual {
                 let shape = match &v.geometry {
                     urdf_rs::Geometry::Box { size } => Shape::Cuboid {
@@ -111,12 +140,13 @@ impl SceneView {
                 ));
             }
         }
-        Self {
+        Ok(Self {
             table,
             objects,
             robot,
+            wrist: model.wrist_link().to_string(),
             options: RealityOptions::default(),
-        }
+        })
     }
 
     /// The render items for the scene's current state.
@@ -243,9 +273,10 @@ pub fn record_demo(
     options: &RecordOptions,
 ) -> Result<RecordedDemo, SimError> {
     let mut scene = instance.build_scene()?;
-    let view = SceneView::of(instance);
+    let view = SceneView::of(instance)?;
     let mut episode = Episode::new(metadata(instance));
-    episode.robot_urdf = Some(PANDA_URDF.to_string());
+    episode.robot_urdf = Some(instance.robot.urdf.clone());
+    episode.robot_description = Some(instance.robot.model.description.to_toml());
     let observe = |scene: &Scene, episode: &mut Episode| {
         let cams = options.cameras.frames(scene);
         for (name, mut obs) in view.observe(scene, &cams, scene.time_ns()) {
@@ -301,7 +332,7 @@ fn stream(
     let rig = &options.cameras;
     let mut out: BTreeMap<String, Vec<CameraObservation>> = BTreeMap::new();
     for step in episode.steps.iter().step_by(options.stream_stride) {
-        let cameras = rig.frames_with_hand(step.links.get("panda_hand"));
+        let cameras = rig.frames_with_hand(step.links.get(&view.wrist));
         let items = view.items_at(&step.objects, &step.links, &Pose::identity());
         for camera in cameras {
             let (rgb, depth, mask) = render(&camera, &items, &view.options);
@@ -379,7 +410,7 @@ pub fn record_scan(instance: &TaskInstance, options: &ScanOptions) -> Result<Epi
         });
     }
     let scene = instance.build_scene()?;
-    let mut view = SceneView::of(instance);
+    let mut view = SceneView::of(instance)?;
     view.options.depth_noise = options.depth_noise;
     if options.wrist {
         return record_wrist_scan(instance, &scene, &view, options);
@@ -387,7 +418,8 @@ pub fn record_scan(instance: &TaskInstance, options: &ScanOptions) -> Result<Epi
     let mut meta = metadata(instance);
     meta.kind = EpisodeKind::Scan;
     let mut episode = Episode::new(meta);
-    episode.robot_urdf = Some(PANDA_URDF.to_string());
+    episode.robot_urdf = Some(instance.robot.urdf.clone());
+    episode.robot_description = Some(instance.robot.model.description.to_toml());
     episode.steps.push(Step {
         time_ns: 0,
         joints: scene.joint_state(),
@@ -453,16 +485,19 @@ fn record_wrist_scan(
     view: &SceneView,
     options: &ScanOptions,
 ) -> Result<Episode, SimError> {
-    let model = RobotModel::panda();
+    let model = &instance.robot.model;
+    let wrist = model.wrist_link();
     let rig = CameraRig::default();
     let (t_hand_camera, fov) = rig.wrist.expect("the default rig has a wrist camera");
     let start = scene.joint_state();
     let rest_links: BTreeMap<String, Pose> = model.link_poses_for(&start).into_iter().collect();
-    let t_hand_tcp = rest_links["panda_hand"].inverse() * rest_links[&model.config.tcp_link];
+    let t_hand_tcp =
+        rest_links[wrist].inverse() * rest_links[&model.description.tcp.link] * model.tcp_offset;
     let mut meta = metadata(instance);
     meta.kind = EpisodeKind::Scan;
     let mut episode = Episode::new(meta);
-    episode.robot_urdf = Some(PANDA_URDF.to_string());
+    episode.robot_urdf = Some(instance.robot.urdf.clone());
+    episode.robot_description = Some(instance.robot.model.description.to_toml());
     let objects = scene.object_poses();
     let centre = Point3::new(0.45, 0.0, 0.0);
     let arm = model.arm_joint_names();
@@ -505,7 +540,7 @@ fn record_wrist_scan(
         let links: BTreeMap<String, Pose> = model.link_poses_for(&joints).into_iter().collect();
         let frame = CameraFrame {
             name: "wrist".into(),
-            t_world_camera: links["panda_hand"] * t_hand_camera,
+            t_world_camera: links[wrist] * t_hand_camera,
             intrinsics: PinholeIntrinsics::from_vertical_fov(fov, options.width, options.height),
             width: options.width,
             height: options.height,

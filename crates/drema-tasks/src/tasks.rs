@@ -4,6 +4,7 @@
 //! actions, and a success check on the final object poses.
 
 use std::collections::BTreeMap;
+use std::sync::Arc;
 
 use drema_core::episode::{KeyframeAction, ObjectStates};
 use drema_core::geometry::Pose;
@@ -14,7 +15,7 @@ use serde::Serialize;
 
 use drema_sim::SimError;
 use drema_sim::physics::{MassSpec, ObjectSpec, Scene, SceneOptions, Shape, TableSpec};
-use drema_sim::robot::{PANDA_REST, RobotModel};
+use drema_sim::robot::{PANDA_URDF, PackageResolver, RobotDescription, RobotModel};
 
 /// Where objects are placed: where the demos put them, or somewhere they never did.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -233,6 +234,62 @@ impl Success {
     }
 }
 
+/// The robot a task runs with, at the world origin: the bundled Panda, or any arm from its
+/// URDF and robot description (`tasks … --robot robot.toml`).
+#[derive(Debug, Clone)]
+pub struct TaskRobot {
+    /// The parsed robot.
+    pub model: RobotModel,
+    /// The URDF text recorded episodes carry (as given: `package://` URIs unresolved).
+    pub urdf: String,
+}
+
+impl TaskRobot {
+    /// The bundled Franka Panda (shared).
+    pub fn panda() -> Arc<Self> {
+        static PANDA: std::sync::OnceLock<Arc<TaskRobot>> = std::sync::OnceLock::new();
+        PANDA
+            .get_or_init(|| {
+                Arc::new(TaskRobot {
+                    model: RobotModel::panda(),
+                    urdf: PANDA_URDF.to_string(),
+                })
+            })
+            .clone()
+    }
+
+    /// The robot of `description` (a `robot.toml`), its URDF `urdf` or, without one, the
+    /// description's own `urdf` (relative to the description's folder); `package://` meshes
+    /// through `package_paths` and then the environment's roots.
+    pub fn load(
+        description: &std::path::Path,
+        urdf: Option<&std::path::Path>,
+        package_paths: &[std::path::PathBuf],
+    ) -> Result<Self, SimError> {
+        let d = RobotDescription::load(description)?;
+        let path = match (urdf, &d.urdf) {
+            (Some(p), _) => p.to_path_buf(),
+            (None, Some(rel)) => description
+                .parent()
+                .unwrap_or(std::path::Path::new("."))
+                .join(rel),
+            (None, None) => {
+                return Err(SimError::Description {
+                    file: description.display().to_string(),
+                    problem: "names no `urdf` and none was given (--urdf)".into(),
+                });
+            }
+        };
+        let text = std::fs::read_to_string(&path).map_err(|e| SimError::Urdf {
+            file: path.display().to_string(),
+            problem: e.to_string(),
+        })?;
+        let resolver = PackageResolver::new(package_paths.iter().cloned());
+        let model = RobotModel::from_urdf_file(&path, &resolver, Some(d))?;
+        Ok(Self { model, urdf: text })
+    }
+}
+
 /// One sampled episode of a task: objects, the instruction, the expert's keyframes and the
 /// success condition.
 #[derive(Debug, Clone)]
@@ -253,14 +310,23 @@ pub struct TaskInstance {
     pub expert: Vec<KeyframeAction>,
     /// What must hold at the end.
     pub success: Success,
+    /// The robot (the bundled Panda unless [`TaskInstance::with_robot`] says otherwise).
+    pub robot: Arc<TaskRobot>,
 }
 
 impl TaskInstance {
-    /// A fresh scene: the table, the bundled Panda at rest at the origin, the objects.
+    /// The same instance with another robot.
+    pub fn with_robot(mut self, robot: Arc<TaskRobot>) -> Self {
+        self.robot = robot;
+        self
+    }
+
+    /// A fresh scene: the table, the robot at rest at the origin, the objects.
     pub fn build_scene(&self) -> Result<Scene, SimError> {
         let mut scene = Scene::new(&SceneOptions::default());
         scene.add_table(&table());
-        scene.add_robot(&RobotModel::panda(), Pose::identity(), &PANDA_REST)?;
+        let model = &self.robot.model;
+        scene.add_robot(model, Pose::identity(), &model.rest())?;
         for o in &self.objects {
             scene.add_object(&o.spec)?;
         }
@@ -358,6 +424,7 @@ impl TaskKind {
             objects: b.objects,
             expert,
             success,
+            robot: TaskRobot::panda(),
         }
     }
 }
@@ -907,6 +974,7 @@ pub fn expert_success(
     episodes: usize,
     seed: u64,
     placement: Placement,
+    robot: &Arc<TaskRobot>,
 ) -> Result<ExpertSuccess, SimError> {
     let options = drema_sim::execute::ExecutionOptions {
         record_stride: 1_000_000,
@@ -917,7 +985,9 @@ pub fn expert_success(
     for i in 0..episodes {
         let s = seed + i as u64;
         let variation = i as u32 % task.variations();
-        let instance = task.instance(variation, s, placement);
+        let instance = task
+            .instance(variation, s, placement)
+            .with_robot(robot.clone());
         match run_expert(&instance, &options)?.success {
             Ok(()) => solved += 1,
             Err(reason) => failures.push((s, variation, reason)),

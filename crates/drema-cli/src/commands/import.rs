@@ -1,52 +1,104 @@
 //! `drema-cli import ros2`: a ROS 2 bag and its mapping → a drema episode.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use anyhow::Context;
+use drema_sim::robot::{PackageResolver, RobotDescription, RobotModel};
 
 /// A camera clock offset (s) from the joint states' above which the import warns.
 const CLOCK_OFFSET_WARNING_S: f64 = 0.005;
 
+/// The robot of an import: `--urdf`, `--robot` (robot.toml) and `--package-path`.
+pub(crate) struct ImportRobot {
+    /// The URDF file.
+    pub(crate) urdf: Option<PathBuf>,
+    /// The robot description file.
+    pub(crate) description: Option<PathBuf>,
+    /// Package roots for the URDF's meshes.
+    pub(crate) package_paths: Vec<PathBuf>,
+}
+
+impl ImportRobot {
+    /// The URDF text and description text to attach (none of either without `--urdf` and
+    /// `--robot`: `build` then decides, from the joint names, whether the robot is the bundled
+    /// Panda) and the parsed robot (the bundled Panda when none is given). Loading notes go to
+    /// stderr.
+    fn load(&self) -> anyhow::Result<(Option<String>, Option<String>, RobotModel)> {
+        let description = self
+            .description
+            .as_deref()
+            .map(RobotDescription::load)
+            .transpose()?;
+        let urdf_path = match (&self.urdf, &description, &self.description) {
+            (Some(p), _, _) => Some(p.clone()),
+            (None, Some(d), Some(file)) => d
+                .urdf
+                .as_ref()
+                .map(|rel| file.parent().unwrap_or(Path::new(".")).join(rel)),
+            _ => None,
+        };
+        let Some(urdf_path) = urdf_path else {
+            anyhow::ensure!(
+                description.is_none(),
+                "--robot {}: the description names no `urdf`; give the URDF with --urdf",
+                self.description
+                    .as_deref()
+                    .unwrap_or(Path::new(""))
+                    .display()
+            );
+            return Ok((None, None, RobotModel::panda()));
+        };
+        let text = std::fs::read_to_string(&urdf_path)
+            .with_context(|| format!("reading the URDF {}", urdf_path.display()))?;
+        let resolver = PackageResolver::new(self.package_paths.iter().cloned());
+        let model = RobotModel::from_urdf_file(&urdf_path, &resolver, description.clone())?;
+        for note in &model.notes {
+            eprintln!("note: {}: {note}", urdf_path.display());
+        }
+        Ok((Some(text), description.map(|d| d.to_toml()), model))
+    }
+}
+
 /// `drema-cli import ros2`: the bag as one episode in `out`, named after the bag.
-pub(crate) fn ros2(bag: &Path, map: &Path, out: &Path, urdf: Option<&Path>) -> anyhow::Result<()> {
+pub(crate) fn ros2(bag: &Path, map: &Path, out: &Path, robot: &ImportRobot) -> anyhow::Result<()> {
     use drema_core::format::ros2::{Ros2Mapping, import_ros2};
     let mapping = Ros2Mapping::load(map)?;
-    let urdf_text = match urdf {
-        Some(p) => std::fs::read_to_string(p)
-            .with_context(|| format!("reading the URDF {}", p.display()))?,
-        None => drema_sim::robot::PANDA_URDF.to_string(),
-    };
+    let (urdf_text, description_text, model) = robot.load()?;
     // `[tcp] link`: forward kinematics of the bag's joint states through the URDF.
-    let robot = match &mapping.tcp.link {
-        Some(link) => Some(
-            drema_sim::robot::RobotModel::from_urdf_str(
-                &urdf_text,
-                urdf.and_then(Path::parent).unwrap_or(Path::new(".")),
-                &drema_sim::robot::PackageResolver::new([]),
-                drema_sim::robot::RobotConfig {
-                    tcp_link: link.clone(),
-                    gripper_joints: Vec::new(),
-                    gripper_open: 0.0,
-                    gripper_closed: 0.0,
-                    rest: Vec::new(),
-                    arm_armature: Vec::new(),
-                },
-            )
-            .with_context(|| format!("the URDF for [tcp] link = {link:?}"))?,
-        ),
-        None => None,
-    };
+    let robot = mapping.tcp.link.as_ref().map(|_| &model);
+    let given = urdf_text.is_some();
     let fk = |link: &str, joints: &drema_core::episode::JointState| {
-        let robot = robot.as_ref().ok_or("no URDF loaded")?;
+        let robot = robot.ok_or("no URDF loaded")?;
+        let missing: Vec<String> = robot
+            .arm_joint_names()
+            .into_iter()
+            .filter(|n| joints.position(n).is_none())
+            .collect();
+        if !missing.is_empty() {
+            return Err(format!(
+                "the bag's joint states ({}) are not of {}robot {:?}, whose arm joints {} they \
+                 lack{}",
+                joints.names.join(", "),
+                if given { "the URDF's " } else { "the bundled " },
+                robot.name(),
+                missing.join(", "),
+                if given {
+                    ""
+                } else {
+                    "; give the robot's URDF with --urdf"
+                }
+            ));
+        }
         robot
             .link_poses_for(joints)
             .into_iter()
             .find(|(name, _)| name == link)
-            .map(|(_, pose)| (robot.root_link.clone(), pose))
-            .ok_or_else(|| format!("the URDF has no link {link:?}"))
+            .map(|(_, pose)| (robot.base_link.clone(), pose))
+            .ok_or_else(|| format!("robot {:?} has no link {link:?}", robot.name()))
     };
     let (mut episode, report) = import_ros2(bag, &mapping, Some(&fk))?;
-    episode.robot_urdf = Some(urdf_text);
+    episode.robot_urdf = urdf_text;
+    episode.robot_description = description_text;
     warn_about(&report, &mapping);
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let stem = bag
@@ -119,17 +171,14 @@ pub(crate) fn ros2_scan(
     bag: &Path,
     map: &Path,
     out: &Path,
-    urdf: Option<&Path>,
+    robot: &ImportRobot,
 ) -> anyhow::Result<()> {
     use drema_core::format::ros2::{Ros2Mapping, import_ros2_scan};
     let mapping = Ros2Mapping::load(map)?;
-    let urdf_text = match urdf {
-        Some(p) => std::fs::read_to_string(p)
-            .with_context(|| format!("reading the URDF {}", p.display()))?,
-        None => drema_sim::robot::PANDA_URDF.to_string(),
-    };
+    let (urdf_text, description_text, _) = robot.load()?;
     let (mut episode, report) = import_ros2_scan(bag, &mapping)?;
-    episode.robot_urdf = Some(urdf_text);
+    episode.robot_urdf = urdf_text;
+    episode.robot_description = description_text;
     warn_about(&report, &mapping);
     if let Some(parent) = out.parent().filter(|p| !p.as_os_str().is_empty()) {
         std::fs::create_dir_all(parent)

@@ -25,6 +25,7 @@ pub(crate) fn sample(out: &Path) -> anyhow::Result<()> {
         Placement::InDistribution,
         &drema_tasks::record::RecordOptions::default(),
         &out.join("demos"),
+        &drema_tasks::tasks::TaskRobot::panda(),
     )?;
     anyhow::ensure!(
         written == 1,

@@ -40,13 +40,16 @@ pub(crate) fn record_demos(
     placement: Placement,
     options: &RecordOptions,
     out: &Path,
+    robot: &std::sync::Arc<drema_tasks::tasks::TaskRobot>,
 ) -> anyhow::Result<usize> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let bar = progress(episodes, task.name());
     let mut written = 0;
     for i in 0..episodes {
         let s = seed + i as u64;
-        let instance = task.instance(i as u32 % task.variations(), s, placement);
+        let instance = task
+            .instance(i as u32 % task.variations(), s, placement)
+            .with_robot(robot.clone());
         let demo = record_demo(&instance, options)?;
         match demo.success {
             Ok(()) => {
@@ -93,6 +96,8 @@ pub(crate) struct RecordRequest {
     /// colour, segmenter, no-masks); see docs/quality.md.
     #[arg(long, default_value = "clean")]
     pub(crate) sensor: String,
+    #[command(flatten)]
+    pub(crate) robot: RobotArgs,
 }
 
 /// The arguments of `tasks scan` (see its `--help`).
@@ -133,6 +138,8 @@ pub(crate) struct ScanRequest {
     /// segmenter, no-masks); see docs/quality.md.
     #[arg(long, default_value = "clean")]
     pub(crate) sensor: String,
+    #[command(flatten)]
+    pub(crate) robot: RobotArgs,
 }
 
 /// The arguments of `tasks quality` (see its `--help`).
@@ -308,7 +315,9 @@ pub(crate) fn record(request: RecordRequest) -> anyhow::Result<()> {
         size,
         stream,
         sensor,
+        robot,
     } = request;
+    let robot = robot.task_robot()?;
     let task = task_named(&task)?;
     let placement: Placement = placement.parse().map_err(anyhow::Error::msg)?;
     let mut options = RecordOptions::default();
@@ -316,7 +325,7 @@ pub(crate) fn record(request: RecordRequest) -> anyhow::Result<()> {
     options.cameras.height = size;
     options.stream_stride = stream;
     options.sensor = SensorModel::named(&sensor).map_err(anyhow::Error::msg)?;
-    let written = record_demos(task, episodes, seed, placement, &options, &out)?;
+    let written = record_demos(task, episodes, seed, placement, &options, &out, &robot)?;
     println!(
         "wrote {written} of {episodes} {} demos to {}",
         task.name(),
@@ -339,9 +348,12 @@ pub(crate) fn scan(request: ScanRequest) -> anyhow::Result<()> {
         depth_noise,
         wrist,
         sensor,
+        robot,
     } = request;
     let task = task_named(&task)?;
-    let instance = task.instance(variation, seed, Placement::InDistribution);
+    let instance = task
+        .instance(variation, seed, Placement::InDistribution)
+        .with_robot(robot.task_robot()?);
     let options = ScanOptions {
         views,
         robot_views,
@@ -371,7 +383,9 @@ pub(crate) fn check(
     placement: &str,
     task: Option<String>,
     json: bool,
+    robot: &RobotArgs,
 ) -> anyhow::Result<()> {
+    let robot = robot.task_robot()?;
     let placement: Placement = placement.parse().map_err(anyhow::Error::msg)?;
     let list = match task {
         Some(name) => vec![task_named(&name)?],
@@ -380,7 +394,7 @@ pub(crate) fn check(
     let mut results = Vec::new();
     for t in list {
         let start = Instant::now();
-        let r = expert_success(t, episodes, seed, placement)?;
+        let r = expert_success(t, episodes, seed, placement, &robot)?;
         if !json {
             println!(
                 "{:<14} {:>3}/{:<3} {:5.1} %  ({:.1} s)",
@@ -555,7 +569,7 @@ pub(crate) fn pictures(out: &Path, width: u32, height: u32) -> anyhow::Result<()
     for t in TaskKind::ALL {
         let instance = t.instance(0, 0, Placement::InDistribution);
         let mut scene = instance.build_scene()?;
-        let view = SceneView::of(&instance);
+        let view = SceneView::of(&instance)?;
         let frames: Vec<_> = rig
             .frames(&scene)
             .into_iter()

@@ -32,7 +32,7 @@ pub struct FormatVersion {
 }
 
 /// The version this drema writes.
-pub const FORMAT_VERSION: FormatVersion = FormatVersion { major: 1, minor: 2 };
+pub const FORMAT_VERSION: FormatVersion = FormatVersion { major: 1, minor: 3 };
 
 impl fmt::Display for FormatVersion {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
@@ -61,6 +61,8 @@ impl std::str::FromStr for FormatVersion {
 pub const METADATA_NAME: &str = "drema.episode";
 /// Name of the attachment that carries the robot's URDF.
 pub const URDF_ATTACHMENT: &str = "robot.urdf";
+/// Name of the attachment holding the robot description (`robot.toml`, format 1.3).
+pub const DESCRIPTION_ATTACHMENT: &str = "robot.toml";
 /// The world frame id used as the parent of every `/tf` transform.
 pub const WORLD_FRAME: &str = "world";
 

@@ -11,9 +11,9 @@ use foxglove::messages::{
 
 use super::records::{KeyframeRecord, ObjectStatesRecord};
 use super::{
-    CameraStream, FORMAT_VERSION, FormatError, FormatVersion, JOINT_STATES_TOPIC, KEYFRAME_SCHEMA,
-    KEYFRAME_TOPIC, METADATA_NAME, OBJECT_STATES_SCHEMA, OBJECTS_TOPIC, TF_TOPIC, URDF_ATTACHMENT,
-    camera_frame_id, camera_topic, parse_camera_topic,
+    CameraStream, DESCRIPTION_ATTACHMENT, FORMAT_VERSION, FormatError, FormatVersion,
+    JOINT_STATES_TOPIC, KEYFRAME_SCHEMA, KEYFRAME_TOPIC, METADATA_NAME, OBJECT_STATES_SCHEMA,
+    OBJECTS_TOPIC, TF_TOPIC, URDF_ATTACHMENT, camera_frame_id, camera_topic, parse_camera_topic,
 };
 use crate::camera::{CameraFrame, Distortion, PinholeIntrinsics};
 use crate::episode::{
@@ -50,6 +50,7 @@ pub struct EpisodeReader {
     bytes: Vec<u8>,
     metadata: EpisodeMetadata,
     robot_urdf: Option<String>,
+    robot_description: Option<String>,
     topics: BTreeMap<String, TopicInfo>,
 }
 
@@ -250,6 +251,7 @@ impl EpisodeReader {
         // and no record may claim more than MAX_CHUNK_BYTES.
         let mut metadata_map = None;
         let mut robot_urdf = None;
+        let mut robot_description = None;
         let mut topics: BTreeMap<String, TopicInfo> = BTreeMap::new();
         scan(&path, &bytes, |item| {
             match item {
@@ -264,6 +266,16 @@ impl EpisodeReader {
                         }
                     })?;
                     robot_urdf = Some(text);
+                }
+                Item::Attachment { name, data } if name == DESCRIPTION_ATTACHMENT => {
+                    let text = String::from_utf8(data.to_vec()).map_err(|_| {
+                        FormatError::InvalidMetadata {
+                            path: path.clone(),
+                            key: DESCRIPTION_ATTACHMENT.into(),
+                            problem: "the robot description attachment is not UTF-8 text".into(),
+                        }
+                    })?;
+                    robot_description = Some(text);
                 }
                 Item::Attachment { .. } => {}
                 Item::Message {
@@ -329,6 +341,7 @@ impl EpisodeReader {
             bytes,
             metadata,
             robot_urdf,
+            robot_description,
             topics,
         })
     }
@@ -346,6 +359,11 @@ impl EpisodeReader {
     /// The robot URDF attachment, if any.
     pub fn robot_urdf(&self) -> Option<&str> {
         self.robot_urdf.as_deref()
+    }
+
+    /// The robot description attachment (`robot.toml` text), if any.
+    pub fn robot_description(&self) -> Option<&str> {
+        self.robot_description.as_deref()
     }
 
     /// Every topic in the file with its schema and message count.
@@ -412,6 +430,7 @@ impl EpisodeReader {
         Ok(Episode {
             metadata: self.metadata.clone(),
             robot_urdf: self.robot_urdf.clone(),
+            robot_description: self.robot_description.clone(),
             steps,
             keyframes,
             observations,

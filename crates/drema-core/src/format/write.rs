@@ -14,9 +14,9 @@ use foxglove::messages::{
 
 use super::records::{KeyframeRecord, ObjectStatesRecord, json_schema_of};
 use super::{
-    CameraStream, FORMAT_VERSION, FormatError, JOINT_STATES_TOPIC, KEYFRAME_SCHEMA, KEYFRAME_TOPIC,
-    METADATA_NAME, OBJECT_STATES_SCHEMA, OBJECTS_TOPIC, TF_TOPIC, URDF_ATTACHMENT, WORLD_FRAME,
-    camera_frame_id, camera_topic, link_frame_id, object_frame_id,
+    CameraStream, DESCRIPTION_ATTACHMENT, FORMAT_VERSION, FormatError, JOINT_STATES_TOPIC,
+    KEYFRAME_SCHEMA, KEYFRAME_TOPIC, METADATA_NAME, OBJECT_STATES_SCHEMA, OBJECTS_TOPIC, TF_TOPIC,
+    URDF_ATTACHMENT, WORLD_FRAME, camera_frame_id, camera_topic, link_frame_id, object_frame_id,
 };
 use crate::camera::CameraFrame;
 use crate::episode::Episode;
@@ -106,6 +106,17 @@ pub fn write_episode_to<W: Write + Seek>(
                 name: URDF_ATTACHMENT.to_string(),
                 media_type: "application/xml".to_string(),
                 data: Cow::Borrowed(urdf.as_bytes()),
+            })
+            .map_err(mcap_err)?;
+    }
+    if let Some(description) = &episode.robot_description {
+        writer
+            .attach(&mcap::Attachment {
+                log_time: 0,
+                create_time: 0,
+                name: DESCRIPTION_ATTACHMENT.to_string(),
+                media_type: "application/toml".to_string(),
+                data: Cow::Borrowed(description.as_bytes()),
             })
             .map_err(mcap_err)?;
     }

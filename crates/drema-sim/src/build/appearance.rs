@@ -64,8 +64,8 @@ pub(super) fn whole_robot(
     let tcp = geometry
         .links
         .iter()
-        .find(|(n, _)| *n == model.config.tcp_link)
-        .map(|(_, p)| p.translation.vector);
+        .find(|(n, _)| *n == model.description.tcp.link)
+        .map(|(_, p)| (p * model.tcp_offset).translation.vector);
     let near_tcp = |k: usize| {
         tcp.is_some_and(|t| (geometry.links[k].1.translation.vector - t).norm() < NEAR_TCP)
     };
@@ -146,8 +146,9 @@ fn reaching_posture(
     let tcp = geometry
         .links
         .iter()
-        .find(|(n, _)| *n == model.config.tcp_link)?
-        .1;
+        .find(|(n, _)| *n == model.description.tcp.link)?
+        .1
+        * model.tcp_offset;
     let n = table.hull.len().max(1) as f64;
     let middle = table
         .hull

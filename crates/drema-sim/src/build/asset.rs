@@ -5,9 +5,8 @@
 use drema_core::episode::Episode;
 use drema_core::geometry::Pose;
 
-use crate::robot::{PANDA_URDF, RobotAppearance};
+use crate::robot::RobotAppearance;
 use crate::world::LinkCoverage;
-use crate::world::robot_model;
 
 use super::appearance::*;
 use super::gaussians::*;
@@ -35,11 +34,7 @@ pub fn robot_appearance(
     }
     let steps: Vec<(u64, &drema_core::episode::JointState)> =
         scan.steps.iter().map(|s| (s.time_ns, &s.joints)).collect();
-    let urdf = scan
-        .robot_urdf
-        .clone()
-        .unwrap_or_else(|| PANDA_URDF.to_string());
-    let model = robot_model(&urdf, std::path::Path::new("robot/robot.urdf"))?;
+    let (_, model, mut warnings) = scan_robot(scan, &file, options)?;
     let times: Vec<u64> = views.iter().map(|v| v.time_ns).collect();
     let postures = RobotPostures::new(&model, &Pose::identity(), &steps, &times)?;
     let geometry = postures.first();
@@ -62,7 +57,6 @@ pub fn robot_appearance(
         .collect();
     let nothing = ObjectNeighbourhood::new(&[], options.object_margin);
     let (_, seen) = fuse_background(&views, &labels, &table, Some(&postures), &nothing, options);
-    let mut warnings = Vec::new();
     let own = BuildOptions {
         robot_splats: None,
         ..options.clone()

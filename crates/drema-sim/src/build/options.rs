@@ -95,6 +95,9 @@ pub struct BuildOptions {
     /// Complete the table plane where the scan never saw it — under objects, around the
     /// robot's base — by nearest-colour fill (on by default).
     pub fill_table: bool,
+    /// Folders searched for the `package://` meshes of the scan's URDF before the
+    /// environment's roots (`--package-path`).
+    pub package_paths: Vec<std::path::PathBuf>,
 }
 
 impl Default for BuildOptions {
@@ -137,6 +140,7 @@ impl Default for BuildOptions {
             max_object_mass: 5.0,
             complete_robot: true,
             fill_table: true,
+            package_paths: Vec::new(),
         }
     }
 }

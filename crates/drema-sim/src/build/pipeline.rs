@@ -7,10 +7,9 @@ use drema_core::episode::Episode;
 use drema_core::geometry::{Pose, PoseRecord};
 use drema_splat::cloud::GaussianCloud;
 
-use crate::robot::PANDA_URDF;
 use crate::world::{
     BuildRecord, CameraRecord, RobotRecord, SourceRecord, TableRecord, WORLD_FORMAT, WORLD_VERSION,
-    WorldManifest, WorldModel, WorldRobot, robot_model,
+    WorldManifest, WorldModel, WorldRobot,
 };
 
 use super::appearance::*;
@@ -58,9 +57,12 @@ pub fn build(
             warnings.push("the scan has no joint state: no robot in the world model".into());
             None
         }
-        (urdf, false) => {
-            let text = urdf.clone().unwrap_or_else(|| PANDA_URDF.to_string());
-            let model = robot_model(&text, std::path::Path::new("robot/robot.urdf"))?;
+        (_, false) => {
+            let (text, model, notes) = scan_robot(scan, &file, options)?;
+            for n in notes {
+                say(BuildStage::Views, 1, 1, n.clone());
+                warnings.push(n);
+            }
             let base = Pose::identity();
             let times: Vec<u64> = views.iter().map(|v| v.time_ns).collect();
             let postures = RobotPostures::new(&model, &base, &steps, &times)?;
@@ -256,6 +258,7 @@ pub fn build(
                 gaussians: "robot/gaussians.ply".into(),
                 links,
                 link_coverage,
+                description: Some(model.description.clone()),
             },
             urdf,
             model,

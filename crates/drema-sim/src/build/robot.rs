@@ -13,6 +13,96 @@ use crate::SimError;
 use crate::robot::RobotModel;
 use crate::robot::appearance::mesh_surface_points;
 
+/// The robot of a scan: its URDF text and model (the scan's URDF driven by the scan's
+/// description, or inferred with notes), and sentences for the build's log. Without a URDF the
+/// bundled Panda is used only when the joint names are the Panda's. Joint names that the robot
+/// does not have are refused, naming both robots.
+pub(super) fn scan_robot(
+    scan: &drema_core::episode::Episode,
+    file: &str,
+    options: &super::BuildOptions,
+) -> Result<(String, RobotModel, Vec<String>), super::BuildError> {
+    use crate::robot::{PANDA_URDF, RobotDescription};
+    let bad = |problem: String| super::BuildError::Scan {
+        file: file.to_string(),
+        problem,
+    };
+    let scan_joints: Vec<String> = scan
+        .steps
+        .first()
+        .map(|s| s.joints.names.clone())
+        .unwrap_or_default();
+    let mut notes = Vec::new();
+    let description = scan
+        .robot_description
+        .as_deref()
+        .map(|t| RobotDescription::from_toml(t, &format!("{file} (robot.toml attachment)")))
+        .transpose()?;
+    let (text, description) = match (&scan.robot_urdf, description) {
+        (Some(urdf), d) => (urdf.clone(), d),
+        (None, Some(_)) => {
+            return Err(bad(
+                "the scan has a robot description but no URDF attachment".into(),
+            ));
+        }
+        (None, None) => {
+            let panda = RobotModel::panda();
+            let names = panda.joint_names();
+            if scan_joints.iter().any(|n| !names.contains(n)) {
+                return Err(bad(format!(
+                    "the scan carries no URDF and its joints ({}) are not the bundled Franka \
+                     Panda's ({}): attach the robot's URDF (`import ros2 --urdf`, with \
+                     `--robot robot.toml`)",
+                    scan_joints.join(", "),
+                    names.join(", ")
+                )));
+            }
+            notes.push(
+                "the scan carries no URDF; its joint names are the Franka Panda's, so the \
+                 bundled Panda is used"
+                    .to_string(),
+            );
+            (PANDA_URDF.to_string(), Some(RobotDescription::panda()))
+        }
+    };
+    let model = crate::world::robot_model(
+        &text,
+        description.as_ref(),
+        std::path::Path::new("robot/robot.urdf"),
+        &options.package_paths,
+    )?;
+    let own = model.joint_names();
+    let missing: Vec<String> = model
+        .arm_joint_names()
+        .into_iter()
+        .filter(|n| !scan_joints.contains(n))
+        .collect();
+    if !scan_joints.is_empty() && !missing.is_empty() {
+        return Err(bad(format!(
+            "the scan's joint state ({}) is not of its robot {:?}, whose arm joints {} it lacks \
+             (that robot's joints: {}): the joint state and the URDF are of different robots",
+            scan_joints.join(", "),
+            model.name(),
+            missing.join(", "),
+            own.join(", ")
+        )));
+    }
+    let foreign: Vec<&str> = scan_joints
+        .iter()
+        .filter(|n| !own.contains(n))
+        .map(String::as_str)
+        .collect();
+    if !foreign.is_empty() {
+        notes.push(format!(
+            "the scan's joint state has joints that robot {:?} does not have, ignored: {}",
+            model.name(),
+            foreign.join(", ")
+        ));
+    }
+    notes.extend(model.notes.iter().cloned());
+    Ok((text, model, notes))
+}
+
 /// A primitive of the robot's geometry in the world at scan time.
 #[derive(Debug, Clone)]
 pub(super) struct Primitive {
@@ -264,7 +354,7 @@ pub(super) fn to_link_frames(robot: &mut GaussianCloud, links: &[(String, Pose)]
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::robot::{PackageResolver, RobotConfig};
+    use crate::robot::{PackageResolver, RobotDescription};
 
     /// A one-link robot whose only geometry is an OBJ cube of 10 cm, at x = 0.5 m.
     fn mesh_robot(dir: &std::path::Path) -> RobotModel {
@@ -302,7 +392,7 @@ mod tests {
     <axis xyz="0 0 1"/><limit lower="-1" upper="1" effort="10" velocity="1"/></joint>
 </robot>"#;
         std::fs::write(dir.join("cube.urdf"), urdf).unwrap();
-        let config = RobotConfig::without_gripper("box");
+        let config = Some(RobotDescription::without_gripper("box"));
         RobotModel::from_urdf_file(
             &dir.join("cube.urdf"),
             &PackageResolver::with_roots_only([]),

@@ -44,6 +44,31 @@ pub fn prepare_demo(
         return Err(bad("the demo has no camera observations to imitate".into()));
     }
     let initial_joints = demo.steps.first().map(|s| s.joints.clone());
+    // The demo's robot must be the world's: its joint names are the world robot's arm joints.
+    if let (Some(robot), Some(joints)) = (&world.robot, &initial_joints) {
+        let arm = robot.model.arm_joint_names();
+        let missing: Vec<&str> = arm
+            .iter()
+            .filter(|n| !joints.names.contains(n))
+            .map(String::as_str)
+            .collect();
+        if !joints.names.is_empty() && !missing.is_empty() {
+            let demo_robot = demo
+                .robot_urdf
+                .as_deref()
+                .and_then(|u| rapier3d_urdf::urdf_rs::read_from_string(u).ok())
+                .map_or("a robot without a URDF attachment".to_string(), |u| {
+                    format!("robot {:?}", u.name)
+                });
+            return Err(bad(format!(
+                "the demo's joint state ({}, of {demo_robot}) lacks the arm joints {} of the \
+                 world's robot {:?}: demos and scan must come from the same robot",
+                joints.names.join(", "),
+                missing.join(", "),
+                robot.model.name()
+            )));
+        }
+    }
     let world_initial = world.initial_object_poses();
     let demo_initial = demo
         .steps

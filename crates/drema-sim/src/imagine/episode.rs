@@ -40,6 +40,7 @@ pub fn imagine_candidate(
     metadata.mask_labels.insert(ROBOT_LABEL, "robot".into());
     let mut episode = Episode::new(metadata);
     episode.robot_urdf = world.robot.as_ref().map(|r| r.urdf.clone());
+    episode.robot_description = world.robot.as_ref().map(|r| r.model.description.to_toml());
     let (final_objects, mut outcome, scenery) =
         simulate(world, demo, candidate, options, Some(&mut episode), index)?;
     let t = candidate.transform.isometry();

@@ -39,9 +39,6 @@ impl Default for SceneOptions {
 /// Natural frequency of contact constraints, Hz (rapier's default is 30).
 pub(super) const CONTACT_HZ: f32 = 120.0;
 
-/// Reflected inertia added to each gripper DoF, kg.
-pub(super) const GRIPPER_ARMATURE: f64 = 0.5;
-
 /// One simulated DoF of the robot.
 #[derive(Debug, Clone)]
 pub(super) struct Dof {
@@ -97,7 +94,7 @@ pub struct Scene {
     pub(super) objects: BTreeMap<String, RigidBodyHandle>,
     pub(super) robot: Option<RobotInstance>,
     pub(super) gains: MotorGains,
-    /// The last gripper opening commanded, metres per finger.
+    /// The last gripper opening commanded (1 open, 0 closed).
     pub(super) gripper_command: f64,
     pub(super) steps: u64,
     pub(super) timestep: f64,
@@ -231,7 +228,7 @@ impl Scene {
     pub fn add_robot(&mut self, model: &RobotModel, base: Pose, q: &[f64]) -> Result<(), SimError> {
         let options = UrdfLoaderOptions {
             make_roots_fixed: true,
-            shift: to_rapier(&base),
+
             mesh_converter: Some(MeshConverter::ConvexHull),
             rigid_body_blueprint: RigidBodyBuilder::dynamic()
                 .gravity_scale(0.0)
@@ -240,7 +237,25 @@ impl Scene {
             ..Default::default()
         };
         // Mesh paths were resolved to absolute paths when the model was parsed.
-        let urdf_robot = UrdfRobot::from_robot(&model.urdf, options, std::path::Path::new("/"));
+        let mut urdf_robot = UrdfRobot::from_robot(&model.urdf, options, std::path::Path::new("/"));
+        // Place the robot: its root body where the base puts it. rapier squeezes an empty root
+        // link (pybullet_data's `world`) away and roots the robot at the next link, so the
+        // root body is found among the built links, not assumed to be the URDF's root.
+        let children: Vec<usize> = urdf_robot.joints.iter().map(|j| j.link2).collect();
+        if let Some(root) = (0..urdf_robot.links.len()).find(|i| !children.contains(i)) {
+            let name = &model.urdf.links[urdf_robot.links[root].urdf_link_index].name;
+            let t_base_root = model
+                .link_poses_for(&Default::default())
+                .into_iter()
+                .find(|(n, _)| n == name)
+                .map_or_else(|| model.t_root_base.inverse(), |(_, p)| p);
+            let now = from_rapier(urdf_robot.links[root].body.position());
+            let correction = base * t_base_root * now.inverse();
+            for link in &mut urdf_robot.links {
+                let placed = correction * from_rapier(link.body.position());
+                link.body.set_position(to_rapier(&placed), false);
+            }
+        }
         for link in &urdf_robot.links {
             let source = &model.urdf.links[link.urdf_link_index];
             if link.colliders.len() < source.collision.len() {
@@ -316,17 +331,17 @@ impl Scene {
         let gripper = model
             .gripper
             .iter()
-            .map(|j| dof_of(&j.name, false, j.effort))
+            .map(|g| dof_of(&g.joint.name, g.joint.revolute, g.effort))
             .collect::<Result<Vec<_>, _>>()?;
 
-        // Gripper joints that mimic another (the Panda's fingers) are coupled to it, as the
-        // real hand's mechanism couples them: a grasp centres the object between the fingers.
+        // Gripper joints that mimic another (the Panda's second finger, the xArm's five
+        // knuckles) are coupled to it, as the real hand's mechanism couples them: a grasp
+        // centres the object between the fingers.
         for (dof, joint) in gripper.iter().zip(&model.gripper) {
-            let source = model.urdf.joints.iter().find(|j| j.name == joint.name);
-            let Some(mimic) = source.and_then(|j| j.mimic.as_ref()) else {
+            let Some((leader_name, multiplier, offset)) = &joint.mimics else {
                 continue;
             };
-            let Some(leader) = gripper.iter().find(|d| d.name == mimic.joint) else {
+            let Some(leader) = gripper.iter().find(|d| &d.name == leader_name) else {
                 continue;
             };
             let leader_link = self
@@ -344,8 +359,8 @@ impl Scene {
                     link2: follower_link,
                     dof2: 0,
                     axis2: 0,
-                    coeff: mimic.multiplier.unwrap_or(1.0) as f32,
-                    offset: mimic.offset.unwrap_or(0.0) as f32,
+                    coeff: *multiplier as f32,
+                    offset: *offset as f32,
                 });
             }
         }
@@ -353,10 +368,11 @@ impl Scene {
         // A gripper finger weighs 15 g, but its drive's reflected inertia is far larger; without
         // it the finger–object contacts are as soft as the finger is light (rapier scales
         // contact stiffness with the effective mass) and a 20 N squeeze sinks a centimetre in.
-        let armature = arm
-            .iter()
-            .zip(model.arm_armature())
-            .chain(gripper.iter().map(|d| (d, GRIPPER_ARMATURE)));
+        let armature = arm.iter().zip(model.arm_armature()).chain(
+            gripper
+                .iter()
+                .map(|d| (d, model.description.gains.gripper_armature)),
+        );
         for (dof, value) in armature {
             if let Some((mb, id)) = self.world.multibody_joints.get_mut(dof.handle) {
                 let index = mb.link(id).map(|l| l.assembly_id());
@@ -368,10 +384,7 @@ impl Scene {
 
         // The TCP rides on the nearest chain link that has a body.
         let chain = model.chain_poses(&model.rest());
-        let tcp_in_base = chain
-            .last()
-            .map(|c| c.1)
-            .unwrap_or_else(Isometry3::identity);
+        let tcp_in_base = model.fk(&model.rest());
         let (tcp_link, body_in_base) = chain
             .iter()
             .rev()
@@ -404,10 +417,16 @@ impl Scene {
             mb.forward_kinematics(&self.world.bodies, true);
         }
         self.robot = Some(instance);
-        let open = model.config.gripper_open;
-        self.set_robot_configuration(q, open)?;
+        let g = &model.description.gains;
+        self.gains = MotorGains {
+            arm_stiffness: g.arm_stiffness,
+            arm_damping: g.arm_damping,
+            gripper_stiffness: g.gripper_stiffness,
+            gripper_damping: g.gripper_damping,
+        };
+        self.set_robot_configuration(q, 1.0)?;
         self.command_arm(q, None)?;
-        self.command_gripper(open)?;
+        self.command_gripper(1.0)?;
         Ok(())
     }
 
@@ -420,8 +439,9 @@ impl Scene {
         self.robot.as_ref().map(|r| &r.model)
     }
 
-    /// Teleports the robot to arm joints `q` and gripper opening `gripper` (per finger), with
-    /// zero velocity. Joint positions outside their limits are clamped.
+    /// Teleports the robot to arm joints `q` and gripper opening `gripper` (a fraction: 1
+    /// open, 0 closed, each gripper joint between its described positions), with zero
+    /// velocity. Joint positions outside their limits are clamped.
     pub fn set_robot_configuration(&mut self, q: &[f64], gripper: f64) -> Result<(), SimError> {
         let robot = self.robot.as_ref().ok_or(SimError::NoRobot)?;
         let limits = robot.model.arm_limits();
@@ -432,8 +452,9 @@ impl Scene {
             .zip(&limits)
             .map(|((d, qi), [lo, hi])| (d.handle, d.axis, qi.clamp(*lo, *hi)))
             .collect();
-        for (d, j) in robot.gripper.iter().zip(&robot.model.gripper) {
-            targets.push((d.handle, d.axis, gripper.clamp(j.limits[0], j.limits[1])));
+        for (d, g) in robot.gripper.iter().zip(&robot.model.gripper) {
+            let [lo, hi] = g.joint.limits;
+            targets.push((d.handle, d.axis, g.at(gripper).clamp(lo, hi)));
         }
         let Some(first) = targets.first().map(|t| t.0) else {
             return Ok(());
@@ -486,21 +507,21 @@ impl Scene {
         Ok(())
     }
 
-    /// Drives every gripper joint toward `opening` (metres per finger) with its effort limit
-    /// (the URDF's, 20 N per Panda finger): a grasp squeezes with that force and holds by
-    /// friction.
-    pub fn command_gripper(&mut self, opening: f64) -> Result<(), SimError> {
+    /// Drives every gripper joint toward opening `fraction` (1 open, 0 closed; each joint
+    /// toward its described position there) with its effort limit (the description's, else the
+    /// URDF's: 20 N per Panda finger): a grasp squeezes with that force and holds by friction.
+    pub fn command_gripper(&mut self, fraction: f64) -> Result<(), SimError> {
         let robot = self.robot.as_ref().ok_or(SimError::NoRobot)?;
-        self.gripper_command = opening;
+        self.gripper_command = fraction;
         let (k, d) = (
             self.gains.gripper_stiffness as f32,
             self.gains.gripper_damping as f32,
         );
-        for dof in &robot.gripper {
+        for (dof, g) in robot.gripper.iter().zip(&robot.model.gripper) {
             if let Some((mb, id)) = self.world.multibody_joints.get_mut(dof.handle) {
                 let joint = &mut mb.link_mut(id).expect("robot link").joint.data;
                 joint.set_motor_model(dof.axis, MotorModel::ForceBased);
-                joint.set_motor_position(dof.axis, opening as f32, k, d);
+                joint.set_motor_position(dof.axis, g.at(fraction) as f32, k, d);
                 joint.set_motor_max_force(dof.axis, dof.effort as f32);
             }
         }
@@ -510,10 +531,7 @@ impl Scene {
     /// Whether the gripper was last commanded open (toward more than half its opening range),
     /// whatever the fingers are holding.
     pub fn gripper_commanded_open(&self) -> bool {
-        self.robot.as_ref().is_some_and(|r| {
-            let c = &r.model.config;
-            self.gripper_command > 0.5 * (c.gripper_open + c.gripper_closed)
-        })
+        self.robot.is_some() && self.gripper_command > 0.5
     }
 
     /// Advances the simulation by one step.

@@ -286,6 +286,39 @@ fn link_triangles(
     Ok(out)
 }
 
+/// Every link's visual geometry as triangles in its link frame, grouped by colour (RGB 0–1;
+/// a textured triangle gets its texture's colour at its centroid): `(link, colour,
+/// triangles)`, links in URDF order. Links without geometry are left out.
+pub fn link_visual_meshes(
+    model: &RobotModel,
+) -> Result<Vec<(String, [f64; 3], Vec<[Point3<f64>; 3]>)>, SimError> {
+    let mut textures = Textures::default();
+    let mut out: Vec<(String, [f64; 3], Vec<[Point3<f64>; 3]>)> = Vec::new();
+    for link in &model.urdf.links {
+        let visuals = link_visuals(&model.urdf, link);
+        for t in link_triangles(&model.urdf, link, visuals, &mut textures)? {
+            let color = match (t.texture, t.uv) {
+                (Some(i), Some(uv)) => {
+                    let c = [0, 1].map(|k| (uv[0][k] + uv[1][k] + uv[2][k]) / 3.0);
+                    let s = textures.sample(i, c);
+                    [0, 1, 2].map(|k| s[k] * t.color[k])
+                }
+                _ => t.color,
+            };
+            // Quantised so that a textured link becomes a few groups, not one per triangle.
+            let key = color.map(|c| (c * 15.0).round() / 15.0);
+            match out
+                .iter_mut()
+                .find(|(l, c, _)| *l == link.name && *c == key)
+            {
+                Some((_, _, tris)) => tris.push(t.v),
+                None => out.push((link.name.clone(), key, vec![t.v])),
+            }
+        }
+    }
+    Ok(out)
+}
+
 /// Every link's visual surface, sampled area-uniformly with about one sample per
 /// `spacing`² (metres), seeded. Links without geometry get no samples.
 pub fn link_surfaces(
@@ -389,8 +422,8 @@ pub fn urdf_link_surfaces(
             file: file.clone(),
             problem: "no root link".into(),
         })?;
-    let config = super::RobotConfig::without_gripper(&root);
-    let model = RobotModel::from_urdf_file(path, resolver, config)?;
+    let description = super::RobotDescription::without_gripper(&root);
+    let model = RobotModel::from_urdf_file(path, resolver, Some(description))?;
     link_surfaces(&model, spacing, seed)
 }
 

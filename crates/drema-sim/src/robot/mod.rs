@@ -19,9 +19,12 @@ mod tests;
 
 pub use appearance::{
     CompletionOptions, DEFAULT_ROBOT_COLOR, LinkSurface, RobotAppearance, SurfaceSample,
-    complete_robot, link_surfaces, link_surfaces_spaced, urdf_link_surfaces,
+    complete_robot, link_surfaces, link_surfaces_spaced, link_visual_meshes, urdf_link_surfaces,
 };
-pub use chain::{ChainJoint, RobotModel};
-pub use config::{DEFAULT_ARMATURE, PANDA_ARMATURE, PANDA_REST, PANDA_URDF, RobotConfig};
+pub use chain::{ChainJoint, GripperJoint, RobotModel};
+pub use config::{
+    DEFAULT_ARMATURE, Gains, GripperDescription, PANDA_DESCRIPTION, PANDA_REST, PANDA_URDF,
+    RobotDescription, TcpDescription,
+};
 pub use ik::{IkError, IkOptions, IkSolution};
 pub use package::PackageResolver;

@@ -1,5 +1,7 @@
-//! `package://` resolution of URDF mesh URIs: search roots from the caller, `DREMA_PACKAGE_PATH`
-//! and `ROS_PACKAGE_PATH`, and never a path outside its root.
+//! `package://` resolution of URDF mesh URIs as ROS users expect: roots from the caller
+//! (`--package-path`), then `DREMA_PACKAGE_PATH`, `ROS_PACKAGE_PATH` and `AMENT_PREFIX_PATH`
+//! (its `share/` folders), then the URDF's own folder (what PyBullet does with pybullet_data),
+//! and never a path outside its root.
 
 use std::path::{Component, Path, PathBuf};
 
@@ -7,20 +9,26 @@ use crate::SimError;
 
 /// Finds the files behind `package://<package>/<path>` URIs: `<root>/<package>/<path>` for the
 /// first root where that file exists. Roots come from the options, then `DREMA_PACKAGE_PATH`,
-/// then `ROS_PACKAGE_PATH` (both `:`-separated). A resolved path can never leave its root.
+/// then `ROS_PACKAGE_PATH` (both `:`-separated), then `<prefix>/share` for each
+/// `AMENT_PREFIX_PATH` prefix (ROS 2 installs package `p` at `<prefix>/share/p`). When no root
+/// holds the file, the URDF's own folder is tried as a root (`<urdf dir>/<package>/<path>`,
+/// then as the package's own root, `<urdf dir>/<path>` and `<urdf dir>/../<path>`), with a
+/// note saying so. A resolved path can never leave its root.
 #[derive(Debug, Clone, Default)]
 pub struct PackageResolver {
     pub(super) roots: Vec<PathBuf>,
 }
 
 impl PackageResolver {
-    /// A resolver over `roots` followed by `DREMA_PACKAGE_PATH` and `ROS_PACKAGE_PATH`.
+    /// A resolver over `roots` followed by the environment's `DREMA_PACKAGE_PATH`,
+    /// `ROS_PACKAGE_PATH` and `AMENT_PREFIX_PATH`.
     pub fn new(roots: impl IntoIterator<Item = PathBuf>) -> Self {
         Self::with_search_paths(
             roots,
             std::env::var_os("DREMA_PACKAGE_PATH"),
             std::env::var_os("ROS_PACKAGE_PATH"),
         )
+        .with_ament_prefixes(std::env::var_os("AMENT_PREFIX_PATH"))
     }
 
     /// A resolver over `roots`, then the entries of a `DREMA_PACKAGE_PATH`-style and a
@@ -37,6 +45,19 @@ impl PackageResolver {
         Self { roots: all }
     }
 
+    /// This resolver with `<prefix>/share` appended as a root for every prefix of an
+    /// `AMENT_PREFIX_PATH`-style value (`:`-separated; empty entries ignored).
+    pub fn with_ament_prefixes(mut self, ament_prefix_path: Option<std::ffi::OsString>) -> Self {
+        if let Some(value) = ament_prefix_path {
+            self.roots.extend(
+                std::env::split_paths(&value)
+                    .filter(|p| !p.as_os_str().is_empty())
+                    .map(|p| p.join("share")),
+            );
+        }
+        self
+    }
+
     /// A resolver over exactly `roots` (no environment variables); for tests and tools.
     pub fn with_roots_only(roots: impl IntoIterator<Item = PathBuf>) -> Self {
         Self {
@@ -44,7 +65,7 @@ impl PackageResolver {
         }
     }
 
-    /// The roots searched, in order.
+    /// The roots searched, in order (the URDF's folder, tried last, is not among them).
     pub fn roots(&self) -> &[PathBuf] {
         &self.roots
     }
@@ -52,6 +73,17 @@ impl PackageResolver {
     /// Resolves a mesh reference from a URDF in `urdf_dir`: `package://` URIs through the roots,
     /// `file://` and absolute paths as they are, relative paths against `urdf_dir`.
     pub fn resolve(&self, uri: &str, urdf_dir: &Path) -> Result<PathBuf, SimError> {
+        self.resolve_noting(uri, urdf_dir, &mut Vec::new())
+    }
+
+    /// [`resolve`](Self::resolve), adding a note to `notes` (once per package) when a
+    /// `package://` URI was found only through the URDF's own folder.
+    pub fn resolve_noting(
+        &self,
+        uri: &str,
+        urdf_dir: &Path,
+        notes: &mut Vec<String>,
+    ) -> Result<PathBuf, SimError> {
         let missing = |searched: Vec<PathBuf>| SimError::MissingMesh {
             uri: uri.to_string(),
             searched,
@@ -69,18 +101,51 @@ impl PackageResolver {
             }
             let mut searched = Vec::new();
             for root in &self.roots {
-                let candidate = root.join(rel);
-                searched.push(candidate.clone());
-                if let (Ok(file), Ok(root)) = (candidate.canonicalize(), root.canonicalize()) {
-                    // Symlinks inside the root may not lead out of it.
-                    if !file.starts_with(&root) {
-                        return Err(SimError::PathEscapesRoot {
-                            uri: uri.to_string(),
-                        });
+                if let Some(file) = within(root, rel, uri, &mut searched)? {
+                    return Ok(file);
+                }
+            }
+            // Not in any root: the URDF's own folder, as the folder holding the package, then
+            // as the package's own root (and its parent, ROS's `<package>/urdf/` layout).
+            let package = rel
+                .components()
+                .next()
+                .map(|c| c.as_os_str().to_string_lossy().into_owned())
+                .unwrap_or_default();
+            let inside: PathBuf = rel.components().skip(1).collect();
+            let parent = urdf_dir.parent().filter(|p| !p.as_os_str().is_empty());
+            let fallbacks = [
+                Some((urdf_dir.to_path_buf(), rel.to_path_buf())),
+                Some((urdf_dir.to_path_buf(), inside.clone())),
+                parent.map(|p| (p.to_path_buf(), inside.clone())),
+            ];
+            for (root, rel) in fallbacks.into_iter().flatten() {
+                if rel.as_os_str().is_empty() {
+                    continue;
+                }
+                if let Some(file) = within(&root, &rel, uri, &mut searched)? {
+                    let note = format!(
+                        "package {package:?} is in no package root ({}); its files were found \
+                         through the URDF's own folder {} (as PyBullet does) — pass \
+                         --package-path or set DREMA_PACKAGE_PATH to make that explicit",
+                        if self.roots.is_empty() {
+                            "none given".to_string()
+                        } else {
+                            self.roots
+                                .iter()
+                                .map(|r| r.display().to_string())
+                                .collect::<Vec<_>>()
+                                .join(", ")
+                        },
+                        urdf_dir.display()
+                    );
+                    if !notes
+                        .iter()
+                        .any(|n| n.contains(&format!("package {package:?}")))
+                    {
+                        notes.push(note);
                     }
-                    if file.is_file() {
-                        return Ok(file);
-                    }
+                    return Ok(file);
                 }
             }
             return Err(missing(searched));
@@ -97,4 +162,28 @@ impl PackageResolver {
             Err(missing(vec![path]))
         }
     }
+}
+
+/// `<root>/<rel>` when that file exists inside `root` (symlinks included); records the
+/// candidate in `searched`.
+fn within(
+    root: &Path,
+    rel: &Path,
+    uri: &str,
+    searched: &mut Vec<PathBuf>,
+) -> Result<Option<PathBuf>, SimError> {
+    let candidate = root.join(rel);
+    searched.push(candidate.clone());
+    if let (Ok(file), Ok(root)) = (candidate.canonicalize(), root.canonicalize()) {
+        // Symlinks inside the root may not lead out of it.
+        if !file.starts_with(&root) {
+            return Err(SimError::PathEscapesRoot {
+                uri: uri.to_string(),
+            });
+        }
+        if file.is_file() {
+            return Ok(Some(file));
+        }
+    }
+    Ok(None)
 }

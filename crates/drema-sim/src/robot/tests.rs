@@ -1,6 +1,6 @@
 //! Tests of the kinematic chain, IK and `package://` resolution.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use nalgebra::{Isometry3, Vector3};
 
@@ -142,7 +142,15 @@ fn package_uris_cannot_escape_their_root() {
     match r.resolve("package://pkg/meshes/missing.stl", Path::new("/")) {
         Err(SimError::MissingMesh { uri, searched }) => {
             assert_eq!(uri, "package://pkg/meshes/missing.stl");
-            assert_eq!(searched, vec![dir.join("pkg/meshes/missing.stl")]);
+            // The root, then the URDF's own folder ("/") as a root and as the package's root.
+            assert_eq!(
+                searched,
+                vec![
+                    dir.join("pkg/meshes/missing.stl"),
+                    PathBuf::from("/pkg/meshes/missing.stl"),
+                    PathBuf::from("/meshes/missing.stl"),
+                ]
+            );
         }
         other => panic!("{other:?}"),
     }
@@ -267,7 +275,7 @@ fn textured_cube_robot(dir: &Path) -> RobotModel {
   <joint name="j2" type="fixed"><parent link="box"/><child link="tip"/></joint>
 </robot>"#;
     std::fs::write(dir.join("cube.urdf"), urdf).unwrap();
-    let config = RobotConfig::without_gripper("tip");
+    let config = Some(RobotDescription::without_gripper("tip"));
     RobotModel::from_urdf_file(
         &dir.join("cube.urdf"),
         &PackageResolver::with_roots_only([]),

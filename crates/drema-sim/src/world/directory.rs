@@ -120,7 +120,12 @@ impl WorldModel {
             Some(r) => {
                 let urdf_path = inside(dir, &manifest_path, &r.urdf)?;
                 let urdf = std::fs::read_to_string(&urdf_path).map_err(|e| io(&urdf_path, e))?;
-                let model = robot_model(&urdf, &urdf_path)?;
+                // Worlds from before descriptions drove every URDF as the Panda.
+                let description = r
+                    .description
+                    .clone()
+                    .unwrap_or_else(crate::robot::RobotDescription::panda);
+                let model = robot_model(&urdf, Some(&description), &urdf_path, &[])?;
                 let gaussians = read_ply(&inside(dir, &manifest_path, &r.gaussians)?)?;
                 if r.joint_names.len() != r.joint_positions.len() {
                     return Err(bad(
@@ -219,7 +224,8 @@ impl WorldModel {
         }
         write_ply(&root.join(&self.manifest.background), &self.background)?;
         if let Some(r) = &self.robot {
-            write(&r.record.urdf, r.urdf.as_bytes())?;
+            let urdf = with_meshes_copied(&r.model, &r.urdf, &root.join("robot"))?;
+            write(&r.record.urdf, urdf.as_bytes())?;
             write_ply(&root.join(&r.record.gaussians), &r.gaussians)?;
         }
         let json = serde_json::to_string_pretty(&self.manifest)
@@ -241,4 +247,58 @@ impl WorldModel {
         }
         Ok(())
     }
+}
+
+/// The URDF text of `model` with every mesh it names copied into `robot_dir/meshes/<k>/` (the
+/// whole folder of each mesh, so OBJ materials and textures come along) and referenced there
+/// by relative paths: a world directory needs no package roots to load. A URDF without meshes
+/// is kept as it is.
+fn with_meshes_copied(
+    model: &crate::robot::RobotModel,
+    text: &str,
+    robot_dir: &Path,
+) -> Result<String, WorldError> {
+    use rapier3d_urdf::urdf_rs::Geometry;
+    let mut urdf = model.urdf.clone();
+    let mut folders: Vec<PathBuf> = Vec::new();
+    let mut any = false;
+    for link in &mut urdf.links {
+        let geometries = link
+            .collision
+            .iter_mut()
+            .map(|c| &mut c.geometry)
+            .chain(link.visual.iter_mut().map(|v| &mut v.geometry));
+        for geometry in geometries {
+            let Geometry::Mesh { filename, .. } = geometry else {
+                continue;
+            };
+            any = true;
+            let file = PathBuf::from(&*filename);
+            let folder = file.parent().map(Path::to_path_buf).unwrap_or_default();
+            let k = match folders.iter().position(|f| *f == folder) {
+                Some(k) => k,
+                None => {
+                    let dest = robot_dir.join("meshes").join(folders.len().to_string());
+                    std::fs::create_dir_all(&dest).map_err(|e| io(&dest, e))?;
+                    for entry in std::fs::read_dir(&folder).map_err(|e| io(&folder, e))? {
+                        let entry = entry.map_err(|e| io(&folder, e))?;
+                        if entry.path().is_file() {
+                            std::fs::copy(entry.path(), dest.join(entry.file_name()))
+                                .map_err(|e| io(&entry.path(), e))?;
+                        }
+                    }
+                    folders.push(folder);
+                    folders.len() - 1
+                }
+            };
+            let name = file
+                .file_name()
+                .map_or(String::new(), |n| n.to_string_lossy().into_owned());
+            *filename = format!("meshes/{k}/{name}");
+        }
+    }
+    if !any {
+        return Ok(text.to_string());
+    }
+    rapier3d_urdf::urdf_rs::write_to_string(&urdf).map_err(|e| io(&robot_dir.join("robot.urdf"), e))
 }

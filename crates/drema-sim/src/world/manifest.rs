@@ -121,6 +121,10 @@ pub struct RobotRecord {
     pub gaussians: String,
     /// Link names by Gaussian label.
     pub links: Vec<String>,
+    /// How drema drives the robot (base, TCP, arm joints, gripper, rest, gains); absent in
+    /// worlds built before descriptions, which drive the URDF as the bundled Panda's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub description: Option<crate::robot::RobotDescription>,
     /// Per link: how much of it the scan (or robot appearance asset) saw and how many
     /// Gaussians were completed from the URDF's visual geometry.
     #[serde(default)]

@@ -14,7 +14,7 @@ use drema_splat::tsdf::Mesh;
 use super::manifest::*;
 use super::outline::{convex_hull_2d, inside_convex, plane_basis};
 use crate::SimError;
-use crate::robot::{PackageResolver, RobotConfig, RobotModel};
+use crate::robot::{PackageResolver, RobotDescription, RobotModel};
 
 /// One loaded object.
 #[derive(Debug, Clone)]
@@ -218,19 +218,23 @@ impl WorldModel {
     }
 }
 
-/// The robot model of a URDF text (the bundled Panda's configuration when its TCP link exists,
-/// else the URDF's last link).
-pub(crate) fn robot_model(urdf: &str, path: &Path) -> Result<RobotModel, SimError> {
+/// The robot model of a URDF text at `path` (which names it in errors and anchors its
+/// relative mesh paths), driven by `description` (`None`: inferred, the assumptions in its
+/// notes); `package://` meshes through `package_paths`, then the environment's roots.
+pub(crate) fn robot_model(
+    urdf: &str,
+    description: Option<&RobotDescription>,
+    path: &Path,
+    package_paths: &[PathBuf],
+) -> Result<RobotModel, SimError> {
     let dir = path.parent().unwrap_or(Path::new("."));
-    let resolver = PackageResolver::new(Vec::<PathBuf>::new());
-    RobotModel::from_urdf_str(urdf, dir, &resolver, RobotConfig::panda("panda_tcp")).map_err(|e| {
-        match e {
-            SimError::Urdf { problem, .. } => SimError::Urdf {
-                file: path.display().to_string(),
-                problem,
-            },
-            other => other,
-        }
+    let resolver = PackageResolver::new(package_paths.iter().cloned());
+    RobotModel::from_urdf_str(urdf, dir, &resolver, description.cloned()).map_err(|e| match e {
+        SimError::Urdf { problem, .. } => SimError::Urdf {
+            file: path.display().to_string(),
+            problem,
+        },
+        other => other,
     })
 }
 

@@ -47,10 +47,9 @@ impl WorldModel {
             scene.add_robot(&r.model, r.base, &arm)?;
             let gripper = r
                 .model
-                .gripper
-                .first()
-                .and_then(|g| state.position(&g.name))
-                .unwrap_or(r.model.config.gripper_open);
+                .gripper_fraction(state)
+                .or_else(|| r.model.gripper_fraction(&r.joints))
+                .unwrap_or(1.0);
             scene.set_robot_configuration(&arm, gripper)?;
         }
         Ok(scene)
