@@ -28,7 +28,17 @@ fn flat(p: &Pose) -> Vec<f64> {
 const USAGE: &str =
     "usage: urdf_fk ROBOT.urdf CONFIGS.json [--robot robot.toml] [--package-path DIR]...";
 
-fn main() -> Result<(), Box<dyn std::error::Error>> {
+fn main() -> std::process::ExitCode {
+    match run() {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+fn run() -> Result<(), Box<dyn std::error::Error>> {
     let mut args = std::env::args().skip(1);
     let mut positional = Vec::new();
     let mut description = None;

@@ -49,14 +49,7 @@ pub enum SimError {
         problem: String,
     },
     /// A mesh the URDF references was not found.
-    #[error(
-        "mesh {uri} not found (searched: {}); give the folder that holds its package with \
-         --package-path, or list it in DREMA_PACKAGE_PATH, ROS_PACKAGE_PATH or \
-         AMENT_PREFIX_PATH (a prefix whose share/<package> holds it)",
-        if searched.is_empty() { "no roots".to_string() } else {
-            searched.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ")
-        }
-    )]
+    #[error("{}", missing_mesh_message(uri, searched))]
     MissingMesh {
         /// The URI as written in the URDF.
         uri: String,
@@ -99,4 +92,26 @@ pub enum SimError {
     /// The scene has no robot but an operation needs one.
     #[error("the scene has no robot")]
     NoRobot,
+}
+
+/// "mesh … not found (searched: …)", and for a `package://` URI how to give its package.
+fn missing_mesh_message(uri: &str, searched: &[PathBuf]) -> String {
+    let tried = if searched.is_empty() {
+        "no roots".to_string()
+    } else {
+        searched
+            .iter()
+            .map(|p| p.display().to_string())
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    let mut text = format!("mesh {uri} not found (searched: {tried})");
+    if uri.starts_with("package://") {
+        text.push_str(
+            "; give the folder that holds its package with --package-path, or list it in \
+             DREMA_PACKAGE_PATH or ROS_PACKAGE_PATH (or AMENT_PREFIX_PATH: a prefix whose \
+             share/<package> holds it)",
+        );
+    }
+    text
 }
