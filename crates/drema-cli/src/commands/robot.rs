@@ -9,7 +9,8 @@ use drema_sim::build::{BuildOptions, robot_appearance};
 #[derive(clap::Args)]
 pub(crate) struct Request {
     /// The scan (an episode MCAP with RGB-D views, camera poses and the robot's joint state;
-    /// its URDF attachment, else the bundled Panda, describes the robot).
+    /// its URDF and robot.toml attachments describe the robot; without a URDF, the bundled
+    /// Panda when the joint names are the Panda's).
     pub(crate) scan: PathBuf,
     /// Output asset (a 3DGS PLY in link frames; written atomically).
     #[arg(short, long)]
@@ -17,6 +18,11 @@ pub(crate) struct Request {
     /// Fusion voxel of the robot's Gaussians, metres.
     #[arg(long, default_value_t = 0.004)]
     pub(crate) voxel: f64,
+    /// A folder holding ROS packages, for the `package://<package>/…` meshes of the scan's
+    /// URDF (repeatable; searched before DREMA_PACKAGE_PATH, ROS_PACKAGE_PATH and
+    /// AMENT_PREFIX_PATH's share/). The world keeps a copy of the meshes it needs.
+    #[arg(long = "package-path", value_name = "DIR")]
+    pub(crate) package_paths: Vec<PathBuf>,
 }
 
 /// `drema-cli robot`: the asset, and each link's coverage.
@@ -28,6 +34,7 @@ pub(crate) fn run(request: Request) -> anyhow::Result<()> {
     let scan = EpisodeReader::open(&request.scan)?.read_episode()?;
     let options = BuildOptions {
         robot_voxel: request.voxel,
+        package_paths: request.package_paths.clone(),
         ..BuildOptions::default()
     };
     let source = request.scan.display().to_string();

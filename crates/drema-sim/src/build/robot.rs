@@ -70,6 +70,7 @@ pub(super) fn scan_robot(
         description.as_ref(),
         std::path::Path::new("robot/robot.urdf"),
         &options.package_paths,
+        true,
     )?;
     let own = model.joint_names();
     let missing: Vec<String> = model
@@ -158,6 +159,16 @@ pub(super) struct RobotGeometry {
     pub(super) primitives: Vec<Primitive>,
     /// Points on the link meshes (world frame) and the link index of each.
     mesh_points: Option<(ImmutableKdTree<f64, 3>, Vec<usize>)>,
+    /// The cells (of [`NEAR_CELL`]) within one cell of a mesh point: a point outside them is
+    /// farther than a cell from every mesh, and needs no k-d query.
+    near_mesh: std::collections::HashSet<[i64; 3]>,
+}
+
+/// Cell of the mesh-occupancy test, metres (at least every `within` the build asks).
+const NEAR_CELL: f64 = 0.025;
+
+fn near_cell(p: [f64; 3]) -> [i64; 3] {
+    p.map(|c| (c / NEAR_CELL).floor() as i64)
 }
 
 /// The robot's geometry at every view of a scan: one [`RobotGeometry`] per distinct joint state
@@ -299,10 +310,26 @@ impl RobotGeometry {
                 continue;
             };
             let pose = links[k].1;
+            // One sample per half-spacing cell: a detailed mesh's vertices and small
+            // triangles otherwise pile up thousands of coincident samples, which a k-d tree
+            // answers slowly (an xArm scan's build took 7 minutes in these queries).
+            let cell = 0.5 * MESH_POINT_SPACING;
+            let mut taken = std::collections::HashSet::new();
             for p in local {
                 let w = pose * p;
-                points.push([w.x, w.y, w.z]);
-                owner.push(k);
+                let key = [w.x, w.y, w.z].map(|c| (c / cell).floor() as i64);
+                if taken.insert(key) {
+                    points.push([w.x, w.y, w.z]);
+                    owner.push(k);
+                }
+            }
+        }
+        let mut near_mesh = std::collections::HashSet::new();
+        let occupied: std::collections::HashSet<[i64; 3]> =
+            points.iter().map(|p| near_cell(*p)).collect();
+        for c in occupied {
+            for d in 0..27 {
+                near_mesh.insert([c[0] + d % 3 - 1, c[1] + (d / 3) % 3 - 1, c[2] + d / 9 - 1]);
             }
         }
         let mesh_points = (!points.is_empty())
@@ -314,6 +341,7 @@ impl RobotGeometry {
             joints: joints.clone(),
             primitives,
             mesh_points,
+            near_mesh,
         })
     }
 
@@ -329,7 +357,8 @@ impl RobotGeometry {
                 best = Some((d, prim.link));
             }
         }
-        if let Some((tree, owner)) = &self.mesh_points {
+        let far = within <= NEAR_CELL && !self.near_mesh.contains(&near_cell([p.x, p.y, p.z]));
+        if let Some((tree, owner)) = self.mesh_points.as_ref().filter(|_| !far) {
             let nn = tree
                 .query(&[p.x, p.y, p.z])
                 .nearest_one::<SquaredEuclidean<f64>>()

@@ -188,6 +188,9 @@ impl RobotModel {
             problem,
         };
         let mut urdf = urdf_rs::read_from_string(text).map_err(|e| bad(e.to_string()))?;
+        for mount in description.iter().flat_map(|d| &d.mount) {
+            mount.apply(&mut urdf).map_err(bad)?;
+        }
         let mut notes = Vec::new();
         for link in &mut urdf.links {
             let geometries = link

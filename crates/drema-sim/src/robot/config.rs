@@ -68,6 +68,136 @@ pub struct RobotDescription {
     /// Controller gains (documented defaults).
     #[serde(default)]
     pub gains: Gains,
+    /// Rigid tools mounted on links (`[[mount]]`): a pusher or fixed finger for an arm
+    /// without a gripper, a bracket. Each becomes a link of the robot named `name`.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub mount: Vec<MountDescription>,
+}
+
+/// A rigid primitive the description mounts on a link, as if the URDF had it: a link `name`
+/// with that collision and visual geometry, fixed to `parent` at `xyz`/`rpy`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MountDescription {
+    /// The new link's name.
+    pub name: String,
+    /// The link it is fixed to.
+    pub parent: String,
+    /// Its frame in the parent's frame, metres.
+    #[serde(default)]
+    pub xyz: [f64; 3],
+    /// Its rotation in the parent's frame: roll, pitch, yaw, radians.
+    #[serde(default)]
+    pub rpy: [f64; 3],
+    /// `box` (size: x, y, z), `cylinder` (size: radius, length, along z) or `sphere` (size:
+    /// radius), centred on its frame; metres.
+    pub shape: MountShape,
+    /// See `shape`.
+    pub size: Vec<f64>,
+    /// Mass, kg (default 0.1).
+    #[serde(default = "default_mount_mass")]
+    pub mass: f64,
+    /// Colour, RGB 0–1 (default dark grey).
+    #[serde(default = "default_mount_color")]
+    pub color: [f64; 3],
+}
+
+/// The primitive of a [`MountDescription`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum MountShape {
+    /// A box.
+    Box,
+    /// A cylinder along z.
+    Cylinder,
+    /// A sphere.
+    Sphere,
+}
+
+fn default_mount_mass() -> f64 {
+    0.1
+}
+
+fn default_mount_color() -> [f64; 3] {
+    [0.25, 0.25, 0.27]
+}
+
+impl MountDescription {
+    /// Adds this mount to `urdf` as a link and a fixed joint `<name>_mount`.
+    pub(crate) fn apply(&self, urdf: &mut urdf_rs::Robot) -> Result<(), String> {
+        if urdf.links.iter().any(|l| l.name == self.name) {
+            return Err(format!(
+                "mount {:?}: the URDF already has a link of that name",
+                self.name
+            ));
+        }
+        if !urdf.links.iter().any(|l| l.name == self.parent) {
+            return Err(format!(
+                "mount {:?}: no link named {:?} to mount it on",
+                self.name, self.parent
+            ));
+        }
+        let s = &self.size;
+        let (geometry, want) = match self.shape {
+            MountShape::Box => (
+                format!(
+                    "<box size=\"{} {} {}\"/>",
+                    s.first().unwrap_or(&0.0),
+                    s.get(1).unwrap_or(&0.0),
+                    s.get(2).unwrap_or(&0.0)
+                ),
+                3,
+            ),
+            MountShape::Cylinder => (
+                format!(
+                    "<cylinder radius=\"{}\" length=\"{}\"/>",
+                    s.first().unwrap_or(&0.0),
+                    s.get(1).unwrap_or(&0.0)
+                ),
+                2,
+            ),
+            MountShape::Sphere => (
+                format!("<sphere radius=\"{}\"/>", s.first().unwrap_or(&0.0)),
+                1,
+            ),
+        };
+        if s.len() != want || s.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
+            return Err(format!(
+                "mount {:?}: a {:?} takes {want} positive sizes, got {:?}",
+                self.name, self.shape, s
+            ));
+        }
+        if !(self.mass.is_finite() && self.mass > 0.0) {
+            return Err(format!(
+                "mount {:?}: mass {} is not positive",
+                self.name, self.mass
+            ));
+        }
+        let i = self.mass * 1e-3;
+        let [x, y, z] = self.xyz;
+        let [r, p, w] = self.rpy;
+        let [cr, cg, cb] = self.color;
+        let text = format!(
+            r#"<robot name="mount"><link name="{parent}"/>
+  <link name="{name}">
+    <inertial><mass value="{mass}"/><inertia ixx="{i}" ixy="0" ixz="0" iyy="{i}" iyz="0" izz="{i}"/></inertial>
+    <visual><geometry>{geometry}</geometry><material name="{name}_color"><color rgba="{cr} {cg} {cb} 1"/></material></visual>
+    <collision><geometry>{geometry}</geometry></collision>
+  </link>
+  <joint name="{name}_mount" type="fixed"><parent link="{parent}"/><child link="{name}"/>
+    <origin xyz="{x} {y} {z}" rpy="{r} {p} {w}"/></joint>
+</robot>"#,
+            parent = self.parent,
+            name = self.name,
+            mass = self.mass,
+        );
+        let part =
+            urdf_rs::read_from_string(&text).map_err(|e| format!("mount {:?}: {e}", self.name))?;
+        urdf.links
+            .extend(part.links.into_iter().filter(|l| l.name == self.name));
+        urdf.joints.extend(part.joints);
+        Ok(())
+    }
 }
 
 /// The TCP: a link and an offset `T_link_tcp` from it.
@@ -164,6 +294,7 @@ impl RobotDescription {
             },
             gripper: None,
             gains: Gains::default(),
+            mount: Vec::new(),
         }
     }
 

@@ -23,8 +23,8 @@ pub use appearance::{
 };
 pub use chain::{ChainJoint, GripperJoint, RobotModel};
 pub use config::{
-    DEFAULT_ARMATURE, Gains, GripperDescription, PANDA_DESCRIPTION, PANDA_REST, PANDA_URDF,
-    RobotDescription, TcpDescription,
+    DEFAULT_ARMATURE, Gains, GripperDescription, MountDescription, MountShape, PANDA_DESCRIPTION,
+    PANDA_REST, PANDA_URDF, RobotDescription, TcpDescription,
 };
 pub use ik::{IkError, IkOptions, IkSolution};
 pub use package::PackageResolver;

@@ -17,6 +17,9 @@ use crate::SimError;
 #[derive(Debug, Clone, Default)]
 pub struct PackageResolver {
     pub(super) roots: Vec<PathBuf>,
+    /// Whether the URDF's own folder is tried when no root holds a package (not for a URDF
+    /// that came embedded in a file and has no folder).
+    pub(super) no_urdf_folder: bool,
 }
 
 impl PackageResolver {
@@ -42,7 +45,10 @@ impl PackageResolver {
         for value in [drema_package_path, ros_package_path].into_iter().flatten() {
             all.extend(std::env::split_paths(&value).filter(|p| !p.as_os_str().is_empty()));
         }
-        Self { roots: all }
+        Self {
+            roots: all,
+            no_urdf_folder: false,
+        }
     }
 
     /// This resolver with `<prefix>/share` appended as a root for every prefix of an
@@ -62,7 +68,15 @@ impl PackageResolver {
     pub fn with_roots_only(roots: impl IntoIterator<Item = PathBuf>) -> Self {
         Self {
             roots: roots.into_iter().collect(),
+            no_urdf_folder: false,
         }
+    }
+
+    /// This resolver without the URDF-folder fallback: for a URDF that came embedded in a
+    /// file (a scan's attachment), whose folder means nothing.
+    pub fn without_urdf_folder(mut self) -> Self {
+        self.no_urdf_folder = true;
+        self
     }
 
     /// The roots searched, in order (the URDF's folder, tried last, is not among them).
@@ -119,6 +133,11 @@ impl PackageResolver {
                 Some((urdf_dir.to_path_buf(), inside.clone())),
                 parent.map(|p| (p.to_path_buf(), inside.clone())),
             ];
+            let fallbacks = if self.no_urdf_folder {
+                [None, None, None]
+            } else {
+                fallbacks
+            };
             for (root, rel) in fallbacks.into_iter().flatten() {
                 if rel.as_os_str().is_empty() {
                     continue;
@@ -156,10 +175,10 @@ impl PackageResolver {
         } else {
             urdf_dir.join(path)
         };
-        if path.is_file() {
-            Ok(path)
-        } else {
-            Err(missing(vec![path]))
+        match path.canonicalize() {
+            // Absolute: the physics loader reads meshes by absolute path.
+            Ok(file) if file.is_file() => Ok(file),
+            _ => Err(missing(vec![path])),
         }
     }
 }

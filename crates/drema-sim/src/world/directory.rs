@@ -125,7 +125,7 @@ impl WorldModel {
                     .description
                     .clone()
                     .unwrap_or_else(crate::robot::RobotDescription::panda);
-                let model = robot_model(&urdf, Some(&description), &urdf_path, &[])?;
+                let model = robot_model(&urdf, Some(&description), &urdf_path, &[], false)?;
                 let gaussians = read_ply(&inside(dir, &manifest_path, &r.gaussians)?)?;
                 if r.joint_names.len() != r.joint_positions.len() {
                     return Err(bad(
@@ -260,6 +260,16 @@ fn with_meshes_copied(
 ) -> Result<String, WorldError> {
     use rapier3d_urdf::urdf_rs::Geometry;
     let mut urdf = model.urdf.clone();
+    // Mounted tools come back from the description when the world is loaded.
+    let mounts: Vec<&str> = model
+        .description
+        .mount
+        .iter()
+        .map(|m| m.name.as_str())
+        .collect();
+    urdf.links.retain(|l| !mounts.contains(&l.name.as_str()));
+    urdf.joints
+        .retain(|j| !mounts.contains(&j.child.link.as_str()));
     let mut folders: Vec<PathBuf> = Vec::new();
     let mut any = false;
     for link in &mut urdf.links {

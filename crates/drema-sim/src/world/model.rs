@@ -220,15 +220,20 @@ impl WorldModel {
 
 /// The robot model of a URDF text at `path` (which names it in errors and anchors its
 /// relative mesh paths), driven by `description` (`None`: inferred, the assumptions in its
-/// notes); `package://` meshes through `package_paths`, then the environment's roots.
+/// notes); `package://` meshes through `package_paths`, then the environment's roots, then
+/// (unless the URDF is `embedded` in a file and has no folder of its own) the URDF's folder.
 pub(crate) fn robot_model(
     urdf: &str,
     description: Option<&RobotDescription>,
     path: &Path,
     package_paths: &[PathBuf],
+    embedded: bool,
 ) -> Result<RobotModel, SimError> {
     let dir = path.parent().unwrap_or(Path::new("."));
-    let resolver = PackageResolver::new(package_paths.iter().cloned());
+    let mut resolver = PackageResolver::new(package_paths.iter().cloned());
+    if embedded {
+        resolver = resolver.without_urdf_folder();
+    }
     RobotModel::from_urdf_str(urdf, dir, &resolver, description.cloned()).map_err(|e| match e {
         SimError::Urdf { problem, .. } => SimError::Urdf {
             file: path.display().to_string(),
