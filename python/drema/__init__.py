@@ -111,7 +111,8 @@ class Episode:
     ``keyframe_ignore_collisions`` bool ``[K]``; ``keyframe_time_ns`` uint64 ``[K]``;
     ``keyframe_objects`` name → float64 ``[K, 4, 4]`` (poses after each keyframe);
     ``joint_names``; ``joint_positions`` float64 ``[S, J]`` at ``step_time_ns`` ``[S]``;
-    ``cameras`` name → :class:`CameraStream`; ``robot_urdf`` the URDF text, if attached.
+    ``cameras`` name → :class:`CameraStream`; ``robot_urdf`` the URDF text and
+    ``robot_description`` the robot description (``robot.toml`` text), if attached.
     """
 
     metadata: dict[str, Any]
@@ -125,6 +126,7 @@ class Episode:
     step_time_ns: np.ndarray
     cameras: dict[str, CameraStream]
     robot_urdf: str | None
+    robot_description: str | None = None
 
     @property
     def task(self) -> str:
@@ -164,6 +166,7 @@ def read_episode(path: str | os.PathLike[str]) -> Episode:
         step_time_ns=s["time_ns"],
         cameras={name: _stream(c) for name, c in raw["cameras"].items()},
         robot_urdf=raw["robot_urdf"],
+        robot_description=raw.get("robot_description"),
     )
 
 

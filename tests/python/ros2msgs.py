@@ -95,7 +95,16 @@ def identity_tf(parent: str, child: str, t_ns: int = 0) -> dict:
 
 
 def write_demo_bag(
-    episode, path, *, t0_ns: int = 10**9, noise_rad: float = 0.0, cameras=()
+    episode,
+    path,
+    *,
+    t0_ns: int = 10**9,
+    noise_rad: float = 0.0,
+    cameras=(),
+    finger: str = "panda_finger_joint1",
+    closing: float = -1.0,
+    base_frame: str = "panda_link0",
+    arm_joints: int = 7,
 ) -> list[float]:
     """A drema demo's joint states as a real robot's recording: `/joint_states` (positions
     only, as many drivers publish them), `/tf_static` placing the robot's base in the world and
@@ -105,19 +114,21 @@ def write_demo_bag(
     `tasks record --stream`) published as `/<name>/color/image_raw/compressed` (JPEG),
     `/<name>/aligned_depth_to_color/image_raw` (16UC1 mm) and `/<name>/color/camera_info`, their
     optical frames `<name>_optical` on /tf_static. Returns the times (s after the first state)
-    at which the command flips."""
+    at which the command flips. `finger` is the gripper joint watched for the flips (`closing`:
+    the sign of its motion when it closes), `base_frame` the robot's base tf frame, the first
+    `arm_joints` joints the noisy ones: the Panda's by default."""
     import numpy as np
     from mcap_ros2.writer import Writer
 
     times = [int(t) for t in episode.step_time_ns]
     q = episode.joint_positions
-    finger = episode.joint_names.index("panda_finger_joint1")
+    finger = episode.joint_names.index(finger)
     flips = []
     noise = np.random.default_rng(0)
     with open(path, "wb") as f:
         w = Writer(f)
         s = register_all(w)
-        statics = [identity_tf("world", "panda_link0")]
+        statics = [identity_tf("world", base_frame)]
         for name in cameras:
             pose = np.asarray(episode.cameras[name].t_world_camera)[0]
             statics.append(_tf("world", f"{name}_optical", pose, 0))
@@ -133,8 +144,8 @@ def write_demo_bag(
         for i, t in enumerate(times):
             t_ns = t0_ns + t - times[0]
             if i > 0:
-                dq = q[i, finger] - q[i - 1, finger]
-                if command and dq < -1e-3 or not command and dq > 1e-3:
+                dq = closing * (q[i, finger] - q[i - 1, finger])
+                if command and dq > 1e-3 or not command and dq < -1e-3:
                     command = not command
                     flips.append((t - times[0]) / 1e9)
             if i == 0 or flips and flips[-1] == (t - times[0]) / 1e9:
@@ -148,7 +159,7 @@ def write_demo_bag(
                     "header": {**stamp(t_ns), "frame_id": ""},
                     "name": list(episode.joint_names),
                     "position": [
-                        float(x + (noise.normal(0.0, noise_rad) if j < 7 else 0.0))
+                        float(x + (noise.normal(0.0, noise_rad) if j < arm_joints else 0.0))
                         for j, x in enumerate(q[i])
                     ],
                     "velocity": [],

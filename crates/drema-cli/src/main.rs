@@ -237,6 +237,8 @@ enum Bench {
         /// Print the measurements as JSON.
         #[arg(long)]
         json: bool,
+        #[command(flatten)]
+        robot: report::RobotArgs,
     },
     /// The generate pipeline on the sample's slide_block scene and demo (3 fixed cameras,
     /// 128×128, 4× supersampling): accepted episodes per minute and peak memory.
@@ -293,7 +295,7 @@ fn dispatch(command: Command) -> anyhow::Result<()> {
     match command {
         Command::Inspect { file, json } => inspect::inspect(&file, json),
         Command::Schema => inspect::schema(),
-        Command::Bench(Bench::Sim { runs, json }) => bench::sim(runs, json),
+        Command::Bench(Bench::Sim { runs, json, robot }) => bench::sim(runs, json, &robot),
         Command::Bench(Bench::Generate { candidates, json }) => bench::generate(candidates, json),
         Command::Bench(Bench::Render {
             gaussians,

@@ -248,6 +248,7 @@ fn episode_dict<'py>(py: Python<'py>, e: &Episode) -> PyResult<Bound<'py, PyDict
     d.set_item("steps", steps)?;
     d.set_item("cameras", cameras_dict(py, &e.observations)?)?;
     d.set_item("robot_urdf", e.robot_urdf.clone())?;
+    d.set_item("robot_description", e.robot_description.clone())?;
     Ok(d)
 }
 

@@ -6,7 +6,7 @@ fn main() {
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(10);
-    match drema_sim::bench::run_pick_and_place(runs) {
+    match drema_sim::bench::run_pick_and_place(&drema_sim::robot::RobotModel::panda(), runs) {
         Ok(b) => println!("{b}"),
         Err(e) => {
             eprintln!("error: {e}");

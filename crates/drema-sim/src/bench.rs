@@ -1,5 +1,6 @@
-//! The simulation benchmark behind `cargo bench -p drema-sim` and `drema-cli bench sim`: a
-//! Panda picks a cube from among five on a table and places it elsewhere; what is measured is
+//! The simulation benchmark behind `cargo bench -p drema-sim` and `drema-cli bench sim`: an arm
+//! (the bundled Panda, or any robot model) picks a cube from among five on a table and places
+//! it elsewhere; what is measured is
 //! the wall time of each keyframe (waypoint) — motion, IK at every control tick, physics at
 //! 240 Hz, gripper action and recording of every step.
 
@@ -13,7 +14,7 @@ use serde::Serialize;
 use crate::SimError;
 use crate::execute::{ExecutionOptions, execute_keyframes};
 use crate::physics::{ObjectSpec, Scene, SceneOptions, TableSpec};
-use crate::robot::{PANDA_REST, RobotModel};
+use crate::robot::RobotModel;
 
 /// Where the benchmark's five 5 cm cubes start, (x, y) in metres; the first is picked.
 pub const CUBES: [(f64, f64); 5] = [
@@ -34,11 +35,12 @@ fn down(x: f64, y: f64, z: f64) -> Pose {
     )
 }
 
-/// The benchmark scene (table, five cubes, the bundled Panda at rest) and its six keyframes.
-pub fn pick_and_place_scene() -> Result<(Scene, Vec<KeyframeAction>), SimError> {
+/// The benchmark scene (table, five cubes, `robot` at rest at the origin) and its six
+/// keyframes.
+pub fn pick_and_place_scene(robot: &RobotModel) -> Result<(Scene, Vec<KeyframeAction>), SimError> {
     let mut scene = Scene::new(&SceneOptions::default());
     scene.add_table(&TableSpec::horizontal(0.5, 0.0, 0.0, 0.6, 0.6));
-    scene.add_robot(&RobotModel::panda(), Pose::identity(), &PANDA_REST)?;
+    scene.add_robot(robot, Pose::identity(), &robot.rest())?;
     for (i, (x, y)) in CUBES.iter().enumerate() {
         scene.add_object(&ObjectSpec::cube(
             format!("cube{i}"),
@@ -70,6 +72,10 @@ pub fn pick_and_place_scene() -> Result<(Scene, Vec<KeyframeAction>), SimError> 
 /// What one benchmark run measured.
 #[derive(Debug, Clone, Serialize)]
 pub struct SimBenchmark {
+    /// The robot's name.
+    pub robot: String,
+    /// Its arm joints and gripper joints (driven and mimic).
+    pub joints: [usize; 2],
     /// Repetitions of the whole pick-and-place.
     pub runs: usize,
     /// Keyframes per run.
@@ -100,8 +106,9 @@ fn median(v: &mut [f64]) -> f64 {
     }
 }
 
-/// Runs the pick-and-place `runs` times from a fresh scene and times every waypoint.
-pub fn run_pick_and_place(runs: usize) -> Result<SimBenchmark, SimError> {
+/// Runs the pick-and-place `runs` times with `robot` from a fresh scene and times every
+/// waypoint.
+pub fn run_pick_and_place(robot: &RobotModel, runs: usize) -> Result<SimBenchmark, SimError> {
     let options = ExecutionOptions::default();
     let mut times = Vec::new();
     let mut steps = Vec::new();
@@ -110,7 +117,7 @@ pub fn run_pick_and_place(runs: usize) -> Result<SimBenchmark, SimError> {
     let mut place_error = f64::NAN;
     let mut waypoints = 0;
     for _ in 0..runs.max(1) {
-        let (mut scene, plan) = pick_and_place_scene()?;
+        let (mut scene, plan) = pick_and_place_scene(robot)?;
         waypoints = plan.len();
         for action in &plan {
             let before = (scene.time() / scene.timestep()).round();
@@ -131,6 +138,8 @@ pub fn run_pick_and_place(runs: usize) -> Result<SimBenchmark, SimError> {
         (lo.min(*t), hi.max(*t))
     });
     Ok(SimBenchmark {
+        robot: robot.name().to_string(),
+        joints: [robot.dof(), robot.gripper.len()],
         runs: runs.max(1),
         waypoints_per_run: waypoints,
         median_waypoint_s: median(&mut times),
@@ -147,8 +156,9 @@ impl std::fmt::Display for SimBenchmark {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         writeln!(
             f,
-            "pick-and-place, 5 cubes on a table, {} runs × {} waypoints",
-            self.runs, self.waypoints_per_run
+            "pick-and-place with {} ({} arm joints, {} gripper joints), 5 cubes on a table, {} \
+             runs × {} waypoints",
+            self.robot, self.joints[0], self.joints[1], self.runs, self.waypoints_per_run
         )?;
         writeln!(
             f,

@@ -658,3 +658,68 @@ fn a_robot_appearance_from_one_scan_dresses_the_robot_of_another() {
         bare.manifest.build.warnings
     );
 }
+
+#[test]
+fn a_scan_without_a_urdf_gets_the_panda_only_when_its_joints_are_the_pandas() {
+    let (_, scan, _) = slide_block();
+    // The Panda's joint names and no URDF: the bundled Panda, and the build says so.
+    let mut bare = scan.clone();
+    bare.robot_urdf = None;
+    bare.robot_description = None;
+    let mut messages = Vec::new();
+    let world = build(&bare, "bare.mcap", &BuildOptions::default(), &mut |e| {
+        messages.push(e.message)
+    })
+    .expect("a Panda scan without its URDF builds");
+    let robot = world.robot.as_ref().expect("a robot");
+    assert_eq!(robot.model.name(), "Franka Emika Panda");
+    assert!(
+        world
+            .manifest
+            .build
+            .warnings
+            .iter()
+            .chain(&messages)
+            .any(|w| w.contains("no URDF") && w.contains("bundled Panda")),
+        "{:?}",
+        world.manifest.build.warnings
+    );
+    // Another robot's joint names and no URDF: refused, naming both robots' joints.
+    let mut other = bare.clone();
+    for step in &mut other.steps {
+        for name in &mut step.joints.names {
+            *name = name.replace("panda_", "xarm_");
+        }
+    }
+    let err = build(
+        &other,
+        "xarm.mcap",
+        &BuildOptions::default(),
+        &mut no_progress(),
+    )
+    .expect_err("another robot's joints");
+    let text = err.to_string();
+    for needle in [
+        "xarm.mcap",
+        "no URDF",
+        "xarm_joint1",
+        "panda_joint1",
+        "--urdf",
+    ] {
+        assert!(text.contains(needle), "{needle}: {text}");
+    }
+    // The Panda's URDF with another robot's joint state: refused, naming both.
+    let mut mismatched = scan.clone();
+    mismatched.steps = other.steps.clone();
+    let err = build(
+        &mismatched,
+        "mixed.mcap",
+        &BuildOptions::default(),
+        &mut no_progress(),
+    )
+    .expect_err("joint state of another robot");
+    let text = err.to_string();
+    for needle in ["xarm_joint1", "panda_joint1", "different robots", "Franka"] {
+        assert!(text.contains(needle), "{needle}: {text}");
+    }
+}

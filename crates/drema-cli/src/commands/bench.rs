@@ -3,9 +3,10 @@
 use crate::report::*;
 
 /// `bench sim`: the pick-and-place simulation benchmark.
-pub(crate) fn sim(runs: usize, json: bool) -> anyhow::Result<()> {
+pub(crate) fn sim(runs: usize, json: bool, robot: &RobotArgs) -> anyhow::Result<()> {
     warn_if_debug_build();
-    let b = drema_sim::bench::run_pick_and_place(runs)?;
+    let robot = robot.task_robot()?;
+    let b = drema_sim::bench::run_pick_and_place(&robot.model, runs)?;
     if json {
         println!("{}", serde_json::to_string_pretty(&b)?);
     } else {

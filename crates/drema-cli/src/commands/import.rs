@@ -89,11 +89,18 @@ pub(crate) fn ros2(bag: &Path, map: &Path, out: &Path, robot: &ImportRobot) -> a
                 }
             ));
         }
+        // The description's TCP link carries its TCP offset (the point between the
+        // fingertips); any other link is taken as it is.
+        let offset = if link == robot.description.tcp.link {
+            robot.tcp_offset
+        } else {
+            nalgebra::Isometry3::identity()
+        };
         robot
             .link_poses_for(joints)
             .into_iter()
             .find(|(name, _)| name == link)
-            .map(|(_, pose)| (robot.base_link.clone(), pose))
+            .map(|(_, pose)| (robot.base_link.clone(), pose * offset))
             .ok_or_else(|| format!("robot {:?} has no link {link:?}", robot.name()))
     };
     let (mut episode, report) = import_ros2(bag, &mapping, Some(&fk))?;

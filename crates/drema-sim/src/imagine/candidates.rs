@@ -53,12 +53,20 @@ pub fn prepare_demo(
             .map(String::as_str)
             .collect();
         if !joints.names.is_empty() && !missing.is_empty() {
-            let demo_robot = demo
-                .robot_urdf
+            let described = demo
+                .robot_description
                 .as_deref()
-                .and_then(|u| rapier3d_urdf::urdf_rs::read_from_string(u).ok())
-                .map_or("a robot without a URDF attachment".to_string(), |u| {
-                    format!("robot {:?}", u.name)
+                .and_then(|d| crate::robot::RobotDescription::from_toml(d, "demo").ok())
+                .and_then(|d| d.name);
+            let demo_robot = described
+                .or_else(|| {
+                    demo.robot_urdf
+                        .as_deref()
+                        .and_then(|u| rapier3d_urdf::urdf_rs::read_from_string(u).ok())
+                        .map(|u| u.name)
+                })
+                .map_or("a robot without a URDF attachment".to_string(), |n| {
+                    format!("robot {n:?}")
                 });
             return Err(bad(format!(
                 "the demo's joint state ({}, of {demo_robot}) lacks the arm joints {} of the \
