@@ -177,6 +177,8 @@ pub(crate) struct QualityRequest {
     /// A wrist-camera scan (the arm moves the hand camera) instead of the orbiting camera.
     #[arg(long)]
     pub(crate) wrist: bool,
+    #[command(flatten)]
+    pub(crate) robot: RobotArgs,
 }
 
 /// The arguments of `tasks images` (see its `--help`).
@@ -429,12 +431,17 @@ pub(crate) fn quality(request: QualityRequest) -> anyhow::Result<()> {
         json,
         sensor,
         wrist,
+        robot,
     } = request;
+    let package_paths = robot.package_paths.clone();
+    let robot = robot.task_robot()?;
     let list = tasks_named(&task)?;
     let sensor = SensorModel::named(&sensor).map_err(anyhow::Error::msg)?;
     let mut reports = Vec::new();
     for t in list {
-        let instance = t.instance(0, seed, Placement::InDistribution);
+        let instance = t
+            .instance(0, seed, Placement::InDistribution)
+            .with_robot(robot.clone());
         let scan = record_scan(
             &instance,
             &ScanOptions {
@@ -447,7 +454,10 @@ pub(crate) fn quality(request: QualityRequest) -> anyhow::Result<()> {
                 ..Default::default()
             },
         )?;
-        let options = BuildOptions::default();
+        let options = BuildOptions {
+            package_paths: package_paths.clone(),
+            ..BuildOptions::default()
+        };
         let bar = progress(1, t.name());
         let world = build(&scan, t.name(), &options, &mut |e: BuildEvent| {
             bar.set_length(e.total as u64);

@@ -286,14 +286,16 @@ fn link_triangles(
     Ok(out)
 }
 
+/// One colour's triangles of a link's visual geometry: `(link, RGB 0–1, triangles in the link
+/// frame)`.
+pub type LinkVisualMesh = (String, [f64; 3], Vec<[Point3<f64>; 3]>);
+
 /// Every link's visual geometry as triangles in its link frame, grouped by colour (RGB 0–1;
 /// a textured triangle gets its texture's colour at its centroid): `(link, colour,
 /// triangles)`, links in URDF order. Links without geometry are left out.
-pub fn link_visual_meshes(
-    model: &RobotModel,
-) -> Result<Vec<(String, [f64; 3], Vec<[Point3<f64>; 3]>)>, SimError> {
+pub fn link_visual_meshes(model: &RobotModel) -> Result<Vec<LinkVisualMesh>, SimError> {
     let mut textures = Textures::default();
-    let mut out: Vec<(String, [f64; 3], Vec<[Point3<f64>; 3]>)> = Vec::new();
+    let mut out: Vec<LinkVisualMesh> = Vec::new();
     for link in &model.urdf.links {
         let visuals = link_visuals(&model.urdf, link);
         for t in link_triangles(&model.urdf, link, visuals, &mut textures)? {

@@ -18,8 +18,9 @@ mod package;
 mod tests;
 
 pub use appearance::{
-    CompletionOptions, DEFAULT_ROBOT_COLOR, LinkSurface, RobotAppearance, SurfaceSample,
-    complete_robot, link_surfaces, link_surfaces_spaced, link_visual_meshes, urdf_link_surfaces,
+    CompletionOptions, DEFAULT_ROBOT_COLOR, LinkSurface, LinkVisualMesh, RobotAppearance,
+    SurfaceSample, complete_robot, link_surfaces, link_surfaces_spaced, link_visual_meshes,
+    urdf_link_surfaces,
 };
 pub use chain::{ChainJoint, GripperJoint, RobotModel};
 pub use config::{
