@@ -82,6 +82,13 @@ fn summary_text(s: &EpisodeSummary) -> String {
         "  robot URDF   {}",
         if s.robot_urdf { "attached" } else { "none" }
     );
+    let _ = writeln!(
+        out,
+        "  robot        {}",
+        s.robot_description
+            .as_deref()
+            .unwrap_or("no description (inferred from the URDF, or the bundled Panda)")
+    );
     let _ = writeln!(out, "topics ({}):", s.topics.len());
     for t in &s.topics {
         let _ = writeln!(

@@ -79,6 +79,10 @@ pub struct EpisodeSummary {
     pub objects: Vec<String>,
     /// Whether the robot URDF is attached.
     pub robot_urdf: bool,
+    /// The robot description's `name` (or `attached` when it has none) when a `robot.toml` is
+    /// attached.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub robot_description: Option<String>,
     /// Every topic.
     pub topics: Vec<TopicSummary>,
     /// Every camera.
@@ -126,6 +130,12 @@ impl EpisodeSummary {
             steps: episode.steps.len(),
             objects,
             robot_urdf: episode.robot_urdf.is_some(),
+            robot_description: episode.robot_description.as_deref().map(|t| {
+                toml::from_str::<toml::Table>(t)
+                    .ok()
+                    .and_then(|d| d.get("name")?.as_str().map(str::to_string))
+                    .unwrap_or_else(|| "attached".into())
+            }),
             topics: reader
                 .topics()
                 .map(|t| TopicSummary {

@@ -78,12 +78,19 @@ pub struct MotorGains {
 }
 
 impl Default for MotorGains {
+    /// The defaults of a robot description's `[gains]`.
     fn default() -> Self {
+        Self::from(&crate::robot::Gains::default())
+    }
+}
+
+impl From<&crate::robot::Gains> for MotorGains {
+    fn from(g: &crate::robot::Gains) -> Self {
         Self {
-            arm_stiffness: 2500.0,
-            arm_damping: 100.0,
-            gripper_stiffness: 2000.0,
-            gripper_damping: 100.0,
+            arm_stiffness: g.arm_stiffness,
+            arm_damping: g.arm_damping,
+            gripper_stiffness: g.gripper_stiffness,
+            gripper_damping: g.gripper_damping,
         }
     }
 }
@@ -417,13 +424,7 @@ impl Scene {
             mb.forward_kinematics(&self.world.bodies, true);
         }
         self.robot = Some(instance);
-        let g = &model.description.gains;
-        self.gains = MotorGains {
-            arm_stiffness: g.arm_stiffness,
-            arm_damping: g.arm_damping,
-            gripper_stiffness: g.gripper_stiffness,
-            gripper_damping: g.gripper_damping,
-        };
+        self.gains = MotorGains::from(&model.description.gains);
         self.set_robot_configuration(q, 1.0)?;
         self.command_arm(q, None)?;
         self.command_gripper(1.0)?;

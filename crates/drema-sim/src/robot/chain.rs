@@ -192,20 +192,11 @@ impl RobotModel {
             mount.apply(&mut urdf).map_err(bad)?;
         }
         let mut notes = Vec::new();
-        for link in &mut urdf.links {
-            let geometries = link
-                .collision
-                .iter_mut()
-                .map(|c| &mut c.geometry)
-                .chain(link.visual.iter_mut().map(|v| &mut v.geometry));
-            for geometry in geometries {
-                if let urdf_rs::Geometry::Mesh { filename, .. } = geometry {
-                    *filename = resolver
-                        .resolve_noting(filename, urdf_dir, &mut notes)?
-                        .to_string_lossy()
-                        .into_owned();
-                }
-            }
+        for filename in mesh_filenames_mut(&mut urdf) {
+            *filename = resolver
+                .resolve_noting(filename, urdf_dir, &mut notes)?
+                .to_string_lossy()
+                .into_owned();
         }
         let description = match description {
             Some(d) => d,
@@ -620,4 +611,18 @@ pub(super) fn movable_names(urdf: &urdf_rs::Robot) -> Vec<String> {
         .filter(|j| chain_joint(j).movable)
         .map(|j| j.name.clone())
         .collect()
+}
+
+/// Every mesh filename of a URDF's collision and visual geometry, for rewriting in place.
+pub(crate) fn mesh_filenames_mut(urdf: &mut urdf_rs::Robot) -> impl Iterator<Item = &mut String> {
+    urdf.links.iter_mut().flat_map(|link| {
+        link.collision
+            .iter_mut()
+            .map(|c| &mut c.geometry)
+            .chain(link.visual.iter_mut().map(|v| &mut v.geometry))
+            .filter_map(|g| match g {
+                urdf_rs::Geometry::Mesh { filename, .. } => Some(filename),
+                _ => None,
+            })
+    })
 }

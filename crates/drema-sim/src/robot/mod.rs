@@ -22,6 +22,7 @@ pub use appearance::{
     SurfaceSample, complete_robot, link_surfaces, link_surfaces_spaced, link_visual_meshes,
     urdf_link_surfaces,
 };
+pub(crate) use chain::mesh_filenames_mut;
 pub use chain::{ChainJoint, GripperJoint, RobotModel};
 pub use config::{
     DEFAULT_ARMATURE, Gains, GripperDescription, MountDescription, MountShape, PANDA_DESCRIPTION,

@@ -258,7 +258,6 @@ fn with_meshes_copied(
     text: &str,
     robot_dir: &Path,
 ) -> Result<String, WorldError> {
-    use rapier3d_urdf::urdf_rs::Geometry;
     let mut urdf = model.urdf.clone();
     // Mounted tools come back from the description when the world is loaded.
     let mounts: Vec<&str> = model
@@ -272,40 +271,30 @@ fn with_meshes_copied(
         .retain(|j| !mounts.contains(&j.child.link.as_str()));
     let mut folders: Vec<PathBuf> = Vec::new();
     let mut any = false;
-    for link in &mut urdf.links {
-        let geometries = link
-            .collision
-            .iter_mut()
-            .map(|c| &mut c.geometry)
-            .chain(link.visual.iter_mut().map(|v| &mut v.geometry));
-        for geometry in geometries {
-            let Geometry::Mesh { filename, .. } = geometry else {
-                continue;
-            };
-            any = true;
-            let file = PathBuf::from(&*filename);
-            let folder = file.parent().map(Path::to_path_buf).unwrap_or_default();
-            let k = match folders.iter().position(|f| *f == folder) {
-                Some(k) => k,
-                None => {
-                    let dest = robot_dir.join("meshes").join(folders.len().to_string());
-                    std::fs::create_dir_all(&dest).map_err(|e| io(&dest, e))?;
-                    for entry in std::fs::read_dir(&folder).map_err(|e| io(&folder, e))? {
-                        let entry = entry.map_err(|e| io(&folder, e))?;
-                        if entry.path().is_file() {
-                            std::fs::copy(entry.path(), dest.join(entry.file_name()))
-                                .map_err(|e| io(&entry.path(), e))?;
-                        }
+    for filename in crate::robot::mesh_filenames_mut(&mut urdf) {
+        any = true;
+        let file = PathBuf::from(&*filename);
+        let folder = file.parent().map(Path::to_path_buf).unwrap_or_default();
+        let k = match folders.iter().position(|f| *f == folder) {
+            Some(k) => k,
+            None => {
+                let dest = robot_dir.join("meshes").join(folders.len().to_string());
+                std::fs::create_dir_all(&dest).map_err(|e| io(&dest, e))?;
+                for entry in std::fs::read_dir(&folder).map_err(|e| io(&folder, e))? {
+                    let entry = entry.map_err(|e| io(&folder, e))?;
+                    if entry.path().is_file() {
+                        std::fs::copy(entry.path(), dest.join(entry.file_name()))
+                            .map_err(|e| io(&entry.path(), e))?;
                     }
-                    folders.push(folder);
-                    folders.len() - 1
                 }
-            };
-            let name = file
-                .file_name()
-                .map_or(String::new(), |n| n.to_string_lossy().into_owned());
-            *filename = format!("meshes/{k}/{name}");
-        }
+                folders.push(folder);
+                folders.len() - 1
+            }
+        };
+        let name = file
+            .file_name()
+            .map_or(String::new(), |n| n.to_string_lossy().into_owned());
+        *filename = format!("meshes/{k}/{name}");
     }
     if !any {
         return Ok(text.to_string());
