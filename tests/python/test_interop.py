@@ -39,7 +39,7 @@ def test_python_mcap_decodes_every_value_drema_wrote(reference_episode):
 
     meta = metadata["drema.episode"]
     want = expected["metadata"]
-    assert meta["format_version"] == "1.2"
+    assert meta["format_version"] == "1.3"
     assert meta["kind"] == "episode"
     assert json.loads(meta["mask_labels"]) == want["mask_labels"] == {"1": "red_block"}
     assert (meta["task"], meta["instruction"]) == (want["task"], want["instruction"])

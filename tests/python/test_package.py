@@ -10,7 +10,7 @@ from conftest import drema_cli
 
 
 def test_extension_metadata():
-    assert drema.FORMAT_VERSION == "1.2"
+    assert drema.FORMAT_VERSION == "1.3"
     assert drema.__version__.count(".") == 2
     assert issubclass(drema.FormatError, drema.DremaError)
 

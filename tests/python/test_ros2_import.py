@@ -6,6 +6,7 @@ states with a gripper joint, a keyframe-less recording and one with a keyframe t
 from __future__ import annotations
 
 import io
+from pathlib import Path
 
 import drema
 import numpy as np
@@ -218,7 +219,9 @@ def test_a_keyframe_less_bag_becomes_an_episode_with_discovered_keyframes(tmp_pa
     assert r.returncode == 0, r.stderr
     assert "skipped 3 message(s) of type diagnostic_msgs/msg/KeyValue" in r.stderr
     ep = drema.read_episode(tmp_path / "demos" / "demo.mcap")
-    assert ep.task == "slide_block" and ep.robot_urdf and "panda" in ep.robot_urdf
+    # No --urdf: nothing is attached (build and generate take the bundled Panda for Panda
+    # joint names, and say so).
+    assert ep.task == "slide_block" and ep.robot_urdf is None and ep.robot_description is None
     secs = [(int(t) - 10**9) / 1e9 for t in ep.keyframe_time_ns]
     # The rest 1.5–2.5 s with the gripper closing at 2.0 s is one keyframe (the grasp), at the
     # rest's last state; the rest from 3.5 s is the end at 4.0 s.
@@ -280,8 +283,10 @@ def test_a_tcp_link_is_placed_by_forward_kinematics_through_the_urdf(tmp_path):
     r = run_import(tmp_path, bag, mapping)
     assert r.returncode == 0, r.stderr
     ep = drema.read_episode(tmp_path / "demos" / "fk.mcap")
-    # PyBullet's FK of the same URDF at the same joint states, base at BASE_T.
-    (tmp_path / "robot.urdf").write_text(ep.robot_urdf)
+    # PyBullet's FK of the same URDF (the bundled Panda's, which the import used without
+    # --urdf) at the same joint states, base at BASE_T.
+    bundled = Path(__file__).resolve().parents[2] / "crates/drema-sim/assets/panda.urdf"
+    (tmp_path / "robot.urdf").write_text(bundled.read_text())
     client = pb.connect(pb.DIRECT)
     try:
         robot = pb.loadURDF(
