@@ -283,6 +283,18 @@ fn main() -> ExitCode {
         let caught = info
             .location()
             .is_some_and(|l| l.file().contains("parry3d") && l.file().contains("convex_hull"));
+        // `drema-cli inspect … | head`: the reader went away. End as a program killed by
+        // SIGPIPE would (status 128 + 13), without a panic message; every file output is
+        // renamed into place only when complete, so nothing half-written is left.
+        let message = info
+            .payload()
+            .downcast_ref::<String>()
+            .map(String::as_str)
+            .or_else(|| info.payload().downcast_ref::<&str>().copied())
+            .unwrap_or("");
+        if message.contains("failed printing to stdout") && message.contains("Broken pipe") {
+            std::process::exit(141);
+        }
         if !caught {
             default_hook(info);
         }

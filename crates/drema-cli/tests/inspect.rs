@@ -89,3 +89,34 @@ fn bench_sim_runs_and_reports_json() {
     assert!(json["median_waypoint_s"].as_f64().unwrap() > 0.0);
     assert!(json["place_error_m"].as_f64().unwrap() < 0.015);
 }
+
+#[test]
+fn a_reader_that_goes_away_ends_the_output_without_a_panic() {
+    // `drema-cli inspect … | head -0`: the pipe's reader is gone before the first line.
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("demo.mcap");
+    write_episode(
+        &path,
+        &drema_e2e::reference_episode(),
+        &WriteOptions::default(),
+    )
+    .unwrap();
+    let mut child = cli()
+        .arg("inspect")
+        .arg(&path)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    // 141 = 128 + SIGPIPE, as a shell reports a program the signal ended (0 only if the whole
+    // summary had been written before the pipe closed).
+    assert!(
+        matches!(out.status.code(), Some(141) | Some(0)),
+        "{:?}: {stderr}",
+        out.status
+    );
+}
