@@ -482,11 +482,4 @@ impl RobotDescription {
         };
         (description, notes)
     }
-
-    /// The driven joint's position at gripper opening `fraction` (1 open, 0 closed).
-    pub fn gripper_position(&self, joint: usize, fraction: f64) -> Option<f64> {
-        let g = self.gripper.as_ref()?;
-        let (open, closed) = (*g.open.get(joint)?, *g.closed.get(joint)?);
-        Some(closed + fraction * (open - closed))
-    }
 }
