@@ -10,6 +10,7 @@ import json
 import math
 import random
 import xml.etree.ElementTree as ET
+from contextlib import contextmanager
 from pathlib import Path
 
 import pybullet as pb
@@ -49,18 +50,23 @@ def mimics(urdf: Path) -> dict[str, tuple[str, float, float]]:
     return out
 
 
-def seeded_configs(urdf: Path, seed: int) -> list[dict[str, float]]:
-    """The zero configuration and CONFIGS random ones within the joint limits, every mimic joint
-    at its leader's value times its multiplier plus its offset."""
+@contextmanager
+def loaded(urdf: Path):
+    """A PyBullet client with `urdf` loaded on a fixed base: (client, body, joint infos)."""
     client = pb.connect(pb.DIRECT)
     try:
         robot = pb.loadURDF(str(urdf), useFixedBase=True, physicsClientId=client)
-        joints = [
-            pb.getJointInfo(robot, i, physicsClientId=client)
-            for i in range(pb.getNumJoints(robot, physicsClientId=client))
-        ]
+        n = pb.getNumJoints(robot, physicsClientId=client)
+        yield client, robot, [pb.getJointInfo(robot, i, physicsClientId=client) for i in range(n)]
     finally:
         pb.disconnect(client)
+
+
+def seeded_configs(urdf: Path, seed: int) -> list[dict[str, float]]:
+    """The zero configuration and CONFIGS random ones within the joint limits, every mimic joint
+    at its leader's value times its multiplier plus its offset."""
+    with loaded(urdf) as (_, _, joints):
+        pass
     movable = [
         (j[1].decode(), j[8], j[9])
         for j in joints
@@ -95,13 +101,7 @@ def within_limits(urdf: Path, q: dict[str, float]) -> bool:
 
 
 def pybullet_fk(urdf: Path, configs: list[dict[str, float]]) -> list[dict[str, list[float]]]:
-    client = pb.connect(pb.DIRECT)
-    try:
-        robot = pb.loadURDF(str(urdf), useFixedBase=True, physicsClientId=client)
-        joints = [
-            pb.getJointInfo(robot, i, physicsClientId=client)
-            for i in range(pb.getNumJoints(robot, physicsClientId=client))
-        ]
+    with loaded(urdf) as (client, robot, joints):
         results = []
         for q in configs:
             for j in joints:
@@ -115,8 +115,6 @@ def pybullet_fk(urdf: Path, configs: list[dict[str, float]]) -> list[dict[str, l
                 links[j[12].decode()] = list(state[4]) + list(state[5])
             results.append(links)
         return results
-    finally:
-        pb.disconnect(client)
 
 
 def errors(a: list[float], b: list[float]) -> tuple[float, float]:

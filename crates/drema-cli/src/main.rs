@@ -137,11 +137,8 @@ enum Import {
         /// Panda's without --urdf). Its `urdf` is used when --urdf is not given.
         #[arg(long)]
         robot: Option<PathBuf>,
-        /// A folder holding ROS packages, for the URDF's `package://<package>/…` meshes
-        /// (repeatable; searched before DREMA_PACKAGE_PATH, ROS_PACKAGE_PATH and
-        /// AMENT_PREFIX_PATH's share/, then the URDF's own folder).
-        #[arg(long = "package-path", value_name = "DIR")]
-        package_paths: Vec<PathBuf>,
+        #[command(flatten)]
+        packages: report::PackagePaths,
     },
 }
 
@@ -349,12 +346,12 @@ fn dispatch(command: Command) -> anyhow::Result<()> {
             scan,
             urdf,
             robot,
-            package_paths,
+            packages,
         }) => {
             let robot = import::ImportRobot {
                 urdf,
                 description: robot,
-                package_paths,
+                package_paths: packages,
             };
             if scan {
                 import::ros2_scan(&bag, &map, &out, &robot)

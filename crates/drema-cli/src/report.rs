@@ -107,6 +107,23 @@ mod tests {
     }
 }
 
+/// The package roots of a command that reads a URDF (`--package-path`, repeatable).
+#[derive(clap::Args, Clone, Debug, Default)]
+pub(crate) struct PackagePaths {
+    /// A folder holding ROS packages, for the URDF's `package://<package>/…` meshes (repeatable;
+    /// searched before DREMA_PACKAGE_PATH, ROS_PACKAGE_PATH and AMENT_PREFIX_PATH's share/, then
+    /// the URDF's own folder where it has one).
+    #[arg(long = "package-path", value_name = "DIR")]
+    pub(crate) package_paths: Vec<std::path::PathBuf>,
+}
+
+impl PackagePaths {
+    /// A resolver over these roots, then the environment's.
+    pub(crate) fn resolver(&self) -> drema_sim::robot::PackageResolver {
+        drema_sim::robot::PackageResolver::new(self.package_paths.iter().cloned())
+    }
+}
+
 /// The robot of a command that takes one: `--robot robot.toml` (with its `urdf`, or
 /// `--robot-urdf`), and the package roots of its `package://` meshes.
 #[derive(clap::Args, Clone, Debug, Default)]
@@ -118,11 +135,8 @@ pub(crate) struct RobotArgs {
     /// The robot's URDF (default: the `urdf` the description names, relative to it).
     #[arg(long, requires = "robot")]
     pub(crate) robot_urdf: Option<std::path::PathBuf>,
-    /// A folder holding ROS packages, for the URDF's `package://<package>/…` meshes (repeatable;
-    /// searched before DREMA_PACKAGE_PATH, ROS_PACKAGE_PATH and AMENT_PREFIX_PATH's share/, then
-    /// the URDF's own folder).
-    #[arg(long = "package-path", value_name = "DIR")]
-    pub(crate) package_paths: Vec<std::path::PathBuf>,
+    #[command(flatten)]
+    pub(crate) packages: PackagePaths,
 }
 
 impl RobotArgs {
@@ -137,7 +151,7 @@ impl RobotArgs {
         let robot = drema_tasks::tasks::TaskRobot::load(
             description,
             self.robot_urdf.as_deref(),
-            &self.package_paths,
+            &self.packages.package_paths,
         )?;
         for note in &robot.model.notes {
             eprintln!("note: {note}");

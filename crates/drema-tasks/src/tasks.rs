@@ -15,7 +15,7 @@ use serde::Serialize;
 
 use drema_sim::SimError;
 use drema_sim::physics::{MassSpec, ObjectSpec, Scene, SceneOptions, Shape, TableSpec};
-use drema_sim::robot::{PANDA_URDF, PackageResolver, RobotDescription, RobotModel};
+use drema_sim::robot::{PANDA_URDF, PackageResolver, RobotModel};
 
 /// Where objects are placed: where the demos put them, or somewhere they never did.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -266,26 +266,9 @@ impl TaskRobot {
         urdf: Option<&std::path::Path>,
         package_paths: &[std::path::PathBuf],
     ) -> Result<Self, SimError> {
-        let d = RobotDescription::load(description)?;
-        let path = match (urdf, &d.urdf) {
-            (Some(p), _) => p.to_path_buf(),
-            (None, Some(rel)) => description
-                .parent()
-                .unwrap_or(std::path::Path::new("."))
-                .join(rel),
-            (None, None) => {
-                return Err(SimError::Description {
-                    file: description.display().to_string(),
-                    problem: "names no `urdf` and none was given (--urdf)".into(),
-                });
-            }
-        };
-        let text = std::fs::read_to_string(&path).map_err(|e| SimError::Urdf {
-            file: path.display().to_string(),
-            problem: e.to_string(),
-        })?;
         let resolver = PackageResolver::new(package_paths.iter().cloned());
-        let model = RobotModel::from_urdf_file(&path, &resolver, Some(d))?;
+        let (text, _, model) = RobotModel::from_files(urdf, Some(description), &resolver)?
+            .expect("a description was given");
         Ok(Self { model, urdf: text })
     }
 }

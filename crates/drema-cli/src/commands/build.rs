@@ -118,11 +118,8 @@ pub(crate) struct Request {
     /// Print the manifest as JSON when done.
     #[arg(long)]
     pub(crate) json: bool,
-    /// A folder holding ROS packages, for the `package://<package>/…` meshes of the scan's
-    /// URDF (repeatable; searched before DREMA_PACKAGE_PATH, ROS_PACKAGE_PATH and
-    /// AMENT_PREFIX_PATH's share/). The world keeps a copy of the meshes it needs.
-    #[arg(long = "package-path", value_name = "DIR")]
-    pub(crate) package_paths: Vec<PathBuf>,
+    #[command(flatten)]
+    pub(crate) packages: crate::report::PackagePaths,
 }
 
 /// `drema-cli build`: the flags checked and turned into [`BuildOptions`], then the build.
@@ -143,7 +140,7 @@ pub(crate) fn run(request: Request) -> anyhow::Result<()> {
         no_robot_completion,
         no_table_fill,
         json,
-        package_paths,
+        packages,
     } = request;
     let mut options = BuildOptions {
         use_masks: !no_masks,
@@ -154,7 +151,7 @@ pub(crate) fn run(request: Request) -> anyhow::Result<()> {
         seed,
         complete_robot: !no_robot_completion,
         fill_table: !no_table_fill,
-        package_paths,
+        package_paths: packages.package_paths,
         ..BuildOptions::default()
     };
     anyhow::ensure!(

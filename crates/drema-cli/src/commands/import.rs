@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use drema_sim::robot::{PackageResolver, RobotDescription, RobotModel};
+use drema_sim::robot::RobotModel;
 
 /// A camera clock offset (s) from the joint states' above which the import warns.
 const CLOCK_OFFSET_WARNING_S: f64 = 0.005;
@@ -15,7 +15,7 @@ pub(crate) struct ImportRobot {
     /// The robot description file.
     pub(crate) description: Option<PathBuf>,
     /// Package roots for the URDF's meshes.
-    pub(crate) package_paths: Vec<PathBuf>,
+    pub(crate) package_paths: crate::report::PackagePaths,
 }
 
 impl ImportRobot {
@@ -24,36 +24,14 @@ impl ImportRobot {
     /// Panda) and the parsed robot (the bundled Panda when none is given). Loading notes go to
     /// stderr.
     fn load(&self) -> anyhow::Result<(Option<String>, Option<String>, RobotModel)> {
-        let description = self
-            .description
-            .as_deref()
-            .map(RobotDescription::load)
-            .transpose()?;
-        let urdf_path = match (&self.urdf, &description, &self.description) {
-            (Some(p), _, _) => Some(p.clone()),
-            (None, Some(d), Some(file)) => d
-                .urdf
-                .as_ref()
-                .map(|rel| file.parent().unwrap_or(Path::new(".")).join(rel)),
-            _ => None,
-        };
-        let Some(urdf_path) = urdf_path else {
-            anyhow::ensure!(
-                description.is_none(),
-                "--robot {}: the description names no `urdf`; give the URDF with --urdf",
-                self.description
-                    .as_deref()
-                    .unwrap_or(Path::new(""))
-                    .display()
-            );
+        let resolver = self.package_paths.resolver();
+        let Some((text, description, model)) =
+            RobotModel::from_files(self.urdf.as_deref(), self.description.as_deref(), &resolver)?
+        else {
             return Ok((None, None, RobotModel::panda()));
         };
-        let text = std::fs::read_to_string(&urdf_path)
-            .with_context(|| format!("reading the URDF {}", urdf_path.display()))?;
-        let resolver = PackageResolver::new(self.package_paths.iter().cloned());
-        let model = RobotModel::from_urdf_file(&urdf_path, &resolver, description.clone())?;
         for note in &model.notes {
-            eprintln!("note: {}: {note}", urdf_path.display());
+            eprintln!("note: {}: {note}", model.name());
         }
         Ok((Some(text), description.map(|d| d.to_toml()), model))
     }

@@ -18,11 +18,8 @@ pub(crate) struct Request {
     /// Fusion voxel of the robot's Gaussians, metres.
     #[arg(long, default_value_t = 0.004)]
     pub(crate) voxel: f64,
-    /// A folder holding ROS packages, for the `package://<package>/…` meshes of the scan's
-    /// URDF (repeatable; searched before DREMA_PACKAGE_PATH, ROS_PACKAGE_PATH and
-    /// AMENT_PREFIX_PATH's share/). The world keeps a copy of the meshes it needs.
-    #[arg(long = "package-path", value_name = "DIR")]
-    pub(crate) package_paths: Vec<PathBuf>,
+    #[command(flatten)]
+    pub(crate) packages: crate::report::PackagePaths,
 }
 
 /// `drema-cli robot`: the asset, and each link's coverage.
@@ -34,7 +31,7 @@ pub(crate) fn run(request: Request) -> anyhow::Result<()> {
     let scan = EpisodeReader::open(&request.scan)?.read_episode()?;
     let options = BuildOptions {
         robot_voxel: request.voxel,
-        package_paths: request.package_paths.clone(),
+        package_paths: request.packages.package_paths.clone(),
         ..BuildOptions::default()
     };
     let source = request.scan.display().to_string();

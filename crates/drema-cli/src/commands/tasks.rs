@@ -433,7 +433,7 @@ pub(crate) fn quality(request: QualityRequest) -> anyhow::Result<()> {
         wrist,
         robot,
     } = request;
-    let package_paths = robot.package_paths.clone();
+    let package_paths = robot.packages.package_paths.clone();
     let robot = robot.task_robot()?;
     let list = tasks_named(&task)?;
     let sensor = SensorModel::named(&sensor).map_err(anyhow::Error::msg)?;

@@ -38,8 +38,17 @@ pub(super) fn scan_robot(
         .as_deref()
         .map(|t| RobotDescription::from_toml(t, &format!("{file} (robot.toml attachment)")))
         .transpose()?;
-    let (text, description) = match (&scan.robot_urdf, description) {
-        (Some(urdf), d) => (urdf.clone(), d),
+    let (text, model) = match (&scan.robot_urdf, description) {
+        (Some(urdf), d) => {
+            let model = crate::world::robot_model(
+                urdf,
+                d.as_ref(),
+                std::path::Path::new("robot/robot.urdf"),
+                &options.package_paths,
+                true,
+            )?;
+            (urdf.clone(), model)
+        }
         (None, Some(_)) => {
             return Err(bad(
                 "the scan has a robot description but no URDF attachment".into(),
@@ -62,16 +71,9 @@ pub(super) fn scan_robot(
                  bundled Panda is used"
                     .to_string(),
             );
-            (PANDA_URDF.to_string(), Some(RobotDescription::panda()))
+            (PANDA_URDF.to_string(), panda)
         }
     };
-    let model = crate::world::robot_model(
-        &text,
-        description.as_ref(),
-        std::path::Path::new("robot/robot.urdf"),
-        &options.package_paths,
-        true,
-    )?;
     let own = model.joint_names();
     let missing: Vec<String> = model
         .arm_joint_names()

@@ -8,5 +8,5 @@
 mod scene;
 mod spec;
 
-pub use scene::{MotorGains, Scene, SceneOptions};
+pub use scene::{Scene, SceneOptions};
 pub use spec::{ColliderKind, MassSpec, ObjectSpec, Shape, TableSpec, mesh_volume};

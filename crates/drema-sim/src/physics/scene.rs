@@ -62,45 +62,11 @@ pub(crate) struct RobotInstance {
     pub(super) tcp_offset: Isometry3<f64>,
 }
 
-/// Gains of the joint PD motors. The arm uses rapier's acceleration-based model (gains are ω²
-/// and 2ζω, independent of link inertia); the gripper a force-based one, so that a closed
-/// gripper squeezes with a real force (N/m, N·s/m) capped at its effort limit.
-#[derive(Debug, Clone)]
-pub struct MotorGains {
-    /// Arm position gain, 1/s².
-    pub arm_stiffness: f64,
-    /// Arm velocity gain, 1/s.
-    pub arm_damping: f64,
-    /// Gripper position gain, N/m.
-    pub gripper_stiffness: f64,
-    /// Gripper velocity gain, N·s/m (effort / damping is the free closing speed).
-    pub gripper_damping: f64,
-}
-
-impl Default for MotorGains {
-    /// The defaults of a robot description's `[gains]`.
-    fn default() -> Self {
-        Self::from(&crate::robot::Gains::default())
-    }
-}
-
-impl From<&crate::robot::Gains> for MotorGains {
-    fn from(g: &crate::robot::Gains) -> Self {
-        Self {
-            arm_stiffness: g.arm_stiffness,
-            arm_damping: g.arm_damping,
-            gripper_stiffness: g.gripper_stiffness,
-            gripper_damping: g.gripper_damping,
-        }
-    }
-}
-
 /// A rapier world with a table, named objects and optionally one robot.
 pub struct Scene {
     pub(super) world: PhysicsWorld,
     pub(super) objects: BTreeMap<String, RigidBodyHandle>,
     pub(super) robot: Option<RobotInstance>,
-    pub(super) gains: MotorGains,
     /// The last gripper opening commanded (1 open, 0 closed).
     pub(super) gripper_command: f64,
     pub(super) steps: u64,
@@ -135,7 +101,6 @@ impl Scene {
             world,
             objects: BTreeMap::new(),
             robot: None,
-            gains: MotorGains::default(),
             gripper_command: 0.0,
             steps: 0,
             timestep: options.timestep,
@@ -424,7 +389,6 @@ impl Scene {
             mb.forward_kinematics(&self.world.bodies, true);
         }
         self.robot = Some(instance);
-        self.gains = MotorGains::from(&model.description.gains);
         self.set_robot_configuration(q, 1.0)?;
         self.command_arm(q, None)?;
         self.command_gripper(1.0)?;
@@ -493,10 +457,10 @@ impl Scene {
     /// Sets the arm's motor targets: positions `q` and, if given, feed-forward velocities.
     pub fn command_arm(&mut self, q: &[f64], qdot: Option<&[f64]>) -> Result<(), SimError> {
         let robot = self.robot.as_ref().ok_or(SimError::NoRobot)?;
-        let (k, d) = (
-            self.gains.arm_stiffness as f32,
-            self.gains.arm_damping as f32,
-        );
+        // The description's gains: acceleration-based for the arm (ω² and 2ζω, independent of
+        // link inertia).
+        let gains = &robot.model.description.gains;
+        let (k, d) = (gains.arm_stiffness as f32, gains.arm_damping as f32);
         for (i, dof) in robot.arm.iter().enumerate() {
             let v = qdot.map_or(0.0, |v| v[i]) as f32;
             if let Some((mb, id)) = self.world.multibody_joints.get_mut(dof.handle) {
@@ -514,10 +478,10 @@ impl Scene {
     pub fn command_gripper(&mut self, fraction: f64) -> Result<(), SimError> {
         let robot = self.robot.as_ref().ok_or(SimError::NoRobot)?;
         self.gripper_command = fraction;
-        let (k, d) = (
-            self.gains.gripper_stiffness as f32,
-            self.gains.gripper_damping as f32,
-        );
+        // Force-based for the gripper, so that a closed gripper squeezes with a real force
+        // capped at its effort limit.
+        let gains = &robot.model.description.gains;
+        let (k, d) = (gains.gripper_stiffness as f32, gains.gripper_damping as f32);
         for (dof, g) in robot.gripper.iter().zip(&robot.model.gripper) {
             if let Some((mb, id)) = self.world.multibody_joints.get_mut(dof.handle) {
                 let joint = &mut mb.link_mut(id).expect("robot link").joint.data;

@@ -161,18 +161,57 @@ impl RobotModel {
         resolver: &PackageResolver,
         description: Option<RobotDescription>,
     ) -> Result<Self, SimError> {
+        Self::read_urdf_file(path, resolver, description).map(|(_, model)| model)
+    }
+
+    /// [`from_urdf_file`](Self::from_urdf_file), also returning the URDF text as read (for
+    /// attaching to the files drema writes).
+    pub fn read_urdf_file(
+        path: &Path,
+        resolver: &PackageResolver,
+        description: Option<RobotDescription>,
+    ) -> Result<(String, Self), SimError> {
         let text = std::fs::read_to_string(path).map_err(|e| SimError::Urdf {
             file: path.display().to_string(),
             problem: e.to_string(),
         })?;
         let dir = path.parent().unwrap_or(Path::new("."));
-        Self::from_urdf_str(&text, dir, resolver, description).map_err(|e| match e {
-            SimError::Urdf { problem, .. } => SimError::Urdf {
-                file: path.display().to_string(),
-                problem,
+        let model =
+            Self::from_urdf_str(&text, dir, resolver, description).map_err(|e| match e {
+                SimError::Urdf { problem, .. } => SimError::Urdf {
+                    file: path.display().to_string(),
+                    problem,
+                },
+                other => other,
+            })?;
+        Ok((text, model))
+    }
+
+    /// The robot a command's `--urdf` and `--robot` files name: the URDF given, else the one
+    /// the description names (relative to the description); driven by the description, else by
+    /// one inferred from the URDF. `None` when neither file is given. Returns the URDF text as
+    /// read, the description as given (`None` when inferred) and the model.
+    pub fn from_files(
+        urdf: Option<&Path>,
+        description: Option<&Path>,
+        resolver: &PackageResolver,
+    ) -> Result<Option<(String, Option<RobotDescription>, Self)>, SimError> {
+        let given = description.map(RobotDescription::load).transpose()?;
+        let path = match (urdf, &given, description) {
+            (Some(p), _, _) => p.to_path_buf(),
+            (None, Some(d), Some(file)) => match &d.urdf {
+                Some(rel) => file.parent().unwrap_or(Path::new(".")).join(rel),
+                None => {
+                    return Err(SimError::Description {
+                        file: file.display().to_string(),
+                        problem: "names no `urdf` and none was given (--urdf)".into(),
+                    });
+                }
             },
-            other => other,
-        })
+            _ => return Ok(None),
+        };
+        let (text, model) = Self::read_urdf_file(&path, resolver, given.clone())?;
+        Ok(Some((text, given, model)))
     }
 
     /// Parses URDF text whose relative mesh paths are relative to `urdf_dir`, driven by

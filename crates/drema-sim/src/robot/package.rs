@@ -133,12 +133,11 @@ impl PackageResolver {
                 Some((urdf_dir.to_path_buf(), inside.clone())),
                 parent.map(|p| (p.to_path_buf(), inside.clone())),
             ];
-            let fallbacks = if self.no_urdf_folder {
-                [None, None, None]
-            } else {
-                fallbacks
-            };
-            for (root, rel) in fallbacks.into_iter().flatten() {
+            let tried = fallbacks
+                .into_iter()
+                .flatten()
+                .filter(|_| !self.no_urdf_folder);
+            for (root, rel) in tried {
                 if rel.as_os_str().is_empty() {
                     continue;
                 }
