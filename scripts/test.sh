@@ -9,6 +9,12 @@ ROOT=$(pwd)
 
 step() { printf '\n==> %s\n' "$*"; }
 
+# A fresh clone (CI) has no target/ to reuse: build it without incremental caches, which would
+# add about 2 GB of disk that nothing reads again. A working tree keeps its own setting.
+if [ ! -d target ] && [ -z "${CARGO_TARGET_DIR:-}" ] && [ -z "${CARGO_INCREMENTAL:-}" ]; then
+  export CARGO_INCREMENTAL=0
+fi
+
 # System packages the tests need: Python's venv module, and Mesa's lavapipe (Vulkan on the CPU)
 # so that the wgpu renderer's parity tests really run on machines without a GPU.
 APT_PACKAGES=(mesa-vulkan-drivers libvulkan1)
