@@ -375,6 +375,19 @@ def write_scan_bag(scan, path, folder, *, t0_ns: int = 10**9, masks: bool = Fals
     return truth
 
 
+def rig_map(cameras: int, task: str = "place_cube") -> str:
+    """The import mapping of a fixed-camera rig: cameras `cam0` … as `write_rgbd` publishes
+    them under `/cam<i>`, the world frame `world`, joint states on `/joint_states`."""
+    mapping = f'task = "{task}"\nworld_frame = "world"\njoint_states = "/joint_states"\n'
+    for i in range(cameras):
+        mapping += (
+            f'\n[[cameras]]\nname = "cam{i}"\nimage = "/cam{i}/color/image_raw/compressed"\n'
+            f'depth = "/cam{i}/aligned_depth_to_color/image_raw"\n'
+            f'camera_info = "/cam{i}/color/camera_info"\n'
+        )
+    return mapping
+
+
 def write_rgbd(writer, schemas, prefix, frame_id, t_ns, rgb, depth_m, k, mask=None):
     """One RealSense-style frame: `<prefix>/color/image_raw/compressed` (JPEG),
     `<prefix>/aligned_depth_to_color/image_raw` (16UC1, mm) and `<prefix>/color/camera_info`

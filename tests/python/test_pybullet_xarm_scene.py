@@ -17,6 +17,7 @@ import pybullet as pb
 import pybullet_data
 import pytest
 from conftest import ROOT, drema_cli
+from ros2msgs import rig_map
 
 DATA = Path(pybullet_data.getDataPath())
 URDF = DATA / "xarm/xarm6_with_gripper.urdf"
@@ -32,10 +33,6 @@ BOXES = {
     "green": ((0.50, -0.14), (0.03, 0.02, 0.02), -0.5, (0.15, 0.7, 0.2, 1)),
     "blue": ((0.30, -0.05), (0.02, 0.02, 0.035), 0.0, (0.1, 0.25, 0.85, 1)),
 }
-MAP = """task = "place_cube"
-world_frame = "world"
-joint_states = "/joint_states"
-"""
 
 
 def matrix(position, quaternion) -> np.ndarray:
@@ -144,14 +141,7 @@ def pybullet_world(tmp_path_factory):
     out = tmp_path_factory.mktemp("pybullet_xarm")
     views, k, q, truth = render_scene()
     write_bag(out / "rig.mcap", views, k, q)
-    mapping = MAP
-    for i in range(len(views)):
-        mapping += (
-            f'\n[[cameras]]\nname = "cam{i}"\nimage = "/cam{i}/color/image_raw/compressed"\n'
-            f'depth = "/cam{i}/aligned_depth_to_color/image_raw"\n'
-            f'camera_info = "/cam{i}/color/camera_info"\n'
-        )
-    (out / "map.toml").write_text(mapping)
+    (out / "map.toml").write_text(rig_map(len(views)))
     run = drema_cli(
         "import", "ros2", "--scan", str(out / "rig.mcap"), "--map", str(out / "map.toml"),
         "-o", str(out / "scan.mcap"), "--urdf", str(URDF), "--robot", str(ROBOT),

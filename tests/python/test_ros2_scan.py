@@ -84,7 +84,7 @@ def test_fixed_cameras_keep_their_sharpest_frame_each(tmp_path):
     """A scan from twelve fixed cameras (as a multi-camera rig records one): each publishes its
     view three times, the robot stands still; each camera keeps one frame."""
     from mcap_ros2.writer import Writer
-    from ros2msgs import _tf, identity_tf, register_all, stamp, write_rgbd
+    from ros2msgs import _tf, identity_tf, register_all, rig_map, stamp, write_rgbd
 
     reference = tmp_path / "reference.mcap"
     r = drema_cli(
@@ -121,14 +121,7 @@ def test_fixed_cameras_keep_their_sharpest_frame_each(tmp_path):
                 t = t0 + 5 * 10**7 + n * 10**9 + i * 10**6
                 write_rgbd(w, s, f"/cam{i}", f"cam{i}_optical", t, cam.rgb[i], cam.depth[i], k)
         w.finish()
-    mapping = 'task = "place_cube"\nworld_frame = "world"\njoint_states = "/joint_states"\n'
-    for i in range(len(poses)):
-        mapping += (
-            f'\n[[cameras]]\nname = "cam{i}"\nimage = "/cam{i}/color/image_raw/compressed"\n'
-            f'depth = "/cam{i}/aligned_depth_to_color/image_raw"\n'
-            f'camera_info = "/cam{i}/color/camera_info"\n'
-        )
-    (tmp_path / "map.toml").write_text(mapping)
+    (tmp_path / "map.toml").write_text(rig_map(len(poses)))
     out = tmp_path / "scan.mcap"
     r = drema_cli(
         "import", "ros2", "--scan", str(bag), "--map", str(tmp_path / "map.toml"), "-o", str(out)
