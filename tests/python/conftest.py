@@ -9,9 +9,21 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pybullet_data
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
+# pybullet_data's robots (files drema did not write) and the xArm's flags for drema-cli: its
+# description (docs/examples), URDF and package root.
+PYBULLET_DATA = Path(pybullet_data.getDataPath())
+XARM = [
+    "--robot",
+    str(ROOT / "docs/examples/xarm6/robot.toml"),
+    "--robot-urdf",
+    str(PYBULLET_DATA / "xarm/xarm6_with_gripper.urdf"),
+    "--package-path",
+    str(PYBULLET_DATA / "xarm"),
+]
 sys.path.insert(0, str(ROOT / "docs" / "examples"))
 
 

@@ -8,20 +8,11 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import pybullet_data
 import pytest
-from conftest import ROOT, drema_cli
+from conftest import PYBULLET_DATA, ROOT, XARM, drema_cli
 from mcap.reader import make_reader
 
-DATA = Path(pybullet_data.getDataPath())
-XARM = [
-    "--robot",
-    str(ROOT / "docs/examples/xarm6/robot.toml"),
-    "--robot-urdf",
-    str(DATA / "xarm/xarm6_with_gripper.urdf"),
-    "--package-path",
-    str(DATA / "xarm"),
-]
+DATA = PYBULLET_DATA
 IIWA = [
     "--robot",
     str(ROOT / "docs/examples/iiwa/robot.toml"),

@@ -324,13 +324,16 @@ impl Scene {
             if let (Some(leader_link), Some((mb, follower_link))) =
                 (leader_link, self.world.multibody_joints.get_mut(dof.handle))
             {
+                // `axis` indexes the joint's spatial coordinates (LinX = 0 … AngX = 3): with 0
+                // for a revolute joint rapier would read its (always zero) x translation as
+                // its position and never pull a drifting follower back.
                 mb.add_dof_coupling(rapier3d::dynamics::MultibodyDofCoupling {
                     link1: leader_link,
                     dof1: 0,
-                    axis1: 0,
+                    axis1: leader.axis as usize,
                     link2: follower_link,
                     dof2: 0,
-                    axis2: 0,
+                    axis2: dof.axis as usize,
                     coeff: *multiplier as f32,
                     offset: *offset as f32,
                 });
