@@ -52,7 +52,7 @@ def test_the_xarm_mimic_joints_stay_with_the_drive_joint_while_it_grasps(imagine
             i for i, n in enumerate(names) if n.endswith(("knuckle_joint", "finger_joint"))
         ]
         assert len(followers) == 5, names
-        # Measured: at most 0.6 mrad. A coupling held in velocity only (the bug this test
+        # Measured: at most 0.3 mrad. A coupling held in velocity only (the bug this test
         # guards) drifted by 0.2 rad while the fingers squeezed a cube.
         gap = float(np.abs(q[:, followers] - drive[:, None]).max())
         print(f"{task}: mimic joints within {gap * 1000:.2f} mrad of the drive joint")
@@ -71,10 +71,10 @@ def test_accepted_xarm_episodes_succeed_in_pybullet(imagined):
         f"{[round(r['distance'] * 1000, 1) for r in results]} mm; from drema's end "
         f"{[round(o * 1000, 1) for o in off]} mm"
     )
-    # Measured: slide_block 10/10, place_cube 7/7.
+    # Measured: slide_block 10/10, place_cube 8/8.
     assert solved >= 0.8 * len(results), results
     if task == "place_cube":
-        # A grasped cube goes where the arm takes it in both engines: measured median 4.0 mm
+        # A grasped cube goes where the arm takes it in both engines: measured median 5.4 mm
         # (19.4 mm while the mimic couplings drifted). A pushed block slides on by engine-
         # specific amounts (2-30 mm), within the task's 35 mm.
         assert statistics.median(off) < 0.01, off

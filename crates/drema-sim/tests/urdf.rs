@@ -418,6 +418,41 @@ armature = [0.1, 0.1]
 }
 
 #[test]
+fn passive_mimic_joints_follow_their_driven_joint_through_the_coupling_alone() {
+    let model = load_gripper_arm(Some(
+        r#"
+[tcp]
+link = "hand"
+[gripper]
+joints = ["finger_left"]
+open = [0.03]
+closed = [0.0]
+effort = [20.0]
+mimic_effort = 0.0
+"#,
+    ))
+    .unwrap();
+    assert_eq!(model.gripper[0].effort, 20.0);
+    assert_eq!(
+        model.gripper[1].effort, 0.0,
+        "the mimic joint has no drive of its own"
+    );
+    let mut scene = Scene::new(&SceneOptions::default());
+    scene
+        .add_robot(&model, Pose::identity(), &[0.0, 0.0])
+        .unwrap();
+    scene.command_gripper(0.0).unwrap();
+    scene.step_n(240);
+    let closed = scene.gripper_positions().unwrap();
+    // The passive finger closes with the driven one, moved by the coupling alone.
+    assert!(closed.iter().all(|q| q.abs() < 2e-3), "{closed:?}");
+    scene.command_gripper(1.0).unwrap();
+    scene.step_n(240);
+    let open = scene.gripper_positions().unwrap();
+    assert!(open.iter().all(|q| (q - 0.03).abs() < 2e-3), "{open:?}");
+}
+
+#[test]
 fn descriptions_that_do_not_fit_their_urdf_are_typed_errors_naming_what_is_missing() {
     let cases = [
         (
@@ -455,6 +490,10 @@ fn descriptions_that_do_not_fit_their_urdf_are_typed_errors_naming_what_is_missi
         (
             "[tcp]\nlink = \"hand\"\nxzy = [0, 0, 1]\n",
             vec!["unknown field", "xzy"],
+        ),
+        (
+            "[tcp]\nlink = \"hand\"\n[gripper]\njoints = [\"finger_left\"]\nopen = [0.03]\nclosed = [0.0]\nmimic_effort = -1.0\n",
+            vec!["mimic_effort is -1", "0 or more"],
         ),
     ];
     for (toml, needles) in cases {

@@ -346,6 +346,13 @@ impl RobotModel {
                     e.len()
                 ));
             }
+            if let Some(e) = g.mimic_effort
+                && !(e.is_finite() && e >= 0.0)
+            {
+                return Err(format!(
+                    "the description's [gripper] mimic_effort is {e}: it must be 0 or more"
+                ));
+            }
             for (k, name) in g.joints.iter().enumerate() {
                 let j = joint(name).ok_or_else(|| {
                     format!(
@@ -367,6 +374,7 @@ impl RobotModel {
                     joint: cj,
                 });
             }
+            let mimic_effort = g.mimic_effort;
             loop {
                 let before = gripper.len();
                 for j in &urdf.joints {
@@ -385,7 +393,7 @@ impl RobotModel {
                     let follower = GripperJoint {
                         open: a * leader.open + b,
                         closed: a * leader.closed + b,
-                        effort: leader.effort,
+                        effort: mimic_effort.unwrap_or(leader.effort),
                         mimics: Some((leader.joint.name.clone(), a, b)),
                         joint: cj,
                     };

@@ -227,9 +227,16 @@ pub struct GripperDescription {
     /// Each driven joint's position when closed (m or rad); a grasp squeezes toward it.
     pub closed: Vec<f64>,
     /// Force (N) or torque (N·m) limit of each driven joint's drive: the squeeze; default:
-    /// the URDF's effort limit. Mimic joints get the same limit as their driven joint.
+    /// the URDF's effort limit.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub effort: Option<Vec<f64>>,
+    /// Force (N) or torque (N·m) limit of each mimic joint's own drive, pushing toward its
+    /// driven joint's target beside the coupling; default: its driven joint's effort (one
+    /// drive per finger, as the Panda's URDF declares). `0` makes the mimic joints passive, so
+    /// that one drive moves the whole linkage and `effort` is the mechanism's (the xArm's
+    /// gripper: five more drives of its effort would squeeze six times as hard).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mimic_effort: Option<f64>,
 }
 
 /// PD gains of the joint motors. The arm uses an acceleration-based model (gains are ω² and
@@ -403,6 +410,7 @@ impl RobotDescription {
                 open,
                 closed,
                 effort: None,
+                mimic_effort: None,
             }
         });
         if gripper.is_none() {
