@@ -348,6 +348,12 @@ fn without_a_description_the_chain_gripper_and_tcp_are_inferred_and_said() {
     );
     assert_eq!(model.gripper[1].mimics.as_ref().unwrap().0, "finger_left");
     assert_eq!(model.rest(), [0.0, 0.0]);
+    // One mimic joint per drive: it keeps a drive of its own (the Panda's fingers).
+    assert_eq!(
+        model.description.gripper.as_ref().unwrap().mimic_effort,
+        None
+    );
+    assert_eq!(model.gripper[1].effort, 20.0);
     let notes = model.notes.join("\n");
     for needle in ["gripper", "TCP", "hand_tcp", "rest", "no robot description"] {
         assert!(notes.contains(needle), "{needle}: {notes}");
@@ -415,6 +421,34 @@ armature = [0.1, 0.1]
         (got.translation.vector - expected.translation.vector).norm() < 1e-5,
         "{got} vs {expected}"
     );
+}
+
+#[test]
+fn a_linkage_of_mimic_joints_is_inferred_passive_and_said() {
+    // A third jaw that also mimics the driven finger: two mimic joints for one drive.
+    let urdf = gripper_arm_urdf().replace(
+        "  <joint name=\"grasp\"",
+        "  <link name=\"mid\"><collision><geometry><box size=\"0.01 0.01 0.04\"/></geometry></collision></link>
+  <joint name=\"finger_mid\" type=\"prismatic\"><parent link=\"hand\"/><child link=\"mid\"/>
+    <axis xyz=\"1 0 0\"/><limit lower=\"0\" upper=\"0.03\" effort=\"20\" velocity=\"0.2\"/>
+    <mimic joint=\"finger_left\"/></joint>
+  <joint name=\"grasp\"",
+    );
+    let model = RobotModel::from_urdf_str(
+        &urdf,
+        Path::new("."),
+        &PackageResolver::with_roots_only([]),
+        None,
+    )
+    .unwrap();
+    assert_eq!(model.gripper.len(), 3);
+    assert_eq!(
+        model.description.gripper.as_ref().unwrap().mimic_effort,
+        Some(0.0)
+    );
+    assert!(model.gripper[1..].iter().all(|g| g.effort == 0.0));
+    let notes = model.notes.join("\n");
+    assert!(notes.contains("2 mimic joints are passive"), "{notes}");
 }
 
 #[test]

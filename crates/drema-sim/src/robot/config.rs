@@ -405,12 +405,22 @@ impl RobotDescription {
                 open,
                 closed
             ));
+            // More mimic joints than drives is a linkage moved by one motor each (the xArm's
+            // and Robotiq's knuckles), not a drive per finger (the Panda's two fingers).
+            let followers = gripper_names.len() - driven.len();
+            let linkage = followers > driven.len();
+            if linkage {
+                notes.push(format!(
+                    "gripper: its {followers} mimic joints are passive (mimic_effort = 0): a \
+                     linkage that its driven joint(s) move"
+                ));
+            }
             GripperDescription {
                 joints: driven.iter().map(|j| j.name.clone()).collect(),
                 open,
                 closed,
                 effort: None,
-                mimic_effort: None,
+                mimic_effort: linkage.then_some(0.0),
             }
         });
         if gripper.is_none() {
