@@ -27,7 +27,9 @@ def expert(task: str, robot: list[str], episodes: int = 50) -> dict:
     return json.loads(run.stdout)[0]
 
 
-@pytest.mark.parametrize("task", ["slide_block", "place_cube"])
+# put_in_box guards the passive mimic joints (`mimic_effort = 0`): six drives squeezed the pads
+# through its 4.4 cm cylinder (0/50); measured 49/50.
+@pytest.mark.parametrize("task", ["slide_block", "place_cube", "put_in_box"])
 def test_the_xarm_experts_solve_at_least_95_percent_of_50_seeds(task):
     result = expert(task, XARM)
     rate = result["solved"] / result["episodes"]
