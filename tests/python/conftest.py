@@ -64,6 +64,37 @@ def drema_cli(*args: str) -> subprocess.CompletedProcess:
     return cargo("run", "-q", "-p", "drema-cli", "--", *args)
 
 
+@pytest.fixture(scope="session")
+def xarm_task_world(tmp_path_factory):
+    """For a task: an xArm scan (72 views, 16 of the robot), two expert demos, the world built
+    from the scan and `generate --random 12` on them, in one folder (`scan.mcap`, `demos/`,
+    `world/`, `generated/`); made once per session and task."""
+    made: dict[str, Path] = {}
+
+    def make(task: str) -> Path:
+        if task in made:
+            return made[task]
+        out = tmp_path_factory.mktemp(f"xarm_{task}")
+        for args in (
+            ["tasks", "scan", "--task", task, "--out", str(out / "scan.mcap"), "--views", "72",
+             "--robot-views", "16", *XARM],
+            ["tasks", "record", "--task", task, "--episodes", "2", "--out", str(out / "demos"),
+             *XARM],
+            ["build", str(out / "scan.mcap"), "-o", str(out / "world"), "--package-path",
+             str(PYBULLET_DATA / "xarm")],
+            ["generate", "--world", str(out / "world"), "--demos", str(out / "demos"), "--out",
+             str(out / "generated"), "--random", "12"],
+        ):  # fmt: skip
+            run = drema_cli(*args)
+            assert run.returncode == 0, run.stderr
+            if args[1] == "record":
+                assert "wrote 2 of 2" in run.stdout, run.stdout
+        made[task] = out
+        return out
+
+    return make
+
+
 def assert_pose(actual: dict, expected: dict, tol: float = 1e-9) -> None:
     """Positions equal; quaternions (x, y, z, w) equal up to sign."""
     for a, e in zip(actual["position"], expected["position"]):

@@ -21,12 +21,12 @@ What is matched to drema's scene, and how:
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np
 import pybullet as pb
 import pybullet_data
+from ros2msgs import _quat
 
 URDF = Path(pybullet_data.getDataPath()) / "xarm/xarm6_with_gripper.urdf"
 DRIVE_EFFORT = 1.5  # N·m, docs/examples/xarm6/robot.toml
@@ -44,15 +44,6 @@ FOLLOWERS = [
 # the inner knuckle's frame and at C − A in the finger's.
 PIN_IN_INNER = (0.0, 0.035465, 0.042039)
 PIN_IN_FINGER = (0.0, -0.015, 0.015)
-
-
-def _quaternion(m) -> list[float]:
-    r = np.asarray(m)[:3, :3]
-    w = math.sqrt(max(0.0, 1 + r[0, 0] + r[1, 1] + r[2, 2])) / 2
-    x = math.copysign(math.sqrt(max(0.0, 1 + r[0, 0] - r[1, 1] - r[2, 2])) / 2, r[2, 1] - r[1, 2])
-    y = math.copysign(math.sqrt(max(0.0, 1 - r[0, 0] + r[1, 1] - r[2, 2])) / 2, r[0, 2] - r[2, 0])
-    z = math.copysign(math.sqrt(max(0.0, 1 - r[0, 0] - r[1, 1] + r[2, 2])) / 2, r[1, 0] - r[0, 1])
-    return [x, y, z, w]
 
 
 def _task_goal(episode) -> tuple[str, str, float]:
@@ -114,7 +105,7 @@ def replay(episode) -> dict:
             first = np.asarray(poses)[0]
             position = [float(first[0, 3]), float(first[1, 3]), 0.025]
             body = pb.createMultiBody(
-                0.1, box, basePosition=position, baseOrientation=_quaternion(first),
+                0.1, box, basePosition=position, baseOrientation=_quat(first[:3, :3]),
                 physicsClientId=c,
             )  # fmt: skip
             pb.changeDynamics(body, -1, lateralFriction=1.0, physicsClientId=c)

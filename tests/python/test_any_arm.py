@@ -9,10 +9,10 @@ import json
 from pathlib import Path
 
 import pytest
-from conftest import PYBULLET_DATA, ROOT, XARM, drema_cli
+from conftest import PYBULLET_DATA as DATA
+from conftest import ROOT, XARM, drema_cli
 from mcap.reader import make_reader
 
-DATA = PYBULLET_DATA
 IIWA = [
     "--robot",
     str(ROOT / "docs/examples/iiwa/robot.toml"),
@@ -56,49 +56,14 @@ def attachments(path: Path) -> dict[str, bytes]:
 
 
 @pytest.fixture(scope="module")
-def xarm_world(tmp_path_factory):
+def xarm_world(xarm_task_world, tmp_path_factory):
     """An xArm slide_block scan and two demos, the world built from the scan."""
-    out = tmp_path_factory.mktemp("xarm")
-    run = drema_cli(
-        "tasks",
-        "scan",
-        "--task",
-        "slide_block",
-        "--out",
-        str(out / "scan.mcap"),
-        "--views",
-        "72",
-        "--robot-views",
-        "16",
-        *XARM,
-    )
-    assert run.returncode == 0, run.stderr
-    run = drema_cli(
-        "tasks",
-        "record",
-        "--task",
-        "slide_block",
-        "--episodes",
-        "2",
-        "--out",
-        str(out / "demos"),
-        *XARM,
-    )
-    assert run.returncode == 0, run.stderr
-    assert "wrote 2 of 2" in run.stdout
+    out = xarm_task_world("slide_block")
     # Without the package root the embedded URDF's meshes cannot be found: say how to give it.
-    run = drema_cli("build", str(out / "scan.mcap"), "-o", str(out / "world"))
+    elsewhere = tmp_path_factory.mktemp("xarm_no_package") / "world"
+    run = drema_cli("build", str(out / "scan.mcap"), "-o", str(elsewhere))
     assert run.returncode != 0
     assert "--package-path" in run.stderr and "xarm_description" in run.stderr, run.stderr
-    run = drema_cli(
-        "build",
-        str(out / "scan.mcap"),
-        "-o",
-        str(out / "world"),
-        "--package-path",
-        str(DATA / "xarm"),
-    )
-    assert run.returncode == 0, run.stderr
     return out
 
 
@@ -125,22 +90,10 @@ def test_the_xarm_world_is_self_contained_and_driven_by_its_description(xarm_wor
 
 def test_generate_imagines_verified_xarm_episodes(xarm_world):
     out = xarm_world / "generated"
-    run = drema_cli(
-        "generate",
-        "--world",
-        str(xarm_world / "world"),
-        "--demos",
-        str(xarm_world / "demos"),
-        "--out",
-        str(out),
-        "--random",
-        "12",
-    )
-    assert run.returncode == 0, run.stderr
     dataset = json.loads((out / "dataset.json").read_text())
     accepted = [c for c in dataset["candidates"] if c["accepted"]]
     print(f"xArm generate: {len(accepted)} accepted of {len(dataset['candidates'])}")
-    assert accepted, run.stdout
+    assert accepted, dataset["candidates"]
     episode = out / accepted[0]["file"]
     a = attachments(episode)
     assert b"xarm_gripper_base_link" in a["robot.toml"]

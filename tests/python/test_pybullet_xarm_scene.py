@@ -14,13 +14,12 @@ from pathlib import Path
 
 import numpy as np
 import pybullet as pb
-import pybullet_data
 import pytest
+from conftest import PYBULLET_DATA as DATA
 from conftest import ROOT, drema_cli
+from pybullet_xarm import FOLLOWERS, URDF
 from ros2msgs import rig_map
 
-DATA = Path(pybullet_data.getDataPath())
-URDF = DATA / "xarm/xarm6_with_gripper.urdf"
 ROBOT = ROOT / "docs/examples/xarm6/robot.toml"
 W, H, FOV, NEAR, FAR = 320, 240, 55.0, 0.05, 4.0
 # The arm reaches down beside the red box (its fingertips a few cm above the table, 7 cm from
@@ -35,20 +34,12 @@ BOXES = {
 }
 
 
-def matrix(position, quaternion) -> np.ndarray:
-    m = np.eye(4)
-    m[:3, :3] = np.reshape(pb.getMatrixFromQuaternion(quaternion), (3, 3))
-    m[:3, 3] = position
-    return m
-
-
 def render_scene():
     """PyBullet's scene, its twelve cameras' RGB, metric z-depth and T_world_camera (OpenCV
     optical frames), the intrinsics (fx, fy, cx, cy; pixel centres at integers), and the
     boxes' true poses."""
     c = pb.connect(pb.DIRECT)
     try:
-        pb.setAdditionalSearchPath(str(DATA), physicsClientId=c)
         # A 1.2 m x 1.2 m table, its top at z = 0 (drema's world: z up, base at the origin).
         top = pb.createVisualShape(
             pb.GEOM_BOX, halfExtents=[0.6, 0.6, 0.02], rgbaColor=[0.72, 0.6, 0.45, 1],
@@ -60,12 +51,10 @@ def render_scene():
             pb.getJointInfo(robot, j, physicsClientId=c)[1].decode(): j
             for j in range(pb.getNumJoints(robot, physicsClientId=c))
         }
-        # The knuckles and fingers follow the drive joint as the URDF's mimic tags say.
-        mimic = {"left_finger_joint": 1, "left_inner_knuckle_joint": 1}
-        mimic.update({"right_outer_knuckle_joint": 1, "right_finger_joint": 1})
-        mimic["right_inner_knuckle_joint"] = 1
+        # The knuckles and fingers follow the drive joint as the URDF's mimic tags say (all
+        # with multiplier 1).
         q = dict(ARM)
-        q.update({name: ARM["drive_joint"] * k for name, k in mimic.items()})
+        q.update({name: ARM["drive_joint"] for name in FOLLOWERS})
         for name, value in q.items():
             pb.resetJointState(robot, index[name], value, physicsClientId=c)
         truth = {}

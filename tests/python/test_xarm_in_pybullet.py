@@ -12,26 +12,14 @@ import statistics
 import drema
 import numpy as np
 import pytest
-from conftest import PYBULLET_DATA, XARM, drema_cli
 from pybullet_xarm import replay
 
 
 @pytest.fixture(scope="module", params=["slide_block", "place_cube"])
-def imagined(request, tmp_path_factory):
+def imagined(request, xarm_task_world):
     """(task, two xArm demos, the accepted imagined episodes) for a scan → build → generate."""
     task = request.param
-    out = tmp_path_factory.mktemp(f"xarm_{task}")
-    for args in (
-        ["tasks", "scan", "--task", task, "--out", str(out / "scan.mcap"), "--views", "72",
-         "--robot-views", "16", *XARM],
-        ["tasks", "record", "--task", task, "--episodes", "2", "--out", str(out / "demos"), *XARM],
-        ["build", str(out / "scan.mcap"), "-o", str(out / "world"), "--package-path",
-         str(PYBULLET_DATA / "xarm")],
-        ["generate", "--world", str(out / "world"), "--demos", str(out / "demos"), "--out",
-         str(out / "generated"), "--random", "12"],
-    ):  # fmt: skip
-        run = drema_cli(*args)
-        assert run.returncode == 0, run.stderr
+    out = xarm_task_world(task)
     dataset = json.loads((out / "generated" / "dataset.json").read_text())
     accepted = [
         drema.read_episode(out / "generated" / c["file"])
@@ -74,7 +62,7 @@ def test_accepted_xarm_episodes_succeed_in_pybullet(imagined):
     # Measured: slide_block 10/10, place_cube 8/8.
     assert solved >= 0.8 * len(results), results
     if task == "place_cube":
-        # A grasped cube goes where the arm takes it in both engines: measured median 5.4 mm
+        # A grasped cube goes where the arm takes it in both engines: measured median 6.0 mm
         # (19.4 mm while the mimic couplings drifted). A pushed block slides on by engine-
         # specific amounts (2-30 mm), within the task's 35 mm.
         assert statistics.median(off) < 0.01, off

@@ -374,7 +374,6 @@ impl RobotModel {
                     joint: cj,
                 });
             }
-            let mimic_effort = g.mimic_effort;
             loop {
                 let before = gripper.len();
                 for j in &urdf.joints {
@@ -393,7 +392,7 @@ impl RobotModel {
                     let follower = GripperJoint {
                         open: a * leader.open + b,
                         closed: a * leader.closed + b,
-                        effort: mimic_effort.unwrap_or(leader.effort),
+                        effort: g.mimic_effort.unwrap_or(leader.effort),
                         mimics: Some((leader.joint.name.clone(), a, b)),
                         joint: cj,
                     };
