@@ -1,5 +1,10 @@
-"""Closed-loop evaluation of a trained keyframe policy in the reference tasks:
-``python -m drema.eval --checkpoint policy.pt --task slide_block``.
+"""Closed-loop evaluation of a trained keyframe policy, and the policy on a live robot:
+``python -m drema.eval --checkpoint policy.pt --task slide_block [--reality pybullet]``.
+
+On a robot: ``policy = drema.eval.load_policy("policy.pt")``, then each time the arm has reached
+a keyframe, ``keyframe = policy.act(observation)`` (docs/python.md, "A trained policy on a
+robot", documents the observation dict) — ``t_world_tcp`` (4×4, the next TCP pose in the world
+frame, metres), ``gripper_open``, ``ignore_collisions`` — for your controller to execute.
 """
 
 from __future__ import annotations
@@ -15,6 +20,7 @@ from torch import nn
 import drema.tasks
 from drema.features import camera_images, conditioning
 from drema.heatmap import HeatmapPolicy, TopDownGrid, top_down
+from drema.reality import REALITIES, reality_of
 from drema.torch import observation_features, quaternion_to_matrix
 from drema.train import make_policy
 
@@ -29,10 +35,42 @@ class ModelPolicy:
         self.config = config
         self.gripper_open = 1.0
 
+    def act(self, observation: dict[str, Any]) -> dict[str, Any]:
+        """The next keyframe for ``observation``: a dict with ``keyframe_index`` (0 at the
+        start of an episode), ``instruction``, ``joint_names`` and ``joint_positions`` [J]
+        (rad; finger joints m), optionally ``gripper_open`` (the gripper's state; by default
+        the policy's own last command), and ``cameras``: for each camera the checkpoint was
+        trained with (``config["cameras"]``), ``rgb`` uint8 [H, W, 3], ``depth`` float32
+        [H, W] metres (0 or NaN = none), ``intrinsics`` (fx, fy, cx, cy; pixel centres at
+        integers) and ``t_world_camera`` 4×4 (OpenCV optical frame) — each optionally with a
+        leading axis of 1, as :func:`drema.tasks.evaluate` passes them. Returns
+        ``t_world_tcp`` (4×4, world frame), ``gripper_open`` and ``ignore_collisions``."""
+        missing = [c for c in self.config["cameras"] if c not in observation["cameras"]]
+        if missing:
+            raise KeyError(
+                f"the observation lacks camera(s) {', '.join(missing)} the policy was trained "
+                f"with ({', '.join(self.config['cameras'])})"
+            )
+        cameras = {}
+        for name in self.config["cameras"]:
+            c = observation["cameras"][name]
+            get = c.get if isinstance(c, dict) else lambda k, c=c: getattr(c, k)
+            cameras[name] = {
+                "rgb": _batched(get("rgb"), 3),
+                "depth": _batched(get("depth"), 2),
+                "intrinsics": _batched(get("intrinsics"), 1).astype(np.float64),
+                "t_world_camera": _batched(get("t_world_camera"), 2).astype(np.float64),
+            }
+        out = self({**observation, "cameras": cameras})
+        assert out is not None
+        return out
+
     def __call__(self, observation: dict[str, Any]) -> dict[str, Any] | None:
         k = observation["keyframe_index"]
         if k == 0:
             self.gripper_open = 1.0
+        if observation.get("gripper_open") is not None:
+            self.gripper_open = float(bool(observation["gripper_open"]))
         rgb, depth, points = (
             torch.from_numpy(a)[None]
             for a in observation_features(observation["cameras"], self.config["cameras"], 0)
@@ -75,6 +113,18 @@ class CheckpointPolicy(ModelPolicy):
         super().__init__(model, config)
 
 
+def _batched(a: Any, dims: int) -> np.ndarray:
+    """``a`` with a leading axis of 1 when it has only ``dims`` axes."""
+    a = np.asarray(a)
+    return a[None] if a.ndim == dims else a
+
+
+def load_policy(checkpoint: str | os.PathLike[str]) -> CheckpointPolicy:
+    """A checkpoint of :mod:`drema.train` as a policy: ``policy.act(observation)`` on a robot,
+    or ``policy`` itself as a :func:`drema.tasks.evaluate` callable."""
+    return CheckpointPolicy(checkpoint)
+
+
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(prog="python -m drema.eval", description=__doc__.splitlines()[0])
     p.add_argument("--checkpoint", required=True)
@@ -85,10 +135,17 @@ def main(argv: list[str] | None = None) -> None:
     )
     p.add_argument("--placement", default="id", choices=["id", "ood"])
     p.add_argument("--max-keyframes", type=int, default=8)
+    p.add_argument(
+        "--reality",
+        default="reference",
+        choices=REALITIES,
+        help="drema's reference suite or PyBullet (drema.reality; default: reference)",
+    )
     a = p.parse_args(argv)
     policy = CheckpointPolicy(a.checkpoint)
     size = policy.config["image_size"][0]
-    result = drema.tasks.evaluate(
+    reality = reality_of(a.reality, size)
+    result = reality.evaluate(
         policy, a.task, a.episodes, a.seed, a.placement, a.max_keyframes, size
     )
     for o in result["outcomes"]:

@@ -5,8 +5,10 @@ Per task: record one expert demo per variation (``--demos N`` for more), scan ea
 and build its world model, imagine each demo (the paper's 37-transform grid plus seeded random
 transforms), render the invariant-augmentation baseline through the same path (the original
 replayed with random table patches, table colour and distractor cubes), then train policies
-under each condition and evaluate them closed-loop in the reference task, out of distribution
-(the held-out region of docs/tasks.md) and in distribution. Conditions:
+under each condition and evaluate them closed-loop in the same reality, out of distribution
+(the held-out region of docs/tasks.md) and in distribution. The reality (``--reality``,
+:mod:`drema.reality`) is drema's reference suite or PyBullet (pybullet_data's Panda, PyBullet's
+physics and renderer): drema sees only the demos and scans it writes. Conditions:
 
 - ``a`` original demos only; ``b`` original + invariant augmentations; ``c`` original +
   imagined; ``d`` imagined only;
@@ -39,18 +41,12 @@ import drema.tasks
 from drema.eval import ModelPolicy
 from drema.features import FeatureCache
 from drema.heatmap import HeatmapPolicy, TopDownGrid
+from drema.reality import REALITIES, ExpertPolicy, reality_of
 from drema.results import CellStore, wilson_interval
+from drema.tasks import VARIATIONS
 from drema.torch import KeyframeDataset, transform_kind
 from drema.train import fit, make_policy, save
 
-VARIATIONS = {
-    "slide_block": 4,
-    "place_cube": 3,
-    "pick_cup": 2,
-    "stack_blocks": 2,
-    "put_in_box": 2,
-    "lid_on_jar": 2,
-}
 CONDITIONS = ("a", "b", "c", "d")
 ABLATION = ("c_translation", "c_environment_rotation", "c_object_rotation")
 # The workspace the experiment's heatmap covers: every reference-task placement, in and out of
@@ -65,6 +61,7 @@ STAGES = (
     "cache original",
     "cache augmented",
     "cache imagined",
+    "ceiling",
 )
 CONDITION_NAMES = {
     "a": "original only",
@@ -82,7 +79,9 @@ class Settings:
     """Everything that decides the numbers (stored in results.json)."""
 
     tasks: list[str]
+    reality: str = "reference"
     demos_per_variation: int = 1
+    demos: int = 0  # total demos when > 0 (variations cycling), else demos_per_variation each
     seeds: int = 2
     policies: list[str] = field(default_factory=lambda: ["heatmap", "cnn"])
     cnn_conditions: list[str] = field(default_factory=lambda: ["a", "c"])
@@ -99,6 +98,8 @@ class Settings:
     image_size: int = 128
     eval_seed: int = 10_000
     train_scenes: bool = True
+    ceiling: bool = True
+    multi_task: bool = False
     threads: int = 2
 
 
@@ -107,6 +108,7 @@ def quick_settings(tasks: list[str]) -> Settings:
     whole pipeline in CI minutes; it proves the plumbing, not the result."""
     return Settings(
         tasks=tasks[:1],
+        demos=1,
         seeds=1,
         policies=["heatmap", "cnn"],
         cnn_conditions=["a"],
@@ -139,6 +141,7 @@ class TaskRun:
     def __init__(self, out: Path, task: str, s: Settings, stages: CellStore) -> None:
         self.out, self.task, self.s, self.stages = out / task, task, s, stages
         self.root = out
+        self.reality = reality_of(s.reality, s.image_size)
         self.out.mkdir(parents=True, exist_ok=True)
 
     def stage(self, name: str, compute: Any) -> dict[str, Any]:
@@ -158,8 +161,8 @@ class TaskRun:
         def record() -> dict[str, Any]:
             final = self.out / "demos"
             tmp = _fresh(final)
-            n = VARIATIONS[self.task] * self.s.demos_per_variation
-            files = drema.tasks.record(self.task, tmp, n, seed=0, size=self.s.image_size)
+            n = self.s.demos or VARIATIONS[self.task] * self.s.demos_per_variation
+            files = self.reality.record(self.task, tmp, n, seed=0, size=self.s.image_size)
             if final.exists():
                 shutil.rmtree(final)
             tmp.rename(final)
@@ -183,11 +186,14 @@ class TaskRun:
                 world.parent.mkdir(parents=True, exist_ok=True)
                 scan = self.out / "worlds" / f"{seed:06d}.scan.mcap"
                 start = time.time()
-                drema.tasks.scan(self.task, scan, seed=seed, variation=seed % VARIATIONS[self.task])
+                self.reality.scan(
+                    self.task, scan, seed=seed, variation=seed % VARIATIONS[self.task]
+                )
                 times["scan_s"] += time.time() - start
                 start = time.time()
                 tmp = _fresh(world)
-                drema.build(scan, tmp)
+                with package_path(self.reality.package_path):
+                    drema.build(scan, tmp)
                 tmp.rename(world)
                 times["build_s"] += time.time() - start
                 scan.unlink()
@@ -275,6 +281,34 @@ class TaskRun:
         files = {f for f, k in self.kinds.items() if k == kind}
         return FeatureCache.concat([c["original"], c["imagined"].episodes_of(files)])
 
+    def ceiling(self, max_keyframes: int) -> dict[str, Any]:
+        """The scripted expert on the cells' own test scenes, closed-loop in this reality: its
+        keyframes as they are, and through the heatmap policy's action coding (encode →
+        decode on the experiment's grid) — what any policy answering in those bins can reach."""
+
+        def run() -> dict[str, Any]:
+            s = self.s
+            result: dict[str, Any] = {}
+            for name, grid in (("expert", None), ("expert_coded", GRID)):
+                for placement, n in (("ood", s.ood_episodes), ("id", s.id_episodes)):
+                    successes = episodes = 0
+                    reasons: list[str] = []
+                    for seed in range(s.seeds):
+                        first = s.eval_seed + 1000 * seed
+                        policy = ExpertPolicy(self.task, first, placement, grid)
+                        r = self.reality.evaluate(
+                            policy, self.task, n, first, placement, max_keyframes, s.image_size
+                        )
+                        successes += sum(o["success"] for o in r["outcomes"])
+                        episodes += n
+                        reasons += [o["reason"] for o in r["outcomes"] if not o["success"]]
+                    result[f"{name}_{placement}"] = {
+                        "successes": successes, "episodes": episodes, "failures": reasons[:5],
+                    }  # fmt: skip
+            return result
+
+        return self.stage("ceiling", run)
+
     # -- cells --------------------------------------------------------------------------------
 
     def cell(
@@ -322,7 +356,7 @@ class TaskRun:
             if n == 0:
                 continue
             start = time.time()
-            r = drema.tasks.evaluate(
+            r = self.reality.evaluate(
                 policy_fn,
                 self.task,
                 n,
@@ -341,6 +375,27 @@ class TaskRun:
                 ],
             }
         return result
+
+
+class package_path:
+    """Within the block, ``DREMA_PACKAGE_PATH`` starts with ``roots``: where the reality's
+    robot URDF finds its ``package://`` meshes when drema builds from its scan."""
+
+    def __init__(self, roots: Any) -> None:
+        self.roots = [os.fspath(r) for r in roots]
+
+    def __enter__(self) -> None:
+        self.old = os.environ.get("DREMA_PACKAGE_PATH")
+        if self.roots:
+            os.environ["DREMA_PACKAGE_PATH"] = os.pathsep.join(
+                self.roots + ([self.old] if self.old else [])
+            )
+
+    def __exit__(self, *exc: Any) -> None:
+        if self.old is None:
+            os.environ.pop("DREMA_PACKAGE_PATH", None)
+        else:
+            os.environ["DREMA_PACKAGE_PATH"] = self.old
 
 
 def offline_errors(model: torch.nn.Module, cache: FeatureCache) -> dict[str, float] | None:
@@ -418,7 +473,7 @@ def summarise(out: Path, s: Settings, cells: CellStore, stages: CellStore) -> di
     """Pools each (task, condition, policy) over seeds: successes, episodes, Wilson interval."""
     table: dict[str, dict[str, Any]] = {}
     for key, r in cells.cells():
-        if key["task"] not in s.tasks:
+        if key["task"] not in s.tasks:  # "multi" cells: summarise_multi
             continue
         row = table.setdefault(f"{key['task']}|{key['condition']}|{key['policy']}", {
             "task": key["task"], "condition": key["condition"], "policy": key["policy"],
@@ -463,7 +518,15 @@ def summarise(out: Path, s: Settings, cells: CellStore, stages: CellStore) -> di
                     averages.setdefault(f"{policy}|{condition}", {})[placement] = sum(rates) / len(
                         rates
                     )
+    ceiling = {
+        k["task"]: {n: v for n, v in r.items() if n != "wall_s"}
+        for k, r in stages.cells()
+        if k["stage"] == "ceiling" and k["task"] in s.tasks
+    }
     summary = {
+        "reality": s.reality,
+        "multi_task": summarise_multi(s, cells),
+        "ceiling": ceiling,
         "coverage": {t: coverage(out, t) for t in s.tasks},
         "settings": s.__dict__,
         "rows": sorted(table.values(), key=lambda r: (r["policy"], r["task"], r["condition"])),
@@ -509,7 +572,7 @@ def report(summary: dict[str, Any], command: str, wall_s: float) -> str:
     the (c)/(a) ratio, stage wall times, the command and the machine."""
     s = summary["settings"]
     lines = [
-        "# Policy-learning experiment: results",
+        f"# Policy-learning experiment: results ({summary.get('reality', 'reference')} reality)",
         "",
         f"Command: `{command}`  ",
         f"Wall time: {wall_s / 60:.1f} min (this invocation; cells already done were not rerun)  ",
@@ -562,8 +625,8 @@ def report(summary: dict[str, Any], command: str, wall_s: float) -> str:
         if offline:
             lines += [
                 "",
-                "What the policy predicts for the demos' states, seen in the reference "
-                "renderer's images (reality) and in the world model's splats (its identity "
+                "What the policy predicts for the demos' states, seen in the "
+                "reality's own images and in the world model's splats (its identity "
                 "replays): mean TCP position error of the next keyframe, gripper-flag accuracy "
                 "(mean over seeds).",
                 "",
@@ -586,6 +649,62 @@ def report(summary: dict[str, Any], command: str, wall_s: float) -> str:
         q = ratio(summary["averages"], policy)
         if q is not None:
             lines += ["", f"Ratio (c)/(a), out of distribution: **{q:.2f}**"]
+        lines.append("")
+    multi = summary.get("multi_task") or {}
+    if multi:
+        lines += [
+            "## One policy for every task",
+            "",
+            "A single heatmap policy trained on every task's data at once "
+            f"({s['steps']} steps × the number of tasks), evaluated on each task.",
+            "",
+            "| condition | training samples | "
+            + " | ".join(f"{t}, OOD" for t in s["tasks"])
+            + " | average OOD | average ID |",
+            "|---|---|" + "---|" * len(s["tasks"]) + "---|---|",
+        ]
+        for condition, row in sorted(multi.items()):
+            cells_ = []
+            for t in s["tasks"]:
+                p = row["tasks"].get(t, {}).get("ood")
+                cells_.append(
+                    "–"
+                    if p is None
+                    else f"{p['successes']}/{p['episodes']} = {100 * p['rate']:.0f} % "
+                    f"[{100 * p['wilson95'][0]:.0f}, {100 * p['wilson95'][1]:.0f}]"
+                )
+            avg = row.get("average", {})
+            lines.append(
+                f"| ({condition}) {CONDITION_NAMES[condition]} | {row['samples']} | "
+                + " | ".join(cells_)
+                + " | "
+                + " | ".join(f"{100 * avg[k]:.1f} %" if k in avg else "–" for k in ("ood", "id"))
+                + " |"
+            )
+        lines.append("")
+    ceiling = summary.get("ceiling", {})
+    if ceiling:
+        lines += [
+            "## The ceiling: the scripted expert on the same test scenes",
+            "",
+            "Its own keyframes, and the same keyframes through the heatmap policy's action "
+            "coding (encode → decode): a policy answering in those bins cannot do better.",
+            "",
+            "| task | expert, OOD | expert through the coding, OOD | expert, ID "
+            "| expert through the coding, ID |",
+            "|---|---|---|---|---|",
+        ]
+        for t, c in ceiling.items():
+            cells = []
+            for k in ("expert_ood", "expert_coded_ood", "expert_id", "expert_coded_id"):
+                v = c.get(k)
+                cells.append(
+                    "–"
+                    if not v
+                    else f"{v['successes']}/{v['episodes']} = "
+                    f"{100 * v['successes'] / max(v['episodes'], 1):.0f} %"
+                )
+            lines.append(f"| {t} | " + " | ".join(cells) + " |")
         lines.append("")
     cov = {t: c for t, c in summary.get("coverage", {}).items() if c}
     if cov:
@@ -611,6 +730,8 @@ def report(summary: dict[str, Any], command: str, wall_s: float) -> str:
         detail = ", ".join(
             f"{k} {v}" for k, v in st.items() if k not in ("task", "stage", "wall_s")
         )
+        if st["stage"] == "ceiling":
+            detail = "see the ceiling table"
         lines.append(f"| {st['task']} | {st['stage']} | {st['wall_s']:.1f} s | {detail} |")
     train = [(r["policy"], t) for r in summary["rows"] for t in r["train_s"]]
     lines += [
@@ -703,14 +824,120 @@ def bar_chart(summary: dict[str, Any], path: Path) -> None:
     os.replace(tmp, path)
 
 
-def run(s: Settings, out: Path, command: str) -> dict[str, Any]:
-    """Runs (or resumes) the experiment under ``out``; returns the summary."""
+MULTI_CONDITIONS = ("a", "c")
+
+
+def multi_task_cells(s: Settings, out: Path, stages: CellStore, cells: CellStore) -> None:
+    """DreMa's multi-task row: one heatmap policy trained on every task's data at once —
+    (a) all the original demos, (c) all of them with all the imagined episodes — for
+    ``steps × tasks`` steps (each task's share of the budget stays that of its own cells), then
+    evaluated on every task as the single-task cells are. Cells keyed ``task = "multi"``."""
+    runs = {t: TaskRun(out, t, s, stages) for t in s.tasks}
+    caches: dict[str, dict[str, FeatureCache]] = {}
+    meta: dict[str, Any] = {}
+    for condition in MULTI_CONDITIONS:
+        for seed in range(s.seeds):
+            key = {"task": "multi", "condition": condition, "policy": "heatmap", "seed": seed}
+            if cells.get(**key) is not None:
+                continue
+            for t, r in runs.items():
+                if t not in caches:
+                    caches[t] = r.caches()
+                    demos = r.demos()
+                    first = KeyframeDataset(demos[:1])
+                    keys = max(len(drema.inspect(d)["keyframes"]) for d in demos)
+                    meta[t] = {
+                        "cameras": first.cameras,
+                        "joint_names": first.joint_names,
+                        "max_keyframes": keys + 2,
+                    }
+            log(f"multi-task: cell ({condition}, heatmap, seed {seed}) …")
+
+            def compute(condition: str = condition, seed: int = seed) -> dict[str, Any]:
+                data = FeatureCache.concat(
+                    [runs[t].training_set(condition, caches[t]) for t in s.tasks]
+                )
+                m0 = meta[s.tasks[0]]
+                torch.manual_seed(seed)
+                model = make_policy("heatmap", len(m0["cameras"]), len(m0["joint_names"]) + 1, GRID)
+                start = time.time()
+                steps = s.steps * len(s.tasks)
+                losses = fit(model, data, steps, s.batch_size, s.lr, seed)
+                result: dict[str, Any] = {
+                    "samples": len(data),
+                    "steps": steps,
+                    "train_s": round(time.time() - start, 2),
+                    "final_loss": sum(losses[-10:]) / len(losses[-10:]),
+                    "tasks": {},
+                }
+                for t in s.tasks:
+                    policy_fn = ModelPolicy(model, meta[t])
+                    per: dict[str, Any] = {}
+                    for placement, n in (("ood", s.ood_episodes), ("id", s.id_episodes)):
+                        first = s.eval_seed + 1000 * seed
+                        t0 = time.time()
+                        r = runs[t].reality.evaluate(
+                            policy_fn, t, n, first, placement, meta[t]["max_keyframes"],
+                            s.image_size,
+                        )  # fmt: skip
+                        per[placement] = {
+                            "successes": sum(o["success"] for o in r["outcomes"]),
+                            "episodes": n,
+                            "eval_s": round(time.time() - t0, 2),
+                        }
+                    result["tasks"][t] = per
+                return result
+
+            r = cells.run(compute, **key)
+            log(
+                f"multi-task ({condition}, seed {seed}): OOD "
+                + ", ".join(f"{t} {v['ood']['successes']}/{v['ood']['episodes']}"
+                            for t, v in r["tasks"].items())
+            )  # fmt: skip
+
+
+def summarise_multi(s: Settings, cells: CellStore) -> dict[str, Any]:
+    """The multi-task cells pooled over seeds: per condition and task, OOD and ID successes
+    with Wilson intervals, and the average over the tasks."""
+    out: dict[str, Any] = {}
+    for key, r in cells.cells():
+        if key["task"] != "multi":
+            continue
+        row = out.setdefault(key["condition"], {"seeds": [], "tasks": {}, "samples": r["samples"]})
+        row["seeds"].append(key["seed"])
+        for t, per in r["tasks"].items():
+            if t not in s.tasks:
+                continue
+            for placement, v in per.items():
+                p = (
+                    row["tasks"]
+                    .setdefault(t, {})
+                    .setdefault(placement, {"successes": 0, "episodes": 0})
+                )
+                p["successes"] += v["successes"]
+                p["episodes"] += v["episodes"]
+    for row in out.values():
+        for per in row["tasks"].values():
+            for p in per.values():
+                p["rate"] = p["successes"] / p["episodes"]
+                p["wilson95"] = list(wilson_interval(p["successes"], p["episodes"]))
+        if set(row["tasks"]) == set(s.tasks):
+            row["average"] = {
+                pl: sum(per[pl]["rate"] for per in row["tasks"].values()) / len(row["tasks"])
+                for pl in ("ood", "id")
+            }
+    return out
+
+
+def run(s: Settings, out: Path, command: str, ceiling_only: bool = False) -> dict[str, Any]:
+    """Runs (or resumes) the experiment under ``out``; returns the summary. With
+    ``ceiling_only`` only the demos and the ceiling stage are made."""
     torch.set_num_threads(s.threads)
     out.mkdir(parents=True, exist_ok=True)
     settings = out / "settings.json"
     # Tasks and threads may differ between invocations sharing a folder (tasks run in
     # parallel processes, then one invocation over all of them writes the report).
-    fixed = {k: v for k, v in s.__dict__.items() if k not in ("tasks", "threads")}
+    fixed = {k: v for k, v in s.__dict__.items() if k not in ("tasks", "threads", "multi_task")}
     text = json.dumps(fixed, indent=1, sort_keys=True)
     if settings.is_file() and settings.read_text() != text:
         raise SystemExit(
@@ -728,16 +955,21 @@ def run(s: Settings, out: Path, command: str) -> dict[str, Any]:
             for condition, policy, seed in cells_of(s, task)
             if cells.get(task=task, condition=condition, policy=policy, seed=seed) is None
         ]
-        if not plan:
+        if not plan and not (ceiling_only and s.ceiling):
             log(f"{task}: every cell is done")
             continue
+        demos = t.demos()
+        max_keyframes = max(len(drema.inspect(d)["keyframes"]) for d in demos) + 2
+        if s.ceiling:
+            t.ceiling(max_keyframes)
+        if ceiling_only:
+            continue
         caches = t.caches()
-        demos = t.demos()  # done already: the recorded files
         first = KeyframeDataset(demos[:1])
         meta = {
             "cameras": first.cameras,
             "joint_names": first.joint_names,
-            "max_keyframes": max(len(drema.inspect(d)["keyframes"]) for d in demos) + 2,
+            "max_keyframes": max_keyframes,
         }
         for condition, policy, seed in plan:
             log(f"{task}: cell ({condition}, {policy}, seed {seed}) …")
@@ -752,6 +984,8 @@ def run(s: Settings, out: Path, command: str) -> dict[str, Any]:
                 f"{task}: ({condition}, {policy}, seed {seed}): OOD "
                 f"{r['ood']['successes']}/{r['ood']['episodes']}, train {r['train_s']:.0f} s"
             )
+    if s.multi_task and len(s.tasks) > 1 and not ceiling_only:
+        multi_task_cells(s, out, stages, cells)
     wall = time.time() - start
     summary = summarise(out, s, cells, stages)
     summary["wall_s"] = wall
@@ -768,6 +1002,13 @@ def main(argv: list[str] | None = None) -> None:
     )
     p.add_argument("--tasks", default="slide_block,place_cube,pick_cup,put_in_box",
                    help="comma-separated reference tasks (default: %(default)s)")  # fmt: skip
+    p.add_argument(
+        "--reality",
+        default="reference",
+        choices=REALITIES,
+        help="where demos, scans and test episodes come from: drema's reference "
+        "suite or PyBullet (pybullet_data's Panda, TinyRenderer; default: %(default)s)",
+    )
     p.add_argument("--out", default="results", help="results folder (default: results/)")
     p.add_argument("--demos", type=int, default=1, help="demos per variation (default: 1)")
     p.add_argument("--seeds", type=int, default=2, help="training seeds per cell (default: 2)")
@@ -777,6 +1018,21 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--policies", default=None, help="comma-separated: heatmap,cnn")
     p.add_argument("--ablation-tasks", default=None, help="tasks that get the ablation")
     p.add_argument("--threads", type=int, default=2, help="torch threads (default: 2)")
+    p.add_argument(
+        "--multi-task",
+        action="store_true",
+        help="also train one heatmap policy on every task's data, (a) and (c)",
+    )
+    p.add_argument(
+        "--no-ceiling",
+        action="store_true",
+        help="skip the ceiling stage (the scripted expert on the test scenes)",
+    )
+    p.add_argument(
+        "--ceiling-only",
+        action="store_true",
+        help="record the demos and measure the ceiling only (no worlds, no cells)",
+    )
     p.add_argument(
         "--quick",
         action="store_true",
@@ -788,6 +1044,7 @@ def main(argv: list[str] | None = None) -> None:
     if unknown:
         p.error(f"unknown task {unknown[0]!r}; the tasks are {', '.join(VARIATIONS)}")
     s = quick_settings(tasks) if a.quick else Settings(tasks=tasks, seeds=a.seeds)
+    s.reality = a.reality
     s.demos_per_variation = a.demos
     if a.steps is not None:
         s.steps = a.steps
@@ -801,7 +1058,9 @@ def main(argv: list[str] | None = None) -> None:
     if a.ablation_tasks is not None:
         s.ablation_tasks = [t for t in a.ablation_tasks.split(",") if t]
     command = "python -m drema.experiment " + " ".join(argv if argv is not None else sys.argv[1:])
-    summary = run(s, Path(a.out), command)
+    s.ceiling = not a.no_ceiling
+    s.multi_task = a.multi_task
+    summary = run(s, Path(a.out), command, ceiling_only=a.ceiling_only)
     for key, v in summary["averages"].items():
         ood, idd = (100 * v.get(k, float("nan")) for k in ("ood", "id"))
         print(f"{key}: OOD {ood:.1f} %, ID {idd:.1f} %")

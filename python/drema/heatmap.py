@@ -120,15 +120,26 @@ def euler_to_quaternion(e: torch.Tensor) -> torch.Tensor:
     return torch.where(q[..., 3:4] < 0, -q, q)
 
 
+def rotation_bins(euler: torch.Tensor) -> torch.Tensor:
+    """Euler angles [..., 3] radians → bins [..., 3] in 0…71, as PerAct codes them: the nearest
+    multiple of 5° (−180° + 5°·bin), so 0°, ±90° and 180° (= −180°, bin 0) are exact."""
+    step = 2 * math.pi / ROTATION_BINS
+    return torch.remainder(torch.round((euler + math.pi) / step).long(), ROTATION_BINS)
+
+
+def bin_angles(rotation: torch.Tensor) -> torch.Tensor:
+    """Inverse of :func:`rotation_bins`: bins [..., 3] → the multiples of 5° they stand for
+    [..., 3], radians in [−π, π)."""
+    return rotation.float() * (2 * math.pi / ROTATION_BINS) - math.pi
+
+
 def encode_action(action: torch.Tensor, grid: TopDownGrid) -> dict[str, torch.Tensor]:
     """Keyframe actions [B, 9] (position, quaternion x y z w, gripper_open, ignore_collisions)
     → class targets: ``cell`` [B], ``height`` [B], ``rotation`` [B, 3] bins, ``flags`` [B, 2]."""
-    euler = quaternion_to_euler(action[:, 3:7])
-    rotation = ((euler + math.pi) / (2 * math.pi) * ROTATION_BINS).floor().long()
     return {
         "cell": grid.cell_of(action[:, :2]),
         "height": grid.height_bin(action[:, 2]),
-        "rotation": rotation.clamp(0, ROTATION_BINS - 1),
+        "rotation": rotation_bins(quaternion_to_euler(action[:, 3:7])),
         "flags": action[:, 7:9],
     }
 
@@ -140,11 +151,11 @@ def decode_action(
     flags: torch.Tensor,
     grid: TopDownGrid,
 ) -> torch.Tensor:
-    """Bins back to keyframe actions [B, 9] (bin centres; flags thresholded at 0.5)."""
+    """Bins back to keyframe actions [B, 9]: cell and height-bin centres, the rotation bins'
+    exact angles (:func:`bin_angles`); flags thresholded at 0.5."""
     xy = grid.centre_of(cell)
     z = grid.height_of(height)
-    euler = (rotation.float() + 0.5) / ROTATION_BINS * 2 * math.pi - math.pi
-    q = euler_to_quaternion(euler)
+    q = euler_to_quaternion(bin_angles(rotation))
     return torch.cat([xy, z.unsqueeze(-1), q, (flags > 0.5).float()], dim=-1)
 
 
@@ -260,6 +271,8 @@ __all__ = [
     "top_down",
     "quaternion_to_euler",
     "euler_to_quaternion",
+    "rotation_bins",
+    "bin_angles",
     "encode_action",
     "decode_action",
     "HeatmapPolicy",

@@ -145,18 +145,20 @@ def train(
     seed: int = 0,
     log_every: int = 20,
     policy: str = "cnn",
+    grid: TopDownGrid | None = None,
 ) -> list[float]:
     """Train a policy on the episodes under ``dataset`` (anything
     :class:`~drema.torch.KeyframeDataset` takes) for ``steps`` steps and save a checkpoint to
     ``out`` (when given): ``policy`` is ``cnn`` (:class:`KeyframePolicy`, the small regressor)
     or ``heatmap`` (:class:`drema.heatmap.HeatmapPolicy`). The samples are read once into a
-    :class:`~drema.features.FeatureCache` (``workers`` reader processes). Returns every step's
-    loss."""
+    :class:`~drema.features.FeatureCache` (``workers`` reader processes). ``grid``: the
+    heatmap policy's workspace (default :class:`~drema.heatmap.TopDownGrid`: x 0–0.9 m,
+    y ±0.45 m, 64 cells). Returns every step's loss."""
     if policy not in POLICIES:
         raise ValueError(f"unknown policy {policy!r}; the policies are {', '.join(POLICIES)}")
     torch.manual_seed(seed)
     data = KeyframeDataset(dataset)
-    grid = TopDownGrid()
+    grid = grid or TopDownGrid()
     cache = FeatureCache.of(data, grid, images=policy == "cnn", workers=workers)
     model = make_policy(policy, len(data.cameras), len(data.joint_names) + 1, grid)
     losses = fit(model, cache, steps, batch_size, lr, seed, log_every)
@@ -212,10 +214,24 @@ def main(argv: list[str] | None = None) -> None:
         choices=POLICIES,
         help="cnn (a small regressor) or heatmap (top-down translation heatmap; default: cnn)",
     )
-    a = p.parse_args(argv)
-    losses = train(
-        a.dataset, a.out, a.steps, a.batch_size, a.lr, a.workers, a.seed, policy=a.policy
+    p.add_argument(
+        "--workspace",
+        default="0,0.9,-0.45,0.45",
+        help="the heatmap's table area x0,x1,y0,y1 in metres, world frame (default: %(default)s)",
     )
+    p.add_argument("--cells", type=int, default=64, help="heatmap cells per side (default: 64)")
+    a = p.parse_args(argv)
+    try:
+        x0, x1, y0, y1 = (float(v) for v in a.workspace.split(","))
+    except ValueError:
+        p.error(f"--workspace {a.workspace!r}: give four numbers x0,x1,y0,y1 (metres)")
+    if not (x1 > x0 and y1 > y0 and a.cells >= 4 and a.cells % 4 == 0):
+        p.error("--workspace needs x1 > x0 and y1 > y0, --cells a multiple of 4")
+    grid = TopDownGrid(x0=x0, x1=x1, y0=y0, y1=y1, cells=a.cells)
+    losses = train(
+        a.dataset, a.out, a.steps, a.batch_size, a.lr, a.workers, a.seed, policy=a.policy,
+        grid=grid,
+    )  # fmt: skip
     last = losses[-min(10, len(losses)) :]
     print(f"trained {len(losses)} steps; final loss {sum(last) / len(last):.4f}; wrote {a.out}")
     if not all(math.isfinite(v) for v in losses):

@@ -60,6 +60,18 @@ def dump_with_drema(path: Path) -> dict:
     return json.loads(run.stdout)
 
 
+@pytest.fixture(scope="session", autouse=True)
+def drema_cli_binary():
+    """The drema-cli of this workspace (a debug build, as `drema_cli` runs it) for the Python
+    code that calls it (the PyBullet reality's ROS 2 imports): built once, named in
+    DREMA_CLI."""
+    run = cargo("build", "-q", "-p", "drema-cli")
+    assert run.returncode == 0, run.stderr
+    target = Path(os.environ.get("CARGO_TARGET_DIR", ROOT / "target"))
+    os.environ["DREMA_CLI"] = str(target / "debug" / "drema-cli")
+    yield
+
+
 def drema_cli(*args: str) -> subprocess.CompletedProcess:
     return cargo("run", "-q", "-p", "drema-cli", "--", *args)
 

@@ -66,3 +66,40 @@ def test_the_quick_experiment_runs_the_whole_pipeline_and_resumes_cell_by_cell(t
     # Other settings in the same folder are refused, not mixed in.
     other = run(out, "--seeds", "3", "--steps", "7")
     assert other.returncode != 0 and "other settings" in other.stderr
+
+
+def test_the_quick_experiment_runs_with_pybullet_as_reality(tmp_path):
+    """`--reality pybullet`: demos and the scan recorded in PyBullet as ROS 2 bags and
+    imported, the world built from them alone, the cells evaluated closed-loop in PyBullet;
+    the expert's ceiling measured on the same test scenes."""
+    out = tmp_path / "results"
+    run = subprocess.run(
+        [sys.executable, "-m", "drema.experiment", "--quick", "--reality", "pybullet",
+         "--tasks", "place_cube", "--out", str(out)],
+        capture_output=True, text=True, timeout=900,
+    )  # fmt: skip
+    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
+    summary = json.loads((out / "results.json").read_text())
+    assert summary["reality"] == "pybullet"
+    assert {(r["policy"], r["condition"]) for r in summary["rows"]} >= {
+        ("heatmap", c) for c in "abcd"
+    }
+    # The scripted expert solves PyBullet's test scenes, also through the action coding
+    # (measured: every one of 8 per task and placement).
+    ceiling = summary["ceiling"]["place_cube"]
+    for k in ("expert_ood", "expert_coded_ood", "expert_id", "expert_coded_id"):
+        assert ceiling[k]["successes"] == ceiling[k]["episodes"] > 0, (k, ceiling[k])
+    # The world drema built from PyBullet's scan holds the task's objects where PyBullet put
+    # them (its cubes within 4 mm; measured 2-3 mm: the fitted table and closed bottoms).
+    import drema.tasks
+
+    manifest = json.loads((out / "place_cube/worlds/000000/world.json").read_text())
+    assert manifest["robot"]["description"]["name"] == "Franka Panda (pybullet_data)"
+    found = {o["name"]: o["pose"]["position"] for o in manifest["objects"]}
+    inst = drema.tasks.instance("place_cube", 0, 0, "id")
+    for o in inst["objects"]:
+        assert o["name"] in found, (o["name"], sorted(found))
+        if o["name"].endswith("_cube"):
+            err = sum((a - b) ** 2 for a, b in zip(found[o["name"]], o["pose"][:3, 3])) ** 0.5
+            assert err < 0.004, (o["name"], err)
+    assert "(pybullet reality)" in (out / "report.md").read_text()

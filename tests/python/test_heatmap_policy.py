@@ -56,6 +56,40 @@ def test_actions_come_back_within_their_bins():
     assert torch.equal(back[:, 7:], flags)
 
 
+def test_the_rotations_experts_use_come_back_exactly():
+    """PerAct's coding: the nearest multiple of 5°, decoded as that multiple. A top-down grasp
+    (roll 180°) with a yaw of 0° or ±90°, and an upright or sideways hand, are exact; the old
+    bin-centre coding tilted every top-down keyframe by about 3.5°."""
+    from drema.heatmap import bin_angles, rotation_bins
+
+    grid = TopDownGrid()
+    d = math.radians
+    angles = [0.0, 90.0, -90.0, 180.0, -180.0]
+    euler = torch.tensor(
+        [[d(r), d(p), d(y)] for r in angles for p in (0.0, 90.0 - 1e-4) for y in angles]
+    )
+    bins = rotation_bins(euler)
+    assert ((bins >= 0) & (bins < 72)).all()
+    # 180° and −180° are one angle and one bin (bin 0 = −180°).
+    assert rotation_bins(torch.tensor([d(180.0)])).item() == 0
+    assert rotation_bins(torch.tensor([d(-180.0)])).item() == 0
+    assert rotation_bins(torch.tensor([0.0])).item() == 36
+    back = bin_angles(bins)
+    wrapped = torch.remainder(back - euler + math.pi, 2 * math.pi) - math.pi
+    assert wrapped.abs().max() < 1e-3, wrapped.abs().max()
+    # Whole keyframes: TCP pointing down, yawed by 0°, ±90°, 180°; rotation error ~0.
+    q = euler_to_quaternion(torch.tensor([[math.pi, 0.0, d(y)] for y in angles]))
+    action = torch.cat([torch.full((5, 3), 0.3), q, torch.ones(5, 2)], dim=1)
+    t = encode_action(action, grid)
+    out = decode_action(t["cell"], t["height"], t["rotation"], t["flags"], grid)
+    dot = (out[:, 3:7] * q).sum(1).abs().clamp(max=1)
+    assert (2 * torch.acos(dot)).max() < 1e-3, torch.rad2deg(2 * torch.acos(dot))
+    # Any angle is within half a bin (2.5°) of its code.
+    e = torch.rand(1000, 3) * 2 * math.pi - math.pi
+    err = torch.remainder(bin_angles(rotation_bins(e)) - e + math.pi, 2 * math.pi) - math.pi
+    assert err.abs().max() <= d(2.5) + 1e-6
+
+
 def test_the_grid_keeps_the_highest_point_of_each_cell_and_its_colour():
     grid = TopDownGrid(cells=8)
     # One camera, three points: two in one cell (the higher is red), one elsewhere.

@@ -591,6 +591,188 @@ fn tasks_scan(py: Python<'_>, task: &str, out: PathBuf, seed: u64, variation: u3
     })
 }
 
+fn placement_of(placement: &str) -> PyResult<drema_tasks::tasks::Placement> {
+    placement
+        .parse()
+        .map_err(|e: String| DremaError::new_err(e))
+}
+
+/// A shape as a dict: `kind` (`cuboid`, `sphere`, `cylinder`, `capsule`, `mesh`, `compound`)
+/// and its sizes in metres (half extents, radius, half height along z; a mesh's vertices and
+/// triangles; a compound's `parts`, each a `pose` (4×4 in the object frame) and a `shape`).
+fn shape_dict<'py>(
+    py: Python<'py>,
+    shape: &drema_sim::physics::Shape,
+) -> PyResult<Bound<'py, PyDict>> {
+    use drema_sim::physics::Shape;
+    let d = PyDict::new(py);
+    match shape {
+        Shape::Cuboid { half_extents } => {
+            d.set_item("kind", "cuboid")?;
+            d.set_item("half_extents", half_extents.to_vec())?;
+        }
+        Shape::Sphere { radius } => {
+            d.set_item("kind", "sphere")?;
+            d.set_item("radius", radius)?;
+        }
+        Shape::Cylinder {
+            radius,
+            half_height,
+        } => {
+            d.set_item("kind", "cylinder")?;
+            d.set_item("radius", radius)?;
+            d.set_item("half_height", half_height)?;
+        }
+        Shape::Capsule {
+            radius,
+            half_height,
+        } => {
+            d.set_item("kind", "capsule")?;
+            d.set_item("radius", radius)?;
+            d.set_item("half_height", half_height)?;
+        }
+        Shape::Mesh {
+            vertices,
+            triangles,
+        } => {
+            d.set_item("kind", "mesh")?;
+            d.set_item(
+                "vertices",
+                vertices.iter().map(|v| v.to_vec()).collect::<Vec<_>>(),
+            )?;
+            d.set_item(
+                "triangles",
+                triangles.iter().map(|t| t.to_vec()).collect::<Vec<_>>(),
+            )?;
+        }
+        Shape::Compound(parts) => {
+            d.set_item("kind", "compound")?;
+            let list = PyList::empty(py);
+            for (pose, part) in parts {
+                let p = PyDict::new(py);
+                p.set_item("pose", array(py, matrix(pose), &[4, 4])?)?;
+                p.set_item("shape", shape_dict(py, part)?)?;
+                list.append(p)?;
+            }
+            d.set_item("parts", list)?;
+        }
+    }
+    Ok(d)
+}
+
+/// One instance of `task` (its `variation`, sampled with `seed` from `placement`, `id` or
+/// `ood`) as a dict, for laying the task out in another simulator: `instruction`, `variation`,
+/// `objects` (label order; each `name`, `label`, `color` [r, g, b], `pose` 4×4 world, `shape`,
+/// `mass_kg` (or `density` kg/m³), `friction`, `restitution`, `fixed`, `collidable`),
+/// `expert` (the scripted expert's keyframes: `t_world_tcp` 4×4, `gripper_open`,
+/// `ignore_collisions`) and `success` (the success condition as JSON).
+#[pyfunction]
+#[pyo3(signature = (task, variation, seed, placement = "id"))]
+fn tasks_instance<'py>(
+    py: Python<'py>,
+    task: &str,
+    variation: u32,
+    seed: u64,
+    placement: &str,
+) -> PyResult<Bound<'py, PyDict>> {
+    use drema_sim::physics::MassSpec;
+    let instance = task_of(task)?.instance(variation, seed, placement_of(placement)?);
+    let d = PyDict::new(py);
+    d.set_item("task", task)?;
+    d.set_item("variation", instance.variation)?;
+    d.set_item("seed", instance.seed)?;
+    d.set_item("instruction", &instance.instruction)?;
+    let objects = PyList::empty(py);
+    for o in &instance.objects {
+        let od = PyDict::new(py);
+        od.set_item("name", &o.spec.name)?;
+        od.set_item("label", o.label)?;
+        od.set_item("color", o.color.to_vec())?;
+        od.set_item("pose", array(py, matrix(&o.spec.pose), &[4, 4])?)?;
+        od.set_item("shape", shape_dict(py, &o.spec.shape)?)?;
+        match o.spec.mass {
+            MassSpec::Kilograms(kg) => od.set_item("mass_kg", kg)?,
+            MassSpec::Density(rho) => od.set_item("density", rho)?,
+        }
+        od.set_item("friction", o.spec.friction)?;
+        od.set_item("restitution", o.spec.restitution)?;
+        od.set_item("fixed", o.spec.fixed)?;
+        od.set_item("collidable", o.spec.collidable)?;
+        objects.append(od)?;
+    }
+    d.set_item("objects", objects)?;
+    let expert = PyList::empty(py);
+    for k in &instance.expert {
+        let kd = PyDict::new(py);
+        kd.set_item("t_world_tcp", array(py, matrix(&k.t_world_tcp), &[4, 4])?)?;
+        kd.set_item("gripper_open", k.gripper_open)?;
+        kd.set_item("ignore_collisions", k.ignore_collisions)?;
+        expert.append(kd)?;
+    }
+    d.set_item("expert", expert)?;
+    d.set_item(
+        "success",
+        serde_json::to_string(&instance.success).map_err(|e| DremaError::new_err(e.to_string()))?,
+    )?;
+    Ok(d)
+}
+
+/// Checks the success condition of the instance of `task` (`variation`, `seed`, `placement`)
+/// on object poses measured elsewhere (`poses`: name → 4×4 world pose). Returns None when it
+/// holds and the reason when it does not.
+#[pyfunction]
+#[pyo3(signature = (task, variation, seed, placement, poses))]
+fn tasks_check(
+    task: &str,
+    variation: u32,
+    seed: u64,
+    placement: &str,
+    poses: BTreeMap<String, PyReadonlyArray2<'_, f64>>,
+) -> PyResult<Option<String>> {
+    let instance = task_of(task)?.instance(variation, seed, placement_of(placement)?);
+    let mut states = drema_core::episode::ObjectStates::new();
+    for (name, m) in poses {
+        states.insert(name, pose_of(m.as_slice()?)?);
+    }
+    Ok(instance.success.check(&states).err())
+}
+
+/// The policy camera rig at `size` × `size` pixels: a list of dicts, fixed cameras first, each
+/// `name`, `width`, `height`, `fov_y` (radians), `intrinsics` (fx, fy, cx, cy; pixel centres
+/// at integers) and either `t_world_camera` (4×4, OpenCV optical frame) or, for the wrist
+/// camera, `t_hand_camera` (4×4 in the robot's wrist link).
+#[pyfunction]
+#[pyo3(signature = (size = 128))]
+fn tasks_rig(py: Python<'_>, size: u32) -> PyResult<Bound<'_, PyList>> {
+    let rig = drema_sim::rig::CameraRig {
+        width: size,
+        height: size,
+        ..Default::default()
+    };
+    let out = PyList::empty(py);
+    let camera = |name: &str, fov: f64| -> PyResult<Bound<'_, PyDict>> {
+        let d = PyDict::new(py);
+        let k = PinholeIntrinsics::from_vertical_fov(fov, size, size);
+        d.set_item("name", name)?;
+        d.set_item("width", size)?;
+        d.set_item("height", size)?;
+        d.set_item("fov_y", fov)?;
+        d.set_item("intrinsics", vec![k.fx, k.fy, k.cx, k.cy])?;
+        Ok(d)
+    };
+    for (name, pose, fov) in &rig.fixed {
+        let d = camera(name, *fov)?;
+        d.set_item("t_world_camera", array(py, matrix(pose), &[4, 4])?)?;
+        out.append(d)?;
+    }
+    if let Some((pose, fov)) = &rig.wrist {
+        let d = camera("wrist", *fov)?;
+        d.set_item("t_hand_camera", array(py, matrix(pose), &[4, 4])?)?;
+        out.append(d)?;
+    }
+    Ok(out)
+}
+
 /// A Python callable as a drema policy.
 struct PyPolicy {
     callable: Py<PyAny>,
@@ -663,9 +845,7 @@ fn tasks_evaluate(
     size: u32,
 ) -> PyResult<String> {
     let task = task_of(task)?;
-    let placement: drema_tasks::tasks::Placement = placement
-        .parse()
-        .map_err(|e: String| DremaError::new_err(e))?;
+    let placement = placement_of(placement)?;
     let mut wrapped = PyPolicy {
         callable: policy,
         error: None,
@@ -706,5 +886,8 @@ fn _drema(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(tasks_record, m)?)?;
     m.add_function(wrap_pyfunction!(tasks_scan, m)?)?;
     m.add_function(wrap_pyfunction!(tasks_evaluate, m)?)?;
+    m.add_function(wrap_pyfunction!(tasks_instance, m)?)?;
+    m.add_function(wrap_pyfunction!(tasks_check, m)?)?;
+    m.add_function(wrap_pyfunction!(tasks_rig, m)?)?;
     Ok(())
 }

@@ -39,6 +39,10 @@ pub fn prepare_demo(
     if demo.metadata.kind == EpisodeKind::Scan {
         return Err(bad("this is a scan, not a demonstration".into()));
     }
+    let mut demo = demo;
+    if let Some(robot) = &world.robot {
+        fill_link_poses(&mut demo, &robot.model, &robot.base);
+    }
     let cameras = policy_cameras(&demo);
     if options.render && cameras.is_empty() {
         return Err(bad("the demo has no camera observations to imitate".into()));

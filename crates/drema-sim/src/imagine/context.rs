@@ -101,6 +101,24 @@ pub fn policy_cameras(demo: &Episode) -> Vec<PolicyCamera> {
     out
 }
 
+/// Fills in `T_world_link` for the demo's steps that recorded joint states but no link poses
+/// (a ROS 2 bag's `/joint_states` without `/tf` of every link, as `import ros2` makes them):
+/// forward kinematics of `model` with its base at `t_world_base`. Without them a camera that
+/// moves with the hand could not be attached to its link and would be left out.
+pub fn fill_link_poses(demo: &mut Episode, model: &crate::robot::RobotModel, t_world_base: &Pose) {
+    for step in demo
+        .steps
+        .iter_mut()
+        .filter(|s| s.links.is_empty() && !s.joints.names.is_empty())
+    {
+        step.links = model
+            .link_poses_for(&step.joints)
+            .into_iter()
+            .map(|(name, pose)| (name, t_world_base * pose))
+            .collect();
+    }
+}
+
 /// What rendering an imagined episode needs besides the world: its (transformed, augmented)
 /// background, distractors and the snapshots to render.
 pub(super) struct Scenery {
@@ -130,4 +148,65 @@ pub(super) struct Outcome {
 pub(super) struct Distractor {
     pub(super) spec: ObjectSpec,
     pub(super) gaussians: GaussianCloud,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use drema_core::camera::PinholeIntrinsics;
+    use drema_core::episode::{CameraObservation, EpisodeMetadata, Step};
+
+    /// A demo as `import ros2` writes one: joint states only (no link poses) and a wrist
+    /// camera on the hand. With the link poses filled in by FK, the wrist camera is attached
+    /// to `panda_hand` at its hand–eye transform; without them it would be dropped.
+    #[test]
+    fn a_demo_without_link_poses_keeps_its_wrist_camera() {
+        let model = crate::robot::RobotModel::panda();
+        let base = Pose::translation(0.1, -0.2, 0.0);
+        let t_hand_camera = Pose::translation(0.06, 0.0, 0.03);
+        let mut demo = Episode::new(EpisodeMetadata::new("slide_block", "a test", 0));
+        let mut q = JointState::from_positions(model.arm_joint_names(), model.rest());
+        for i in 0..3u64 {
+            q.positions[0] = 0.2 * i as f64;
+            demo.steps.push(Step {
+                time_ns: i * 1_000_000_000,
+                joints: q.clone(),
+                links: BTreeMap::new(),
+                objects: ObjectStates::new(),
+            });
+            let hand = model
+                .link_poses_for(&q)
+                .into_iter()
+                .find(|(n, _)| n == "panda_hand")
+                .unwrap()
+                .1;
+            demo.observations
+                .entry("wrist".into())
+                .or_default()
+                .push(CameraObservation {
+                    time_ns: i * 1_000_000_000,
+                    camera: CameraFrame {
+                        name: "wrist".into(),
+                        t_world_camera: base * hand * t_hand_camera,
+                        intrinsics: PinholeIntrinsics::new(50.0, 50.0, 32.0, 32.0),
+                        width: 64,
+                        height: 64,
+                    },
+                    rgb: None,
+                    depth: None,
+                    mask: None,
+                });
+        }
+        assert!(
+            policy_cameras(&demo).is_empty(),
+            "no links: the camera is dropped"
+        );
+        fill_link_poses(&mut demo, &model, &base);
+        let cameras = policy_cameras(&demo);
+        assert_eq!(cameras.len(), 1);
+        let (link, t) = cameras[0].attached.clone().expect("attached to a link");
+        assert_eq!(link, "panda_hand");
+        assert!((t.translation.vector - t_hand_camera.translation.vector).norm() < 1e-9);
+        assert!(t.rotation.angle() < 1e-9);
+    }
 }
