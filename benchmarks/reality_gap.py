@@ -27,10 +27,9 @@ import json
 import math
 from pathlib import Path
 
-import numpy as np
-
 import drema
 import drema.tasks
+import numpy as np
 from drema.pybullet_reality import ARM, FINGERS, PyBulletReality, Scene
 from drema.tasks import VARIATIONS
 
@@ -103,7 +102,7 @@ def rendering_gap(task: str, task_dir: Path) -> dict:
         ep = drema.read_episode(folder / r["file"])
         scene = Scene(inst)
         try:
-            for cam_name, cam in ep.cameras.items():
+            for cam in ep.cameras.values():
                 for i in range(len(cam.rgb)):
                     t = cam.time_ns[i]
                     step = int(np.argmin(np.abs(ep.step_time_ns.astype(np.int64) - int(t))))
@@ -199,8 +198,10 @@ def main() -> None:
         }
         print(task, json.dumps(out[task]), flush=True)
     (root / "gap.json").write_text(json.dumps(out, indent=1))
-    print("\n| task | frames | PSNR | object IoU | robot IoU | depth, median | "
-          "imagined episodes that succeed in PyBullet |")
+    print(
+        "\n| task | frames | PSNR | object IoU | robot IoU | depth, median | "
+        "imagined episodes that succeed in PyBullet |"
+    )
     print("|---|---|---|---|---|---|---|")
     for task, g in out.items():
         r, ph = g["rendering"], g["physics"]
