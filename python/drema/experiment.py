@@ -25,12 +25,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import platform
 import shutil
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import MISSING, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -91,6 +92,11 @@ class Settings:
     grid: bool = True
     replays: int = 12
     steps: int = 600
+    # The training rule: with epochs > 0 a cell trains max(steps, epochs × samples / batch)
+    # steps, at most max_steps (the same rule for every condition; a fixed step count gives the
+    # larger datasets fewer passes). 0: `steps` for every cell.
+    epochs: float = 0.0
+    max_steps: int = 4000
     batch_size: int = 16
     lr: float = 2e-3
     ood_episodes: int = 25
@@ -319,9 +325,11 @@ class TaskRun:
         torch.manual_seed(seed)
         model = make_policy(policy, len(meta["cameras"]), len(meta["joint_names"]) + 1, GRID)
         start = time.time()
-        losses = fit(model, data, s.steps, s.batch_size, s.lr, seed)
+        steps = training_steps(s, len(data))
+        losses = fit(model, data, steps, s.batch_size, s.lr, seed)
         train_s = time.time() - start
         result: dict[str, Any] = {
+            "steps": steps,
             "samples": len(data),
             "episodes": len(data.files),
             "train_s": round(train_s, 2),
@@ -396,6 +404,13 @@ class package_path:
             os.environ.pop("DREMA_PACKAGE_PATH", None)
         else:
             os.environ["DREMA_PACKAGE_PATH"] = self.old
+
+
+def training_steps(s: Settings, samples: int) -> int:
+    """Steps for a training set of ``samples`` under the settings' rule."""
+    if s.epochs <= 0:
+        return s.steps
+    return min(s.max_steps, max(s.steps, math.ceil(s.epochs * samples / s.batch_size)))
 
 
 def offline_errors(model: torch.nn.Module, cache: FeatureCache) -> dict[str, float] | None:
@@ -580,8 +595,13 @@ def report(summary: dict[str, Any], command: str, wall_s: float) -> str:
         "Machine: {platform}, {cpus} CPUs, Python {python}, torch {torch} "
         "({torch_threads} threads)".format(**summary["machine"]),
         "",
-        f"Per cell: {s['steps']} training steps of {s['batch_size']}; "
-        f"{s['ood_episodes']} out-of-distribution and {s['id_episodes']} in-distribution test "
+        (
+            f"Per cell: max({s['steps']}, {s['epochs']:g} epochs) training steps of "
+            f"{s['batch_size']} (at most {s['max_steps']}); "
+            if s.get("epochs", 0) > 0
+            else f"Per cell: {s['steps']} training steps of {s['batch_size']}; "
+        )
+        + f"{s['ood_episodes']} out-of-distribution and {s['id_episodes']} in-distribution test "
         f"episodes per training seed, {s['seeds']} seeds (pooled below: "
         f"{s['ood_episodes'] * s['seeds']} and {s['id_episodes'] * s['seeds']} episodes).",
         "",
@@ -815,7 +835,7 @@ def bar_chart(summary: dict[str, Any], path: Path) -> None:
         ax.set_xticks(range(len(tasks)), tasks)
         ax.set_ylim(0, 1)
         ax.set_ylabel("success, out of distribution")
-        ax.set_title(f"{policy} policy")
+        ax.set_title(f"{policy} policy, {summary.get('reality', 'reference')} reality")
         ax.legend(fontsize=7, loc="upper left", ncol=2)
     fig.tight_layout()
     tmp = path.with_name(path.name + ".tmp.png")
@@ -861,7 +881,7 @@ def multi_task_cells(s: Settings, out: Path, stages: CellStore, cells: CellStore
                 torch.manual_seed(seed)
                 model = make_policy("heatmap", len(m0["cameras"]), len(m0["joint_names"]) + 1, GRID)
                 start = time.time()
-                steps = s.steps * len(s.tasks)
+                steps = training_steps(s, len(data)) if s.epochs > 0 else s.steps * len(s.tasks)
                 losses = fit(model, data, steps, s.batch_size, s.lr, seed)
                 result: dict[str, Any] = {
                     "samples": len(data),
@@ -939,7 +959,10 @@ def run(s: Settings, out: Path, command: str, ceiling_only: bool = False) -> dic
     # parallel processes, then one invocation over all of them writes the report).
     fixed = {k: v for k, v in s.__dict__.items() if k not in ("tasks", "threads", "multi_task")}
     text = json.dumps(fixed, indent=1, sort_keys=True)
-    if settings.is_file() and settings.read_text() != text:
+    # A folder written before a setting existed holds that setting's default.
+    defaults = {f.name: f.default for f in fields(Settings) if f.default is not MISSING}
+    stored = json.loads(settings.read_text()) if settings.is_file() else None
+    if stored is not None and {**defaults, **stored} != {**defaults, **json.loads(text)}:
         raise SystemExit(
             f"{settings}: this folder holds an experiment with other settings; "
             "resume it with the same arguments or choose another --out"
@@ -1013,6 +1036,14 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--demos", type=int, default=1, help="demos per variation (default: 1)")
     p.add_argument("--seeds", type=int, default=2, help="training seeds per cell (default: 2)")
     p.add_argument("--steps", type=int, default=None, help="training steps per cell")
+    p.add_argument(
+        "--epochs",
+        type=float,
+        default=None,
+        help="train max(steps, EPOCHS × samples / batch) steps per cell, at most "
+        "--max-steps (default: a fixed --steps for every cell)",
+    )
+    p.add_argument("--max-steps", type=int, default=None, help="the cap of --epochs (4000)")
     p.add_argument("--ood-episodes", type=int, default=None, help="OOD test episodes per seed")
     p.add_argument("--id-episodes", type=int, default=None, help="ID test episodes per seed")
     p.add_argument("--policies", default=None, help="comma-separated: heatmap,cnn")
@@ -1048,6 +1079,10 @@ def main(argv: list[str] | None = None) -> None:
     s.demos_per_variation = a.demos
     if a.steps is not None:
         s.steps = a.steps
+    if a.epochs is not None:
+        s.epochs = a.epochs
+    if a.max_steps is not None:
+        s.max_steps = a.max_steps
     if a.ood_episodes is not None:
         s.ood_episodes = a.ood_episodes
     if a.id_episodes is not None:
