@@ -103,3 +103,13 @@ def test_the_quick_experiment_runs_with_pybullet_as_reality(tmp_path):
             err = sum((a - b) ** 2 for a, b in zip(found[o["name"]], o["pose"][:3, 3])) ** 0.5
             assert err < 0.004, (o["name"], err)
     assert "(pybullet reality)" in (out / "report.md").read_text()
+
+
+def test_the_training_rule_gives_every_condition_the_same_passes_within_its_bounds():
+    from drema.experiment import Settings, training_steps
+
+    fixed = Settings(tasks=["slide_block"])
+    assert [training_steps(fixed, n) for n in (16, 708, 10_000)] == [600, 600, 600]
+    rule = Settings(tasks=["slide_block"], epochs=30, steps=600, max_steps=4000)
+    # (a)'s 16 samples get the floor; (c)'s 708 get 30 passes; a huge set is capped.
+    assert [training_steps(rule, n) for n in (16, 708, 10_000)] == [600, 1328, 4000]

@@ -204,9 +204,19 @@ mod tests {
         fill_link_poses(&mut demo, &model, &base);
         let cameras = policy_cameras(&demo);
         assert_eq!(cameras.len(), 1);
-        let (link, t) = cameras[0].attached.clone().expect("attached to a link");
-        assert_eq!(link, "panda_hand");
-        assert!((t.translation.vector - t_hand_camera.translation.vector).norm() < 1e-9);
-        assert!(t.rotation.angle() < 1e-9);
+        let (link, _) = cameras[0].attached.clone().expect("attached to a link");
+        // The hand or a link rigidly fixed to it (panda_link8): either explains the motion.
+        assert!(link == "panda_hand" || link == "panda_link8", "{link}");
+        // At a posture the demo never had, the camera rides on the hand.
+        q.positions[3] -= 0.3;
+        let links: BTreeMap<String, Pose> = model
+            .link_poses_for(&q)
+            .into_iter()
+            .map(|(n, p)| (n, base * p))
+            .collect();
+        let at = cameras[0].at(&links).expect("its link is there");
+        let expected = links["panda_hand"] * t_hand_camera;
+        assert!((at.t_world_camera.translation.vector - expected.translation.vector).norm() < 1e-9);
+        assert!(at.t_world_camera.rotation.angle_to(&expected.rotation) < 1e-9);
     }
 }
