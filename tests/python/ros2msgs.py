@@ -16,6 +16,7 @@ from drema.ros2bag import (  # noqa: F401  (re-exported for the tests)
     write_rgbd,
 )
 from drema.ros2bag import matrix as _matrix
+from drema.ros2bag import quat as _quat  # noqa: F401  (re-exported for the tests)
 from drema.ros2bag import tf as _tf
 
 
