@@ -177,6 +177,20 @@ class TaskRun:
         self.stage("record demos", record)
         return sorted((self.out / "demos").glob("*.mcap"))
 
+    def max_keyframes(self) -> int:
+        """The evaluation's keyframe budget: the longest demo's keyframes and 2 more."""
+        return max(len(drema.inspect(d)["keyframes"]) for d in self.demos()) + 2
+
+    def meta(self) -> dict[str, Any]:
+        """What a policy of this task needs besides its weights: the demos' cameras and joint
+        names, and the keyframe budget."""
+        first = KeyframeDataset(self.demos()[:1])
+        return {
+            "cameras": first.cameras,
+            "joint_names": first.joint_names,
+            "max_keyframes": self.max_keyframes(),
+        }
+
     @staticmethod
     def demo_seed(demo: Path) -> int:
         return int(demo.stem.rsplit("_", 1)[1])
@@ -863,14 +877,7 @@ def multi_task_cells(s: Settings, out: Path, stages: CellStore, cells: CellStore
             for t, r in runs.items():
                 if t not in caches:
                     caches[t] = r.caches()
-                    demos = r.demos()
-                    first = KeyframeDataset(demos[:1])
-                    keys = max(len(drema.inspect(d)["keyframes"]) for d in demos)
-                    meta[t] = {
-                        "cameras": first.cameras,
-                        "joint_names": first.joint_names,
-                        "max_keyframes": keys + 2,
-                    }
+                    meta[t] = r.meta()
             log(f"multi-task: cell ({condition}, heatmap, seed {seed}) …")
 
             def compute(condition: str = condition, seed: int = seed) -> dict[str, Any]:
@@ -981,19 +988,12 @@ def run(s: Settings, out: Path, command: str, ceiling_only: bool = False) -> dic
         if not plan and not (ceiling_only and s.ceiling):
             log(f"{task}: every cell is done")
             continue
-        demos = t.demos()
-        max_keyframes = max(len(drema.inspect(d)["keyframes"]) for d in demos) + 2
         if s.ceiling:
-            t.ceiling(max_keyframes)
+            t.ceiling(t.max_keyframes())
         if ceiling_only:
             continue
         caches = t.caches()
-        first = KeyframeDataset(demos[:1])
-        meta = {
-            "cameras": first.cameras,
-            "joint_names": first.joint_names,
-            "max_keyframes": max_keyframes,
-        }
+        meta = t.meta()
         for condition, policy, seed in plan:
             log(f"{task}: cell ({condition}, {policy}, seed {seed}) …")
             r = cells.run(
