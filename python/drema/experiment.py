@@ -41,7 +41,7 @@ import drema
 import drema.tasks
 from drema.eval import ModelPolicy
 from drema.features import FeatureCache
-from drema.heatmap import HeatmapPolicy, TopDownGrid
+from drema.heatmap import Augmentation, HeatmapPolicy, TopDownGrid
 from drema.reality import REALITIES, ExpertPolicy, reality_of
 from drema.results import CellStore, wilson_interval
 from drema.tasks import VARIATIONS
@@ -97,6 +97,11 @@ class Settings:
     # larger datasets fewer passes). 0: `steps` for every cell.
     epochs: float = 0.0
     max_steps: int = 4000
+    # PerAct's training-time augmentation (drema.heatmap.Augmentation) for the heatmap policy,
+    # every condition alike: yaw in ±augment_yaw degrees about the grid centre, shift in
+    # ±augment_shift metres. 0 and 0: none (the runs before 2026-12-24 evening).
+    augment_yaw: float = 0.0
+    augment_shift: float = 0.0
     batch_size: int = 16
     lr: float = 2e-3
     ood_episodes: int = 25
@@ -123,6 +128,8 @@ def quick_settings(tasks: list[str]) -> Settings:
         grid=False,
         replays=2,
         steps=6,
+        augment_yaw=180.0,
+        augment_shift=0.1,
         ood_episodes=2,
         id_episodes=1,
         image_size=64,
@@ -340,7 +347,7 @@ class TaskRun:
         model = make_policy(policy, len(meta["cameras"]), len(meta["joint_names"]) + 1, GRID)
         start = time.time()
         steps = training_steps(s, len(data))
-        losses = fit(model, data, steps, s.batch_size, s.lr, seed)
+        losses = fit(model, data, steps, s.batch_size, s.lr, seed, augmentation=augmentation(s))
         train_s = time.time() - start
         result: dict[str, Any] = {
             "steps": steps,
@@ -418,6 +425,11 @@ class package_path:
             os.environ.pop("DREMA_PACKAGE_PATH", None)
         else:
             os.environ["DREMA_PACKAGE_PATH"] = self.old
+
+
+def augmentation(s: Settings) -> Augmentation:
+    """The settings' training-time augmentation of the heatmap policy."""
+    return Augmentation(s.augment_yaw, s.augment_shift)
 
 
 def training_steps(s: Settings, samples: int) -> int:
@@ -614,6 +626,12 @@ def report(summary: dict[str, Any], command: str, wall_s: float) -> str:
             f"{s['batch_size']} (at most {s['max_steps']}); "
             if s.get("epochs", 0) > 0
             else f"Per cell: {s['steps']} training steps of {s['batch_size']}; "
+        )
+        + (
+            f"heatmap samples augmented by a yaw in ±{s['augment_yaw']:g}° and a shift in "
+            f"±{s['augment_shift']:g} m each time they are drawn; "
+            if s.get("augment_yaw", 0) > 0 or s.get("augment_shift", 0) > 0
+            else ""
         )
         + f"{s['ood_episodes']} out-of-distribution and {s['id_episodes']} in-distribution test "
         f"episodes per training seed, {s['seeds']} seeds (pooled below: "
@@ -889,7 +907,9 @@ def multi_task_cells(s: Settings, out: Path, stages: CellStore, cells: CellStore
                 model = make_policy("heatmap", len(m0["cameras"]), len(m0["joint_names"]) + 1, GRID)
                 start = time.time()
                 steps = training_steps(s, len(data)) if s.epochs > 0 else s.steps * len(s.tasks)
-                losses = fit(model, data, steps, s.batch_size, s.lr, seed)
+                losses = fit(
+                    model, data, steps, s.batch_size, s.lr, seed, augmentation=augmentation(s)
+                )
                 result: dict[str, Any] = {
                     "samples": len(data),
                     "steps": steps,
@@ -1044,6 +1064,19 @@ def main(argv: list[str] | None = None) -> None:
         "--max-steps (default: a fixed --steps for every cell)",
     )
     p.add_argument("--max-steps", type=int, default=None, help="the cap of --epochs (4000)")
+    p.add_argument(
+        "--augment-yaw",
+        type=float,
+        default=None,
+        help="heatmap policy, every condition: turn each drawn training sample by a yaw in "
+        "±DEG about the grid centre (PerAct's augmentation; default: 0, none)",
+    )
+    p.add_argument(
+        "--augment-shift",
+        type=float,
+        default=None,
+        help="and shift it by up to ±M metres in x and y (default: 0)",
+    )
     p.add_argument("--ood-episodes", type=int, default=None, help="OOD test episodes per seed")
     p.add_argument("--id-episodes", type=int, default=None, help="ID test episodes per seed")
     p.add_argument("--policies", default=None, help="comma-separated: heatmap,cnn")
@@ -1083,6 +1116,10 @@ def main(argv: list[str] | None = None) -> None:
         s.epochs = a.epochs
     if a.max_steps is not None:
         s.max_steps = a.max_steps
+    if a.augment_yaw is not None:
+        s.augment_yaw = a.augment_yaw
+    if a.augment_shift is not None:
+        s.augment_shift = a.augment_shift
     if a.ood_episodes is not None:
         s.ood_episodes = a.ood_episodes
     if a.id_episodes is not None:

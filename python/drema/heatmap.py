@@ -133,6 +133,88 @@ def bin_angles(rotation: torch.Tensor) -> torch.Tensor:
     return rotation.float() * (2 * math.pi / ROTATION_BINS) - math.pi
 
 
+@dataclass(frozen=True)
+class Augmentation:
+    """PerAct's training-time augmentation, in the top-down grid: each sample's scene and
+    keyframe turned by a yaw drawn uniformly in ±``yaw_deg`` degrees about the grid's centre,
+    then shifted by up to ±``shift`` metres in x and y (world frame). A sample whose target
+    would leave the grid keeps its own pose. ``Augmentation()`` (0°, 0 m) is none."""
+
+    yaw_deg: float = 0.0
+    shift: float = 0.0
+
+    def __bool__(self) -> bool:
+        return self.yaw_deg > 0 or self.shift > 0
+
+
+def augment(
+    grid_input: torch.Tensor,
+    action: torch.Tensor,
+    grid: TopDownGrid,
+    augmentation: Augmentation,
+    generator: torch.Generator,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """One random planar roto-translation per sample (:class:`Augmentation`) applied alike to
+    the top-down grid [B, 5, G, G] (nearest-cell resampling, empty outside) and to the keyframe
+    actions [B, 9] (position turned and shifted, orientation turned about the world z axis;
+    height and flags unchanged). Returns both, transformed."""
+    b, g = grid_input.shape[0], grid.cells
+    theta = (torch.rand(b, generator=generator) * 2 - 1) * math.radians(augmentation.yaw_deg)
+    shift = (torch.rand(b, 2, generator=generator) * 2 - 1) * augmentation.shift
+    centre = torch.tensor([(grid.x0 + grid.x1) / 2, (grid.y0 + grid.y1) / 2])
+    dx, dy = grid.cell_size()
+
+    def turn(v: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
+        c, s = angle.cos(), angle.sin()
+        return torch.stack([c * v[..., 0] - s * v[..., 1], s * v[..., 0] + c * v[..., 1]], -1)
+
+    xy = turn(action[:, :2] - centre, theta) + centre + shift
+    inside = (
+        (xy[:, 0] > grid.x0 + dx)
+        & (xy[:, 0] < grid.x1 - dx)
+        & (xy[:, 1] > grid.y0 + dy)
+        & (xy[:, 1] < grid.y1 - dy)
+    )
+    theta = torch.where(inside, theta, torch.zeros_like(theta))
+    shift = torch.where(inside[:, None], shift, torch.zeros_like(shift))
+    xy = torch.where(inside[:, None], xy, action[:, :2])
+    # Each output cell's centre, carried back into the input grid.
+    x = grid.x0 + (torch.arange(g) + 0.5) * dx
+    y = grid.y0 + (torch.arange(g) + 0.5) * dy
+    cells = torch.stack(torch.meshgrid(x, y, indexing="ij"), -1)  # [G, G, 2]
+    source = turn(cells[None] - centre - shift[:, None, None], -theta[:, None, None]) + centre
+    # grid_sample's (x, y) are (column, row) = (world y, world x), normalised to −1…1.
+    normalised = torch.stack(
+        [
+            (source[..., 1] - grid.y0) / (grid.y1 - grid.y0) * 2 - 1,
+            (source[..., 0] - grid.x0) / (grid.x1 - grid.x0) * 2 - 1,
+        ],
+        -1,
+    )
+    out = nn.functional.grid_sample(
+        grid_input, normalised, mode="nearest", padding_mode="zeros", align_corners=False
+    )
+    half = theta / 2
+    zero = torch.zeros_like(half)
+    q = _quaternion_product(torch.stack([zero, zero, half.sin(), half.cos()], -1), action[:, 3:7])
+    return out, torch.cat([xy, action[:, 2:3], q, action[:, 7:]], dim=1)
+
+
+def _quaternion_product(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Hamilton product a ⊗ b of quaternions [..., 4] (x, y, z, w)."""
+    ax, ay, az, aw = a.unbind(-1)
+    bx, by, bz, bw = b.unbind(-1)
+    return torch.stack(
+        [
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz,
+        ],
+        dim=-1,
+    )
+
+
 def encode_action(action: torch.Tensor, grid: TopDownGrid) -> dict[str, torch.Tensor]:
     """Keyframe actions [B, 9] (position, quaternion x y z w, gripper_open, ignore_collisions)
     → class targets: ``cell`` [B], ``height`` [B], ``rotation`` [B, 3] bins, ``flags`` [B, 2]."""
@@ -273,6 +355,8 @@ __all__ = [
     "euler_to_quaternion",
     "rotation_bins",
     "bin_angles",
+    "Augmentation",
+    "augment",
     "encode_action",
     "decode_action",
     "HeatmapPolicy",

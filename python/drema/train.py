@@ -28,10 +28,18 @@ import torch
 from torch import nn
 
 from drema.features import FeatureCache, conditioning_dim
-from drema.heatmap import HeatmapPolicy, TopDownGrid, encode_action, heatmap_loss
+from drema.heatmap import (
+    Augmentation,
+    HeatmapPolicy,
+    TopDownGrid,
+    augment,
+    encode_action,
+    heatmap_loss,
+)
 from drema.torch import KeyframeDataset
 
 POLICIES = ("cnn", "heatmap")
+NO_AUGMENTATION = Augmentation()
 
 
 class KeyframePolicy(nn.Module):
@@ -97,9 +105,12 @@ def fit(
     lr: float = 1e-3,
     seed: int = 0,
     log_every: int = 0,
+    augmentation: Augmentation = NO_AUGMENTATION,
 ) -> list[float]:
     """Trains ``model`` on ``cache`` for ``steps`` Adam steps of ``batch_size`` samples
-    (reshuffled each epoch by a generator seeded with ``seed``); returns every step's loss."""
+    (reshuffled each epoch by a generator seeded with ``seed``); returns every step's loss.
+    A heatmap policy's samples go through ``augmentation`` (:func:`drema.heatmap.augment`,
+    drawn from the same generator) every time they are drawn."""
     generator = torch.Generator().manual_seed(seed)
     optimiser = torch.optim.Adam(model.parameters(), lr=lr)
     heatmap = isinstance(model, HeatmapPolicy)
@@ -116,8 +127,11 @@ def fit(
             cond = cache.conditioning(rows)
             action = t["action"][rows]
             if heatmap:
+                x = t["grid"][rows].float()
+                if augmentation:
+                    x, action = augment(x, action, grid, augmentation, generator)
                 target = encode_action(action, grid)
-                loss = heatmap_loss(model(t["grid"][rows].float(), cond, target["cell"]), target)
+                loss = heatmap_loss(model(x, cond, target["cell"]), target)
             else:
                 loss = loss_fn(model(t["images"][rows].float(), cond), action)
             optimiser.zero_grad()
@@ -146,6 +160,7 @@ def train(
     log_every: int = 20,
     policy: str = "cnn",
     grid: TopDownGrid | None = None,
+    augmentation: Augmentation = NO_AUGMENTATION,
 ) -> list[float]:
     """Train a policy on the episodes under ``dataset`` (anything
     :class:`~drema.torch.KeyframeDataset` takes) for ``steps`` steps and save a checkpoint to
@@ -153,7 +168,8 @@ def train(
     or ``heatmap`` (:class:`drema.heatmap.HeatmapPolicy`). The samples are read once into a
     :class:`~drema.features.FeatureCache` (``workers`` reader processes). ``grid``: the
     heatmap policy's workspace (default :class:`~drema.heatmap.TopDownGrid`: x 0–0.9 m,
-    y ±0.45 m, 64 cells). Returns every step's loss."""
+    y ±0.45 m, 64 cells); ``augmentation``: the heatmap policy's training-time roto-translation
+    (:class:`~drema.heatmap.Augmentation`; default none). Returns every step's loss."""
     if policy not in POLICIES:
         raise ValueError(f"unknown policy {policy!r}; the policies are {', '.join(POLICIES)}")
     torch.manual_seed(seed)
@@ -161,7 +177,7 @@ def train(
     grid = grid or TopDownGrid()
     cache = FeatureCache.of(data, grid, images=policy == "cnn", workers=workers)
     model = make_policy(policy, len(data.cameras), len(data.joint_names) + 1, grid)
-    losses = fit(model, cache, steps, batch_size, lr, seed, log_every)
+    losses = fit(model, cache, steps, batch_size, lr, seed, log_every, augmentation)
     if out is not None:
         save(model, policy, data.cameras, data.joint_names, list(data[0]["rgb"].shape[-2:]), out)
     return losses
@@ -220,6 +236,18 @@ def main(argv: list[str] | None = None) -> None:
         help="the heatmap's table area x0,x1,y0,y1 in metres, world frame (default: %(default)s)",
     )
     p.add_argument("--cells", type=int, default=64, help="heatmap cells per side (default: 64)")
+    p.add_argument(
+        "--augment-yaw",
+        type=float,
+        default=0.0,
+        help="heatmap: turn each drawn sample by a yaw in ±DEG about the grid centre (default: 0)",
+    )
+    p.add_argument(
+        "--augment-shift",
+        type=float,
+        default=0.0,
+        help="heatmap: and shift it by up to ±M metres in x and y (default: 0)",
+    )
     a = p.parse_args(argv)
     try:
         x0, x1, y0, y1 = (float(v) for v in a.workspace.split(","))
@@ -230,7 +258,7 @@ def main(argv: list[str] | None = None) -> None:
     grid = TopDownGrid(x0=x0, x1=x1, y0=y0, y1=y1, cells=a.cells)
     losses = train(
         a.dataset, a.out, a.steps, a.batch_size, a.lr, a.workers, a.seed, policy=a.policy,
-        grid=grid,
+        grid=grid, augmentation=Augmentation(a.augment_yaw, a.augment_shift),
     )  # fmt: skip
     last = losses[-min(10, len(losses)) :]
     print(f"trained {len(losses)} steps; final loss {sum(last) / len(last):.4f}; wrote {a.out}")

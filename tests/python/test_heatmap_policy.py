@@ -7,8 +7,10 @@ import math
 
 import torch
 from drema.heatmap import (
+    Augmentation,
     HeatmapPolicy,
     TopDownGrid,
+    augment,
     decode_action,
     encode_action,
     euler_to_quaternion,
@@ -103,6 +105,47 @@ def test_the_grid_keeps_the_highest_point_of_each_cell_and_its_colour():
     i, j = int(0.50 / 0.1125), int((0.10 + 0.45) / 0.1125)
     assert torch.isclose(out[0, 0, i, j], torch.tensor(0.05))
     assert out[0, 4].sum() == 2  # two occupied cells, the rest empty
+
+
+def test_the_augmentation_moves_the_scene_and_the_keyframe_together():
+    # A 3 × 3 cell object, and a top-down keyframe (roll 180°, yaw 30°) at its centre: after
+    # any roto-translation the keyframe's cell is occupied and the object stays around it
+    # (nearest-cell resampling moves each cell's content by at most 0.71 cells).
+    grid = TopDownGrid(x0=0.0, x1=0.8, y0=-0.4, y1=0.4, cells=32)
+    x = torch.zeros(64, 5, 32, 32)
+    i, j = 12, 20
+    x[:, :, i - 1 : i + 2, j - 1 : j + 2] = torch.tensor([0.05, 1.0, 0.0, 0.0, 1.0])[:, None, None]
+    centre = grid.centre_of(torch.tensor(i * 32 + j))
+    q = euler_to_quaternion(torch.tensor([math.pi, 0.0, math.radians(30)]))
+    action = torch.cat([centre, torch.tensor([0.05]), q, torch.tensor([1.0, 0.0])])
+    action = action.expand(64, 9).clone()
+    out, moved = augment(x, action, grid, Augmentation(180, 0.1), torch.Generator().manual_seed(1))
+    target = encode_action(moved, grid)
+    occupied = out[:, 4].flatten(1)
+    assert torch.equal(occupied.gather(1, target["cell"][:, None]), torch.ones(64, 1))
+    cells = grid.centre_of(torch.arange(32 * 32))
+    far = (cells[None] - moved[:, None, :2]).norm(dim=-1) > 3 * grid.cell_size()[0]
+    assert not (occupied.bool() & far).any()
+    assert occupied.sum(1).min() >= 7 and occupied.sum(1).max() <= 12
+    assert torch.allclose(out[:, :4].flatten(2).amax(2), torch.tensor([0.05, 1.0, 0.0, 0.0]))
+    assert (moved[:, :2] - action[:, :2]).norm(dim=1).max() > 0.2  # the draws moved it
+    e = quaternion_to_euler(moved[:, 3:7])
+    assert torch.allclose(e[:, 0].abs(), torch.full((64,), math.pi), atol=1e-4)
+    assert torch.allclose(e[:, 1], torch.zeros(64), atol=1e-4)
+    # Without shift, the yaw turns by the angle the keyframe's position turned about the
+    # grid's centre.
+    _, moved2 = augment(x, action, grid, Augmentation(180, 0.0), torch.Generator().manual_seed(2))
+    mid = torch.tensor([0.4, 0.0])
+    before = torch.atan2(*(action[:, :2] - mid).flip(-1).unbind(-1))
+    after = torch.atan2(*(moved2[:, :2] - mid).flip(-1).unbind(-1))
+    turned = torch.remainder(after - before + math.pi, 2 * math.pi) - math.pi
+    yaw = quaternion_to_euler(moved2[:, 3:7])[:, 2]
+    expected = torch.remainder(math.radians(30) + turned + math.pi, 2 * math.pi) - math.pi
+    assert torch.allclose(torch.cos(yaw - expected), torch.ones(64), atol=1e-5)
+    assert turned.abs().max() > 1.0  # the draws did turn the scene
+    # No augmentation is the identity.
+    same, kept = augment(x, action, grid, Augmentation(), torch.Generator().manual_seed(0))
+    assert torch.equal(same, x) and torch.allclose(kept, action)
 
 
 def test_a_translated_scene_gives_a_translated_heatmap():
