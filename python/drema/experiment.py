@@ -1080,6 +1080,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--ood-episodes", type=int, default=None, help="OOD test episodes per seed")
     p.add_argument("--id-episodes", type=int, default=None, help="ID test episodes per seed")
     p.add_argument("--policies", default=None, help="comma-separated: heatmap,cnn")
+    p.add_argument(
+        "--conditions", default=None, help="comma-separated, of a,b,c,d (default: all four)"
+    )
     p.add_argument("--ablation-tasks", default=None, help="tasks that get the ablation")
     p.add_argument("--threads", type=int, default=2, help="torch threads (default: 2)")
     p.add_argument(
@@ -1126,6 +1129,10 @@ def main(argv: list[str] | None = None) -> None:
         s.id_episodes = a.id_episodes
     if a.policies:
         s.policies = a.policies.split(",")
+    if a.conditions:
+        s.conditions = [c for c in a.conditions.split(",") if c]
+        if not s.conditions or any(c not in CONDITIONS for c in s.conditions):
+            p.error(f"--conditions {a.conditions!r}: choose among {', '.join(CONDITIONS)}")
     s.threads = a.threads
     if a.ablation_tasks is not None:
         s.ablation_tasks = [t for t in a.ablation_tasks.split(",") if t]

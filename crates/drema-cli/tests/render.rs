@@ -89,7 +89,11 @@ fn bench_render_times_whole_calls_or_each_stage() {
             .unwrap()
     };
     let parts = ["prepare", "project + SH", "depth sort", "binning", "tiles"].map(ms);
-    assert!(parts.iter().all(|&t| t > 0.0), "{text}");
+    // Printed to 0.1 ms: a fast stage (binning 2 000 Gaussians) may read 0.0.
+    assert!(
+        parts.iter().all(|&t| t >= 0.0) && parts.iter().sum::<f64>() > 0.0,
+        "{text}"
+    );
     // The sum line adds the stages' medians (one run: their values, to the printed digit).
     let sum: f64 = parts.iter().sum();
     assert!((ms("sum") - sum).abs() <= 0.3, "{text}");
