@@ -108,6 +108,7 @@ class CheckpointPolicy(ModelPolicy):
             config["state_dim"],
             grid,
             config.get("width"),
+            config.get("joint_state", True),
         )
         model.load_state_dict(data["model"])
         super().__init__(model, config)

@@ -102,6 +102,9 @@ class Settings:
     # ±augment_shift metres. 0 and 0: none (the runs before 2026-12-24 evening).
     augment_yaw: float = 0.0
     augment_shift: float = 0.0
+    # False: the heatmap policy reads only the gripper flag of the state (PerAct's proprio),
+    # not the joint positions.
+    joint_state: bool = True
     batch_size: int = 16
     lr: float = 2e-3
     ood_episodes: int = 25
@@ -130,6 +133,7 @@ def quick_settings(tasks: list[str]) -> Settings:
         steps=6,
         augment_yaw=180.0,
         augment_shift=0.1,
+        joint_state=False,
         ood_episodes=2,
         id_episodes=1,
         image_size=64,
@@ -344,7 +348,10 @@ class TaskRun:
         s = self.s
         data = self.training_set(condition, c)
         torch.manual_seed(seed)
-        model = make_policy(policy, len(meta["cameras"]), len(meta["joint_names"]) + 1, GRID)
+        model = make_policy(
+            policy, len(meta["cameras"]), len(meta["joint_names"]) + 1, GRID,
+            joint_state=s.joint_state,
+        )  # fmt: skip
         start = time.time()
         steps = training_steps(s, len(data))
         losses = fit(model, data, steps, s.batch_size, s.lr, seed, augmentation=augmentation(s))
@@ -904,7 +911,10 @@ def multi_task_cells(s: Settings, out: Path, stages: CellStore, cells: CellStore
                 )
                 m0 = meta[s.tasks[0]]
                 torch.manual_seed(seed)
-                model = make_policy("heatmap", len(m0["cameras"]), len(m0["joint_names"]) + 1, GRID)
+                model = make_policy(
+                    "heatmap", len(m0["cameras"]), len(m0["joint_names"]) + 1, GRID,
+                    joint_state=s.joint_state,
+                )  # fmt: skip
                 start = time.time()
                 steps = training_steps(s, len(data)) if s.epochs > 0 else s.steps * len(s.tasks)
                 losses = fit(
@@ -1081,6 +1091,12 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--id-episodes", type=int, default=None, help="ID test episodes per seed")
     p.add_argument("--policies", default=None, help="comma-separated: heatmap,cnn")
     p.add_argument(
+        "--no-joint-state",
+        action="store_true",
+        help="the heatmap policy reads only the gripper flag of the state, not the joint "
+        "positions (PerAct's proprioception)",
+    )
+    p.add_argument(
         "--conditions", default=None, help="comma-separated, of a,b,c,d (default: all four)"
     )
     p.add_argument("--ablation-tasks", default=None, help="tasks that get the ablation")
@@ -1119,6 +1135,8 @@ def main(argv: list[str] | None = None) -> None:
         s.epochs = a.epochs
     if a.max_steps is not None:
         s.max_steps = a.max_steps
+    if a.no_joint_state:
+        s.joint_state = False
     if a.augment_yaw is not None:
         s.augment_yaw = a.augment_yaw
     if a.augment_shift is not None:

@@ -252,8 +252,10 @@ def _block(cin: int, cout: int) -> nn.Sequential:
 
 class HeatmapPolicy(nn.Module):
     """Top-down grid [B, 5, G, G] + conditioning [B, D] (:func:`drema.features.conditioning`:
-    state, keyframe index, instruction) → translation heatmap logits [B, G·G], height
-    [B, height_bins], rotation [B, 3, 72] and flag [B, 2] logits.
+    state, keyframe index, instruction; the first ``unread_state`` entries — the joint
+    positions — zeroed when it is to read only the gripper flag of the state, as PerAct does)
+    → translation heatmap logits [B, G·G], height [B, height_bins], rotation [B, 3, 72] and
+    flag [B, 2] logits.
 
     A small U-Net: the heatmap is translation-equivariant; the conditioning modulates the
     bottleneck and the first decoder stage (FiLM: per-channel scale and shift), so the
@@ -261,9 +263,18 @@ class HeatmapPolicy(nn.Module):
     features at the chosen cell (as Transporter Networks read a crop there), the pooled
     bottleneck and the conditioning."""
 
-    def __init__(self, cond_dim: int, grid: TopDownGrid = TopDownGrid(), width: int = 16) -> None:
+    def __init__(
+        self,
+        cond_dim: int,
+        grid: TopDownGrid = TopDownGrid(),
+        width: int = 16,
+        unread_state: int = 0,
+    ) -> None:
         super().__init__()
         self.grid = grid
+        # The leading conditioning entries the policy does not read (zeroed): the joint
+        # positions, where it reads only the gripper flag, keyframe index and instruction.
+        self.unread_state = unread_state
         w = width
         self.down1 = _block(5, w)
         self.down2 = _block(w, 2 * w)
@@ -294,6 +305,9 @@ class HeatmapPolicy(nn.Module):
         """The logits; the height, rotation and flag heads read the decoder's features at
         ``cell`` [B] (flat cell indices: the target's in training) or, when None, at the
         heatmap's most likely cell."""
+        if self.unread_state:
+            k = self.unread_state
+            cond = torch.cat([torch.zeros_like(cond[:, :k]), cond[:, k:]], dim=1)
         d1 = self.down1(grid_input)
         d2 = self.down2(self.pool(d1))
         d3 = self._film(self.down3(self.pool(d2)), self.film3, cond)

@@ -86,12 +86,19 @@ def loss_fn(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
 
 
 def make_policy(
-    policy: str, cameras: int, state_dim: int, grid: TopDownGrid, width: int | None = None
+    policy: str,
+    cameras: int,
+    state_dim: int,
+    grid: TopDownGrid,
+    width: int | None = None,
+    joint_state: bool = True,
 ) -> nn.Module:
     """A fresh ``cnn`` or ``heatmap`` policy for ``cameras`` cameras and a state of
-    ``state_dim``; ``width`` channels (default 32 and 16)."""
+    ``state_dim`` (joint positions, then the gripper flag); ``width`` channels (default 32 and
+    16). ``joint_state=False``: the heatmap policy reads only the state's gripper flag."""
     if policy == "heatmap":
-        return HeatmapPolicy(conditioning_dim(state_dim), grid, width or 16)
+        unread = 0 if joint_state else state_dim - 1
+        return HeatmapPolicy(conditioning_dim(state_dim), grid, width or 16, unread)
     if policy == "cnn":
         return KeyframePolicy(cameras, conditioning_dim(state_dim), width or 32)
     raise ValueError(f"unknown policy {policy!r}; the policies are {', '.join(POLICIES)}")
@@ -161,6 +168,7 @@ def train(
     policy: str = "cnn",
     grid: TopDownGrid | None = None,
     augmentation: Augmentation = NO_AUGMENTATION,
+    joint_state: bool = True,
 ) -> list[float]:
     """Train a policy on the episodes under ``dataset`` (anything
     :class:`~drema.torch.KeyframeDataset` takes) for ``steps`` steps and save a checkpoint to
@@ -169,14 +177,17 @@ def train(
     :class:`~drema.features.FeatureCache` (``workers`` reader processes). ``grid``: the
     heatmap policy's workspace (default :class:`~drema.heatmap.TopDownGrid`: x 0–0.9 m,
     y ±0.45 m, 64 cells); ``augmentation``: the heatmap policy's training-time roto-translation
-    (:class:`~drema.heatmap.Augmentation`; default none). Returns every step's loss."""
+    (:class:`~drema.heatmap.Augmentation`; default none); ``joint_state=False``: the heatmap
+    policy reads only the gripper flag of the state. Returns every step's loss."""
     if policy not in POLICIES:
         raise ValueError(f"unknown policy {policy!r}; the policies are {', '.join(POLICIES)}")
     torch.manual_seed(seed)
     data = KeyframeDataset(dataset)
     grid = grid or TopDownGrid()
     cache = FeatureCache.of(data, grid, images=policy == "cnn", workers=workers)
-    model = make_policy(policy, len(data.cameras), len(data.joint_names) + 1, grid)
+    model = make_policy(
+        policy, len(data.cameras), len(data.joint_names) + 1, grid, joint_state=joint_state
+    )
     losses = fit(model, cache, steps, batch_size, lr, seed, log_every, augmentation)
     if out is not None:
         save(model, policy, data.cameras, data.joint_names, list(data[0]["rgb"].shape[-2:]), out)
@@ -205,6 +216,7 @@ def save(
     }
     if isinstance(model, HeatmapPolicy):
         config["grid"] = asdict(model.grid)
+        config["joint_state"] = model.unread_state == 0
     tmp = f"{os.fspath(out)}.tmp"
     torch.save({"model": model.state_dict(), "config": config}, tmp)
     os.replace(tmp, os.fspath(out))
@@ -248,6 +260,11 @@ def main(argv: list[str] | None = None) -> None:
         default=0.0,
         help="heatmap: and shift it by up to ±M metres in x and y (default: 0)",
     )
+    p.add_argument(
+        "--no-joint-state",
+        action="store_true",
+        help="heatmap: read only the gripper flag of the state, not the joint positions",
+    )
     a = p.parse_args(argv)
     try:
         x0, x1, y0, y1 = (float(v) for v in a.workspace.split(","))
@@ -259,6 +276,7 @@ def main(argv: list[str] | None = None) -> None:
     losses = train(
         a.dataset, a.out, a.steps, a.batch_size, a.lr, a.workers, a.seed, policy=a.policy,
         grid=grid, augmentation=Augmentation(a.augment_yaw, a.augment_shift),
+        joint_state=not a.no_joint_state,
     )  # fmt: skip
     last = losses[-min(10, len(losses)) :]
     print(f"trained {len(losses)} steps; final loss {sum(last) / len(last):.4f}; wrote {a.out}")

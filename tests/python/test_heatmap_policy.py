@@ -269,3 +269,28 @@ def test_a_feature_cache_selects_and_joins_episodes():
     only = joined.episodes_of({"a1", "b0"})
     assert only.tensors["instructions"] == ["t1", "t3", "t0", "t1", "t2"]
     assert only.conditioning(torch.arange(5)).shape == (5, 3 + 16 + 32)
+
+
+def test_without_joint_state_the_policy_reads_only_the_gripper_flag(tmp_path):
+    from drema.eval import CheckpointPolicy
+    from drema.features import conditioning_dim
+    from drema.train import make_policy, save
+
+    grid = TopDownGrid(cells=16)
+    torch.manual_seed(0)
+    model = make_policy("heatmap", 1, 10, grid, joint_state=False).eval()
+    x = torch.rand(2, 5, 16, 16)
+    cond = torch.rand(2, conditioning_dim(10))
+    moved = cond.clone()
+    moved[:, :9] = torch.rand(2, 9)  # other joint positions, the same gripper flag
+    with torch.no_grad():
+        assert torch.equal(model(x, cond)["cell"], model(x, moved)["cell"])
+        flag = cond.clone()
+        flag[:, 9] = 1 - flag[:, 9]
+        assert not torch.equal(model(x, cond)["rotation"], model(x, flag)["rotation"])
+    # The checkpoint keeps it.
+    save(model, "heatmap", ["front"], [f"j{i}" for i in range(9)], [64, 64], tmp_path / "p.pt")
+    loaded = CheckpointPolicy(tmp_path / "p.pt").model
+    assert loaded.unread_state == 9
+    with torch.no_grad():
+        assert torch.equal(loaded(x, moved)["cell"], model(x, cond)["cell"])
