@@ -179,9 +179,7 @@ def augment(
     shift = torch.where(inside[:, None], shift, torch.zeros_like(shift))
     xy = torch.where(inside[:, None], xy, action[:, :2])
     # Each output cell's centre, carried back into the input grid.
-    x = grid.x0 + (torch.arange(g) + 0.5) * dx
-    y = grid.y0 + (torch.arange(g) + 0.5) * dy
-    cells = torch.stack(torch.meshgrid(x, y, indexing="ij"), -1)  # [G, G, 2]
+    cells = grid.centre_of(torch.arange(g * g)).view(g, g, 2)
     source = turn(cells[None] - centre - shift[:, None, None], -theta[:, None, None]) + centre
     # grid_sample's (x, y) are (column, row) = (world y, world x), normalised to −1…1.
     normalised = torch.stack(
