@@ -1,13 +1,16 @@
 """What each training lever buys the heatmap policy, on one task of a finished experiment.
 
     python benchmarks/policy_levers.py --results results-reference --task place_cube \\
-        --condition c --variants "600:0:0,2000:0:0,2000:180:0.1,4000:180:0.1"
+        --condition c --variants "600:0:0,2000:0:0,2000:180:0.1,2000:180:0.1:bf16:cosine"
 
 Reads the task's feature caches from a `python -m drema.experiment` folder (original,
 augmented, imagined: the experiment's own training sets) and, for each variant
-``STEPS:YAW_DEG:SHIFT_M``, trains a fresh heatmap policy on the condition's training set with
-the experiment's trainer (`drema.train.fit`, batch 16, learning rate 2e-3, the given training-
-time augmentation — `drema.heatmap.Augmentation`), then runs it closed-loop in the folder's
+``STEPS:YAW_DEG:SHIFT_M[:FLAG...]``, trains a fresh heatmap policy on the condition's training
+set with the experiment's trainer (`drema.train.fit`, batch 16, learning rate 2e-3, the given
+training-time augmentation — `drema.heatmap.Augmentation`; the flags: `bf16` for bfloat16
+autocast, `cosine` for the cosine learning-rate decay, `joints` for a policy that reads the
+joint positions, not only the gripper flag; `previous` for one that reads its previous
+keyframe), then runs it closed-loop in the folder's
 reality on the experiment's test scenes (seeds from 10 000: the first seed's OOD and ID
 episodes). One training seed per variant: a first look at which lever moves what, not a
 result with error bars (the experiment's cells are). Prints a Markdown table and appends each
@@ -58,15 +61,24 @@ def main() -> None:
     reality = reality_of(s.reality, s.image_size)
     rows = []
     for variant in a.variants.split(","):
-        steps, yaw, shift = variant.split(":")
+        steps, yaw, shift, *flags = variant.split(":")
+        unknown = set(flags) - {"bf16", "cosine", "joints", "previous"}
+        if unknown:
+            p.error(f"variant {variant!r}: unknown flag {sorted(unknown)[0]!r}")
         torch.manual_seed(a.seed)
-        model = make_policy("heatmap", len(meta["cameras"]), len(meta["joint_names"]) + 1, GRID)
+        model = make_policy(
+            "heatmap", len(meta["cameras"]), len(meta["joint_names"]) + 1, GRID,
+            joint_state="joints" in flags, previous_keyframe="previous" in flags,
+        )  # fmt: skip
         start = time.time()
         losses = fit(
             model, data, int(steps), 16, 2e-3, a.seed,
             augmentation=Augmentation(float(yaw), float(shift)),
+            precision="bfloat16" if "bf16" in flags else "float32",
+            schedule="cosine" if "cosine" in flags else "constant",
         )  # fmt: skip
         row = {
+            "flags": flags,
             "task": a.task,
             "condition": a.condition,
             "steps": int(steps),
@@ -87,8 +99,8 @@ def main() -> None:
         with open(out / "levers.jsonl", "a") as f:
             f.write(json.dumps(row) + "\n")
         print(json.dumps(row), flush=True)
-    print("\n| steps | augmentation | final loss | OOD [95 % CI] | ID [95 % CI] |")
-    print("|---|---|---|---|---|")
+    print("\n| steps | augmentation | flags | train | final loss | OOD [95 % CI] | ID [95 % CI] |")
+    print("|---|---|---|---|---|---|---|")
     for r in rows:
         cells = []
         for placement in ("ood", "id"):
@@ -100,7 +112,11 @@ def main() -> None:
             if r["augment_yaw"] or r["augment_shift"]
             else "none"
         )
-        print(f"| {r['steps']} | {aug} | {r['final_loss']:.2f} | {cells[0]} | {cells[1]} |")
+        flags = ", ".join(r["flags"]) or "–"
+        print(
+            f"| {r['steps']} | {aug} | {flags} | {r['train_s']:.0f} s | {r['final_loss']:.2f} "
+            f"| {cells[0]} | {cells[1]} |"
+        )
 
 
 if __name__ == "__main__":

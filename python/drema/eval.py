@@ -34,6 +34,9 @@ class ModelPolicy:
         self.model = model.eval()
         self.config = config
         self.gripper_open = 1.0
+        # The last keyframe it answered [1, 9] (zeros before the first): what a policy that
+        # reads the previous keyframe gets.
+        self.previous = torch.zeros(1, 9)
 
     def act(self, observation: dict[str, Any]) -> dict[str, Any]:
         """The next keyframe for ``observation``: a dict with ``keyframe_index`` (0 at the
@@ -69,6 +72,7 @@ class ModelPolicy:
         k = observation["keyframe_index"]
         if k == 0:
             self.gripper_open = 1.0
+            self.previous = torch.zeros(1, 9)
         if observation.get("gripper_open") is not None:
             self.gripper_open = float(bool(observation["gripper_open"]))
         rgb, depth, points = (
@@ -84,9 +88,12 @@ class ModelPolicy:
         with torch.no_grad():
             if isinstance(self.model, HeatmapPolicy):
                 x = top_down(rgb, points, self.model.grid).half().float()
+                action = self.model.act(x, cond, self.previous)
             else:
                 x = camera_images(rgb, depth, points).half().float()
-            out = self.model.act(x, cond)[0].numpy().astype(np.float64)
+                action = self.model.act(x, cond)
+        self.previous = action
+        out = action[0].numpy().astype(np.float64)
         self.gripper_open = float(out[7] > 0.5)
         return {
             "t_world_tcp": quaternion_to_matrix(out[3:7], out[:3]),
@@ -109,6 +116,7 @@ class CheckpointPolicy(ModelPolicy):
             grid,
             config.get("width"),
             config.get("joint_state", True),
+            config.get("previous_keyframe", False),
         )
         model.load_state_dict(data["model"])
         super().__init__(model, config)

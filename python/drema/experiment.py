@@ -26,11 +26,14 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import multiprocessing
 import os
 import platform
+import shlex
 import shutil
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import MISSING, dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -105,6 +108,12 @@ class Settings:
     # False: the heatmap policy reads only the gripper flag of the state (PerAct's proprio),
     # not the joint positions.
     joint_state: bool = True
+    # True: the heatmap policy also reads the previous keyframe (its position and yaw).
+    previous_keyframe: bool = False
+    # drema.train.fit's precision (float32 or bfloat16 autocast) and learning-rate schedule
+    # (constant or cosine decay to 0); the defaults are the runs before 2026-12-25.
+    precision: str = "float32"
+    lr_schedule: str = "constant"
     batch_size: int = 16
     lr: float = 2e-3
     ood_episodes: int = 25
@@ -134,6 +143,7 @@ def quick_settings(tasks: list[str]) -> Settings:
         augment_yaw=180.0,
         augment_shift=0.1,
         joint_state=False,
+        previous_keyframe=True,
         ood_episodes=2,
         id_episodes=1,
         image_size=64,
@@ -350,11 +360,11 @@ class TaskRun:
         torch.manual_seed(seed)
         model = make_policy(
             policy, len(meta["cameras"]), len(meta["joint_names"]) + 1, GRID,
-            joint_state=s.joint_state,
+            joint_state=s.joint_state, previous_keyframe=s.previous_keyframe,
         )  # fmt: skip
         start = time.time()
         steps = training_steps(s, len(data))
-        losses = fit(model, data, steps, s.batch_size, s.lr, seed, augmentation=augmentation(s))
+        losses = fit(model, data, steps, s.batch_size, s.lr, seed, **fit_options(s))
         train_s = time.time() - start
         result: dict[str, Any] = {
             "steps": steps,
@@ -434,9 +444,14 @@ class package_path:
             os.environ["DREMA_PACKAGE_PATH"] = self.old
 
 
-def augmentation(s: Settings) -> Augmentation:
-    """The settings' training-time augmentation of the heatmap policy."""
-    return Augmentation(s.augment_yaw, s.augment_shift)
+def fit_options(s: Settings) -> dict[str, Any]:
+    """The settings' :func:`drema.train.fit` options: the heatmap policy's training-time
+    augmentation, the precision and the learning-rate schedule."""
+    return {
+        "augmentation": Augmentation(s.augment_yaw, s.augment_shift),
+        "precision": s.precision,
+        "schedule": s.lr_schedule,
+    }
 
 
 def training_steps(s: Settings, samples: int) -> int:
@@ -455,7 +470,10 @@ def offline_errors(model: torch.nn.Module, cache: FeatureCache) -> dict[str, flo
     rows = torch.arange(len(cache))
     with torch.no_grad():
         x = t["grid"] if isinstance(model, HeatmapPolicy) else t["images"]
-        got = model.act(x.float(), cache.conditioning(rows))
+        if isinstance(model, HeatmapPolicy) and model.previous_keyframe:
+            got = model.act(x.float(), cache.conditioning(rows), cache.previous_actions(rows))
+        else:
+            got = model.act(x.float(), cache.conditioning(rows))
     error = (got[:, :3] - t["action"][:, :3]).norm(dim=1)
     gripper = (got[:, 7] == t["action"][:, 7]).float().mean()
     return {
@@ -639,6 +657,10 @@ def report(summary: dict[str, Any], command: str, wall_s: float) -> str:
             f"±{s['augment_shift']:g} m each time they are drawn; "
             if s.get("augment_yaw", 0) > 0 or s.get("augment_shift", 0) > 0
             else ""
+        )
+        + (
+            f"{s.get('precision', 'float32')}, learning rate {s['lr']:g} "
+            f"({s.get('lr_schedule', 'constant')}); "
         )
         + f"{s['ood_episodes']} out-of-distribution and {s['id_episodes']} in-distribution test "
         f"episodes per training seed, {s['seeds']} seeds (pooled below: "
@@ -886,71 +908,82 @@ def bar_chart(summary: dict[str, Any], path: Path) -> None:
 MULTI_CONDITIONS = ("a", "c")
 
 
-def multi_task_cells(s: Settings, out: Path, stages: CellStore, cells: CellStore) -> None:
-    """DreMa's multi-task row: one heatmap policy trained on every task's data at once —
-    (a) all the original demos, (c) all of them with all the imagined episodes — for
+def multi_task_cell(out: Path, s: Settings, condition: str, seed: int) -> dict[str, Any]:
+    """DreMa's multi-task row, one cell: one heatmap policy trained on every task's data at
+    once — (a) all the original demos, (c) all of them with all the imagined episodes — for
     ``steps × tasks`` steps (each task's share of the budget stays that of its own cells), then
-    evaluated on every task as the single-task cells are. Cells keyed ``task = "multi"``."""
-    runs = {t: TaskRun(out, t, s, stages) for t in s.tasks}
-    caches: dict[str, dict[str, FeatureCache]] = {}
-    meta: dict[str, Any] = {}
-    for condition in MULTI_CONDITIONS:
-        for seed in range(s.seeds):
-            key = {"task": "multi", "condition": condition, "policy": "heatmap", "seed": seed}
-            if cells.get(**key) is not None:
-                continue
-            for t, r in runs.items():
-                if t not in caches:
-                    caches[t] = r.caches()
-                    meta[t] = r.meta()
-            log(f"multi-task: cell ({condition}, heatmap, seed {seed}) …")
+    evaluated on every task as the single-task cells are. Stored keyed ``task = "multi"``."""
+    runs = {t: _task(out, s, t) for t in s.tasks}
+    data = FeatureCache.concat([r.training_set(condition, c) for r, c, _ in runs.values()])
+    m0 = runs[s.tasks[0]][2]
+    torch.manual_seed(seed)
+    model = make_policy(
+        "heatmap", len(m0["cameras"]), len(m0["joint_names"]) + 1, GRID,
+        joint_state=s.joint_state, previous_keyframe=s.previous_keyframe,
+    )  # fmt: skip
+    start = time.time()
+    steps = training_steps(s, len(data)) if s.epochs > 0 else s.steps * len(s.tasks)
+    losses = fit(model, data, steps, s.batch_size, s.lr, seed, **fit_options(s))
+    result: dict[str, Any] = {
+        "samples": len(data),
+        "steps": steps,
+        "train_s": round(time.time() - start, 2),
+        "final_loss": sum(losses[-10:]) / len(losses[-10:]),
+        "tasks": {},
+    }
+    for t, (r, _, meta) in runs.items():
+        policy_fn = ModelPolicy(model, meta)
+        per: dict[str, Any] = {}
+        for placement, n in (("ood", s.ood_episodes), ("id", s.id_episodes)):
+            first = s.eval_seed + 1000 * seed
+            t0 = time.time()
+            outcome = r.reality.evaluate(
+                policy_fn, t, n, first, placement, meta["max_keyframes"], s.image_size
+            )
+            per[placement] = {
+                "successes": sum(o["success"] for o in outcome["outcomes"]),
+                "episodes": n,
+                "eval_s": round(time.time() - t0, 2),
+            }
+        result["tasks"][t] = per
+    return result
 
-            def compute(condition: str = condition, seed: int = seed) -> dict[str, Any]:
-                data = FeatureCache.concat(
-                    [runs[t].training_set(condition, caches[t]) for t in s.tasks]
-                )
-                m0 = meta[s.tasks[0]]
-                torch.manual_seed(seed)
-                model = make_policy(
-                    "heatmap", len(m0["cameras"]), len(m0["joint_names"]) + 1, GRID,
-                    joint_state=s.joint_state,
-                )  # fmt: skip
-                start = time.time()
-                steps = training_steps(s, len(data)) if s.epochs > 0 else s.steps * len(s.tasks)
-                losses = fit(
-                    model, data, steps, s.batch_size, s.lr, seed, augmentation=augmentation(s)
-                )
-                result: dict[str, Any] = {
-                    "samples": len(data),
-                    "steps": steps,
-                    "train_s": round(time.time() - start, 2),
-                    "final_loss": sum(losses[-10:]) / len(losses[-10:]),
-                    "tasks": {},
-                }
-                for t in s.tasks:
-                    policy_fn = ModelPolicy(model, meta[t])
-                    per: dict[str, Any] = {}
-                    for placement, n in (("ood", s.ood_episodes), ("id", s.id_episodes)):
-                        first = s.eval_seed + 1000 * seed
-                        t0 = time.time()
-                        r = runs[t].reality.evaluate(
-                            policy_fn, t, n, first, placement, meta[t]["max_keyframes"],
-                            s.image_size,
-                        )  # fmt: skip
-                        per[placement] = {
-                            "successes": sum(o["success"] for o in r["outcomes"]),
-                            "episodes": n,
-                            "eval_s": round(time.time() - t0, 2),
-                        }
-                    result["tasks"][t] = per
-                return result
 
-            r = cells.run(compute, **key)
-            log(
-                f"multi-task ({condition}, seed {seed}): OOD "
-                + ", ".join(f"{t} {v['ood']['successes']}/{v['ood']['episodes']}"
-                            for t, v in r["tasks"].items())
-            )  # fmt: skip
+# This process's task runs with their caches loaded: (out, task) → (run, caches, meta). A
+# worker process keeps the tasks it has worked on, so its next cell of a task loads nothing.
+_LOADED: dict[tuple[Path, str], tuple[TaskRun, dict[str, FeatureCache], dict[str, Any]]] = {}
+
+
+def _task(out: Path, s: Settings, task: str) -> tuple[TaskRun, dict[str, FeatureCache], dict]:
+    """The task's run, its feature caches and its meta (made when missing: the stages up to the
+    caches), loaded once per process."""
+    key = (out, task)
+    if key not in _LOADED:
+        t = TaskRun(out, task, s, CellStore(out / "stages", clean=False))
+        _LOADED[key] = (t, t.caches(), t.meta())
+    return _LOADED[key]
+
+
+def prepare_task(out: Path, s: Settings, task: str, ceiling_only: bool = False) -> None:
+    """The task's stages: the ceiling (when the settings ask for it), then everything its
+    cells read — demos, worlds, imagined episodes, caches (all resumable)."""
+    t = TaskRun(out, task, s, CellStore(out / "stages", clean=False))
+    if s.ceiling:
+        t.ceiling(t.max_keyframes())
+    if not ceiling_only:
+        _task(out, s, task)
+
+
+def compute_cell(
+    out: Path, s: Settings, task: str, condition: str, policy: str, seed: int
+) -> dict[str, Any]:
+    """One cell of a task: its condition's policy trained with the seed and evaluated."""
+    t, caches, meta = _task(out, s, task)
+    return t.cell(condition, policy, seed, caches, meta)
+
+
+def _worker(threads: int) -> None:
+    torch.set_num_threads(threads)
 
 
 def summarise_multi(s: Settings, cells: CellStore) -> dict[str, Any]:
@@ -986,9 +1019,12 @@ def summarise_multi(s: Settings, cells: CellStore) -> dict[str, Any]:
     return out
 
 
-def run(s: Settings, out: Path, command: str, ceiling_only: bool = False) -> dict[str, Any]:
+def run(
+    s: Settings, out: Path, command: str, ceiling_only: bool = False, jobs: int = 1
+) -> dict[str, Any]:
     """Runs (or resumes) the experiment under ``out``; returns the summary. With
-    ``ceiling_only`` only the demos and the ceiling stage are made."""
+    ``ceiling_only`` only the demos and the ceiling stage are made; ``jobs`` > 1 runs the
+    stages and cells in that many worker processes."""
     torch.set_num_threads(s.threads)
     out.mkdir(parents=True, exist_ok=True)
     settings = out / "settings.json"
@@ -1008,37 +1044,75 @@ def run(s: Settings, out: Path, command: str, ceiling_only: bool = False) -> dic
     start = time.time()
     stages = CellStore(out / "stages")
     cells = CellStore(out / "cells")
+    tasks: list[str] = []
+    plan: list[tuple[str, str, str, int]] = []  # (task, condition, policy, seed); "multi" first
+    if s.multi_task and len(s.tasks) > 1 and not ceiling_only:
+        plan += [
+            ("multi", condition, "heatmap", seed)
+            for condition in MULTI_CONDITIONS
+            for seed in range(s.seeds)
+            if cells.get(task="multi", condition=condition, policy="heatmap", seed=seed) is None
+        ]
     for task in s.tasks:
-        t = TaskRun(out, task, s, stages)
-        plan = [
-            (condition, policy, seed)
+        todo = [
+            (task, condition, policy, seed)
             for condition, policy, seed in cells_of(s, task)
             if cells.get(task=task, condition=condition, policy=policy, seed=seed) is None
         ]
-        if not plan and not (ceiling_only and s.ceiling):
+        if todo or (ceiling_only and s.ceiling) or (plan and plan[0][0] == "multi"):
+            tasks.append(task)
+        else:
             log(f"{task}: every cell is done")
-            continue
-        if s.ceiling:
-            t.ceiling(t.max_keyframes())
-        if ceiling_only:
-            continue
-        caches = t.caches()
-        meta = t.meta()
-        for condition, policy, seed in plan:
-            log(f"{task}: cell ({condition}, {policy}, seed {seed}) …")
-            r = cells.run(
-                lambda t=t, c=condition, p=policy, s=seed, k=caches, m=meta: t.cell(c, p, s, k, m),
-                task=task,
-                condition=condition,
-                policy=policy,
-                seed=seed,
-            )
+        if not ceiling_only:
+            plan += todo
+
+    def store(key: tuple[str, str, str, int], r: dict[str, Any]) -> None:
+        task, condition, policy, seed = key
+        cells.put(r, task=task, condition=condition, policy=policy, seed=seed)
+        if task == "multi":
+            log(
+                f"multi-task ({condition}, seed {seed}): OOD "
+                + ", ".join(f"{t} {v['ood']['successes']}/{v['ood']['episodes']}"
+                            for t, v in r["tasks"].items())
+            )  # fmt: skip
+        else:
             log(
                 f"{task}: ({condition}, {policy}, seed {seed}): OOD "
                 f"{r['ood']['successes']}/{r['ood']['episodes']}, train {r['train_s']:.0f} s"
             )
-    if s.multi_task and len(s.tasks) > 1 and not ceiling_only:
-        multi_task_cells(s, out, stages, cells)
+
+    if jobs <= 1:
+        # One process: each task's stages, then its cells, task by task; the multi-task cells
+        # last (they read every task's data).
+        multi = [k for k in plan if k[0] == "multi"]
+        for task in tasks:
+            prepare_task(out, s, task, ceiling_only)
+            for key in [k for k in plan if k[0] == task]:
+                log(f"{task}: cell ({key[1]}, {key[2]}, seed {key[3]}) …")
+                store(key, compute_cell(out, s, *key))
+            _LOADED.pop((out, task), None)
+        for key in multi:
+            log(f"multi-task: cell ({key[1]}, heatmap, seed {key[3]}) …")
+            store(key, multi_task_cell(out, s, key[1], key[3]))
+    else:
+        # `jobs` worker processes of `threads` torch threads each: every task's stages side by
+        # side, then every cell, the longest (multi-task) first; this process stores each
+        # finished cell (the workers write stages and checkpoints only, each its own files).
+        context = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(jobs, context, _worker, (s.threads,)) as pool:
+            for f in [pool.submit(prepare_task, out, s, t, ceiling_only) for t in tasks]:
+                f.result()
+            log(f"{len(plan)} cells on {jobs} worker processes …")
+            running = {
+                (
+                    pool.submit(multi_task_cell, out, s, key[1], key[3])
+                    if key[0] == "multi"
+                    else pool.submit(compute_cell, out, s, *key)
+                ): key
+                for key in plan
+            }
+            for f in as_completed(running):
+                store(running[f], f.result())
     wall = time.time() - start
     summary = summarise(out, s, cells, stages)
     summary["wall_s"] = wall
@@ -1097,10 +1171,36 @@ def main(argv: list[str] | None = None) -> None:
         "positions (PerAct's proprioception)",
     )
     p.add_argument(
+        "--previous-keyframe",
+        action="store_true",
+        help="the heatmap policy also reads its previous keyframe (position and yaw: what a "
+        "top-down scene does not show)",
+    )
+    p.add_argument(
+        "--precision",
+        default=None,
+        choices=("float32", "bfloat16"),
+        help="training precision: bfloat16 runs the forward pass under CPU autocast, ~1.5x "
+        "faster a step (default: float32)",
+    )
+    p.add_argument(
+        "--lr-schedule",
+        default=None,
+        choices=("constant", "cosine"),
+        help="cosine: decay the learning rate to 0 over each cell's steps (default: constant)",
+    )
+    p.add_argument(
         "--conditions", default=None, help="comma-separated, of a,b,c,d (default: all four)"
     )
     p.add_argument("--ablation-tasks", default=None, help="tasks that get the ablation")
-    p.add_argument("--threads", type=int, default=2, help="torch threads (default: 2)")
+    p.add_argument("--threads", type=int, default=2, help="torch threads per process (default: 2)")
+    p.add_argument(
+        "--jobs",
+        type=int,
+        default=1,
+        help="worker processes for the stages and cells (default: 1, this process); "
+        "e.g. --jobs 2 --threads 1 on two cores",
+    )
     p.add_argument(
         "--multi-task",
         action="store_true",
@@ -1137,10 +1237,16 @@ def main(argv: list[str] | None = None) -> None:
         s.max_steps = a.max_steps
     if a.no_joint_state:
         s.joint_state = False
+    if a.previous_keyframe:
+        s.previous_keyframe = True
     if a.augment_yaw is not None:
         s.augment_yaw = a.augment_yaw
     if a.augment_shift is not None:
         s.augment_shift = a.augment_shift
+    if a.precision is not None:
+        s.precision = a.precision
+    if a.lr_schedule is not None:
+        s.lr_schedule = a.lr_schedule
     if a.ood_episodes is not None:
         s.ood_episodes = a.ood_episodes
     if a.id_episodes is not None:
@@ -1154,10 +1260,12 @@ def main(argv: list[str] | None = None) -> None:
     s.threads = a.threads
     if a.ablation_tasks is not None:
         s.ablation_tasks = [t for t in a.ablation_tasks.split(",") if t]
-    command = "python -m drema.experiment " + " ".join(argv if argv is not None else sys.argv[1:])
+    command = "python -m drema.experiment " + shlex.join(argv if argv is not None else sys.argv[1:])
     s.ceiling = not a.no_ceiling
     s.multi_task = a.multi_task
-    summary = run(s, Path(a.out), command, ceiling_only=a.ceiling_only)
+    if a.jobs < 1 or a.threads < 1:
+        p.error("--jobs and --threads must be at least 1")
+    summary = run(s, Path(a.out), command, ceiling_only=a.ceiling_only, jobs=a.jobs)
     for key, v in summary["averages"].items():
         ood, idd = (100 * v.get(k, float("nan")) for k in ("ood", "id"))
         print(f"{key}: OOD {ood:.1f} %, ID {idd:.1f} %")

@@ -80,6 +80,7 @@ class FeatureCache:
         self.tensors = tensors
         self.files = files
         self._conditioning: torch.Tensor | None = None
+        self._previous: torch.Tensor | None = None
 
     @classmethod
     def of(
@@ -168,6 +169,20 @@ class FeatureCache:
             t = self.tensors
             self._conditioning = conditioning(t["state"], t["keyframe"], t["instructions"])
         return self._conditioning[rows]
+
+    def previous_actions(self, rows: torch.Tensor) -> torch.Tensor:
+        """float32 [len(rows), 9]: each row's previous keyframe action in its episode (the
+        same episode's keyframe k − 1: TCP position m, quaternion x, y, z, w, flags; world
+        frame) — all zeros at keyframe 0 or where that sample is not in the cache. Computed for
+        every row once, on first use."""
+        if self._previous is None:
+            t = self.tensors
+            keys = list(zip(t["episode"].tolist(), t["keyframe"].tolist()))
+            where = {key: i for i, key in enumerate(keys)}
+            source = torch.tensor([where.get((e, k - 1), -1) for e, k in keys])
+            previous = t["action"][source.clamp(min=0)].float()
+            self._previous = torch.where((source >= 0)[:, None], previous, 0.0)
+        return self._previous[rows]
 
 
 __all__ = [

@@ -156,8 +156,11 @@ def augment(
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """One random planar roto-translation per sample (:class:`Augmentation`) applied alike to
     the top-down grid [B, 5, G, G] (nearest-cell resampling, empty outside) and to the keyframe
-    actions [B, 9] (position turned and shifted, orientation turned about the world z axis;
-    height and flags unchanged). Returns both, transformed."""
+    actions [B, 9] — or [B, K, 9], several poses of each sample moved alike, the first being
+    the target — (position turned and shifted, orientation turned about the world z axis;
+    height and flags unchanged; an all-zero action, "none", stays zero). A sample whose target
+    would leave the grid keeps its pose. Returns both, transformed."""
+    poses = action if action.dim() == 3 else action[:, None]
     b, g = grid_input.shape[0], grid.cells
     theta = (torch.rand(b, generator=generator) * 2 - 1) * math.radians(augmentation.yaw_deg)
     shift = (torch.rand(b, 2, generator=generator) * 2 - 1) * augmentation.shift
@@ -168,16 +171,17 @@ def augment(
         c, s = angle.cos(), angle.sin()
         return torch.stack([c * v[..., 0] - s * v[..., 1], s * v[..., 0] + c * v[..., 1]], -1)
 
-    xy = turn(action[:, :2] - centre, theta) + centre + shift
+    target = turn(poses[:, 0, :2] - centre, theta) + centre + shift
     inside = (
-        (xy[:, 0] > grid.x0 + dx)
-        & (xy[:, 0] < grid.x1 - dx)
-        & (xy[:, 1] > grid.y0 + dy)
-        & (xy[:, 1] < grid.y1 - dy)
+        (target[:, 0] > grid.x0 + dx)
+        & (target[:, 0] < grid.x1 - dx)
+        & (target[:, 1] > grid.y0 + dy)
+        & (target[:, 1] < grid.y1 - dy)
     )
     theta = torch.where(inside, theta, torch.zeros_like(theta))
     shift = torch.where(inside[:, None], shift, torch.zeros_like(shift))
-    xy = torch.where(inside[:, None], xy, action[:, :2])
+    xy = turn(poses[..., :2] - centre, theta[:, None]) + centre + shift[:, None]
+    xy = torch.where(inside[:, None, None], xy, poses[..., :2])
     # Each output cell's centre, carried back into the input grid.
     cells = grid.centre_of(torch.arange(g * g)).view(g, g, 2)
     source = turn(cells[None] - centre - shift[:, None, None], -theta[:, None, None]) + centre
@@ -192,10 +196,12 @@ def augment(
     out = nn.functional.grid_sample(
         grid_input, normalised, mode="nearest", padding_mode="zeros", align_corners=False
     )
-    half = theta / 2
+    half = theta[:, None].expand(-1, poses.shape[1]) / 2
     zero = torch.zeros_like(half)
-    q = _quaternion_product(torch.stack([zero, zero, half.sin(), half.cos()], -1), action[:, 3:7])
-    return out, torch.cat([xy, action[:, 2:3], q, action[:, 7:]], dim=1)
+    q = _quaternion_product(torch.stack([zero, zero, half.sin(), half.cos()], -1), poses[..., 3:7])
+    moved = torch.cat([xy, poses[..., 2:3], q, poses[..., 7:]], dim=-1)
+    moved = torch.where((poses == 0).all(dim=-1, keepdim=True), 0.0, moved)
+    return out, moved if action.dim() == 3 else moved[:, 0]
 
 
 def _quaternion_product(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -239,6 +245,23 @@ def decode_action(
     return torch.cat([xy, z.unsqueeze(-1), q, (flags > 0.5).float()], dim=-1)
 
 
+PREVIOUS_DIM = 6
+
+
+def previous_features(previous: torch.Tensor, grid: TopDownGrid) -> torch.Tensor:
+    """Previous keyframe actions [B, 9] (TCP position m, quaternion x, y, z, w, flags; world
+    frame; all zeros: none, as before the first keyframe) → [B, 6]: the position relative to
+    the grid's centre (m), the cosine and sine of the yaw, and 1 where there is one (all zero
+    where there is none)."""
+    present = (previous != 0).any(dim=1, keepdim=True).float()
+    centre = torch.tensor([(grid.x0 + grid.x1) / 2, (grid.y0 + grid.y1) / 2, 0.0])
+    yaw = quaternion_to_euler(
+        torch.where(present > 0, previous[:, 3:7], torch.tensor([0.0, 0.0, 0.0, 1.0]))
+    )[:, 2:3]
+    features = torch.cat([previous[:, :3] - centre, yaw.cos(), yaw.sin(), present], dim=1)
+    return features * present
+
+
 def _block(cin: int, cout: int) -> nn.Sequential:
     return nn.Sequential(
         nn.Conv2d(cin, cout, 3, padding=1),
@@ -252,8 +275,9 @@ class HeatmapPolicy(nn.Module):
     """Top-down grid [B, 5, G, G] + conditioning [B, D] (:func:`drema.features.conditioning`:
     state, keyframe index, instruction; the first ``unread_state`` entries — the joint
     positions — zeroed when it is to read only the gripper flag of the state, as PerAct does)
-    → translation heatmap logits [B, G·G], height [B, height_bins], rotation [B, 3, 72] and
-    flag [B, 2] logits.
+    and, with ``previous_keyframe``, the previous keyframe action [B, 9] (world frame; zeros
+    for none: :func:`previous_features`) → translation heatmap logits [B, G·G], height
+    [B, height_bins], rotation [B, 3, 72] and flag [B, 2] logits.
 
     A small U-Net: the heatmap is translation-equivariant; the conditioning modulates the
     bottleneck and the first decoder stage (FiLM: per-channel scale and shift), so the
@@ -267,12 +291,18 @@ class HeatmapPolicy(nn.Module):
         grid: TopDownGrid = TopDownGrid(),
         width: int = 16,
         unread_state: int = 0,
+        previous_keyframe: bool = False,
     ) -> None:
         super().__init__()
         self.grid = grid
         # The leading conditioning entries the policy does not read (zeroed): the joint
         # positions, where it reads only the gripper flag, keyframe index and instruction.
         self.unread_state = unread_state
+        # Whether it reads the previous keyframe (where the gripper went last and its yaw: what
+        # a top-down scene does not show, e.g. the yaw a grasped cube must keep).
+        self.previous_keyframe = previous_keyframe
+        if previous_keyframe:
+            cond_dim += PREVIOUS_DIM
         w = width
         self.down1 = _block(5, w)
         self.down2 = _block(w, 2 * w)
@@ -298,14 +328,23 @@ class HeatmapPolicy(nn.Module):
         return x * (1 + scale[:, :, None, None]) + shift[:, :, None, None]
 
     def forward(
-        self, grid_input: torch.Tensor, cond: torch.Tensor, cell: torch.Tensor | None = None
+        self,
+        grid_input: torch.Tensor,
+        cond: torch.Tensor,
+        cell: torch.Tensor | None = None,
+        previous: torch.Tensor | None = None,
     ) -> dict[str, torch.Tensor]:
         """The logits; the height, rotation and flag heads read the decoder's features at
         ``cell`` [B] (flat cell indices: the target's in training) or, when None, at the
-        heatmap's most likely cell."""
+        heatmap's most likely cell. ``previous`` [B, 9]: the previous keyframe actions (needed
+        with ``previous_keyframe``)."""
         if self.unread_state:
             k = self.unread_state
             cond = torch.cat([torch.zeros_like(cond[:, :k]), cond[:, k:]], dim=1)
+        if self.previous_keyframe:
+            if previous is None:
+                raise ValueError("this policy reads the previous keyframe: pass previous=")
+            cond = torch.cat([cond, previous_features(previous, self.grid)], dim=1)
         d1 = self.down1(grid_input)
         d2 = self.down2(self.pool(d1))
         d3 = self._film(self.down3(self.pool(d2)), self.film3, cond)
@@ -326,9 +365,11 @@ class HeatmapPolicy(nn.Module):
             "flags": out[:, h + 3 * ROTATION_BINS :],
         }
 
-    def act(self, grid_input: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+    def act(
+        self, grid_input: torch.Tensor, cond: torch.Tensor, previous: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """The most likely keyframe actions [B, 9] (flags 0/1)."""
-        out = self.forward(grid_input, cond)
+        out = self.forward(grid_input, cond, previous=previous)
         return decode_action(
             out["cell"].argmax(1),
             out["height"].argmax(1),
@@ -369,6 +410,8 @@ __all__ = [
     "bin_angles",
     "Augmentation",
     "augment",
+    "PREVIOUS_DIM",
+    "previous_features",
     "encode_action",
     "decode_action",
     "HeatmapPolicy",

@@ -41,14 +41,17 @@ _SAFE = re.compile(r"[^A-Za-z0-9_.=-]+")
 class CellStore:
     """A folder of finished cells: ``<root>/<key>.json`` with the cell's key fields and its
     result. A cell is written to a temporary file in the folder and renamed into place, so a
-    run killed mid-write leaves no half-written cell; opening the store removes such leftovers.
+    run killed mid-write leaves no half-written cell; opening the store removes such leftovers
+    (``clean=False``: it does not — for a worker process beside the one that opened it first,
+    whose files in flight must stay).
     """
 
-    def __init__(self, root: str | os.PathLike[str]) -> None:
+    def __init__(self, root: str | os.PathLike[str], clean: bool = True) -> None:
         self.root = Path(root)
         self.root.mkdir(parents=True, exist_ok=True)
-        for leftover in self.root.glob(".cell-*.tmp"):
-            leftover.unlink()
+        if clean:
+            for leftover in self.root.glob(".cell-*.tmp"):
+                leftover.unlink(missing_ok=True)
 
     @staticmethod
     def key(**fields: Any) -> str:

@@ -40,6 +40,8 @@ from drema.torch import KeyframeDataset
 
 POLICIES = ("cnn", "heatmap")
 NO_AUGMENTATION = Augmentation()
+PRECISIONS = ("float32", "bfloat16")
+SCHEDULES = ("constant", "cosine")
 
 
 class KeyframePolicy(nn.Module):
@@ -92,13 +94,17 @@ def make_policy(
     grid: TopDownGrid,
     width: int | None = None,
     joint_state: bool = True,
+    previous_keyframe: bool = False,
 ) -> nn.Module:
     """A fresh ``cnn`` or ``heatmap`` policy for ``cameras`` cameras and a state of
     ``state_dim`` (joint positions, then the gripper flag); ``width`` channels (default 32 and
-    16). ``joint_state=False``: the heatmap policy reads only the state's gripper flag."""
+    16). ``joint_state=False``: the heatmap policy reads only the state's gripper flag;
+    ``previous_keyframe``: it also reads the previous keyframe action (both heatmap only)."""
     if policy == "heatmap":
         unread = 0 if joint_state else state_dim - 1
-        return HeatmapPolicy(conditioning_dim(state_dim), grid, width or 16, unread)
+        return HeatmapPolicy(
+            conditioning_dim(state_dim), grid, width or 16, unread, previous_keyframe
+        )
     if policy == "cnn":
         return KeyframePolicy(cameras, conditioning_dim(state_dim), width or 32)
     raise ValueError(f"unknown policy {policy!r}; the policies are {', '.join(POLICIES)}")
@@ -113,15 +119,36 @@ def fit(
     seed: int = 0,
     log_every: int = 0,
     augmentation: Augmentation = NO_AUGMENTATION,
+    precision: str = "float32",
+    schedule: str = "constant",
 ) -> list[float]:
     """Trains ``model`` on ``cache`` for ``steps`` Adam steps of ``batch_size`` samples
     (reshuffled each epoch by a generator seeded with ``seed``); returns every step's loss.
     A heatmap policy's samples go through ``augmentation`` (:func:`drema.heatmap.augment`,
-    drawn from the same generator) every time they are drawn."""
+    drawn from the same generator) every time they are drawn.
+
+    ``precision``: ``float32``, or ``bfloat16`` — the forward pass under
+    ``torch.autocast("cpu", torch.bfloat16)`` (weights, optimiser and loss stay float32;
+    about 1.5× faster a step on a CPU with AVX-512 BF16, docs/performance.md).
+    ``schedule``: the learning rate ``constant``, or ``cosine`` — decayed from ``lr`` to 0
+    over the ``steps`` (half a cosine period)."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"unknown precision {precision!r}; one of {', '.join(PRECISIONS)}")
+    if schedule not in SCHEDULES:
+        raise ValueError(f"unknown schedule {schedule!r}; one of {', '.join(SCHEDULES)}")
     generator = torch.Generator().manual_seed(seed)
     optimiser = torch.optim.Adam(model.parameters(), lr=lr)
+    decay = (
+        torch.optim.lr_scheduler.CosineAnnealingLR(optimiser, max(steps, 1))
+        if schedule == "cosine"
+        else None
+    )
+    autocast = torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bfloat16")
     heatmap = isinstance(model, HeatmapPolicy)
     grid = model.grid if heatmap else None
+    if heatmap:
+        # NHWC convolutions: 81 against 97 ms a step on one core (docs/performance.md).
+        model.to(memory_format=torch.channels_last)
     t = cache.tensors
     n = len(cache)
     losses: list[float] = []
@@ -135,15 +162,29 @@ def fit(
             action = t["action"][rows]
             if heatmap:
                 x = t["grid"][rows].float()
-                if augmentation:
+                previous = None
+                if model.previous_keyframe:
+                    previous = cache.previous_actions(rows)
+                    if augmentation:
+                        both = torch.stack([action, previous], dim=1)
+                        x, both = augment(x, both, grid, augmentation, generator)
+                        action, previous = both[:, 0], both[:, 1]
+                elif augmentation:
                     x, action = augment(x, action, grid, augmentation, generator)
                 target = encode_action(action, grid)
-                loss = heatmap_loss(model(x, cond, target["cell"]), target)
+                x = x.contiguous(memory_format=torch.channels_last)
+                with autocast:
+                    out = model(x, cond, target["cell"], previous)
+                loss = heatmap_loss({k: v.float() for k, v in out.items()}, target)
             else:
-                loss = loss_fn(model(t["images"][rows].float(), cond), action)
+                with autocast:
+                    out = model(t["images"][rows].float(), cond)
+                loss = loss_fn(out.float(), action)
             optimiser.zero_grad()
             loss.backward()
             optimiser.step()
+            if decay is not None:
+                decay.step()
             losses.append(loss.item())
             if log_every and len(losses) % log_every == 0:
                 print(
@@ -169,6 +210,9 @@ def train(
     grid: TopDownGrid | None = None,
     augmentation: Augmentation = NO_AUGMENTATION,
     joint_state: bool = True,
+    precision: str = "float32",
+    schedule: str = "constant",
+    previous_keyframe: bool = False,
 ) -> list[float]:
     """Train a policy on the episodes under ``dataset`` (anything
     :class:`~drema.torch.KeyframeDataset` takes) for ``steps`` steps and save a checkpoint to
@@ -178,7 +222,9 @@ def train(
     heatmap policy's workspace (default :class:`~drema.heatmap.TopDownGrid`: x 0–0.9 m,
     y ±0.45 m, 64 cells); ``augmentation``: the heatmap policy's training-time roto-translation
     (:class:`~drema.heatmap.Augmentation`; default none); ``joint_state=False``: the heatmap
-    policy reads only the gripper flag of the state. Returns every step's loss."""
+    policy reads only the gripper flag of the state; ``previous_keyframe``: it also reads the
+    previous keyframe action; ``precision`` and ``schedule``: as :func:`fit`. Returns every
+    step's loss."""
     if policy not in POLICIES:
         raise ValueError(f"unknown policy {policy!r}; the policies are {', '.join(POLICIES)}")
     torch.manual_seed(seed)
@@ -186,9 +232,12 @@ def train(
     grid = grid or TopDownGrid()
     cache = FeatureCache.of(data, grid, images=policy == "cnn", workers=workers)
     model = make_policy(
-        policy, len(data.cameras), len(data.joint_names) + 1, grid, joint_state=joint_state
+        policy, len(data.cameras), len(data.joint_names) + 1, grid, joint_state=joint_state,
+        previous_keyframe=previous_keyframe,
+    )  # fmt: skip
+    losses = fit(
+        model, cache, steps, batch_size, lr, seed, log_every, augmentation, precision, schedule
     )
-    losses = fit(model, cache, steps, batch_size, lr, seed, log_every, augmentation)
     if out is not None:
         save(model, policy, data.cameras, data.joint_names, list(data[0]["rgb"].shape[-2:]), out)
     return losses
@@ -217,6 +266,7 @@ def save(
     if isinstance(model, HeatmapPolicy):
         config["grid"] = asdict(model.grid)
         config["joint_state"] = model.unread_state == 0
+        config["previous_keyframe"] = model.previous_keyframe
     tmp = f"{os.fspath(out)}.tmp"
     torch.save({"model": model.state_dict(), "config": config}, tmp)
     os.replace(tmp, os.fspath(out))
@@ -265,6 +315,23 @@ def main(argv: list[str] | None = None) -> None:
         action="store_true",
         help="heatmap: read only the gripper flag of the state, not the joint positions",
     )
+    p.add_argument(
+        "--previous-keyframe",
+        action="store_true",
+        help="heatmap: also read the previous keyframe (position and yaw)",
+    )
+    p.add_argument(
+        "--precision",
+        default="float32",
+        choices=PRECISIONS,
+        help="bfloat16: the forward pass under CPU autocast, ~1.5x faster (default: float32)",
+    )
+    p.add_argument(
+        "--lr-schedule",
+        default="constant",
+        choices=SCHEDULES,
+        help="cosine: decay the learning rate to 0 over the steps (default: constant)",
+    )
     a = p.parse_args(argv)
     try:
         x0, x1, y0, y1 = (float(v) for v in a.workspace.split(","))
@@ -276,7 +343,8 @@ def main(argv: list[str] | None = None) -> None:
     losses = train(
         a.dataset, a.out, a.steps, a.batch_size, a.lr, a.workers, a.seed, policy=a.policy,
         grid=grid, augmentation=Augmentation(a.augment_yaw, a.augment_shift),
-        joint_state=not a.no_joint_state,
+        joint_state=not a.no_joint_state, precision=a.precision, schedule=a.lr_schedule,
+        previous_keyframe=a.previous_keyframe,
     )  # fmt: skip
     last = losses[-min(10, len(losses)) :]
     print(f"trained {len(losses)} steps; final loss {sum(last) / len(last):.4f}; wrote {a.out}")

@@ -3,7 +3,7 @@ mode: the whole pipeline — expert demos, scan, build, imagination, invariant a
 feature caches, both policies trained under every condition, closed-loop evaluation in and out
 of distribution, the report and the chart — runs and produces results (what they are is the
 full experiment's business, not CI's). A cell removed and recomputed gives the same numbers
-(fixed seeds), and a rerun recomputes nothing."""
+(fixed seeds, also by worker processes: --jobs), and a rerun recomputes nothing."""
 
 from __future__ import annotations
 
@@ -63,6 +63,17 @@ def test_the_quick_experiment_runs_the_whole_pipeline_and_resumes_cell_by_cell(t
         }
 
     assert numbers(after) == numbers(before)
+    # Two worker processes (--jobs 2) recompute removed cells with the same numbers.
+    removed = sorted((out / "cells").glob("condition=[ab]__*policy=heatmap*.json"))
+    assert len(removed) == 2, removed
+    expected = [numbers(json.loads(p.read_text())["result"]) for p in removed]
+    for p in removed:
+        p.unlink()
+    parallel = run(out, "--jobs", "2")
+    assert parallel.returncode == 0, parallel.stdout[-3000:] + parallel.stderr[-3000:]
+    assert "2 cells on 2 worker processes" in parallel.stdout, parallel.stdout
+    assert [numbers(json.loads(p.read_text())["result"]) for p in removed] == expected
+    assert not list((out / "cells").glob(".cell-*"))
     # Other settings in the same folder are refused, not mixed in.
     other = run(out, "--seeds", "3", "--steps", "7")
     assert other.returncode != 0 and "other settings" in other.stderr

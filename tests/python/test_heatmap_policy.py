@@ -167,22 +167,29 @@ def test_a_translated_scene_gives_a_translated_heatmap():
     assert mismatch < 0.1 * effect, (mismatch, effect)
 
 
+def block_scenes(n, grid):
+    """``n`` grids [n, 5, G, G] each with one orange block cell somewhere on the table, and
+    the top-down keyframe actions [n, 9] that go to it."""
+    g = grid.cells
+    block = torch.stack([torch.rand(n) * 0.7 + 0.1, torch.rand(n) * 0.7 - 0.35], dim=1)
+    x = torch.zeros(n, 5, g, g)
+    cells = grid.cell_of(block)
+    i, j = cells // g, cells % g
+    for k in range(n):
+        x[k, 0, i[k], j[k]] = 0.05
+        x[k, 1:4, i[k], j[k]] = torch.tensor([0.8, 0.2, 0.1])
+        x[k, 4, i[k], j[k]] = 1.0
+    q = euler_to_quaternion(torch.tensor([[math.pi, 0.0, 0.0]])).expand(n, 4)
+    action = torch.cat([block, torch.full((n, 1), 0.03), q, torch.ones(n, 2)], dim=1)
+    return x, action
+
+
 def test_it_learns_to_go_to_the_block():
     grid = TopDownGrid(cells=32)
     torch.manual_seed(3)
 
     def scenes(n):
-        block = torch.stack([torch.rand(n) * 0.7 + 0.1, torch.rand(n) * 0.7 - 0.35], dim=1)
-        x = torch.zeros(n, 5, 32, 32)
-        cells = grid.cell_of(block)
-        i, j = cells // 32, cells % 32
-        for k in range(n):
-            x[k, 0, i[k], j[k]] = 0.05
-            x[k, 1:4, i[k], j[k]] = torch.tensor([0.8, 0.2, 0.1])
-            x[k, 4, i[k], j[k]] = 1.0
-        q = euler_to_quaternion(torch.tensor([[math.pi, 0.0, 0.0]])).expand(n, 4)
-        action = torch.cat([block, torch.full((n, 1), 0.03), q, torch.ones(n, 2)], dim=1)
-        return x, action
+        return block_scenes(n, grid)
 
     policy = HeatmapPolicy(cond_dim=1, grid=grid, width=16)
     opt = torch.optim.Adam(policy.parameters(), lr=3e-3)
@@ -294,3 +301,104 @@ def test_without_joint_state_the_policy_reads_only_the_gripper_flag(tmp_path):
     assert loaded.unread_state == 9
     with torch.no_grad():
         assert torch.equal(loaded(x, moved)["cell"], model(x, cond)["cell"])
+
+
+def test_the_trainer_learns_in_bfloat16_with_a_cosine_schedule():
+    """drema.train.fit's cheaper settings (bfloat16 autocast, cosine decay) still learn the
+    go-to-the-block task from a feature cache, and a typo in either is refused."""
+    import pytest
+    from drema.features import FeatureCache
+    from drema.train import fit, make_policy
+
+    grid = TopDownGrid(cells=32)
+    torch.manual_seed(5)
+
+    def cache(n):
+        x, action = block_scenes(n, grid)
+        tensors = {
+            "grid": x.half(),
+            "state": torch.ones(n, 2),
+            "keyframe": torch.zeros(n, dtype=torch.long),
+            "action": action,
+            "episode": torch.arange(n),
+            "instructions": ["go to the block"] * n,
+        }
+        return FeatureCache(tensors, [f"e{k}" for k in range(n)])
+
+    train, test = cache(64), cache(32)
+    policy = make_policy("heatmap", 1, 2, grid)
+    losses = fit(policy, train, 120, 16, 3e-3, precision="bfloat16", schedule="cosine")
+    assert all(math.isfinite(v) for v in losses) and losses[-1] < 0.5 * losses[0], losses[::20]
+    with torch.no_grad():
+        got = policy.act(test.tensors["grid"].float(), test.conditioning(torch.arange(32)))
+    error = (got[:, :2] - test.tensors["action"][:, :2]).norm(dim=1)
+    dx, _ = grid.cell_size()
+    assert (error < 1.5 * dx).float().mean() > 0.9, error
+    for bad in ({"precision": "fp8"}, {"schedule": "linear"}):
+        with pytest.raises(ValueError, match="unknown"):
+            fit(policy, train, 1, **bad)
+
+
+def test_the_previous_keyframe_is_found_moved_with_the_scene_and_read(tmp_path):
+    """The policy that reads its previous keyframe: the cache finds each sample's previous
+    keyframe in its episode, augmentation moves it with the target as one rigid motion (none
+    stays none), the output depends on it, and a checkpoint and the live-loop policy keep it."""
+    from drema.eval import CheckpointPolicy
+    from drema.features import FeatureCache, conditioning_dim
+    from drema.heatmap import previous_features
+    from drema.train import make_policy, save
+
+    # Two episodes, keyframes out of order, episode 1's keyframe 1 missing.
+    episode = torch.tensor([0, 0, 0, 1, 1])
+    keyframe = torch.tensor([2, 0, 1, 0, 2])
+    action = torch.rand(5, 9) + 0.1
+    cache = FeatureCache(
+        {
+            "grid": torch.zeros(5, 5, 4, 4).half(),
+            "state": torch.zeros(5, 2),
+            "keyframe": keyframe,
+            "action": action,
+            "episode": episode,
+            "instructions": ["x"] * 5,
+        },
+        ["e0", "e1"],
+    )
+    previous = cache.previous_actions(torch.arange(5))
+    assert torch.equal(previous[0], action[2]) and torch.equal(previous[2], action[1])
+    assert not previous[[1, 3, 4]].any()  # keyframe 0, and a missing keyframe 1
+
+    grid = TopDownGrid(x0=0.0, x1=0.8, y0=-0.4, y1=0.4, cells=32)
+    q = euler_to_quaternion(torch.tensor([[math.pi, 0.0, 0.3], [math.pi, 0.0, -1.0]]))
+    target = torch.cat([torch.tensor([[0.3, 0.1, 0.05]]), q[:1], torch.tensor([[1.0, 0.0]])], 1)
+    before = torch.cat([torch.tensor([[0.5, -0.2, 0.15]]), q[1:], torch.tensor([[0.0, 1.0]])], 1)
+    poses = torch.stack([torch.cat([target, before]), torch.cat([target, torch.zeros(1, 9)])])
+    poses = poses.repeat(32, 1, 1)  # [64, 2, 9]: each sample's target and previous keyframe
+    x = torch.zeros(64, 5, 32, 32)
+    _, moved = augment(x, poses, grid, Augmentation(180, 0.1), torch.Generator().manual_seed(3))
+    assert not moved[1::2, 1].any()  # no previous keyframe stays none
+    # One rigid motion per sample: the distance and the yaw difference between the two poses
+    # are kept.
+    distance = (moved[0::2, 0, :2] - moved[0::2, 1, :2]).norm(dim=1)
+    assert torch.allclose(distance, (target[0, :2] - before[0, :2]).norm().expand(32), atol=1e-5)
+    yaw = quaternion_to_euler(moved[0::2].reshape(-1, 9)[:, 3:7])[:, 2].view(32, 2)
+    assert torch.allclose(torch.cos(yaw[:, 0] - yaw[:, 1]), torch.cos(torch.tensor(1.3)).expand(32))
+    f = previous_features(torch.cat([before, torch.zeros(1, 9)]), grid)
+    assert torch.allclose(
+        f[0], torch.tensor([0.1, -0.2, 0.15, math.cos(-1.0), math.sin(-1.0), 1.0])
+    )
+    assert not f[1].any()
+
+    torch.manual_seed(0)
+    model = make_policy("heatmap", 1, 2, grid, previous_keyframe=True).eval()
+    grid_input, cond = torch.rand(2, 5, 32, 32), torch.rand(2, conditioning_dim(2))
+    for layer in (model.film3, model.film2):  # make the conditioning matter from the start
+        torch.nn.init.normal_(layer.weight)
+    with torch.no_grad():
+        a = model(grid_input, cond, previous=before.expand(2, 9))["cell"]
+        b = model(grid_input, cond, previous=torch.zeros(2, 9))["cell"]
+    assert not torch.allclose(a, b)
+    save(model, "heatmap", ["front"], ["j0"], [64, 64], tmp_path / "p.pt")
+    loaded = CheckpointPolicy(tmp_path / "p.pt")
+    assert loaded.model.previous_keyframe and not loaded.previous.any()
+    with torch.no_grad():
+        assert torch.equal(loaded.model(grid_input, cond, previous=before.expand(2, 9))["cell"], a)
