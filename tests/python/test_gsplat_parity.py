@@ -224,3 +224,175 @@ def test_2dgs_matches_gsplat(tmp_path, seed, degree):
     p, pa = psnr(color, ref_color), psnr(alpha, ref_alpha)
     print(f"2DGS seed {seed}, degree {degree}: PSNR {p:.1f} dB, alpha PSNR {pa:.1f} dB")
     assert p >= 40.0 and pa >= 40.0
+
+
+# The backward pass: drema's analytic gradients (the differentiable rasteriser of
+# `drema_splat::optimize::raster`, f64) against PyTorch autograd through gsplat's projection,
+# covariance and SH code and a vectorised compositor with drema's rules (alpha ≥ 1/255,
+# alpha ≤ 0.99, stop before transmittance < 1e-4), on seeded scenes.
+
+
+def torch_composite(alpha, colors, depths, background):
+    """Front-to-back compositing of [P, N] alphas (depth-sorted columns): colour, alpha and
+    expected depth per pixel, differentiable."""
+    alpha = torch.where(alpha >= 1 / 255, torch.clamp_max(alpha, 0.99), torch.zeros_like(alpha))
+    t_after = torch.cumprod(1 - alpha, dim=1)
+    keep = torch.cumprod((t_after >= 1e-4).double(), dim=1) > 0
+    alpha = torch.where(keep, alpha, torch.zeros_like(alpha))
+    t_after = torch.cumprod(1 - alpha, dim=1)
+    t_before = torch.cat([torch.ones_like(t_after[:, :1]), t_after[:, :-1]], dim=1)
+    w = alpha * t_before
+    t_final = t_after[:, -1]
+    color = w @ colors + t_final[:, None] * torch.tensor(background, dtype=torch.float64)
+    a = 1 - t_final
+    d = w @ depths
+    depth = torch.where(a > 0, d / torch.where(a > 0, a, torch.ones_like(a)), torch.zeros_like(a))
+    return color, a, depth
+
+
+def autograd_scene(seed: int, n: int, degree: int, kind: str):
+    means, quats, log_scales, opacities, sh = random_scene(seed, n, degree)
+    if kind == "2dgs":
+        log_scales[:, 2] = 0.0
+    f = lambda a: torch.tensor(a, dtype=torch.float64, requires_grad=True)  # noqa: E731
+    logits = np.log(opacities / (1 - opacities))
+    return {
+        "means": f(means),
+        "quats": f(quats),  # w, x, y, z
+        "log_scales": f(log_scales),
+        "logits": f(logits),
+        "sh": f(sh),
+    }
+
+
+def torch_render(p, degree, viewmat, background, kind, boxes=None):
+    K = torch.tensor([[FX, 0, CX], [0, FY, CY], [0, 0, 1]], dtype=torch.float64)
+    view = torch.tensor(viewmat, dtype=torch.float64)
+    cam = torch.tensor(np.linalg.inv(viewmat)[:3, 3])
+    colors = torch_impl._spherical_harmonics(degree, p["means"] - cam, p["sh"])
+    colors = torch.clamp_min(colors + 0.5, 0.0)
+    opac = torch.sigmoid(p["logits"])
+    ys, xs = torch.meshgrid(torch.arange(H), torch.arange(W), indexing="ij")
+    px = xs.reshape(-1, 1).double() + 0.5
+    py = ys.reshape(-1, 1).double() + 0.5
+    if kind == "3dgs":
+        covars, _ = torch_impl._quat_scale_to_covar_preci(
+            p["quats"], torch.exp(p["log_scales"]), compute_preci=False
+        )
+        _, means2d, depths, conics, _ = torch_impl._fully_fused_projection(
+            p["means"], covars, view[None], K[None], W, H, eps2d=0.3, near_plane=0.01
+        )
+        means2d, depths, conics = means2d[0], depths[0], conics[0]
+        order = torch.argsort(depths.detach(), stable=True)
+        dx = px - means2d[order, 0][None]
+        dy = py - means2d[order, 1][None]
+        a, b, c = (conics[order, k][None] for k in range(3))
+        sigma = 0.5 * (a * dx * dx + c * dy * dy) + b * dx * dy
+        alpha = opac[order][None] * torch.exp(-sigma)
+    else:
+        import gsplat.cuda._torch_impl_2dgs as impl_2dgs
+
+        _, means2d, depths, M, _ = impl_2dgs._fully_fused_projection_2dgs(
+            p["means"], p["quats"], torch.exp(p["log_scales"]), view[None], K[None], W, H,
+            near_plane=0.01,
+        )  # fmt: skip
+        means2d, depths, M = means2d[0], depths[0], M[0]
+        order = torch.argsort(depths.detach(), stable=True)
+        Mo = M[order]
+        h_u = -Mo[None, :, 0, :] + Mo[None, :, 2, :] * px[..., None]
+        h_v = -Mo[None, :, 1, :] + Mo[None, :, 2, :] * py[..., None]
+        tmp = torch.cross(h_u, h_v, dim=-1)
+        s3 = (tmp[..., 0] / tmp[..., 2]) ** 2 + (tmp[..., 1] / tmp[..., 2]) ** 2
+        # The low-pass filter's centre: drema's is the projected centre, gsplat's (like the
+        # 2DGS code) the centre of the footprint's bounding box, up to 0.1 px away for a
+        # tilted surfel; drema's is computed here.
+        pc = p["means"] @ view[:3, :3].T + view[:3, 3]
+        centre = torch.stack([FX * pc[:, 0] / pc[:, 2] + CX, FY * pc[:, 1] / pc[:, 2] + CY], 1)
+        dx = px - centre[order, 0][None]
+        dy = py - centre[order, 1][None]
+        s2 = 2 * (dx * dx + dy * dy)
+        alpha = opac[order][None] * torch.exp(-0.5 * torch.minimum(s3, s2))
+        if boxes is not None:
+            # drema draws a surfel only inside its footprint box (at grazing angles the plane
+            # meets rays far outside its 3σ disc); in drema's pixels (x, y) = gsplat's − 0.5.
+            b = torch.tensor([bx if bx is not None else [0, 0, -1, -1] for bx in boxes])[order]
+            x, y = px - 0.5, py - 0.5
+            inside = (x >= b[None, :, 0]) & (x <= b[None, :, 2])
+            inside &= (y >= b[None, :, 1]) & (y <= b[None, :, 3])
+            alpha = torch.where(inside, alpha, torch.zeros_like(alpha))
+    return torch_composite(alpha, colors[order], depths[order], background)
+
+
+@pytest.mark.parametrize("seed,degree,kind", [(5, 3, "3dgs"), (6, 1, "3dgs"), (7, 3, "2dgs")])
+def test_gradients_match_autograd_through_gsplat(tmp_path, seed, degree, kind):
+    n = 60
+    p = autograd_scene(seed, n, degree, kind)
+    angle = 0.15
+    viewmat = np.eye(4)
+    viewmat[:3, :3] = [
+        [math.cos(angle), 0, -math.sin(angle)],
+        [0, 1, 0],
+        [math.sin(angle), 0, math.cos(angle)],
+    ]
+    viewmat[:3, 3] = [0.04, -0.02, 0.05]
+    background = [0.2, 0.3, 0.1]
+    rng = np.random.default_rng(seed + 100)
+    weights = {
+        "color": rng.uniform(-1, 1, (H * W, 3)),
+        "alpha": rng.uniform(-1, 1, H * W),
+        # gsplat's 2DGS depth is not the ray–surfel intersection's: colour and alpha only.
+        "depth": rng.uniform(-1, 1, H * W) * (kind == "3dgs"),
+    }
+    q = p["quats"].detach().numpy()
+    scene = {
+        "kind": kind,
+        "sh_degree": degree,
+        "means": p["means"].detach().tolist(),
+        "log_scales": p["log_scales"].detach().tolist(),
+        "rotations": np.concatenate([q[:, 1:], q[:, :1]], axis=1).tolist(),  # x, y, z, w
+        "opacity_logits": p["logits"].detach().tolist(),
+        "sh": p["sh"].detach().reshape(-1, 3).tolist(),
+        "camera": {
+            "width": W,
+            "height": H,
+            "fx": FX,
+            "fy": FY,
+            "cx": CX - 0.5,
+            "cy": CY - 0.5,
+            "t_world_camera": np.linalg.inv(viewmat).reshape(-1).tolist(),
+        },  # fmt: skip
+        "background": background,
+        "weights": {k: v.tolist() for k, v in weights.items()},
+    }
+    path = tmp_path / "scene.json"
+    path.write_text(json.dumps(scene))
+    run = cargo("run", "-q", "-p", "drema-e2e", "--example", "raster_backward", "--", str(path))
+    assert run.returncode == 0, run.stderr
+    out = json.loads(run.stdout)
+    boxes = out["boxes"] if kind == "2dgs" else None
+    color, alpha, depth = torch_render(p, degree, viewmat, background, kind, boxes)
+    w = {k: torch.tensor(v) for k, v in weights.items()}
+    loss = (w["color"] * color).sum() + (w["alpha"] * alpha).sum() + (w["depth"] * depth).sum()
+    loss.backward()
+    covered = alpha.detach().numpy() > 0.05
+    assert covered.mean() > 0.3, "the scene fills the view"
+    np.testing.assert_allclose(np.array(out["alpha"]), alpha.detach().numpy(), atol=1e-9)
+    np.testing.assert_allclose(np.array(out["color"]), color.detach().numpy(), atol=1e-9)
+    g = out["grad"]
+    qg = np.array(g["rotations"])
+    ours = {
+        "means": np.array(g["means"]),
+        "log_scales": np.array(g["log_scales"]),
+        "quats": np.concatenate([qg[:, 3:], qg[:, :3]], axis=1),
+        "logits": np.array(g["opacity_logits"]),
+        "sh": np.array(g["sh"]).reshape(n, -1, 3),
+    }
+    if kind == "2dgs":
+        ours["log_scales"][:, 2] = 0.0
+        p["log_scales"].grad[:, 2] = 0.0
+    for name, mine in ours.items():
+        theirs = p[name].grad.numpy()
+        scale = np.abs(theirs).max()
+        err = np.abs(mine - theirs).max() / scale
+        print(f"{kind} seed {seed}, degree {degree}, {name}: max |Δ| / max |g| = {err:.1e}")
+        assert scale > 0 and err <= 1e-9, (name, err)  # both f64: agreement to rounding

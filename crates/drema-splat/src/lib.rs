@@ -14,6 +14,7 @@
 pub mod bench;
 pub mod cloud;
 pub mod filter;
+pub mod optimize;
 pub mod ply;
 pub mod recon;
 pub mod render;

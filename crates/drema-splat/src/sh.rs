@@ -69,6 +69,50 @@ pub fn basis(degree: usize, d: &Vector3<f64>) -> Vec<f64> {
     out
 }
 
+/// The gradients `∂Y_k/∂(x, y, z)` of the basis polynomials of [`basis`] at `d` (the
+/// polynomials themselves, not restricted to the sphere), k in 3DGS order.
+pub fn basis_gradient(degree: usize, d: &Vector3<f64>) -> Vec<[f64; 3]> {
+    let (x, y, z) = (d.x, d.y, d.z);
+    let mut out = vec![[0.0; 3]];
+    if degree >= 1 {
+        out.extend([[0.0, -C1, 0.0], [0.0, 0.0, C1], [-C1, 0.0, 0.0]]);
+    }
+    if degree >= 2 {
+        out.extend([
+            [C2[0] * y, C2[0] * x, 0.0],
+            [0.0, C2[1] * z, C2[1] * y],
+            [-2.0 * C2[2] * x, -2.0 * C2[2] * y, 4.0 * C2[2] * z],
+            [C2[3] * z, 0.0, C2[3] * x],
+            [2.0 * C2[4] * x, -2.0 * C2[4] * y, 0.0],
+        ]);
+        if degree >= 3 {
+            let (xx, yy, zz) = (x * x, y * y, z * z);
+            out.extend([
+                [6.0 * C3[0] * x * y, C3[0] * (3.0 * xx - 3.0 * yy), 0.0],
+                [C3[1] * y * z, C3[1] * x * z, C3[1] * x * y],
+                [
+                    -2.0 * C3[2] * x * y,
+                    C3[2] * (4.0 * zz - xx - 3.0 * yy),
+                    8.0 * C3[2] * y * z,
+                ],
+                [
+                    -6.0 * C3[3] * x * z,
+                    -6.0 * C3[3] * y * z,
+                    C3[3] * (6.0 * zz - 3.0 * xx - 3.0 * yy),
+                ],
+                [
+                    C3[4] * (4.0 * zz - 3.0 * xx - yy),
+                    -2.0 * C3[4] * x * y,
+                    8.0 * C3[4] * x * z,
+                ],
+                [2.0 * C3[5] * x * z, -2.0 * C3[5] * y * z, C3[5] * (xx - yy)],
+                [C3[6] * (3.0 * xx - 3.0 * yy), -6.0 * C3[6] * x * y, 0.0],
+            ]);
+        }
+    }
+    out
+}
+
 /// The RGB colour of coefficients `sh` (k-major, `[k][channel]`) seen along unit direction `d`
 /// (from the camera to the Gaussian), with the 3DGS offset of 0.5 and clamping at 0.
 pub fn eval(degree: usize, sh: &[[f32; 3]], d: &Vector3<f64>) -> [f64; 3] {
@@ -228,6 +272,28 @@ mod tests {
                 for c in 0..3 {
                     assert!((a[c] - b[c][i] as f64).abs() < 1e-5, "degree {degree}");
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn the_basis_gradient_matches_finite_differences() {
+        let d = Vector3::new(0.31, -0.52, 0.79);
+        let g = basis_gradient(3, &d);
+        assert_eq!(g.len(), 16);
+        let h = 1e-6;
+        for axis in 0..3 {
+            let (mut a, mut b) = (d, d);
+            a[axis] += h;
+            b[axis] -= h;
+            let (ya, yb) = (basis(3, &a), basis(3, &b));
+            for k in 0..16 {
+                let fd = (ya[k] - yb[k]) / (2.0 * h);
+                assert!(
+                    (fd - g[k][axis]).abs() < 1e-8,
+                    "k {k} axis {axis}: {fd} vs {}",
+                    g[k][axis]
+                );
             }
         }
     }
