@@ -10,6 +10,8 @@
 //! gradients of a loss with respect to those images into gradients with respect to every
 //! parameter: means, log-scales, quaternions, opacity logits and SH coefficients.
 
+pub mod fit;
+pub mod loss;
 pub mod raster;
 
 use crate::cloud::{GaussianCloud, SplatKind};

@@ -636,6 +636,18 @@ fn pixel_backward(
 /// was recorded for), given its gradients `grad` with respect to the frame's colour, alpha and
 /// expected depth. Gaussians not drawn get zeros.
 pub fn backward(params: &Params, tape: &Tape, grad: &FrameGrad) -> Params {
+    backward_with_screen(params, tape, grad).0
+}
+
+/// [`backward`], and per drawn Gaussian (index, ‖∂L/∂centre‖ in normalised device
+/// coordinates): the view-space gradient that 3DGS's densification thresholds (the image
+/// position's gradient scaled by half the image size; for 2DGS that of the centre's
+/// camera-frame x and y, scaled by z/f to pixels first).
+pub fn backward_with_screen(
+    params: &Params,
+    tape: &Tape,
+    grad: &FrameGrad,
+) -> (Params, Vec<(usize, f64)>) {
     let cam = &tape.camera;
     let (w, h) = (cam.width, cam.height);
     let tiles_x = w.div_ceil(TILE);
@@ -720,6 +732,21 @@ pub fn backward(params: &Params, tape: &Tape, grad: &FrameGrad) -> Params {
         .zip(&slots)
         .map(|(s, acc)| (s.index, project_backward(params, s, acc, tape)))
         .collect();
+    let (half_w, half_h) = (0.5 * w as f64, 0.5 * h as f64);
+    let screen = tape
+        .splats
+        .iter()
+        .zip(&slots)
+        .map(|(s, acc)| {
+            let (gu, gv) = if surfel {
+                let z = s.p.z;
+                (acc[5] + acc[10] * z / cam.fx, acc[6] + acc[11] * z / cam.fy)
+            } else {
+                (acc[5], acc[6])
+            };
+            (s.index, (gu * half_w).hypot(gv * half_h))
+        })
+        .collect();
     let mut out = params.zeros_like();
     let k = params.coefficients();
     for (i, g) in per_splat {
@@ -737,7 +764,7 @@ pub fn backward(params: &Params, tape: &Tape, grad: &FrameGrad) -> Params {
             }
         }
     }
-    out
+    (out, screen)
 }
 
 /// One Gaussian's parameter gradients.

@@ -1,0 +1,484 @@
+//! Photometric optimisation of a cloud against posed RGB(-D) views, as 3DGS trains: one view
+//! per iteration in a seeded random order, the loss of [`super::loss`], Adam with the 3DGS
+//! per-parameter learning rates (the position's decaying exponentially from 1.6·10⁻⁴ to
+//! 1.6·10⁻⁶ times the scene extent), the SH degree grown by one every `sh_every` iterations,
+//! and 3DGS's adaptive density control: over the densification window, every `densify_every`
+//! iterations, Gaussians whose mean view-space gradient exceeds the threshold are cloned
+//! (small ones) or split in two (large ones, σ / 1.6, centres drawn from the Gaussian), within
+//! a Gaussian budget (the largest gradients first), and those with opacity below 0.005 are
+//! pruned. Labels (object, background, robot link) go with every clone and split.
+
+use drema_core::camera::CameraFrame;
+use nalgebra::{Matrix3, Quaternion, UnitQuaternion, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+
+use super::Params;
+use super::loss::{LossValue, LossWeights, photometric};
+use super::raster::{RasterOptions, backward_with_screen, forward};
+use crate::SplatError;
+use crate::cloud::{GaussianCloud, SplatKind};
+
+/// One posed target view: RGB in 0–1 and depth in metres (0 = none), row-major at the
+/// camera's resolution.
+#[derive(Debug, Clone)]
+pub struct TargetView {
+    /// The camera (`T_world_camera`, pinhole).
+    pub camera: CameraFrame,
+    /// RGB, 0–1.
+    pub rgb: Vec<[f64; 3]>,
+    /// Depth, metres; 0 where the sensor has none.
+    pub depth: Option<Vec<f64>>,
+}
+
+/// Adam learning rates per parameter kind (3DGS's defaults).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LearningRates {
+    /// Position, at the start and at the end (× the scene extent), decayed exponentially.
+    pub position: (f64, f64),
+    /// SH degree-0 coefficients.
+    pub sh_dc: f64,
+    /// Higher SH coefficients.
+    pub sh_rest: f64,
+    /// Opacity logits.
+    pub opacity: f64,
+    /// Log-scales.
+    pub scaling: f64,
+    /// Quaternions.
+    pub rotation: f64,
+}
+
+impl Default for LearningRates {
+    fn default() -> Self {
+        Self {
+            position: (1.6e-4, 1.6e-6),
+            sh_dc: 2.5e-3,
+            sh_rest: 2.5e-3 / 20.0,
+            opacity: 0.05,
+            scaling: 5e-3,
+            rotation: 1e-3,
+        }
+    }
+}
+
+/// Adaptive density control (3DGS's clone/split by gradient threshold and opacity pruning).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Densify {
+    /// First and last iteration of the window, as fractions of the run (3DGS: 500 and 15 000
+    /// of 30 000).
+    pub window: (f64, f64),
+    /// Iterations between two densifications (3DGS: 100).
+    pub every: usize,
+    /// Mean view-space (NDC) gradient above which a Gaussian is densified (3DGS: 0.0002).
+    pub grad_threshold: f64,
+    /// Gaussians whose largest σ is at most this fraction of the scene extent are cloned, the
+    /// others split (3DGS: 0.01).
+    pub percent_dense: f64,
+    /// Opacity below which a Gaussian is pruned (3DGS: 0.005).
+    pub min_opacity: f64,
+    /// The most Gaussians the cloud may hold.
+    pub max_gaussians: usize,
+}
+
+impl Default for Densify {
+    fn default() -> Self {
+        Self {
+            window: (500.0 / 30_000.0, 0.5),
+            every: 100,
+            grad_threshold: 2e-4,
+            percent_dense: 0.01,
+            min_opacity: 0.005,
+            max_gaussians: 1_000_000,
+        }
+    }
+}
+
+/// Settings of [`fit`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct FitOptions {
+    /// Iterations (one view each).
+    pub iterations: usize,
+    /// Adam learning rates.
+    pub lr: LearningRates,
+    /// Loss weights.
+    pub loss: LossWeights,
+    /// Iterations between two SH degree increments (from 0 to the cloud's degree).
+    pub sh_every: usize,
+    /// Density control, or none.
+    pub densify: Option<Densify>,
+    /// The renderer's near/far planes and background.
+    pub raster: RasterOptions,
+    /// Seed of the view order and the split samples.
+    pub seed: u64,
+}
+
+impl Default for FitOptions {
+    fn default() -> Self {
+        Self {
+            iterations: 1000,
+            lr: LearningRates::default(),
+            loss: LossWeights::default(),
+            sh_every: 250,
+            densify: Some(Densify::default()),
+            raster: RasterOptions::default(),
+            seed: 0,
+        }
+    }
+}
+
+/// What [`fit`] did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FitReport {
+    /// Iterations run.
+    pub iterations: usize,
+    /// Gaussians before and after.
+    pub gaussians: (usize, usize),
+    /// Clones, splits and prunes over the run.
+    pub cloned: usize,
+    /// Gaussians split.
+    pub split: usize,
+    /// Gaussians pruned.
+    pub pruned: usize,
+    /// The loss of the first and the last 10 % of iterations, averaged.
+    pub first_loss: f64,
+    /// See `first_loss`.
+    pub last_loss: f64,
+    /// Wall time, seconds.
+    pub seconds: f64,
+}
+
+/// Adam's moments for every parameter, in the layout of [`Params`].
+struct Adam {
+    m: Params,
+    v: Params,
+    step: i32,
+}
+
+const BETA1: f64 = 0.9;
+const BETA2: f64 = 0.999;
+const EPS: f64 = 1e-15;
+
+fn adam_update(x: &mut f64, g: f64, m: &mut f64, v: &mut f64, lr: f64, c1: f64, c2: f64) {
+    *m = BETA1 * *m + (1.0 - BETA1) * g;
+    *v = BETA2 * *v + (1.0 - BETA2) * g * g;
+    *x -= lr * (*m / c1) / ((*v / c2).sqrt() + EPS);
+}
+
+impl Adam {
+    fn new(p: &Params) -> Self {
+        Self {
+            m: p.zeros_like(),
+            v: p.zeros_like(),
+            step: 0,
+        }
+    }
+
+    /// One step; only Gaussians with `touched` get one (those not drawn keep their moments,
+    /// as sparse Adam does for the Gaussians outside the view).
+    fn step(&mut self, p: &mut Params, g: &Params, lr: &LearningRates, position_lr: f64) {
+        self.step += 1;
+        let c1 = 1.0 - BETA1.powi(self.step);
+        let c2 = 1.0 - BETA2.powi(self.step);
+        let k = p.coefficients();
+        for i in 0..p.len() {
+            for a in 0..3 {
+                adam_update(
+                    &mut p.means[i][a],
+                    g.means[i][a],
+                    &mut self.m.means[i][a],
+                    &mut self.v.means[i][a],
+                    position_lr,
+                    c1,
+                    c2,
+                );
+                adam_update(
+                    &mut p.log_scales[i][a],
+                    g.log_scales[i][a],
+                    &mut self.m.log_scales[i][a],
+                    &mut self.v.log_scales[i][a],
+                    lr.scaling,
+                    c1,
+                    c2,
+                );
+            }
+            for a in 0..4 {
+                adam_update(
+                    &mut p.rotations[i][a],
+                    g.rotations[i][a],
+                    &mut self.m.rotations[i][a],
+                    &mut self.v.rotations[i][a],
+                    lr.rotation,
+                    c1,
+                    c2,
+                );
+            }
+            adam_update(
+                &mut p.opacity_logits[i],
+                g.opacity_logits[i],
+                &mut self.m.opacity_logits[i],
+                &mut self.v.opacity_logits[i],
+                lr.opacity,
+                c1,
+                c2,
+            );
+            for j in 0..k {
+                let rate = if j == 0 { lr.sh_dc } else { lr.sh_rest };
+                let at = i * k + j;
+                for ch in 0..3 {
+                    adam_update(
+                        &mut p.sh[at][ch],
+                        g.sh[at][ch],
+                        &mut self.m.sh[at][ch],
+                        &mut self.v.sh[at][ch],
+                        rate,
+                        c1,
+                        c2,
+                    );
+                }
+            }
+        }
+    }
+}
+
+/// The scene extent of 3DGS: 1.1 × the largest distance of a camera centre from their mean.
+fn extent(views: &[TargetView]) -> f64 {
+    let centres: Vec<Vector3<f64>> = views
+        .iter()
+        .map(|v| v.camera.t_world_camera.translation.vector)
+        .collect();
+    let mean = centres.iter().sum::<Vector3<f64>>() / centres.len().max(1) as f64;
+    let r = centres
+        .iter()
+        .map(|c| (c - mean).norm())
+        .fold(0.0, f64::max);
+    1.1 * r.max(1e-3)
+}
+
+/// The Gaussians `keep` of `q` (indices, in order), then a copy of Gaussian `src` for every
+/// `(src, mean, log_scale)` of `extra` with that centre and scale — or, with `fresh`, zeros
+/// (the optimiser's moments of a new Gaussian).
+fn gather(
+    q: &Params,
+    keep: &[usize],
+    extra: &[(usize, [f64; 3], [f64; 3])],
+    fresh: bool,
+) -> Params {
+    let k = q.coefficients();
+    let mut out = Params {
+        kind: q.kind,
+        sh_degree: q.sh_degree,
+        means: Vec::new(),
+        log_scales: Vec::new(),
+        rotations: Vec::new(),
+        opacity_logits: Vec::new(),
+        sh: Vec::new(),
+    };
+    let push = |out: &mut Params, i: usize| {
+        out.means.push(q.means[i]);
+        out.log_scales.push(q.log_scales[i]);
+        out.rotations.push(q.rotations[i]);
+        out.opacity_logits.push(q.opacity_logits[i]);
+        out.sh.extend_from_slice(&q.sh[i * k..(i + 1) * k]);
+    };
+    for &i in keep {
+        push(&mut out, i);
+    }
+    for &(src, mean, log_scale) in extra {
+        if fresh {
+            out.means.push([0.0; 3]);
+            out.log_scales.push([0.0; 3]);
+            out.rotations.push([0.0; 4]);
+            out.opacity_logits.push(0.0);
+            out.sh.extend(std::iter::repeat_n([0.0; 3], k));
+        } else {
+            push(&mut out, src);
+            let last = out.len() - 1;
+            out.means[last] = mean;
+            out.log_scales[last] = log_scale;
+        }
+    }
+    out
+}
+
+/// Keeps the Gaussians `keep` and appends `extra` (see [`gather`]) in the parameters, the
+/// optimiser's moments and the labels.
+fn rebuild(
+    p: &mut Params,
+    adam: &mut Adam,
+    labels: &mut Option<Vec<u16>>,
+    keep: &[usize],
+    extra: &[(usize, [f64; 3], [f64; 3])],
+) {
+    *p = gather(p, keep, extra, false);
+    adam.m = gather(&adam.m, keep, extra, true);
+    adam.v = gather(&adam.v, keep, extra, true);
+    if let Some(l) = labels {
+        let mut out: Vec<u16> = keep.iter().map(|&i| l[i]).collect();
+        out.extend(extra.iter().map(|&(src, _, _)| l[src]));
+        *l = out;
+    }
+}
+
+/// Optimises `cloud` in place against `views` (world frame, pinhole cameras); `progress` is
+/// called after every iteration with its number and loss. Errors name a view whose image does
+/// not match its camera's size, or a cloud the rasteriser refuses.
+pub fn fit(
+    cloud: &mut GaussianCloud,
+    views: &[TargetView],
+    options: &FitOptions,
+    progress: &mut dyn FnMut(usize, &LossValue),
+) -> Result<FitReport, SplatError> {
+    let started = std::time::Instant::now();
+    for (i, v) in views.iter().enumerate() {
+        let n = v.camera.width as usize * v.camera.height as usize;
+        if v.rgb.len() != n || v.depth.as_ref().is_some_and(|d| d.len() != n) {
+            return Err(SplatError::Invalid {
+                file: format!("view {i} ({})", v.camera.name),
+                problem: format!(
+                    "{} RGB pixels for a {}×{} camera",
+                    v.rgb.len(),
+                    v.camera.width,
+                    v.camera.height
+                ),
+            });
+        }
+    }
+    if views.is_empty() || options.iterations == 0 {
+        return Ok(FitReport {
+            iterations: 0,
+            gaussians: (cloud.len(), cloud.len()),
+            cloned: 0,
+            split: 0,
+            pruned: 0,
+            first_loss: 0.0,
+            last_loss: 0.0,
+            seconds: 0.0,
+        });
+    }
+    let before = cloud.len();
+    let mut p = Params::from_cloud(cloud);
+    let mut labels = cloud.labels.clone();
+    let mut adam = Adam::new(&p);
+    let scale = extent(views);
+    let mut rng = ChaCha8Rng::seed_from_u64(options.seed);
+    let mut order: Vec<usize> = Vec::new();
+    let n_iter = options.iterations;
+    let (mut grad_sum, mut grad_count) = (vec![0.0; p.len()], vec![0u32; p.len()]);
+    let (mut cloned, mut split, mut pruned) = (0, 0, 0);
+    let mut losses = Vec::with_capacity(n_iter);
+    let (lr0, lr1) = options.lr.position;
+    let window = options.densify.map(|d| {
+        (
+            (d.window.0 * n_iter as f64) as usize,
+            (d.window.1 * n_iter as f64) as usize,
+        )
+    });
+    for it in 0..n_iter {
+        if order.is_empty() {
+            order = (0..views.len()).collect();
+            for i in (1..order.len()).rev() {
+                order.swap(i, rng.random_range(0..=i));
+            }
+        }
+        let view = &views[order.pop().expect("refilled")];
+        let raster = RasterOptions {
+            sh_degree: (it / options.sh_every.max(1)).min(p.sh_degree),
+            ..options.raster.clone()
+        };
+        let (frame, tape) = forward(&p, &view.camera, &raster)?;
+        let (value, frame_grad) =
+            photometric(&frame, &view.rgb, view.depth.as_deref(), &options.loss);
+        let (g, screen) = backward_with_screen(&p, &tape, &frame_grad);
+        for (i, s) in screen {
+            grad_sum[i] += s;
+            grad_count[i] += 1;
+        }
+        let t = it as f64 / (n_iter.max(2) - 1) as f64;
+        let position_lr = scale * (lr0.ln() * (1.0 - t) + lr1.ln() * t).exp();
+        adam.step(&mut p, &g, &options.lr, position_lr);
+        losses.push(value.total);
+        progress(it, &value);
+        let (Some(d), Some((from, until))) = (options.densify, window) else {
+            continue;
+        };
+        if it < from || it > until || (it + 1) % d.every.max(1) != 0 {
+            continue;
+        }
+        // Densify: candidates by mean view-space gradient, largest first, within the budget.
+        let mut candidates: Vec<(usize, f64)> = (0..p.len())
+            .filter(|&i| grad_count[i] > 0)
+            .map(|i| (i, grad_sum[i] / grad_count[i] as f64))
+            .filter(|&(_, g)| g > d.grad_threshold)
+            .collect();
+        candidates.sort_by(|a, b| b.1.total_cmp(&a.1));
+        let room = d.max_gaussians.saturating_sub(p.len());
+        candidates.truncate(room);
+        let mut split_away = vec![false; p.len()];
+        let mut extra = Vec::new();
+        for &(i, _) in &candidates {
+            let s = p.log_scales[i].map(f64::exp);
+            let used = if p.kind == SplatKind::Surfel2d { 2 } else { 3 };
+            let largest = s[..used].iter().fold(0.0f64, |a, &b| a.max(b));
+            if largest <= d.percent_dense * scale {
+                extra.push((i, p.means[i], p.log_scales[i]));
+                cloned += 1;
+            } else {
+                // Two samples from the Gaussian, each with σ / 1.6; the original goes.
+                let q = p.rotations[i];
+                let r: Matrix3<f64> =
+                    UnitQuaternion::new_normalize(Quaternion::new(q[3], q[0], q[1], q[2]))
+                        .to_rotation_matrix()
+                        .into_inner();
+                let log_scale = p.log_scales[i].map(|v| v - 1.6f64.ln());
+                for _ in 0..2 {
+                    let z: [f64; 3] = std::array::from_fn(|a| {
+                        if a < used {
+                            let n: f64 = StandardNormal.sample(&mut rng);
+                            n * s[a]
+                        } else {
+                            0.0
+                        }
+                    });
+                    let offset = r * Vector3::from(z);
+                    let m = p.means[i];
+                    extra.push((
+                        i,
+                        [m[0] + offset.x, m[1] + offset.y, m[2] + offset.z],
+                        log_scale,
+                    ));
+                }
+                split_away[i] = true;
+                split += 1;
+            }
+        }
+        // Prune: transparent ones, and the split originals.
+        let keep: Vec<usize> = (0..p.len())
+            .filter(|&i| {
+                let o = 1.0 / (1.0 + (-p.opacity_logits[i]).exp());
+                !split_away[i] && o >= d.min_opacity
+            })
+            .collect();
+        pruned += p.len() - keep.len() - split_away.iter().filter(|&&s| s).count();
+        rebuild(&mut p, &mut adam, &mut labels, &keep, &extra);
+        grad_sum = vec![0.0; p.len()];
+        grad_count = vec![0; p.len()];
+    }
+    p.write_to(cloud);
+    cloud.labels = labels;
+    let tenth = (n_iter / 10).max(1);
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    Ok(FitReport {
+        iterations: n_iter,
+        gaussians: (before, cloud.len()),
+        cloned,
+        split,
+        pruned,
+        first_loss: mean(&losses[..tenth]),
+        last_loss: mean(&losses[n_iter - tenth..]),
+        seconds: started.elapsed().as_secs_f64(),
+    })
+}
+
+#[cfg(test)]
+mod tests;
