@@ -270,6 +270,23 @@ enum Bench {
         #[arg(long)]
         stages: bool,
     },
+    /// Photometric optimisation on the CPU: the differentiable rasteriser's forward and
+    /// backward passes and whole iterations (loss and Adam included), a seeded scene fitted to
+    /// five views of itself.
+    Optimize {
+        /// Gaussians in the scene.
+        #[arg(long, default_value_t = 50_000)]
+        gaussians: usize,
+        /// View size, pixels.
+        #[arg(long, default_value_t = 128)]
+        size: u32,
+        /// Iterations timed.
+        #[arg(long, default_value_t = 20)]
+        iterations: usize,
+        /// Print JSON instead of text.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 fn main() -> ExitCode {
@@ -314,6 +331,12 @@ fn dispatch(command: Command) -> anyhow::Result<()> {
             backend,
             stages,
         }) => bench::render(gaussians, size, supersample, runs, backend, stages),
+        Command::Bench(Bench::Optimize {
+            gaussians,
+            size,
+            iterations,
+            json,
+        }) => bench::optimize(gaussians, size, iterations, json),
         Command::Tasks(command) => match command {
             Tasks::List => tasks::list(),
             Tasks::Record(request) => tasks::record(request),

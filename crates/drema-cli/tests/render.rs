@@ -110,3 +110,32 @@ fn bench_render_times_whole_calls_or_each_stage() {
     assert!(error.is_some_and(|l| l.contains("--stages")), "{err}");
     assert!(!err.contains("panicked"), "{err}");
 }
+
+#[test]
+fn bench_optimize_times_the_differentiable_rasteriser_and_improves_the_views() {
+    let out = run_ok(cli().args([
+        "bench",
+        "optimize",
+        "--gaussians",
+        "1500",
+        "--size",
+        "32",
+        "--iterations",
+        "30",
+        "--json",
+    ]));
+    let b: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(b["gaussians"], 1500);
+    assert_eq!(b["iterations"], 30);
+    for key in ["forward_s", "backward_s", "iteration_s"] {
+        assert!(b[key].as_f64().unwrap() > 0.0, "{b}");
+    }
+    let (before, after) = (
+        b["psnr"][0].as_f64().unwrap(),
+        b["psnr"][1].as_f64().unwrap(),
+    );
+    assert!(
+        after > before,
+        "fitting the grey copy brings it closer: {before} → {after}"
+    );
+}

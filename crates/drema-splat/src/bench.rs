@@ -370,3 +370,118 @@ mod tests {
         }
     }
 }
+
+/// Photometric optimisation's speed on this machine: the seeded scene of [`random_scene`]
+/// (a degraded copy: every colour grey) fitted to the five views of [`cameras`] rendered
+/// from the original, without density control.
+#[derive(Debug, Clone, Serialize)]
+pub struct OptimizeBenchmark {
+    /// Gaussians in the scene.
+    pub gaussians: usize,
+    /// View size, pixels (square).
+    pub size: u32,
+    /// Iterations run.
+    pub iterations: usize,
+    /// Median over the views of the differentiable rasteriser's forward pass, seconds.
+    pub forward_s: f64,
+    /// Median of its backward pass (compositing and projection), seconds.
+    pub backward_s: f64,
+    /// Wall time per iteration of `optimize::fit::fit` (forward, loss, backward, Adam).
+    pub iteration_s: f64,
+    /// PSNR of the five views before and after, dB.
+    pub psnr: (f64, f64),
+    /// Worker threads.
+    pub threads: usize,
+}
+
+/// Runs [`OptimizeBenchmark`].
+pub fn optimize(
+    gaussians: usize,
+    size: u32,
+    iterations: usize,
+) -> Result<OptimizeBenchmark, SplatError> {
+    use crate::optimize::Params;
+    use crate::optimize::fit::{FitOptions, TargetView, fit};
+    use crate::optimize::loss::{LossWeights, photometric, psnr};
+    use crate::optimize::raster::{RasterOptions, backward, forward};
+    let truth = random_scene(gaussians, 1);
+    let cams = cameras(size);
+    let raster = RasterOptions::default();
+    let p = crate::optimize::Params::from_cloud(&truth);
+    let views: Vec<TargetView> = cams
+        .iter()
+        .map(|c| {
+            let (f, _) = forward(&p, c, &raster)?;
+            Ok(TargetView {
+                camera: c.clone(),
+                rgb: f.color,
+                depth: Some(f.depth),
+            })
+        })
+        .collect::<Result<_, SplatError>>()?;
+    let mut cloud = truth.clone();
+    for c in &mut cloud.sh {
+        *c = [0.0; 3];
+    }
+    let quality = |cloud: &GaussianCloud| -> Result<f64, SplatError> {
+        let q = Params::from_cloud(cloud);
+        let mut total = 0.0;
+        for v in &views {
+            total += psnr(&forward(&q, &v.camera, &raster)?.0.color, &v.rgb);
+        }
+        Ok(total / views.len() as f64)
+    };
+    let before = quality(&cloud)?;
+    let start = Params::from_cloud(&cloud);
+    let (mut fwd, mut bwd) = (Vec::new(), Vec::new());
+    for v in &views {
+        let t = Instant::now();
+        let (frame, tape) = forward(&start, &v.camera, &raster)?;
+        fwd.push(t.elapsed().as_secs_f64());
+        let (_, g) = photometric(&frame, &v.rgb, v.depth.as_deref(), &LossWeights::default());
+        let t = Instant::now();
+        std::hint::black_box(backward(&start, &tape, &g));
+        bwd.push(t.elapsed().as_secs_f64());
+    }
+    fwd.sort_by(f64::total_cmp);
+    bwd.sort_by(f64::total_cmp);
+    let options = FitOptions {
+        iterations,
+        densify: None,
+        sh_every: 1,
+        ..FitOptions::default()
+    };
+    let t = Instant::now();
+    fit(&mut cloud, &views, &options, &mut |_, _| {})?;
+    let iteration_s = t.elapsed().as_secs_f64() / iterations.max(1) as f64;
+    Ok(OptimizeBenchmark {
+        gaussians,
+        size,
+        iterations,
+        forward_s: fwd[fwd.len() / 2],
+        backward_s: bwd[bwd.len() / 2],
+        iteration_s,
+        psnr: (before, quality(&cloud)?),
+        threads: rayon::current_num_threads(),
+    })
+}
+
+impl std::fmt::Display for OptimizeBenchmark {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{:>8} Gaussians, views {}×{}: forward {:.1} ms, backward {:.1} ms, {:.1} ms an \
+             iteration over {} iterations (PSNR {:.1} → {:.1} dB; {} threads)",
+            self.gaussians,
+            self.size,
+            self.size,
+            self.forward_s * 1e3,
+            self.backward_s * 1e3,
+            self.iteration_s * 1e3,
+            self.iterations,
+            self.psnr.0,
+            self.psnr.1,
+            self.threads
+        )
+    }
+}

@@ -58,3 +58,20 @@ pub(crate) fn render(
     );
     Ok(())
 }
+
+/// `bench optimize`: the differentiable rasteriser and whole optimisation iterations.
+pub(crate) fn optimize(
+    gaussians: usize,
+    size: u32,
+    iterations: usize,
+    json: bool,
+) -> anyhow::Result<()> {
+    warn_if_debug_build();
+    let b = drema_splat::bench::optimize(gaussians, size, iterations)?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&b)?);
+    } else {
+        println!("{b}");
+    }
+    Ok(())
+}
