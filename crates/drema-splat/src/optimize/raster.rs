@@ -421,6 +421,50 @@ struct Hit {
     plane: bool,
 }
 
+/// The pixels of one screen tile (clipped to the image), numbered row-major within it.
+struct TileArea {
+    x0: usize,
+    y0: usize,
+    x1: usize,
+    y1: usize,
+    width: usize,
+}
+
+impl TileArea {
+    fn new(t: usize, tiles_x: usize, width: usize, height: usize) -> Self {
+        let (tx, ty) = (t % tiles_x, t / tiles_x);
+        Self {
+            x0: tx * TILE,
+            y0: ty * TILE,
+            x1: ((tx + 1) * TILE).min(width),
+            y1: ((ty + 1) * TILE).min(height),
+            width,
+        }
+    }
+
+    fn len(&self) -> usize {
+        (self.x1 - self.x0) * (self.y1 - self.y0)
+    }
+
+    /// The image index of the tile's pixel `j`.
+    fn index(&self, j: usize) -> usize {
+        let tw = self.x1 - self.x0;
+        (self.y0 + j / tw) * self.width + self.x0 + j % tw
+    }
+
+    /// The tile's pixels inside `bounds` (x0, y0, x1, y1 inclusive): (j, x, y).
+    fn pixels_of(&self, bounds: &[i64; 4]) -> impl Iterator<Item = (usize, i64, i64)> + '_ {
+        let tw = self.x1 - self.x0;
+        let xa = (bounds[0].max(self.x0 as i64)) as usize;
+        let ya = (bounds[1].max(self.y0 as i64)) as usize;
+        let xb = (bounds[2] + 1).clamp(0, self.x1 as i64) as usize;
+        let yb = (bounds[3] + 1).clamp(0, self.y1 as i64) as usize;
+        (ya..yb.max(ya)).flat_map(move |y| {
+            (xa..xb.max(xa)).map(move |x| ((y - self.y0) * tw + x - self.x0, x as i64, y as i64))
+        })
+    }
+}
+
 /// One composited pixel: its index, colour, alpha, expected depth, the list entries read up
 /// to its last contribution, final transmittance and weighted depth sum.
 type Composited = (usize, [f64; 3], f64, f64, u32, f64, f64);
@@ -470,38 +514,45 @@ pub fn forward(
     let per_tile: Vec<Vec<Composited>> = (0..tiles)
         .into_par_iter()
         .map(|t| {
-            let (tx, ty) = (t % tiles_x, t / tiles_x);
+            let area = TileArea::new(t, tiles_x, w, h);
             let entries = &list[start[t]..start[t + 1]];
-            let mut out = Vec::with_capacity(TILE * TILE);
-            for y in ty * TILE..((ty + 1) * TILE).min(h) {
-                for x in tx * TILE..((tx + 1) * TILE).min(w) {
-                    let (mut trans, mut color, mut dsum, mut last) = (1.0, [0.0; 3], 0.0, 0u32);
-                    for (k, &e) in entries.iter().enumerate() {
-                        let s = &splats[e as usize];
-                        let Some(hit) = evaluate(s, surfel, x as i64, y as i64, &cam) else {
-                            continue;
-                        };
-                        let next = trans * (1.0 - hit.alpha);
-                        if next < MIN_TRANSMITTANCE {
-                            break;
-                        }
-                        let weight = hit.alpha * trans;
-                        for ch in 0..3 {
-                            color[ch] += s.color[ch] * weight;
-                        }
-                        dsum += hit.depth * weight;
-                        trans = next;
-                        last = k as u32 + 1;
+            // Splat by splat, front to back, over the pixels of its box in this tile (the
+            // same per-pixel order as a loop over the list per pixel; a pixel that saturates
+            // takes nothing more).
+            let m = area.len();
+            let (mut trans, mut color, mut dsum) = (vec![1.0; m], vec![[0.0; 3]; m], vec![0.0; m]);
+            let (mut last, mut done) = (vec![0u32; m], vec![false; m]);
+            for (k, &e) in entries.iter().enumerate() {
+                let s = &splats[e as usize];
+                for (j, x, y) in area.pixels_of(&s.bounds) {
+                    if done[j] {
+                        continue;
                     }
-                    let alpha = 1.0 - trans;
-                    let depth = if alpha > 0.0 { dsum / alpha } else { 0.0 };
+                    let Some(hit) = evaluate(s, surfel, x, y, &cam) else {
+                        continue;
+                    };
+                    let next = trans[j] * (1.0 - hit.alpha);
+                    if next < MIN_TRANSMITTANCE {
+                        done[j] = true;
+                        continue;
+                    }
+                    let weight = hit.alpha * trans[j];
                     for ch in 0..3 {
-                        color[ch] += trans * bg[ch];
+                        color[j][ch] += s.color[ch] * weight;
                     }
-                    out.push((y * w + x, color, alpha, depth, last, trans, dsum));
+                    dsum[j] += hit.depth * weight;
+                    trans[j] = next;
+                    last[j] = k as u32 + 1;
                 }
             }
-            out
+            (0..m)
+                .map(|j| {
+                    let alpha = 1.0 - trans[j];
+                    let depth = if alpha > 0.0 { dsum[j] / alpha } else { 0.0 };
+                    let c: [f64; 3] = std::array::from_fn(|ch| color[j][ch] + trans[j] * bg[ch]);
+                    (area.index(j), c, alpha, depth, last[j], trans[j], dsum[j])
+                })
+                .collect()
         })
         .collect();
     let n = w * h;
@@ -661,57 +712,64 @@ pub fn backward_with_screen(
         .map(|k| {
             let mut acc = vec![[0.0; SLOTS]; tape.splats.len()];
             for t in (k..tiles).step_by(workers) {
-                let (tx, ty) = (t % tiles_x, t / tiles_x);
+                let area = TileArea::new(t, tiles_x, w, h);
                 let entries = &tape.list[tape.start[t]..tape.start[t + 1]];
-                for y in ty * TILE..((ty + 1) * TILE).min(h) {
-                    for x in tx * TILE..((tx + 1) * TILE).min(w) {
-                        let i = y * w + x;
-                        let t_final = tape.trans[i];
-                        let alpha = 1.0 - t_final;
-                        let gc = grad.color[i];
-                        // depth = Dsum / alpha where alpha > 0.
-                        let (g_dsum, g_alpha_total) = if alpha > 0.0 {
-                            let g = grad.depth[i];
-                            (
-                                g / alpha,
-                                grad.alpha[i] - g * tape.depth_sum[i] / (alpha * alpha),
-                            )
-                        } else {
-                            (0.0, grad.alpha[i])
-                        };
-                        let mut trans = t_final;
-                        let mut after_c = bg.map(|b| b * t_final);
-                        let mut after_d = 0.0;
-                        for &e in entries[..tape.last[i] as usize].iter().rev() {
-                            let s = &tape.splats[e as usize];
-                            let Some(hit) = evaluate(s, surfel, x as i64, y as i64, cam) else {
-                                continue;
-                            };
-                            let one_minus = 1.0 - hit.alpha;
-                            let before = trans / one_minus;
-                            let weight = hit.alpha * before;
-                            let a = &mut acc[e as usize];
-                            let mut g_a = g_alpha_total * t_final / one_minus;
-                            for ch in 0..3 {
-                                a[ch] += gc[ch] * weight;
-                                g_a += gc[ch] * (s.color[ch] * before - after_c[ch] / one_minus);
-                                after_c[ch] += s.color[ch] * weight;
-                            }
-                            g_a += g_dsum * (hit.depth * before - after_d / one_minus);
-                            after_d += hit.depth * weight;
-                            pixel_backward(
-                                s,
-                                surfel,
-                                &hit,
-                                x as i64,
-                                y as i64,
-                                cam,
-                                g_a,
-                                g_dsum * weight,
-                                a,
-                            );
-                            trans = before;
+                let m = area.len();
+                // Per pixel: transmittance behind the current splat, the colour and depth
+                // composited behind it, and ∂L/∂(depth sum), ∂L/∂alpha of the pixel.
+                let mut trans = vec![0.0; m];
+                let mut after_c = vec![[0.0; 3]; m];
+                let mut after_d = vec![0.0; m];
+                let mut g_pixel = vec![(0.0, 0.0); m];
+                let mut last = vec![0usize; m];
+                for j in 0..m {
+                    let i = area.index(j);
+                    let t_final = tape.trans[i];
+                    let alpha = 1.0 - t_final;
+                    trans[j] = t_final;
+                    after_c[j] = bg.map(|b| b * t_final);
+                    last[j] = tape.last[i] as usize;
+                    // depth = Dsum / alpha where alpha > 0.
+                    g_pixel[j] = if alpha > 0.0 {
+                        let g = grad.depth[i];
+                        (
+                            g / alpha,
+                            grad.alpha[i] - g * tape.depth_sum[i] / (alpha * alpha),
+                        )
+                    } else {
+                        (0.0, grad.alpha[i])
+                    };
+                }
+                let deepest = last.iter().copied().max().unwrap_or(0);
+                // Splat by splat, back to front, over the pixels it contributed to.
+                for kk in (0..deepest).rev() {
+                    let e = entries[kk] as usize;
+                    let s = &tape.splats[e];
+                    let a = &mut acc[e];
+                    for (j, x, y) in area.pixels_of(&s.bounds) {
+                        if kk >= last[j] {
+                            continue;
                         }
+                        let Some(hit) = evaluate(s, surfel, x, y, cam) else {
+                            continue;
+                        };
+                        let i = area.index(j);
+                        let (g_dsum, g_alpha_total) = g_pixel[j];
+                        let t_final = tape.trans[i];
+                        let gc = grad.color[i];
+                        let one_minus = 1.0 - hit.alpha;
+                        let before = trans[j] / one_minus;
+                        let weight = hit.alpha * before;
+                        let mut g_a = g_alpha_total * t_final / one_minus;
+                        for ch in 0..3 {
+                            a[ch] += gc[ch] * weight;
+                            g_a += gc[ch] * (s.color[ch] * before - after_c[j][ch] / one_minus);
+                            after_c[j][ch] += s.color[ch] * weight;
+                        }
+                        g_a += g_dsum * (hit.depth * before - after_d[j] / one_minus);
+                        after_d[j] += hit.depth * weight;
+                        pixel_backward(s, surfel, &hit, x, y, cam, g_a, g_dsum * weight, a);
+                        trans[j] = before;
                     }
                 }
             }
