@@ -221,6 +221,42 @@ impl ShRotation {
         Self { bands }
     }
 
+    /// [`apply`](Self::apply) in f64.
+    pub fn apply_f64(&self, sh: &mut [[f64; 3]]) {
+        self.apply_bands(sh, false);
+    }
+
+    /// The transpose of [`apply_f64`](Self::apply_f64): gradients with respect to rotated
+    /// coefficients become gradients with respect to the coefficients before the rotation.
+    pub fn apply_transpose_f64(&self, sh: &mut [[f64; 3]]) {
+        self.apply_bands(sh, true);
+    }
+
+    fn apply_bands(&self, sh: &mut [[f64; 3]], transpose: bool) {
+        for (l, band) in self.bands.iter().enumerate().skip(1) {
+            let offset = l * l;
+            let n = 2 * l + 1;
+            if sh.len() < offset + n {
+                break;
+            }
+            for ch in 0..3 {
+                let v: Vec<f64> = (0..n).map(|k| sh[offset + k][ch]).collect();
+                for (row, slot) in sh[offset..offset + n].iter_mut().enumerate() {
+                    slot[ch] = (0..n)
+                        .map(|k| {
+                            let d = if transpose {
+                                band[(k, row)]
+                            } else {
+                                band[(row, k)]
+                            };
+                            d * v[k]
+                        })
+                        .sum();
+                }
+            }
+        }
+    }
+
     /// Rotates one Gaussian's coefficients (k-major `[k][channel]`) in place.
     pub fn apply(&self, sh: &mut [[f32; 3]]) {
         for (l, band) in self.bands.iter().enumerate().skip(1) {

@@ -8,11 +8,15 @@
 //! below transmittance 10⁻⁴, one sample per pixel at integer pixel coordinates) and returns
 //! colour, alpha and expected depth with a [`raster::Tape`]; [`raster::backward`] turns the
 //! gradients of a loss with respect to those images into gradients with respect to every
-//! parameter: means, log-scales, quaternions, opacity logits and SH coefficients.
+//! parameter: means, log-scales, quaternions, opacity logits and SH coefficients. [`loss`] is
+//! 3DGS's photometric loss (with depth), [`fit`] the optimisation loop with density control,
+//! and [`rigid`] poses a cloud held in its own frame (an object's, a link's) in the world and
+//! takes the world-frame gradients back to that frame.
 
 pub mod fit;
 pub mod loss;
 pub mod raster;
+pub mod rigid;
 
 use crate::cloud::{GaussianCloud, SplatKind};
 use crate::sh::coefficient_count;

@@ -1,0 +1,220 @@
+//! Clouds held in their own frames (an object's, a robot link's) and rendered in the world:
+//! [`to_world`] poses the parameters (centres, quaternions and SH coefficients rotated; scales
+//! and opacities unchanged) and [`pull_back`] takes gradients with respect to the world-frame
+//! copy back to the frame's own parameters, exactly (the transform is linear in each).
+
+use drema_core::geometry::Pose;
+use nalgebra::{Matrix4, Quaternion, Vector3, Vector4};
+
+use super::Params;
+use crate::sh::ShRotation;
+
+/// `local` (parameters in a frame whose pose in the world is `pose`) in the world frame. The
+/// world quaternion is `q_pose ⊗ q_local`, unnormalised as the local one is.
+pub fn to_world(local: &Params, pose: &Pose) -> Params {
+    let r = pose.rotation.to_rotation_matrix().into_inner();
+    let sh = ShRotation::new(&r, local.sh_degree);
+    let qp = *pose.rotation.quaternion();
+    let k = local.coefficients();
+    let mut out = local.clone();
+    for i in 0..local.len() {
+        let m = pose * nalgebra::Point3::from(local.means[i]);
+        out.means[i] = [m.x, m.y, m.z];
+        let [x, y, z, w] = local.rotations[i];
+        let q = qp * Quaternion::new(w, x, y, z);
+        out.rotations[i] = [q.i, q.j, q.k, q.w];
+        sh.apply_f64(&mut out.sh[i * k..(i + 1) * k]);
+    }
+    out
+}
+
+/// The left-multiplication matrix of `q` in x, y, z, w order: `q ⊗ b = L b`.
+fn left_product(q: &Quaternion<f64>) -> Matrix4<f64> {
+    let (x, y, z, w) = (q.i, q.j, q.k, q.w);
+    Matrix4::new(
+        w, -z, y, x, //
+        z, w, -x, y, //
+        -y, x, w, z, //
+        -x, -y, -z, w,
+    )
+}
+
+/// Gradients `world` with respect to [`to_world`]'s output, as gradients with respect to its
+/// input (the same frame `pose`): `Rᵀ` for centres, the quaternion product's transpose, the
+/// SH rotation's transpose.
+pub fn pull_back(world: &Params, pose: &Pose) -> Params {
+    let r = pose.rotation.to_rotation_matrix().into_inner();
+    let sh = ShRotation::new(&r, world.sh_degree);
+    let lt = left_product(pose.rotation.quaternion()).transpose();
+    let k = world.coefficients();
+    let mut out = world.clone();
+    for i in 0..world.len() {
+        let g = r.transpose() * Vector3::from(world.means[i]);
+        out.means[i] = [g.x, g.y, g.z];
+        let q = lt * Vector4::from(world.rotations[i]);
+        out.rotations[i] = [q[0], q[1], q[2], q[3]];
+        sh.apply_transpose_f64(&mut out.sh[i * k..(i + 1) * k]);
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use drema_core::camera::{CameraFrame, PinholeIntrinsics};
+    use nalgebra::{Translation3, UnitQuaternion};
+
+    use super::*;
+    use crate::cloud::{GaussianCloud, SplatKind};
+    use crate::optimize::raster::{FrameGrad, RasterOptions, backward, forward};
+
+    fn local() -> Params {
+        let mut p = Params {
+            kind: SplatKind::Gaussian3d,
+            sh_degree: 3,
+            means: Vec::new(),
+            log_scales: Vec::new(),
+            rotations: Vec::new(),
+            opacity_logits: Vec::new(),
+            sh: Vec::new(),
+        };
+        for i in 0..6 {
+            let f = i as f64;
+            p.means
+                .push([0.05 * (f - 2.5), 0.04 * (f % 3.0 - 1.0), 0.03 * (f % 2.0)]);
+            p.log_scales.push([-3.0 + 0.1 * f, -3.1, -2.9 - 0.05 * f]);
+            p.rotations.push([0.3 + 0.1 * f, -0.2, 0.5, 0.8 - 0.1 * f]);
+            p.opacity_logits.push(0.5 - 0.2 * f);
+            for kk in 0..16 {
+                let g = kk as f64;
+                let scale = if kk == 0 { 1.0 } else { 0.3 };
+                p.sh.push(
+                    [
+                        (0.7 * g + f).sin(),
+                        (1.3 * g - f).cos(),
+                        (0.4 * g * f).sin(),
+                    ]
+                    .map(|v| v * scale),
+                );
+            }
+        }
+        p
+    }
+
+    fn pose() -> Pose {
+        Pose::from_parts(
+            Translation3::new(0.02, -0.03, 1.1),
+            UnitQuaternion::from_euler_angles(0.4, -0.7, 1.2),
+        )
+    }
+
+    fn camera() -> CameraFrame {
+        CameraFrame {
+            name: "c".into(),
+            t_world_camera: Pose::identity(),
+            intrinsics: PinholeIntrinsics::new(80.0, 80.0, 23.5, 17.5),
+            width: 48,
+            height: 36,
+        }
+    }
+
+    fn weights() -> FrameGrad {
+        let n = 48 * 36;
+        FrameGrad {
+            color: (0..n)
+                .map(|i| [0, 1, 2].map(|c| ((i * 7 + c * 3) as f64 * 0.37).sin()))
+                .collect(),
+            alpha: (0..n).map(|i| (i as f64 * 0.11).cos()).collect(),
+            depth: (0..n).map(|i| (i as f64 * 0.05).sin()).collect(),
+        }
+    }
+
+    fn loss(p: &Params, w: &FrameGrad) -> f64 {
+        let (f, _) = forward(&to_world(p, &pose()), &camera(), &RasterOptions::default()).unwrap();
+        (0..f.alpha.len())
+            .map(|i| {
+                (0..3).map(|c| w.color[i][c] * f.color[i][c]).sum::<f64>()
+                    + w.alpha[i] * f.alpha[i]
+                    + w.depth[i] * f.depth[i]
+            })
+            .sum()
+    }
+
+    #[test]
+    fn the_world_copy_is_the_cloud_transform() {
+        let p = local();
+        let mut cloud = GaussianCloud::new(SplatKind::Gaussian3d, 3);
+        cloud.means = vec![[0.0; 3]; p.len()];
+        cloud.log_scales = vec![[0.0; 3]; p.len()];
+        cloud.rotations = vec![[0.0; 4]; p.len()];
+        cloud.opacity_logits = vec![0.0; p.len()];
+        cloud.sh = vec![[0.0; 3]; p.sh.len()];
+        let mut unit = p.clone();
+        for q in &mut unit.rotations {
+            let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+            *q = q.map(|v| v / n);
+        }
+        unit.write_to(&mut cloud);
+        cloud.transform(&pose(), None);
+        let world = Params::from_cloud(&cloud);
+        let ours = to_world(&unit, &pose());
+        for i in 0..p.len() {
+            for a in 0..3 {
+                assert!((world.means[i][a] - ours.means[i][a]).abs() < 1e-6);
+            }
+            for a in 0..4 {
+                assert!((world.rotations[i][a] - ours.rotations[i][a]).abs() < 1e-6);
+            }
+        }
+        for (a, b) in world.sh.iter().zip(&ours.sh) {
+            for c in 0..3 {
+                assert!((a[c] - b[c]).abs() < 1e-5, "{a:?} vs {b:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn pulled_back_gradients_match_finite_differences_in_the_local_frame() {
+        let p = local();
+        let w = weights();
+        let world = to_world(&p, &pose());
+        let (_, tape) = forward(&world, &camera(), &RasterOptions::default()).unwrap();
+        assert!(tape.splat_count() == p.len(), "every Gaussian is in view");
+        let g = pull_back(&backward(&world, &tape, &w), &pose());
+        let size = |v: &[[f64; 3]]| v.iter().flatten().map(|x| x.abs()).sum::<f64>();
+        assert!(
+            size(&g.means) > 1e-3 && size(&g.sh) > 1e-3,
+            "the loss sees the cloud"
+        );
+        let h = 1e-6;
+        let fd = |set: &dyn Fn(&mut Params, f64)| {
+            let (mut a, mut b) = (p.clone(), p.clone());
+            set(&mut a, h);
+            set(&mut b, -h);
+            (loss(&a, &w) - loss(&b, &w)) / (2.0 * h)
+        };
+        let close = |analytic: f64, numeric: f64, what: &str| {
+            assert!(
+                (analytic - numeric).abs() <= 1e-4 * numeric.abs().max(1e-2),
+                "{what}: {analytic} vs {numeric}"
+            );
+        };
+        for i in 0..p.len() {
+            for a in 0..3 {
+                close(g.means[i][a], fd(&|q, e| q.means[i][a] += e), "mean");
+            }
+            for a in 0..4 {
+                close(
+                    g.rotations[i][a],
+                    fd(&|q, e| q.rotations[i][a] += e),
+                    "rotation",
+                );
+            }
+            for kk in [1, 4, 9, 15] {
+                for c in 0..3 {
+                    let at = i * 16 + kk;
+                    close(g.sh[at][c], fd(&|q, e| q.sh[at][c] += e), "sh");
+                }
+            }
+        }
+    }
+}
