@@ -100,8 +100,9 @@ def gsplat_reference(means, quats, log_scales, opacities, sh, degree, viewmat):
     return color, alpha, depth
 
 
-def drema_render(tmp_path, ply, viewmat):
-    camera = {
+def camera_json(viewmat) -> dict:
+    """The test camera as drema's examples read it (pixel centres at integer coordinates)."""
+    return {
         "width": W,
         "height": H,
         "fx": FX,
@@ -110,8 +111,11 @@ def drema_render(tmp_path, ply, viewmat):
         "cy": CY - 0.5,
         "t_world_camera": np.linalg.inv(viewmat).reshape(-1).tolist(),
     }
+
+
+def drema_render(tmp_path, ply, viewmat):
     path = tmp_path / "camera.json"
-    path.write_text(json.dumps(camera))
+    path.write_text(json.dumps(camera_json(viewmat)))
     run = cargo(
         "run", "-q", "-p", "drema-e2e", "--example", "render_ply", "--", str(ply), str(path)
     )
@@ -352,15 +356,7 @@ def test_gradients_match_autograd_through_gsplat(tmp_path, seed, degree, kind):
         "rotations": np.concatenate([q[:, 1:], q[:, :1]], axis=1).tolist(),  # x, y, z, w
         "opacity_logits": p["logits"].detach().tolist(),
         "sh": p["sh"].detach().reshape(-1, 3).tolist(),
-        "camera": {
-            "width": W,
-            "height": H,
-            "fx": FX,
-            "fy": FY,
-            "cx": CX - 0.5,
-            "cy": CY - 0.5,
-            "t_world_camera": np.linalg.inv(viewmat).reshape(-1).tolist(),
-        },  # fmt: skip
+        "camera": camera_json(viewmat),
         "background": background,
         "weights": {k: v.tolist() for k, v in weights.items()},
     }

@@ -407,7 +407,7 @@ pub fn optimize(
     let truth = random_scene(gaussians, 1);
     let cams = cameras(size);
     let raster = RasterOptions::default();
-    let p = crate::optimize::Params::from_cloud(&truth);
+    let p = Params::from_cloud(&truth);
     let views: Vec<TargetView> = cams
         .iter()
         .map(|c| {

@@ -259,19 +259,10 @@ impl ShRotation {
 
     /// Rotates one Gaussian's coefficients (k-major `[k][channel]`) in place.
     pub fn apply(&self, sh: &mut [[f32; 3]]) {
-        for (l, band) in self.bands.iter().enumerate().skip(1) {
-            let offset = l * l;
-            let n = 2 * l + 1;
-            if sh.len() < offset + n {
-                break;
-            }
-            for ch in 0..3 {
-                let v: Vec<f64> = (0..n).map(|k| sh[offset + k][ch] as f64).collect();
-                for (row, slot) in sh[offset..offset + n].iter_mut().enumerate() {
-                    let value: f64 = (0..n).map(|k| band[(row, k)] * v[k]).sum();
-                    slot[ch] = value as f32;
-                }
-            }
+        let mut wide: Vec<[f64; 3]> = sh.iter().map(|c| c.map(f64::from)).collect();
+        self.apply_bands(&mut wide, false);
+        for (slot, v) in sh.iter_mut().zip(&wide) {
+            *slot = v.map(|x| x as f32);
         }
     }
 }

@@ -174,68 +174,51 @@ impl Adam {
         }
     }
 
-    /// One step; only Gaussians with `touched` get one (those not drawn keep their moments,
-    /// as sparse Adam does for the Gaussians outside the view).
+    /// One step over every parameter, each kind at its learning rate.
     fn step(&mut self, p: &mut Params, g: &Params, lr: &LearningRates, position_lr: f64) {
         self.step += 1;
         let c1 = 1.0 - BETA1.powi(self.step);
         let c2 = 1.0 - BETA2.powi(self.step);
+        let update = |x: &mut [f64], g: &[f64], m: &mut [f64], v: &mut [f64], rate: f64| {
+            for (((x, g), m), v) in x.iter_mut().zip(g).zip(m).zip(v) {
+                adam_update(x, *g, m, v, rate, c1, c2);
+            }
+        };
+        let (m, v) = (&mut self.m, &mut self.v);
+        update(
+            p.means.as_flattened_mut(),
+            g.means.as_flattened(),
+            m.means.as_flattened_mut(),
+            v.means.as_flattened_mut(),
+            position_lr,
+        );
+        update(
+            p.log_scales.as_flattened_mut(),
+            g.log_scales.as_flattened(),
+            m.log_scales.as_flattened_mut(),
+            v.log_scales.as_flattened_mut(),
+            lr.scaling,
+        );
+        update(
+            p.rotations.as_flattened_mut(),
+            g.rotations.as_flattened(),
+            m.rotations.as_flattened_mut(),
+            v.rotations.as_flattened_mut(),
+            lr.rotation,
+        );
+        update(
+            &mut p.opacity_logits,
+            &g.opacity_logits,
+            &mut m.opacity_logits,
+            &mut v.opacity_logits,
+            lr.opacity,
+        );
+        // Per Gaussian, its first coefficient (DC) and the rest.
         let k = p.coefficients();
         for i in 0..p.len() {
-            for a in 0..3 {
-                adam_update(
-                    &mut p.means[i][a],
-                    g.means[i][a],
-                    &mut self.m.means[i][a],
-                    &mut self.v.means[i][a],
-                    position_lr,
-                    c1,
-                    c2,
-                );
-                adam_update(
-                    &mut p.log_scales[i][a],
-                    g.log_scales[i][a],
-                    &mut self.m.log_scales[i][a],
-                    &mut self.v.log_scales[i][a],
-                    lr.scaling,
-                    c1,
-                    c2,
-                );
-            }
-            for a in 0..4 {
-                adam_update(
-                    &mut p.rotations[i][a],
-                    g.rotations[i][a],
-                    &mut self.m.rotations[i][a],
-                    &mut self.v.rotations[i][a],
-                    lr.rotation,
-                    c1,
-                    c2,
-                );
-            }
-            adam_update(
-                &mut p.opacity_logits[i],
-                g.opacity_logits[i],
-                &mut self.m.opacity_logits[i],
-                &mut self.v.opacity_logits[i],
-                lr.opacity,
-                c1,
-                c2,
-            );
             for j in 0..k {
-                let rate = if j == 0 { lr.sh_dc } else { lr.sh_rest };
-                let at = i * k + j;
-                for ch in 0..3 {
-                    adam_update(
-                        &mut p.sh[at][ch],
-                        g.sh[at][ch],
-                        &mut self.m.sh[at][ch],
-                        &mut self.v.sh[at][ch],
-                        rate,
-                        c1,
-                        c2,
-                    );
-                }
+                let (at, rate) = (i * k + j, if j == 0 { lr.sh_dc } else { lr.sh_rest });
+                update(&mut p.sh[at], &g.sh[at], &mut m.sh[at], &mut v.sh[at], rate);
             }
         }
     }

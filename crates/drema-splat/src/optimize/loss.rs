@@ -27,31 +27,27 @@ fn window() -> [f64; 2 * RADIUS + 1] {
 /// The separable Gaussian filter with zero padding, `width × height` row-major (symmetric, so
 /// it is its own adjoint).
 fn blur(x: &[f64], width: usize, height: usize) -> Vec<f64> {
+    let rows = blur_pass(x, width, height, true);
+    blur_pass(&rows, width, height, false)
+}
+
+/// One 1-D pass of [`blur`], along x or along y.
+fn blur_pass(x: &[f64], width: usize, height: usize, along_x: bool) -> Vec<f64> {
     let w = window();
-    let mut rows = vec![0.0; x.len()];
-    for y in 0..height {
-        for i in 0..width {
-            let mut acc = 0.0;
-            for (k, wk) in w.iter().enumerate() {
-                let j = i as isize + k as isize - RADIUS as isize;
-                if j >= 0 && (j as usize) < width {
-                    acc += wk * x[y * width + j as usize];
-                }
-            }
-            rows[y * width + i] = acc;
-        }
-    }
+    let (stride, len) = if along_x { (1, width) } else { (width, height) };
     let mut out = vec![0.0; x.len()];
     for y in 0..height {
         for i in 0..width {
+            let at = y * width + i;
+            let pos = if along_x { i } else { y };
             let mut acc = 0.0;
             for (k, wk) in w.iter().enumerate() {
-                let j = y as isize + k as isize - RADIUS as isize;
-                if j >= 0 && (j as usize) < height {
-                    acc += wk * rows[j as usize * width + i];
+                let j = pos as isize + k as isize - RADIUS as isize;
+                if j >= 0 && (j as usize) < len {
+                    acc += wk * x[at - pos * stride + j as usize * stride];
                 }
             }
-            out[y * width + i] = acc;
+            out[at] = acc;
         }
     }
     out

@@ -207,11 +207,6 @@ impl Tape {
         self.splats.len()
     }
 
-    /// Indices of the Gaussians drawn in this view.
-    pub fn visible(&self) -> impl Iterator<Item = usize> + '_ {
-        self.splats.iter().map(|s| s.index)
-    }
-
     /// Each drawn Gaussian's index and footprint box in whole pixels (x0, y0, x1, y1,
     /// inclusive, clamped to the image): no pixel outside it is touched.
     pub fn footprints(&self) -> impl Iterator<Item = (usize, [i64; 4])> + '_ {
