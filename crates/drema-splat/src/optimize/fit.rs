@@ -9,6 +9,7 @@
 //! pruned. Labels (object, background, robot link) go with every clone and split.
 
 use drema_core::camera::CameraFrame;
+use drema_core::geometry::Pose;
 use nalgebra::{Matrix3, Quaternion, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -17,6 +18,7 @@ use rand_distr::{Distribution, StandardNormal};
 use super::Params;
 use super::loss::{LossValue, LossWeights, photometric};
 use super::raster::{RasterOptions, backward_with_screen, forward};
+use super::rigid::{pull_back_framed, to_world_framed};
 use crate::SplatError;
 use crate::cloud::{GaussianCloud, SplatKind};
 
@@ -285,29 +287,73 @@ fn gather(
 }
 
 /// Keeps the Gaussians `keep` and appends `extra` (see [`gather`]) in the parameters, the
-/// optimiser's moments and the labels.
+/// optimiser's moments and the tags (part and label) of every Gaussian.
 fn rebuild(
     p: &mut Params,
     adam: &mut Adam,
-    labels: &mut Option<Vec<u16>>,
+    tags: &mut Vec<Tag>,
     keep: &[usize],
     extra: &[(usize, [f64; 3], [f64; 3])],
 ) {
     *p = gather(p, keep, extra, false);
     adam.m = gather(&adam.m, keep, extra, true);
     adam.v = gather(&adam.v, keep, extra, true);
-    if let Some(l) = labels {
-        let mut out: Vec<u16> = keep.iter().map(|&i| l[i]).collect();
-        out.extend(extra.iter().map(|&(src, _, _)| l[src]));
-        *l = out;
+    let mut out: Vec<Tag> = keep.iter().map(|&i| tags[i]).collect();
+    out.extend(extra.iter().map(|&(src, _, _)| tags[src]));
+    *tags = out;
+}
+
+/// Where a Gaussian belongs while it is fitted: its part, its label there (0 without labels)
+/// and the index of its frame in the run's frame table.
+#[derive(Debug, Clone, Copy)]
+struct Tag {
+    part: usize,
+    label: u16,
+    frame: usize,
+}
+
+/// One part of a scene, held in its own frames while it is fitted: an object in its body
+/// frame, the robot in its link frames, the background in the world frame.
+pub struct Part<'a> {
+    /// The Gaussians, each in the frame its label selects.
+    pub cloud: &'a mut GaussianCloud,
+    /// `T_world_frame` in view `view` (an index into the views) of the frame of the Gaussians
+    /// labelled `label` (0 for a cloud without labels).
+    pub pose: Box<dyn Fn(usize, u16) -> Pose + 'a>,
+}
+
+impl std::fmt::Debug for Part<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Part")
+            .field("gaussians", &self.cloud.len())
+            .finish_non_exhaustive()
     }
 }
 
-/// Optimises `cloud` in place against `views` (world frame, pinhole cameras); `progress` is
-/// called after every iteration with its number and loss. Errors name a view whose image does
-/// not match its camera's size, or a cloud the rasteriser refuses.
+/// Optimises `cloud` (world frame) in place against `views` (world frame, pinhole cameras);
+/// `progress` is called after every iteration with its number and loss. Errors name a view
+/// whose image does not match its camera's size, or a cloud the rasteriser refuses.
 pub fn fit(
     cloud: &mut GaussianCloud,
+    views: &[TargetView],
+    options: &FitOptions,
+    progress: &mut dyn FnMut(usize, &LossValue),
+) -> Result<FitReport, SplatError> {
+    let mut parts = [Part {
+        cloud,
+        pose: Box::new(|_, _| Pose::identity()),
+    }];
+    fit_parts(&mut parts, views, options, progress)
+}
+
+/// [`fit`] for a scene of parts held in their own frames and posed per view (a link seen in
+/// several postures gets one appearance): every iteration renders the parts together in the
+/// world at that view's poses and takes the gradients back to each part's frames, so
+/// densified Gaussians stay in the frame (and keep the label) of the one they came from.
+/// [`FitReport::gaussians`] counts all parts. The parts must share the splat kind and the SH
+/// degree.
+pub fn fit_parts(
+    parts: &mut [Part<'_>],
     views: &[TargetView],
     options: &FitOptions,
     progress: &mut dyn FnMut(usize, &LossValue),
@@ -327,10 +373,22 @@ pub fn fit(
             });
         }
     }
-    if views.is_empty() || options.iterations == 0 {
+    let before: usize = parts.iter().map(|q| q.cloud.len()).sum();
+    if let Some(q) = parts.iter().find(|q| {
+        q.cloud.kind != parts[0].cloud.kind || q.cloud.sh_degree != parts[0].cloud.sh_degree
+    }) {
+        return Err(SplatError::Invalid {
+            file: "the fitted scene".into(),
+            problem: format!(
+                "its parts differ in kind or SH degree ({:?} degree {} and {:?} degree {})",
+                parts[0].cloud.kind, parts[0].cloud.sh_degree, q.cloud.kind, q.cloud.sh_degree
+            ),
+        });
+    }
+    if views.is_empty() || options.iterations == 0 || before == 0 {
         return Ok(FitReport {
             iterations: 0,
-            gaussians: (cloud.len(), cloud.len()),
+            gaussians: (before, before),
             cloned: 0,
             split: 0,
             pruned: 0,
@@ -339,9 +397,34 @@ pub fn fit(
             seconds: 0.0,
         });
     }
-    let before = cloud.len();
-    let mut p = Params::from_cloud(cloud);
-    let mut labels = cloud.labels.clone();
+    // One parameter set for all parts, each Gaussian tagged with its part and frame.
+    let mut p = Params::from_cloud(parts[0].cloud);
+    p.means.clear();
+    p.log_scales.clear();
+    p.rotations.clear();
+    p.opacity_logits.clear();
+    p.sh.clear();
+    let mut tags = Vec::with_capacity(before);
+    let mut frames: Vec<(usize, u16)> = Vec::new();
+    for (part, q) in parts.iter().enumerate() {
+        let own = Params::from_cloud(q.cloud);
+        p.means.extend(own.means);
+        p.log_scales.extend(own.log_scales);
+        p.rotations.extend(own.rotations);
+        p.opacity_logits.extend(own.opacity_logits);
+        p.sh.extend(own.sh);
+        for i in 0..q.cloud.len() {
+            let label = q.cloud.labels.as_ref().map_or(0, |l| l[i]);
+            let frame = match frames.iter().position(|&f| f == (part, label)) {
+                Some(f) => f,
+                None => {
+                    frames.push((part, label));
+                    frames.len() - 1
+                }
+            };
+            tags.push(Tag { part, label, frame });
+        }
+    }
     let mut adam = Adam::new(&p);
     let scale = extent(views);
     let mut rng = ChaCha8Rng::seed_from_u64(options.seed);
@@ -364,15 +447,32 @@ pub fn fit(
                 order.swap(i, rng.random_range(0..=i));
             }
         }
-        let view = &views[order.pop().expect("refilled")];
+        let at = order.pop().expect("refilled");
+        let view = &views[at];
         let raster = RasterOptions {
             sh_degree: (it / options.sh_every.max(1)).min(p.sh_degree),
             ..options.raster.clone()
         };
-        let (frame, tape) = forward(&p, &view.camera, &raster)?;
+        // The parts in the world at this view's poses (a cloud in the world frame as it is).
+        let poses: Vec<Pose> = frames
+            .iter()
+            .map(|&(part, label)| (parts[part].pose)(at, label))
+            .collect();
+        let moved = poses.iter().any(|q| *q != Pose::identity());
+        let frame_of: Vec<usize> = if moved {
+            tags.iter().map(|t| t.frame).collect()
+        } else {
+            Vec::new()
+        };
+        let posed = moved.then(|| to_world_framed(&p, &frame_of, &poses));
+        let world = posed.as_ref().unwrap_or(&p);
+        let (frame, tape) = forward(world, &view.camera, &raster)?;
         let (value, frame_grad) =
             photometric(&frame, &view.rgb, view.depth.as_deref(), &options.loss);
-        let (g, screen) = backward_with_screen(&p, &tape, &frame_grad);
+        let (mut g, screen) = backward_with_screen(world, &tape, &frame_grad);
+        if moved {
+            g = pull_back_framed(&g, &frame_of, &poses);
+        }
         for (i, s) in screen {
             grad_sum[i] += s;
             grad_count[i] += 1;
@@ -443,17 +543,24 @@ pub fn fit(
             })
             .collect();
         pruned += p.len() - keep.len() - split_away.iter().filter(|&&s| s).count();
-        rebuild(&mut p, &mut adam, &mut labels, &keep, &extra);
+        rebuild(&mut p, &mut adam, &mut tags, &keep, &extra);
         grad_sum = vec![0.0; p.len()];
         grad_count = vec![0; p.len()];
     }
-    p.write_to(cloud);
-    cloud.labels = labels;
+    // Back into the parts, each with its own Gaussians in order.
+    for (part, q) in parts.iter_mut().enumerate() {
+        let mine: Vec<usize> = (0..p.len()).filter(|&i| tags[i].part == part).collect();
+        gather(&p, &mine, &[], false).write_to(q.cloud);
+        if q.cloud.labels.is_some() {
+            q.cloud.labels = Some(mine.iter().map(|&i| tags[i].label).collect());
+        }
+    }
+    let after: usize = parts.iter().map(|q| q.cloud.len()).sum();
     let tenth = (n_iter / 10).max(1);
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
     Ok(FitReport {
         iterations: n_iter,
-        gaussians: (before, cloud.len()),
+        gaussians: (before, after),
         cloned,
         split,
         pruned,

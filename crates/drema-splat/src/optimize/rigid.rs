@@ -4,7 +4,7 @@
 //! copy back to the frame's own parameters, exactly (the transform is linear in each).
 
 use drema_core::geometry::Pose;
-use nalgebra::{Matrix4, Quaternion, Vector3, Vector4};
+use nalgebra::{Matrix3, Matrix4, Quaternion, Vector3, Vector4};
 
 use super::Params;
 use crate::sh::ShRotation;
@@ -12,13 +12,29 @@ use crate::sh::ShRotation;
 /// `local` (parameters in a frame whose pose in the world is `pose`) in the world frame. The
 /// world quaternion is `q_pose ⊗ q_local`, unnormalised as the local one is.
 pub fn to_world(local: &Params, pose: &Pose) -> Params {
-    let r = pose.rotation.to_rotation_matrix().into_inner();
-    let sh = ShRotation::new(&r, local.sh_degree);
-    let qp = *pose.rotation.quaternion();
+    to_world_framed(local, &vec![0; local.len()], std::slice::from_ref(pose))
+}
+
+/// [`to_world`] for a cloud whose Gaussian `i` is held in frame `frame_of[i]`, posed in the
+/// world at `poses[frame_of[i]]` (objects, links: one frame each).
+pub fn to_world_framed(local: &Params, frame_of: &[usize], poses: &[Pose]) -> Params {
+    let rotations: Vec<(Matrix3<f64>, ShRotation, Quaternion<f64>)> = poses
+        .iter()
+        .map(|pose| {
+            let r = pose.rotation.to_rotation_matrix().into_inner();
+            (
+                r,
+                ShRotation::new(&r, local.sh_degree),
+                *pose.rotation.quaternion(),
+            )
+        })
+        .collect();
     let k = local.coefficients();
     let mut out = local.clone();
     for i in 0..local.len() {
-        let m = pose * nalgebra::Point3::from(local.means[i]);
+        let f = frame_of[i];
+        let (_, sh, qp) = &rotations[f];
+        let m = poses[f] * nalgebra::Point3::from(local.means[i]);
         out.means[i] = [m.x, m.y, m.z];
         let [x, y, z, w] = local.rotations[i];
         let q = qp * Quaternion::new(w, x, y, z);
@@ -43,12 +59,27 @@ fn left_product(q: &Quaternion<f64>) -> Matrix4<f64> {
 /// input (the same frame `pose`): `Rᵀ` for centres, the quaternion product's transpose, the
 /// SH rotation's transpose.
 pub fn pull_back(world: &Params, pose: &Pose) -> Params {
-    let r = pose.rotation.to_rotation_matrix().into_inner();
-    let sh = ShRotation::new(&r, world.sh_degree);
-    let lt = left_product(pose.rotation.quaternion()).transpose();
+    pull_back_framed(world, &vec![0; world.len()], std::slice::from_ref(pose))
+}
+
+/// [`pull_back`] for [`to_world_framed`]: Gaussian `i`'s gradients through the pose of its
+/// frame `frame_of[i]`.
+pub fn pull_back_framed(world: &Params, frame_of: &[usize], poses: &[Pose]) -> Params {
+    let rotations: Vec<(Matrix3<f64>, ShRotation, Matrix4<f64>)> = poses
+        .iter()
+        .map(|pose| {
+            let r = pose.rotation.to_rotation_matrix().into_inner();
+            (
+                r,
+                ShRotation::new(&r, world.sh_degree),
+                left_product(pose.rotation.quaternion()).transpose(),
+            )
+        })
+        .collect();
     let k = world.coefficients();
     let mut out = world.clone();
     for i in 0..world.len() {
+        let (r, sh, lt) = &rotations[frame_of[i]];
         let g = r.transpose() * Vector3::from(world.means[i]);
         out.means[i] = [g.x, g.y, g.z];
         let q = lt * Vector4::from(world.rotations[i]);

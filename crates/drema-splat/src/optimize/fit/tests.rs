@@ -135,3 +135,168 @@ fn a_view_whose_image_does_not_match_its_camera_is_refused() {
     assert!(e.to_string().contains("view 3"), "{e}");
     assert_eq!(cloud, truth, "nothing changed");
 }
+
+/// Link `l`'s pose in posture `k` (a two-link arm bending about z and x).
+fn link_pose(k: usize, label: u16) -> Pose {
+    let a = 0.5 * k as f64 - 0.6;
+    let turn = nalgebra::UnitQuaternion::from_euler_angles(0.3 * label as f64 * a, 0.0, a);
+    Pose::from_parts(
+        nalgebra::Translation3::new(0.05 * label as f64, 0.1 * a, 0.02 * k as f64),
+        turn,
+    )
+}
+
+/// The background and the two links composed in the world at posture `k`.
+fn composed(background: &GaussianCloud, links: &GaussianCloud, k: usize) -> Params {
+    let mut world = Params::from_cloud(background);
+    let local = Params::from_cloud(links);
+    let labels = links.labels.as_ref().unwrap();
+    let frame_of: Vec<usize> = labels.iter().map(|&l| l as usize).collect();
+    let poses = [link_pose(k, 0), link_pose(k, 1)];
+    let posed = crate::optimize::rigid::to_world_framed(&local, &frame_of, &poses);
+    world.means.extend(posed.means);
+    world.log_scales.extend(posed.log_scales);
+    world.rotations.extend(posed.rotations);
+    world.opacity_logits.extend(posed.opacity_logits);
+    world.sh.extend(posed.sh);
+    world
+}
+
+#[test]
+fn links_seen_in_several_postures_are_fitted_in_their_own_frames() {
+    // A background cloud (world frame) and a two-link cloud (labels 0 and 1 are its links);
+    // 12 views, view i seeing the links in posture i % 3, and three held-out views in a
+    // posture no training view saw.
+    let all = truth(150);
+    let split = |keep: &dyn Fn(usize) -> bool, labelled: bool| {
+        let mut c = GaussianCloud::new(SplatKind::Gaussian3d, 1);
+        for i in (0..all.len()).filter(|&i| keep(i)) {
+            let label = labelled.then(|| (i % 2) as u16);
+            c.push(
+                all.means[i].map(|v| v * 0.6),
+                all.log_scales[i],
+                all.rotations[i],
+                all.opacity_logits[i],
+                all.sh_of(i),
+                label,
+            );
+        }
+        c
+    };
+    let background = split(&|i| i < 60, false);
+    let links = split(&|i| i >= 60, true);
+    let render = |k: usize, v: usize| {
+        let a = v as f64 * std::f64::consts::TAU / 12.0;
+        let eye = Vector3::new(1.2 * a.cos(), 1.2 * a.sin(), 0.5 + 0.2 * (v % 2) as f64);
+        let camera = look_at(eye, &format!("view{v}"));
+        let (f, _) = forward(
+            &composed(&background, &links, k),
+            &camera,
+            &RasterOptions::default(),
+        )
+        .unwrap();
+        TargetView {
+            camera,
+            rgb: f.color,
+            depth: Some(f.depth),
+        }
+    };
+    let train: Vec<TargetView> = (0..12).map(|v| render(v % 3, v)).collect();
+    let held: Vec<TargetView> = [1, 5, 10].iter().map(|&v| render(4, v)).collect();
+    let held_psnr = |links: &GaussianCloud| {
+        let world = composed(&background, links, 4);
+        held.iter()
+            .map(|v| {
+                let (f, _) = forward(&world, &v.camera, &RasterOptions::default()).unwrap();
+                psnr(&f.color, &v.rgb)
+            })
+            .sum::<f64>()
+            / held.len() as f64
+    };
+    // The links grey and half transparent; the background as it is.
+    let mut fitted = links.clone();
+    fitted.opacity_logits.iter_mut().for_each(|o| *o = 0.0);
+    fitted.sh.iter_mut().for_each(|c| *c = [0.0; 3]);
+    let mut bg = background.clone();
+    let before = held_psnr(&fitted);
+    let options = FitOptions {
+        iterations: 600,
+        sh_every: 100,
+        densify: None,
+        ..FitOptions::default()
+    };
+    let report = {
+        let mut parts = [
+            Part {
+                cloud: &mut bg,
+                pose: Box::new(|_, _| Pose::identity()),
+            },
+            Part {
+                cloud: &mut fitted,
+                pose: Box::new(|v, label| link_pose(v % 3, label)),
+            },
+        ];
+        fit_parts(&mut parts, &train, &options, &mut |_, _| {}).unwrap()
+    };
+    let after = held_psnr(&fitted);
+    assert_eq!(report.gaussians, (150, 150));
+    assert!(
+        after > before + 6.0,
+        "held-out PSNR in an unseen posture {before:.1} → {after:.1} dB ({report:?})"
+    );
+    assert_eq!(
+        fitted.labels, links.labels,
+        "every Gaussian stays on its link"
+    );
+    // The control: the same fit with the links taken to stand still (posture 0 for every
+    // view) learns a blur of the postures, worse in the unseen one.
+    let mut still = links.clone();
+    still.opacity_logits.iter_mut().for_each(|o| *o = 0.0);
+    still.sh.iter_mut().for_each(|c| *c = [0.0; 3]);
+    let mut bg = background.clone();
+    {
+        let mut parts = [
+            Part {
+                cloud: &mut bg,
+                pose: Box::new(|_, _| Pose::identity()),
+            },
+            Part {
+                cloud: &mut still,
+                pose: Box::new(|_, label| link_pose(0, label)),
+            },
+        ];
+        fit_parts(&mut parts, &train, &options, &mut |_, _| {}).unwrap();
+    }
+    let control = held_psnr(&still);
+    assert!(
+        after > control + 3.0,
+        "posed {after:.1} dB, standing still {control:.1} dB"
+    );
+}
+
+#[test]
+fn parts_of_different_degrees_are_refused() {
+    let mut a = truth(4);
+    let mut b = GaussianCloud::new(SplatKind::Gaussian3d, 0);
+    b.push(
+        [0.0; 3],
+        [-3.0; 3],
+        [0.0, 0.0, 0.0, 1.0],
+        0.0,
+        &[[0.0; 3]],
+        None,
+    );
+    let v = views(&a);
+    let mut parts = [
+        Part {
+            cloud: &mut a,
+            pose: Box::new(|_, _| Pose::identity()),
+        },
+        Part {
+            cloud: &mut b,
+            pose: Box::new(|_, _| Pose::identity()),
+        },
+    ];
+    let e = fit_parts(&mut parts, &v, &FitOptions::default(), &mut |_, _| {}).unwrap_err();
+    assert!(e.to_string().contains("SH degree"), "{e}");
+}
