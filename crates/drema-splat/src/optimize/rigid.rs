@@ -31,8 +31,7 @@ pub fn to_world_framed(local: &Params, frame_of: &[usize], poses: &[Pose]) -> Pa
         .collect();
     let k = local.coefficients();
     let mut out = local.clone();
-    for i in 0..local.len() {
-        let f = frame_of[i];
+    for (i, &f) in frame_of.iter().enumerate().take(local.len()) {
         let (_, sh, qp) = &rotations[f];
         let m = poses[f] * nalgebra::Point3::from(local.means[i]);
         out.means[i] = [m.x, m.y, m.z];
@@ -78,8 +77,8 @@ pub fn pull_back_framed(world: &Params, frame_of: &[usize], poses: &[Pose]) -> P
         .collect();
     let k = world.coefficients();
     let mut out = world.clone();
-    for i in 0..world.len() {
-        let (r, sh, lt) = &rotations[frame_of[i]];
+    for (i, &f) in frame_of.iter().enumerate().take(world.len()) {
+        let (r, sh, lt) = &rotations[f];
         let g = r.transpose() * Vector3::from(world.means[i]);
         out.means[i] = [g.x, g.y, g.z];
         let q = lt * Vector4::from(world.rotations[i]);

@@ -171,7 +171,7 @@ fn links_seen_in_several_postures_are_fitted_in_their_own_frames() {
     let split = |keep: &dyn Fn(usize) -> bool, labelled: bool| {
         let mut c = GaussianCloud::new(SplatKind::Gaussian3d, 1);
         for i in (0..all.len()).filter(|&i| keep(i)) {
-            let label = labelled.then(|| (i % 2) as u16);
+            let label = labelled.then_some((i % 2) as u16);
             c.push(
                 all.means[i].map(|v| v * 0.6),
                 all.log_scales[i],
