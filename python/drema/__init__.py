@@ -222,6 +222,9 @@ def build(
     complete_robot: bool = True,
     fill_table: bool = True,
     progress: Callable[[str, int, int, str], None] | None = None,
+    optimize: bool | int = False,
+    holdout: int = 8,
+    downscale: int = 1,
 ) -> WorldModel:
     """Build the world model of ``scan`` into ``out`` (docs/world.md) and load it.
 
@@ -229,8 +232,17 @@ def build(
     and ``fixed`` (``default`` for all). ``robot_splats``: a robot appearance asset from
     ``drema-cli robot`` to dress the robot with. ``complete_robot`` and ``fill_table`` switch
     the completion of unseen robot links and table parts. ``progress(stage, done, total,
-    message)`` is called as the build goes. The GIL is released while it runs. Raises
-    :class:`WorldError` naming the file and the problem."""
+    message)`` is called as the build goes. ``optimize`` fits every Gaussian to the scan's
+    images (``True``: 1000 iterations, an int: that many; docs/splats.md), keeping every
+    ``holdout``-th view out and measuring it before and after (``manifest["build"]
+    ["optimize"]``), at 1/``downscale`` of the views' resolution. It is off by default: it
+    costs minutes where the rest of the build costs seconds. The GIL is released while it
+    runs. Raises :class:`WorldError` naming the file and the problem."""
+    iterations = None
+    if optimize is True:
+        iterations = 1000
+    elif optimize is not False and optimize is not None:
+        iterations = int(optimize)
     _drema.build(
         os.fspath(scan),
         os.fspath(out),
@@ -242,6 +254,9 @@ def build(
         complete_robot=complete_robot,
         fill_table=fill_table,
         progress=progress,
+        optimize=iterations,
+        holdout=holdout,
+        downscale=downscale,
     )
     return WorldModel.load(out)
 

@@ -34,6 +34,9 @@ def build(
     complete_robot: bool = True,
     fill_table: bool = True,
     progress: Callable[[str, int, int, str], None] | None = None,
+    optimize: int | None = None,
+    holdout: int = 8,
+    downscale: int = 1,
 ) -> str: ...
 def robot_surface(
     urdf: str, spacing: float = 0.004, package_path: list[str] = ...

@@ -361,12 +361,13 @@ fn camera_of(c: &Bound<'_, PyDict>, i: usize) -> PyResult<CameraFrame> {
 /// Builds the world model of the scan at `scan` into `out` (see docs/world.md); `progress`
 /// (optional) is called with (stage, done, total, message). `object_props` is a TOML/JSON
 /// properties file, `robot_splats` a robot appearance asset (`drema-cli robot`). Returns the
-/// manifest as JSON.
+/// manifest as JSON. `optimize` (iterations, or none) runs the photometric optimisation,
+/// keeping every `holdout`-th view out (0: none) at 1/`downscale` of the views' resolution.
 #[pyfunction]
 #[allow(clippy::too_many_arguments)]
 #[pyo3(signature = (scan, out, *, use_masks = true, density = 700.0, friction = 0.5,
     object_props = None, robot_splats = None, complete_robot = true, fill_table = true,
-    progress = None))]
+    progress = None, optimize = None, holdout = 8, downscale = 1))]
 fn build(
     py: Python<'_>,
     scan: PathBuf,
@@ -379,7 +380,13 @@ fn build(
     complete_robot: bool,
     fill_table: bool,
     progress: Option<Py<PyAny>>,
+    optimize: Option<usize>,
+    holdout: usize,
+    downscale: u32,
 ) -> PyResult<String> {
+    if !(1..=8).contains(&downscale) {
+        return Err(DremaError::new_err("downscale must be 1 to 8"));
+    }
     let result = py.detach(|| -> Result<String, String> {
         let episode = drema_core::format::EpisodeReader::open(&scan)
             .and_then(|r| r.read_episode())
@@ -390,6 +397,15 @@ fn build(
             friction,
             complete_robot,
             fill_table,
+            optimize: optimize.map(|iterations| {
+                let mut o = drema_sim::build::OptimizeOptions {
+                    holdout_every: holdout,
+                    downscale,
+                    ..Default::default()
+                };
+                o.fit.iterations = iterations;
+                o
+            }),
             ..Default::default()
         };
         if let Some(path) = &object_props {

@@ -723,3 +723,75 @@ fn a_scan_without_a_urdf_gets_the_panda_only_when_its_joints_are_the_pandas() {
         assert!(text.contains(needle), "{needle}: {text}");
     }
 }
+
+#[test]
+fn optimisation_fits_the_scan_and_the_world_keeps_it() {
+    // A short optimisation at 1/4 resolution: the held-out views get closer to the scan, the
+    // manifest records what was done, every Gaussian keeps its part and link, and the world
+    // saves and loads at SH degree 3.
+    let (_, scan, plain) = slide_block();
+    let mut optimize = drema_sim::build::OptimizeOptions {
+        downscale: 4,
+        ..Default::default()
+    };
+    optimize.fit.iterations = 150;
+    let options = BuildOptions {
+        optimize: Some(optimize),
+        ..BuildOptions::default()
+    };
+    let mut stages = Vec::new();
+    let world = build(scan, "slide_block scan", &options, &mut |e| {
+        if stages.last() != Some(&e.stage) {
+            stages.push(e.stage);
+        }
+    })
+    .expect("build");
+    use drema_sim::build::BuildStage::*;
+    assert_eq!(
+        stages,
+        vec![Views, Segmentation, Objects, Background, Optimize, Coverage]
+    );
+    let record = world.manifest.build.optimize.clone().expect("recorded");
+    assert_eq!(record.iterations, 150);
+    assert_eq!(
+        record.held_out_views + record.train_views,
+        plain.manifest.build.views
+    );
+    assert_eq!(
+        record.held_out_views,
+        plain.manifest.build.views.div_ceil(8)
+    );
+    let (before, after) = (record.before.unwrap(), record.after.unwrap());
+    assert!(
+        after.psnr > before.psnr + 1.0 && after.ssim > before.ssim,
+        "held-out views {before:?} → {after:?}"
+    );
+    // The same objects, background patches and links as the plain build.
+    assert_eq!(world.objects.len(), plain.objects.len());
+    let patches = |w: &drema_sim::world::WorldModel| {
+        w.background
+            .labels
+            .as_ref()
+            .map_or(0, |l| l.iter().filter(|&&l| l != 0).count())
+    };
+    assert_eq!(patches(&world), patches(plain));
+    let robot = world.robot.as_ref().expect("robot");
+    let links = robot.record.links.len() as u16;
+    assert!(
+        robot
+            .gaussians
+            .labels
+            .as_ref()
+            .unwrap()
+            .iter()
+            .all(|&l| l < links)
+    );
+    assert_eq!(robot.gaussians.sh_degree, 3);
+    assert!(world.objects.iter().all(|o| o.gaussians.sh_degree == 3));
+    let dir = tempfile::tempdir().unwrap();
+    world.save(dir.path()).expect("save");
+    let back = drema_sim::world::WorldModel::load(dir.path()).expect("load");
+    assert_eq!(back.manifest.build.optimize, world.manifest.build.optimize);
+    assert_eq!(back.background.sh_degree, 3);
+    assert_eq!(back.background.len(), world.background.len());
+}

@@ -239,20 +239,21 @@ impl ShRotation {
             if sh.len() < offset + n {
                 break;
             }
-            for ch in 0..3 {
-                let v: Vec<f64> = (0..n).map(|k| sh[offset + k][ch]).collect();
-                for (row, slot) in sh[offset..offset + n].iter_mut().enumerate() {
-                    slot[ch] = (0..n)
-                        .map(|k| {
-                            let d = if transpose {
-                                band[(k, row)]
-                            } else {
-                                band[(row, k)]
-                            };
-                            d * v[k]
-                        })
-                        .sum();
+            let mut v = [[0.0f64; 3]; 2 * MAX_DEGREE + 1];
+            v[..n].copy_from_slice(&sh[offset..offset + n]);
+            for (row, slot) in sh[offset..offset + n].iter_mut().enumerate() {
+                let mut acc = [0.0f64; 3];
+                for (k, vk) in v[..n].iter().enumerate() {
+                    let d = if transpose {
+                        band[(k, row)]
+                    } else {
+                        band[(row, k)]
+                    };
+                    for ch in 0..3 {
+                        acc[ch] += d * vk[ch];
+                    }
                 }
+                *slot = acc;
             }
         }
     }

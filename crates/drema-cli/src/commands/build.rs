@@ -120,6 +120,50 @@ pub(crate) struct Request {
     pub(crate) json: bool,
     #[command(flatten)]
     pub(crate) packages: crate::report::PackagePaths,
+    #[command(flatten)]
+    pub(crate) optimize: OptimizeArgs,
+}
+
+/// The photometric optimisation's flags (`build`, `tasks quality`).
+#[derive(clap::Args, Debug, Clone)]
+pub(crate) struct OptimizeArgs {
+    /// Fit every Gaussian (means, scales, rotations, opacities, SH up to degree 3) to the
+    /// scan's RGB and depth (L1 + D-SSIM, Adam, 3DGS density control): objects in their
+    /// frames, the robot in its link frames at each view's joint state. Every --holdout-th
+    /// view is kept out and measured before and after (see docs/splats.md).
+    #[arg(long)]
+    pub(crate) optimize: bool,
+    /// Iterations of the optimisation (one view each).
+    #[arg(long, default_value_t = 1000, requires = "optimize")]
+    pub(crate) iterations: usize,
+    /// Keep every N-th view out of the optimisation and report the quality there (0: fit
+    /// every view, report nothing).
+    #[arg(long, default_value_t = 8, requires = "optimize")]
+    pub(crate) holdout: usize,
+    /// Fit the views at 1/N of their resolution (box-filtered): about N² times faster
+    /// iterations.
+    #[arg(long, default_value_t = 1, requires = "optimize")]
+    pub(crate) downscale: u32,
+}
+
+impl OptimizeArgs {
+    /// The options, or none without `--optimize`; errors name the bad flag.
+    pub(crate) fn options(&self) -> anyhow::Result<Option<drema_sim::build::OptimizeOptions>> {
+        if !self.optimize {
+            return Ok(None);
+        }
+        anyhow::ensure!(
+            (1..=8).contains(&self.downscale),
+            "--downscale must be 1 to 8"
+        );
+        let mut o = drema_sim::build::OptimizeOptions {
+            holdout_every: self.holdout,
+            downscale: self.downscale,
+            ..Default::default()
+        };
+        o.fit.iterations = self.iterations;
+        Ok(Some(o))
+    }
 }
 
 /// `drema-cli build`: the flags checked and turned into [`BuildOptions`], then the build.
@@ -141,6 +185,7 @@ pub(crate) fn run(request: Request) -> anyhow::Result<()> {
         no_table_fill,
         json,
         packages,
+        optimize,
     } = request;
     let mut options = BuildOptions {
         use_masks: !no_masks,
@@ -152,6 +197,7 @@ pub(crate) fn run(request: Request) -> anyhow::Result<()> {
         complete_robot: !no_robot_completion,
         fill_table: !no_table_fill,
         package_paths: packages.package_paths,
+        optimize: optimize.options()?,
         ..BuildOptions::default()
     };
     anyhow::ensure!(

@@ -234,6 +234,32 @@ pub(crate) fn world_summary(dir: &Path, world: &WorldModel) -> String {
             c.fraction * 100.0
         );
     }
+    if let Some(o) = &m.build.optimize {
+        let _ = writeln!(
+            s,
+            "optimised  {} iterations on {} views (1/{} resolution, SH degree {}) in {:.1} s, {} → {} Gaussians",
+            o.iterations,
+            o.train_views,
+            o.downscale,
+            o.sh_degree,
+            o.seconds,
+            o.gaussians.0,
+            o.gaussians.1
+        );
+        if let (Some(b), Some(a)) = (&o.before, &o.after) {
+            let _ = writeln!(
+                s,
+                "  {} held-out views: PSNR {:.2} → {:.2} dB, SSIM {:.3} → {:.3}, depth error {:.1} → {:.1} mm",
+                o.held_out_views,
+                b.psnr,
+                a.psnr,
+                b.ssim,
+                a.ssim,
+                b.depth_error * 1e3,
+                a.depth_error * 1e3
+            );
+        }
+    }
     for w in &m.build.warnings {
         let _ = writeln!(s, "warning    {w}");
     }

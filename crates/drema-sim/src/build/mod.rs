@@ -22,10 +22,15 @@
 //!    objects and the robot; the robot's pixels go to the nearest link, in that link's frame.
 //!    Or, with `splats`, a trained 3DGS/2DGS cloud is split the same way by multi-view mask
 //!    voting.
+//!    Then the table is completed where the scan never saw it, and the robot's links from the
+//!    URDF's visual geometry. With [`BuildOptions::optimize`] (`build --optimize`), every
+//!    Gaussian is then fitted photometrically to the scan's views — objects in their frames,
+//!    the background in the world's, the robot in its link frames at each view's joint state
+//!    — with every 8th view held out and measured before and after.
 //! 7. **Coverage** of each policy camera by the finished model.
 //!
 //! One file per step — `views`, `robot`, `table`, `segment`, `objects`, `gaussians`,
-//! `coverage` — with `options` (settings, events, errors) beneath them and `pipeline` (the
+//! `optimize`, `coverage` — with `options` (settings, events, errors) beneath them and `pipeline` (the
 //! [`build`] that runs them in order) above.
 
 mod appearance;
@@ -34,6 +39,7 @@ mod coverage;
 mod fill;
 mod gaussians;
 mod objects;
+mod optimize;
 mod options;
 mod pipeline;
 mod robot;
@@ -43,5 +49,6 @@ mod views;
 
 pub use asset::robot_appearance;
 pub use coverage::coverage;
+pub use optimize::OptimizeOptions;
 pub use options::{BuildError, BuildEvent, BuildOptions, BuildStage};
 pub use pipeline::build;

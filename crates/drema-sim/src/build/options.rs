@@ -98,6 +98,9 @@ pub struct BuildOptions {
     /// Folders searched for the `package://` meshes of the scan's URDF before the
     /// environment's roots (`--package-path`).
     pub package_paths: Vec<std::path::PathBuf>,
+    /// The photometric optimisation of every Gaussian against the scan's views (step 6d), or
+    /// none (the surfel initialisation as it is).
+    pub optimize: Option<super::optimize::OptimizeOptions>,
 }
 
 impl Default for BuildOptions {
@@ -141,6 +144,7 @@ impl Default for BuildOptions {
             complete_robot: true,
             fill_table: true,
             package_paths: Vec::new(),
+            optimize: None,
         }
     }
 }
@@ -157,6 +161,8 @@ pub enum BuildStage {
     Objects,
     /// Background and robot Gaussians.
     Background,
+    /// The photometric optimisation (`done` of `total` iterations), with `optimize`.
+    Optimize,
     /// Coverage of the policy cameras.
     Coverage,
 }

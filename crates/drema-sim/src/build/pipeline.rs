@@ -17,6 +17,7 @@ use super::coverage::*;
 use super::fill::*;
 use super::gaussians::*;
 use super::objects::*;
+use super::optimize::*;
 use super::options::*;
 use super::robot::*;
 use super::segment::*;
@@ -210,7 +211,7 @@ pub fn build(
         );
     }
     // 6c. The whole robot.
-    let (robot_gaussians, link_coverage) = match &robot {
+    let (mut robot_gaussians, link_coverage) = match &robot {
         Some((_, model, _, _, postures)) => whole_robot(
             model,
             postures.first(),
@@ -241,7 +242,22 @@ pub fn build(
         );
     }
 
-    let robot_postures = postures.map_or(1, |p| p.count());
+    // 6d. The photometric optimisation.
+    let optimized = match &options.optimize {
+        Some(o) => Some(optimize_world(
+            &views,
+            robot.as_ref().map(|r| &r.4),
+            &mut objects,
+            &mut background,
+            robot.is_some().then_some(&mut robot_gaussians),
+            o,
+            &mut warnings,
+            &mut say,
+        )?),
+        None => None,
+    };
+
+    let robot_postures = robot.as_ref().map_or(1, |r| r.4.count());
     let world_robot = robot.map(|(urdf, model, base, joints, postures)| {
         let links: Vec<String> = postures
             .first()
@@ -299,6 +315,7 @@ pub fn build(
             object_voxel: options.object_voxel,
             background_voxel: options.background_voxel,
             warnings: Vec::new(),
+            optimize: optimized,
         },
     };
     let mut world = WorldModel {

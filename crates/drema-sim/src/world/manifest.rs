@@ -236,4 +236,44 @@ pub struct BuildRecord {
     pub background_voxel: f64,
     /// Warnings the build printed.
     pub warnings: Vec<String>,
+    /// The photometric optimisation, when the build ran one (`build --optimize`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub optimize: Option<OptimizeRecord>,
+}
+
+/// What the photometric optimisation of a build did and measured.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OptimizeRecord {
+    /// Iterations (one view each).
+    pub iterations: usize,
+    /// Wall time of the optimisation, seconds (the held-out measurements included).
+    pub seconds: f64,
+    /// Gaussians fitted, before and after density control.
+    pub gaussians: (usize, usize),
+    /// Views fitted.
+    pub train_views: usize,
+    /// Views kept out and measured.
+    pub held_out_views: usize,
+    /// The views were fitted at 1/`downscale` of their resolution.
+    pub downscale: u32,
+    /// SH degree of the optimised clouds.
+    pub sh_degree: usize,
+    /// The held-out views before the optimisation (none without held-out views).
+    pub before: Option<ViewQuality>,
+    /// The held-out views after it.
+    pub after: Option<ViewQuality>,
+}
+
+/// Image quality of renders against views, averaged over the views.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ViewQuality {
+    /// PSNR of the colour, dB (over every pixel).
+    pub psnr: f64,
+    /// SSIM of the colour (11×11 Gaussian window, σ 1.5).
+    pub ssim: f64,
+    /// Mean absolute depth error, metres, where the view has depth and the render's alpha is
+    /// above 0.5.
+    pub depth_error: f64,
 }

@@ -14,11 +14,12 @@ use nalgebra::{Matrix3, Quaternion, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
+use rayon::prelude::*;
 
 use super::Params;
 use super::loss::{LossValue, LossWeights, photometric};
 use super::raster::{RasterOptions, backward_with_screen, forward};
-use super::rigid::{pull_back_framed, to_world_framed};
+use super::rigid::{pose_in_place, pull_back_in_place};
 use crate::SplatError;
 use crate::cloud::{GaussianCloud, SplatKind};
 
@@ -182,9 +183,12 @@ impl Adam {
         let c1 = 1.0 - BETA1.powi(self.step);
         let c2 = 1.0 - BETA2.powi(self.step);
         let update = |x: &mut [f64], g: &[f64], m: &mut [f64], v: &mut [f64], rate: f64| {
-            for (((x, g), m), v) in x.iter_mut().zip(g).zip(m).zip(v) {
-                adam_update(x, *g, m, v, rate, c1, c2);
-            }
+            x.par_iter_mut()
+                .zip(g.par_iter())
+                .zip(m.par_iter_mut())
+                .zip(v.par_iter_mut())
+                .with_min_len(4096)
+                .for_each(|(((x, g), m), v)| adam_update(x, *g, m, v, rate, c1, c2));
         };
         let (m, v) = (&mut self.m, &mut self.v);
         update(
@@ -215,14 +219,29 @@ impl Adam {
             &mut v.opacity_logits,
             lr.opacity,
         );
-        // Per Gaussian, its first coefficient (DC) and the rest.
+        // Per Gaussian, its first coefficient (DC) at one rate and the rest at another.
         let k = p.coefficients();
-        for i in 0..p.len() {
-            for j in 0..k {
-                let (at, rate) = (i * k + j, if j == 0 { lr.sh_dc } else { lr.sh_rest });
-                update(&mut p.sh[at], &g.sh[at], &mut m.sh[at], &mut v.sh[at], rate);
-            }
-        }
+        p.sh.par_chunks_mut(k)
+            .zip(g.sh.par_chunks(k))
+            .zip(m.sh.par_chunks_mut(k))
+            .zip(v.sh.par_chunks_mut(k))
+            .with_min_len(256)
+            .for_each(|(((x, g), m), v)| {
+                for j in 0..k {
+                    let rate = if j == 0 { lr.sh_dc } else { lr.sh_rest };
+                    for c in 0..3 {
+                        adam_update(
+                            &mut x[j][c],
+                            g[j][c],
+                            &mut m[j][c],
+                            &mut v[j][c],
+                            rate,
+                            c1,
+                            c2,
+                        );
+                    }
+                }
+            });
     }
 }
 
@@ -440,6 +459,9 @@ pub fn fit_parts(
             (d.window.1 * n_iter as f64) as usize,
         )
     });
+    // The world-frame copy of the parameters, and each Gaussian's frame (reused buffers).
+    let mut posed = p.zeros_like();
+    let mut frame_of: Vec<usize> = Vec::new();
     for it in 0..n_iter {
         if order.is_empty() {
             order = (0..views.len()).collect();
@@ -459,19 +481,19 @@ pub fn fit_parts(
             .map(|&(part, label)| (parts[part].pose)(at, label))
             .collect();
         let moved = poses.iter().any(|q| *q != Pose::identity());
-        let frame_of: Vec<usize> = if moved {
-            tags.iter().map(|t| t.frame).collect()
-        } else {
-            Vec::new()
-        };
-        let posed = moved.then(|| to_world_framed(&p, &frame_of, &poses));
-        let world = posed.as_ref().unwrap_or(&p);
+        if moved {
+            frame_of.clear();
+            frame_of.extend(tags.iter().map(|t| t.frame));
+            posed.copy_from(&p);
+            pose_in_place(&mut posed, &frame_of, &poses, raster.sh_degree);
+        }
+        let world = if moved { &posed } else { &p };
         let (frame, tape) = forward(world, &view.camera, &raster)?;
         let (value, frame_grad) =
             photometric(&frame, &view.rgb, view.depth.as_deref(), &options.loss);
         let (mut g, screen) = backward_with_screen(world, &tape, &frame_grad);
         if moved {
-            g = pull_back_framed(&g, &frame_of, &poses);
+            pull_back_in_place(&mut g, &frame_of, &poses, raster.sh_degree);
         }
         for (i, s) in screen {
             grad_sum[i] += s;

@@ -111,6 +111,17 @@ impl Params {
         }
     }
 
+    /// Makes `self` a copy of `other`, reusing its allocations.
+    pub fn copy_from(&mut self, other: &Self) {
+        self.kind = other.kind;
+        self.sh_degree = other.sh_degree;
+        self.means.clone_from(&other.means);
+        self.log_scales.clone_from(&other.log_scales);
+        self.rotations.clone_from(&other.rotations);
+        self.opacity_logits.clone_from(&other.opacity_logits);
+        self.sh.clone_from(&other.sh);
+    }
+
     /// `self += other` (same shape).
     pub fn add_assign(&mut self, other: &Self) {
         fn add<const N: usize>(a: &mut [[f64; N]], b: &[[f64; N]]) {

@@ -6,6 +6,8 @@
 use drema_core::geometry::Pose;
 use nalgebra::{Matrix3, Matrix4, Quaternion, Vector3, Vector4};
 
+use rayon::prelude::*;
+
 use super::Params;
 use crate::sh::ShRotation;
 
@@ -18,29 +20,51 @@ pub fn to_world(local: &Params, pose: &Pose) -> Params {
 /// [`to_world`] for a cloud whose Gaussian `i` is held in frame `frame_of[i]`, posed in the
 /// world at `poses[frame_of[i]]` (objects, links: one frame each).
 pub fn to_world_framed(local: &Params, frame_of: &[usize], poses: &[Pose]) -> Params {
-    let rotations: Vec<(Matrix3<f64>, ShRotation, Quaternion<f64>)> = poses
+    let mut out = local.clone();
+    pose_in_place(&mut out, frame_of, poses, local.sh_degree);
+    out
+}
+
+/// Whether `pose` is exactly the identity (a frame that needs no work).
+fn is_identity(pose: &Pose) -> bool {
+    *pose == Pose::identity()
+}
+
+/// [`to_world_framed`] in place, rotating the SH bands up to `degree` only (a render that
+/// evaluates no higher band needs no more); Gaussians in identity frames are left as they are.
+pub fn pose_in_place(p: &mut Params, frame_of: &[usize], poses: &[Pose], degree: usize) {
+    let rotations: Vec<Option<(ShRotation, Quaternion<f64>)>> = poses
         .iter()
         .map(|pose| {
-            let r = pose.rotation.to_rotation_matrix().into_inner();
-            (
-                r,
-                ShRotation::new(&r, local.sh_degree),
-                *pose.rotation.quaternion(),
-            )
+            (!is_identity(pose)).then(|| {
+                let r = pose.rotation.to_rotation_matrix().into_inner();
+                (
+                    ShRotation::new(&r, degree.min(p.sh_degree)),
+                    *pose.rotation.quaternion(),
+                )
+            })
         })
         .collect();
-    let k = local.coefficients();
-    let mut out = local.clone();
-    for (i, &f) in frame_of.iter().enumerate().take(local.len()) {
-        let (_, sh, qp) = &rotations[f];
-        let m = poses[f] * nalgebra::Point3::from(local.means[i]);
-        out.means[i] = [m.x, m.y, m.z];
-        let [x, y, z, w] = local.rotations[i];
-        let q = qp * Quaternion::new(w, x, y, z);
-        out.rotations[i] = [q.i, q.j, q.k, q.w];
-        sh.apply_f64(&mut out.sh[i * k..(i + 1) * k]);
+    if rotations.iter().all(Option::is_none) {
+        return;
     }
-    out
+    let k = p.coefficients();
+    p.means
+        .par_iter_mut()
+        .zip(p.rotations.par_iter_mut())
+        .zip(p.sh.par_chunks_mut(k))
+        .zip(frame_of.par_iter())
+        .for_each(|(((m, q), sh), &f)| {
+            let Some((rot, qp)) = &rotations[f] else {
+                return;
+            };
+            let w = poses[f] * nalgebra::Point3::from(*m);
+            *m = [w.x, w.y, w.z];
+            let [x, y, z, s] = *q;
+            let r = qp * Quaternion::new(s, x, y, z);
+            *q = [r.i, r.j, r.k, r.w];
+            rot.apply_f64(sh);
+        });
 }
 
 /// The left-multiplication matrix of `q` in x, y, z, w order: `q ⊗ b = L b`.
@@ -64,28 +88,49 @@ pub fn pull_back(world: &Params, pose: &Pose) -> Params {
 /// [`pull_back`] for [`to_world_framed`]: Gaussian `i`'s gradients through the pose of its
 /// frame `frame_of[i]`.
 pub fn pull_back_framed(world: &Params, frame_of: &[usize], poses: &[Pose]) -> Params {
-    let rotations: Vec<(Matrix3<f64>, ShRotation, Matrix4<f64>)> = poses
+    let mut out = world.clone();
+    pull_back_in_place(&mut out, frame_of, poses, world.sh_degree);
+    out
+}
+
+/// A frame's transposes: of its rotation, of its SH rotation, of its quaternion product.
+type PullBack = (Matrix3<f64>, ShRotation, Matrix4<f64>);
+
+/// [`pull_back_framed`] in place, for a render that evaluated the SH bands up to `degree`
+/// (the gradients of higher bands are zero); identity frames are left as they are.
+pub fn pull_back_in_place(g: &mut Params, frame_of: &[usize], poses: &[Pose], degree: usize) {
+    let rotations: Vec<Option<PullBack>> = poses
         .iter()
         .map(|pose| {
-            let r = pose.rotation.to_rotation_matrix().into_inner();
-            (
-                r,
-                ShRotation::new(&r, world.sh_degree),
-                left_product(pose.rotation.quaternion()).transpose(),
-            )
+            (!is_identity(pose)).then(|| {
+                let r = pose.rotation.to_rotation_matrix().into_inner();
+                (
+                    r.transpose(),
+                    ShRotation::new(&r, degree.min(g.sh_degree)),
+                    left_product(pose.rotation.quaternion()).transpose(),
+                )
+            })
         })
         .collect();
-    let k = world.coefficients();
-    let mut out = world.clone();
-    for (i, &f) in frame_of.iter().enumerate().take(world.len()) {
-        let (r, sh, lt) = &rotations[f];
-        let g = r.transpose() * Vector3::from(world.means[i]);
-        out.means[i] = [g.x, g.y, g.z];
-        let q = lt * Vector4::from(world.rotations[i]);
-        out.rotations[i] = [q[0], q[1], q[2], q[3]];
-        sh.apply_transpose_f64(&mut out.sh[i * k..(i + 1) * k]);
+    if rotations.iter().all(Option::is_none) {
+        return;
     }
-    out
+    let k = g.coefficients();
+    g.means
+        .par_iter_mut()
+        .zip(g.rotations.par_iter_mut())
+        .zip(g.sh.par_chunks_mut(k))
+        .zip(frame_of.par_iter())
+        .for_each(|(((m, q), sh), &f)| {
+            let Some((rt, rot, lt)) = &rotations[f] else {
+                return;
+            };
+            let v = rt * Vector3::from(*m);
+            *m = [v.x, v.y, v.z];
+            let r = lt * Vector4::from(*q);
+            *q = [r[0], r[1], r[2], r[3]];
+            rot.apply_transpose_f64(sh);
+        });
 }
 
 #[cfg(test)]
