@@ -233,14 +233,14 @@ def build(
     ``drema-cli robot`` to dress the robot with. ``complete_robot`` and ``fill_table`` switch
     the completion of unseen robot links and table parts. ``progress(stage, done, total,
     message)`` is called as the build goes. ``optimize`` fits every Gaussian to the scan's
-    images (``True``: 1000 iterations, an int: that many; docs/splats.md), keeping every
+    images (``True``: 300 iterations, an int: that many; docs/splats.md), keeping every
     ``holdout``-th view out and measuring it before and after (``manifest["build"]
     ["optimize"]``), at 1/``downscale`` of the views' resolution. It is off by default: it
     costs minutes where the rest of the build costs seconds. The GIL is released while it
     runs. Raises :class:`WorldError` naming the file and the problem."""
     iterations = None
     if optimize is True:
-        iterations = 1000
+        iterations = 300
     elif optimize is not False and optimize is not None:
         iterations = int(optimize)
     _drema.build(

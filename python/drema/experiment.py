@@ -114,6 +114,9 @@ class Settings:
     # (constant or cosine decay to 0); the defaults are the runs before 2026-12-25.
     precision: str = "float32"
     lr_schedule: str = "constant"
+    # build --optimize's iterations for every world model (0: the surfel initialisation as it
+    # is, the runs before 2026-12-25 afternoon); issue [16] point 5 compares the two.
+    optimize: int = 0
     batch_size: int = 16
     lr: float = 2e-3
     ood_episodes: int = 25
@@ -234,7 +237,7 @@ class TaskRun:
                 start = time.time()
                 tmp = _fresh(world)
                 with package_path(self.reality.package_path):
-                    drema.build(scan, tmp)
+                    drema.build(scan, tmp, optimize=self.s.optimize or False)
                 tmp.rename(world)
                 times["build_s"] += time.time() - start
                 scan.unlink()
@@ -1202,6 +1205,14 @@ def main(argv: list[str] | None = None) -> None:
         "e.g. --jobs 2 --threads 1 on two cores",
     )
     p.add_argument(
+        "--optimize",
+        type=int,
+        default=None,
+        metavar="N",
+        help="build every world with N iterations of the photometric optimisation "
+        "(build --optimize; default: none)",
+    )
+    p.add_argument(
         "--multi-task",
         action="store_true",
         help="also train one heatmap policy on every task's data, (a) and (c)",
@@ -1243,6 +1254,10 @@ def main(argv: list[str] | None = None) -> None:
         s.augment_yaw = a.augment_yaw
     if a.augment_shift is not None:
         s.augment_shift = a.augment_shift
+    if a.optimize is not None:
+        if a.optimize < 0:
+            p.error("--optimize must be at least 0")
+        s.optimize = a.optimize
     if a.precision is not None:
         s.precision = a.precision
     if a.lr_schedule is not None:

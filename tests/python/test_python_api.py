@@ -95,6 +95,36 @@ def sample_dataset(tmp_path_factory):
     return root, world, manifest, events
 
 
+def test_an_optimised_world_is_built_measured_and_generated_from(sample_dataset, tmp_path):
+    """``drema.build(optimize=N)``: the held-out views get closer to the scan, the manifest
+    says so, and ``generate`` takes the optimised world as it takes any other."""
+    root, _, _, _ = sample_dataset
+    stages = []
+    world = drema.build(
+        root / "scan.mcap",
+        tmp_path / "world",
+        optimize=60,
+        downscale=4,
+        progress=lambda s, d, t, m: stages.append(s),
+    )
+    assert "optimize" in stages and stages[-1] == "coverage"
+    o = world.manifest["build"]["optimize"]
+    assert o["iterations"] == 60 and o["sh_degree"] == 3 and o["held_out_views"] > 0
+    assert o["after"]["psnr"] > o["before"]["psnr"] + 0.3, o
+    assert o["after"]["ssim"] > o["before"]["ssim"], o
+    demos = sorted((root / "demos").glob("*.mcap"))
+    manifest = drema.generate(
+        tmp_path / "world",
+        demos,
+        tmp_path / "dataset",
+        options='supersample = 1\ndepth_filter = "gradient"\n'
+        '[candidates]\nkind = "random"\ncount = 2\n',
+    )
+    assert any(r["accepted"] for r in manifest["candidates"]), manifest["candidates"]
+    with pytest.raises(drema.DremaError, match="downscale"):
+        drema.build(root / "scan.mcap", tmp_path / "bad", optimize=1, downscale=0)
+
+
 def test_build_and_generate_from_python_on_the_sample(sample_dataset):
     root, world, manifest, events = sample_dataset
     assert world.objects[0] == "block"

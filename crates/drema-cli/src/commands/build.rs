@@ -134,14 +134,14 @@ pub(crate) struct OptimizeArgs {
     #[arg(long)]
     pub(crate) optimize: bool,
     /// Iterations of the optimisation (one view each).
-    #[arg(long, default_value_t = 1000, requires = "optimize")]
+    #[arg(long, default_value_t = 300, requires = "optimize")]
     pub(crate) iterations: usize,
     /// Keep every N-th view out of the optimisation and report the quality there (0: fit
     /// every view, report nothing).
     #[arg(long, default_value_t = 8, requires = "optimize")]
     pub(crate) holdout: usize,
-    /// Fit the views at 1/N of their resolution (box-filtered): about N² times faster
-    /// iterations.
+    /// Fit the views at 1/N of their resolution (box-filtered): faster iterations, but a
+    /// worse fit at full resolution (measured: docs/splats.md).
     #[arg(long, default_value_t = 1, requires = "optimize")]
     pub(crate) downscale: u32,
 }

@@ -30,6 +30,9 @@ pub struct OptimizeOptions {
     /// SH degree the clouds are raised to (0–3), grown progressively during the fit.
     pub sh_degree: usize,
     /// The views are fitted at 1/`downscale` of their resolution (box-filtered), 1 = full.
+    /// Measured on place_cube: at 2, 600 iterations reach 30.1 dB on the full-resolution
+    /// held-out views against 35.4 dB for 300 at full resolution in less time — Gaussians
+    /// fitted to coarse pixels leave gaps between them at full resolution.
     pub downscale: u32,
 }
 
@@ -37,7 +40,7 @@ impl Default for OptimizeOptions {
     fn default() -> Self {
         Self {
             fit: FitOptions {
-                iterations: 1000,
+                iterations: 300,
                 ..FitOptions::default()
             },
             holdout_every: 8,
