@@ -104,7 +104,6 @@ def test_an_optimised_world_is_built_measured_and_generated_from(sample_dataset,
         root / "scan.mcap",
         tmp_path / "world",
         optimize=60,
-        downscale=4,
         progress=lambda s, d, t, m: stages.append(s),
     )
     assert "optimize" in stages and stages[-1] == "coverage"

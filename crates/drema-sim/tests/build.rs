@@ -726,15 +726,12 @@ fn a_scan_without_a_urdf_gets_the_panda_only_when_its_joints_are_the_pandas() {
 
 #[test]
 fn optimisation_fits_the_scan_and_the_world_keeps_it() {
-    // A short optimisation at 1/4 resolution: the held-out views get closer to the scan, the
-    // manifest records what was done, every Gaussian keeps its part and link, and the world
-    // saves and loads at SH degree 3.
+    // A short optimisation: the held-out views get closer to the scan, the manifest records
+    // what was done, every Gaussian keeps its part and link, and the world saves and loads at
+    // SH degree 3.
     let (_, scan, plain) = slide_block();
-    let mut optimize = drema_sim::build::OptimizeOptions {
-        downscale: 4,
-        ..Default::default()
-    };
-    optimize.fit.iterations = 150;
+    let mut optimize = drema_sim::build::OptimizeOptions::default();
+    optimize.fit.iterations = 80;
     let options = BuildOptions {
         optimize: Some(optimize),
         ..BuildOptions::default()
@@ -752,7 +749,7 @@ fn optimisation_fits_the_scan_and_the_world_keeps_it() {
         vec![Views, Segmentation, Objects, Background, Optimize, Coverage]
     );
     let record = world.manifest.build.optimize.clone().expect("recorded");
-    assert_eq!(record.iterations, 150);
+    assert_eq!(record.iterations, 80);
     assert_eq!(
         record.held_out_views + record.train_views,
         plain.manifest.build.views
