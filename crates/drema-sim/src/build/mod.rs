@@ -49,6 +49,5 @@ mod views;
 
 pub use asset::robot_appearance;
 pub use coverage::coverage;
-pub use optimize::OptimizeOptions;
-pub use options::{BuildError, BuildEvent, BuildOptions, BuildStage};
+pub use options::{BuildError, BuildEvent, BuildOptions, BuildStage, OptimizeOptions};
 pub use pipeline::build;

@@ -19,37 +19,6 @@ use super::options::*;
 use super::robot::RobotPostures;
 use super::views::View;
 
-/// Settings of the photometric optimisation (`build --optimize`).
-#[derive(Debug, Clone, PartialEq)]
-pub struct OptimizeOptions {
-    /// The optimiser: iterations, learning rates, loss weights, density control.
-    pub fit: FitOptions,
-    /// Every this many views (the 1st, the 9th, … for 8) is kept out of the fit and measured;
-    /// 0 fits every view and measures none.
-    pub holdout_every: usize,
-    /// SH degree the clouds are raised to (0–3), grown progressively during the fit.
-    pub sh_degree: usize,
-    /// The views are fitted at 1/`downscale` of their resolution (box-filtered), 1 = full.
-    /// Measured on place_cube: at 2, 600 iterations reach 30.1 dB on the full-resolution
-    /// held-out views against 35.4 dB for 300 at full resolution in less time — Gaussians
-    /// fitted to coarse pixels leave gaps between them at full resolution.
-    pub downscale: u32,
-}
-
-impl Default for OptimizeOptions {
-    fn default() -> Self {
-        Self {
-            fit: FitOptions {
-                iterations: 300,
-                ..FitOptions::default()
-            },
-            holdout_every: 8,
-            sh_degree: 3,
-            downscale: 1,
-        }
-    }
-}
-
 /// `cloud` with its SH coefficients padded with zeros (or cut) to `degree`.
 fn with_degree(cloud: &GaussianCloud, degree: usize) -> GaussianCloud {
     let mut out = GaussianCloud::new(cloud.kind, degree);
