@@ -19,25 +19,10 @@ use super::options::*;
 use super::robot::RobotPostures;
 use super::views::View;
 
-/// `cloud` with its SH coefficients padded with zeros (or cut) to `degree`.
+/// `cloud` with its SH coefficients padded with zeros (or cut) to `degree`, labels kept.
 fn with_degree(cloud: &GaussianCloud, degree: usize) -> GaussianCloud {
     let mut out = GaussianCloud::new(cloud.kind, degree);
-    let n = (degree + 1) * (degree + 1);
-    let mut coeffs = vec![[0.0f32; 3]; n];
-    for i in 0..cloud.len() {
-        let src = cloud.sh_of(i);
-        for (k, c) in coeffs.iter_mut().enumerate() {
-            *c = src.get(k).copied().unwrap_or([0.0; 3]);
-        }
-        out.push(
-            cloud.means[i],
-            cloud.log_scales[i],
-            cloud.rotations[i],
-            cloud.opacity_logits[i],
-            &coeffs,
-            cloud.labels.as_ref().map(|l| l[i]),
-        );
-    }
+    crate::world::append(&mut out, cloud, degree);
     if cloud.labels.is_none() {
         out.labels = None;
     }
