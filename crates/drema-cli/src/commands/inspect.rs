@@ -246,18 +246,8 @@ pub(crate) fn world_summary(dir: &Path, world: &WorldModel) -> String {
             o.gaussians.0,
             o.gaussians.1
         );
-        if let (Some(b), Some(a)) = (&o.before, &o.after) {
-            let _ = writeln!(
-                s,
-                "  {} held-out views: PSNR {:.2} → {:.2} dB, SSIM {:.3} → {:.3}, depth error {:.1} → {:.1} mm",
-                o.held_out_views,
-                b.psnr,
-                a.psnr,
-                b.ssim,
-                a.ssim,
-                b.depth_error * 1e3,
-                a.depth_error * 1e3
-            );
+        if let Some(line) = o.held_out_summary() {
+            let _ = writeln!(s, "  {line}");
         }
     }
     for w in &m.build.warnings {

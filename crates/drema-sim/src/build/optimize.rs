@@ -106,35 +106,37 @@ fn far_colour(views: &[(usize, TargetView)]) -> Option<[f64; 3]> {
 /// The clouds of a scene in their frames with the pose of each frame per view.
 type Posed<'a> = Vec<(&'a GaussianCloud, Box<dyn Fn(usize, u16) -> Pose + 'a>)>;
 
+/// A part's parameters in its frames, the frame of each Gaussian, and the label of each frame.
+type Local = (Params, Vec<usize>, Vec<u16>);
+
+/// Each part's parameters, converted once for every view it is composed at.
+fn locals(parts: &Posed<'_>) -> Vec<Local> {
+    parts
+        .iter()
+        .map(|(cloud, _)| {
+            let labels: Vec<u16> = (0..cloud.len())
+                .map(|i| cloud.labels.as_ref().map_or(0, |l| l[i]))
+                .collect();
+            let mut frames: Vec<u16> = labels.clone();
+            frames.sort_unstable();
+            frames.dedup();
+            let frame_of: Vec<usize> = labels
+                .iter()
+                .map(|l| frames.binary_search(l).expect("listed"))
+                .collect();
+            (Params::from_cloud(cloud), frame_of, frames)
+        })
+        .collect()
+}
+
 /// The parts composed in the world at view `view`'s poses.
-fn compose(parts: &Posed<'_>, view: usize) -> Params {
-    let mut out: Option<Params> = None;
-    for (cloud, pose) in parts {
-        let local = Params::from_cloud(cloud);
-        let labels: Vec<u16> = (0..cloud.len())
-            .map(|i| cloud.labels.as_ref().map_or(0, |l| l[i]))
-            .collect();
-        let mut frames: Vec<u16> = labels.clone();
-        frames.sort_unstable();
-        frames.dedup();
-        let frame_of: Vec<usize> = labels
-            .iter()
-            .map(|l| frames.binary_search(l).expect("listed"))
-            .collect();
+fn compose(parts: &Posed<'_>, locals: &[Local], view: usize) -> Params {
+    let mut out = Params::new(locals[0].0.kind, locals[0].0.sh_degree);
+    for ((_, pose), (local, frame_of, frames)) in parts.iter().zip(locals) {
         let poses: Vec<Pose> = frames.iter().map(|&l| pose(view, l)).collect();
-        let world = to_world_framed(&local, &frame_of, &poses);
-        match &mut out {
-            None => out = Some(world),
-            Some(o) => {
-                o.means.extend(world.means);
-                o.log_scales.extend(world.log_scales);
-                o.rotations.extend(world.rotations);
-                o.opacity_logits.extend(world.opacity_logits);
-                o.sh.extend(world.sh);
-            }
-        }
+        out.append(to_world_framed(local, frame_of, &poses));
     }
-    out.expect("at least one part")
+    out
 }
 
 /// The mean PSNR, SSIM and depth error of the scene against `targets` (with their indices
@@ -148,8 +150,9 @@ fn measure(
         return Ok(None);
     }
     let (mut p, mut s, mut d, mut depth_views) = (0.0, 0.0, 0.0, 0usize);
+    let locals = locals(parts);
     for (view, t) in targets {
-        let world = compose(parts, *view);
+        let world = compose(parts, &locals, *view);
         let (frame, _) = forward(&world, &t.camera, &fit.raster).map_err(crate::SimError::from)?;
         p += psnr(&frame.color, &t.rgb);
         s += ssim(&frame.color, &t.rgb, frame.width, frame.height);
@@ -321,23 +324,7 @@ pub(super) fn optimize_world(
     if let (Some(r), Some(fitted)) = (robot, robot_cloud) {
         *r = fitted;
     }
-    if let (Some(b), Some(a)) = (&before, &after) {
-        say(
-            BuildStage::Optimize,
-            options.fit.iterations,
-            options.fit.iterations,
-            format!(
-                "held-out views: PSNR {:.2} → {:.2} dB, SSIM {:.3} → {:.3}, depth error {:.1} → {:.1} mm",
-                b.psnr,
-                a.psnr,
-                b.ssim,
-                a.ssim,
-                b.depth_error * 1e3,
-                a.depth_error * 1e3
-            ),
-        );
-    }
-    Ok(OptimizeRecord {
+    let record = OptimizeRecord {
         iterations: report.iterations,
         seconds: started.elapsed().as_secs_f64(),
         gaussians: (before_count, report.gaussians.1),
@@ -347,5 +334,14 @@ pub(super) fn optimize_world(
         sh_degree: degree,
         before,
         after,
-    })
+    };
+    if let Some(line) = record.held_out_summary() {
+        say(
+            BuildStage::Optimize,
+            record.iterations,
+            record.iterations,
+            line,
+        );
+    }
+    Ok(record)
 }

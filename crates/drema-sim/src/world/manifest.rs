@@ -265,6 +265,24 @@ pub struct OptimizeRecord {
     pub after: Option<ViewQuality>,
 }
 
+impl OptimizeRecord {
+    /// `N held-out views: PSNR a → b dB, SSIM …, depth error … mm`, or none without
+    /// held-out views.
+    pub fn held_out_summary(&self) -> Option<String> {
+        let (b, a) = (self.before.as_ref()?, self.after.as_ref()?);
+        Some(format!(
+            "{} held-out views: PSNR {:.2} → {:.2} dB, SSIM {:.3} → {:.3}, depth error {:.1} → {:.1} mm",
+            self.held_out_views,
+            b.psnr,
+            a.psnr,
+            b.ssim,
+            a.ssim,
+            b.depth_error * 1e3,
+            a.depth_error * 1e3
+        ))
+    }
+}
+
 /// Image quality of renders against views, averaged over the views.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

@@ -269,15 +269,7 @@ fn gather(
     fresh: bool,
 ) -> Params {
     let k = q.coefficients();
-    let mut out = Params {
-        kind: q.kind,
-        sh_degree: q.sh_degree,
-        means: Vec::new(),
-        log_scales: Vec::new(),
-        rotations: Vec::new(),
-        opacity_logits: Vec::new(),
-        sh: Vec::new(),
-    };
+    let mut out = Params::new(q.kind, q.sh_degree);
     let push = |out: &mut Params, i: usize| {
         out.means.push(q.means[i]);
         out.log_scales.push(q.log_scales[i]);
@@ -417,21 +409,11 @@ pub fn fit_parts(
         });
     }
     // One parameter set for all parts, each Gaussian tagged with its part and frame.
-    let mut p = Params::from_cloud(parts[0].cloud);
-    p.means.clear();
-    p.log_scales.clear();
-    p.rotations.clear();
-    p.opacity_logits.clear();
-    p.sh.clear();
+    let mut p = Params::new(parts[0].cloud.kind, parts[0].cloud.sh_degree);
     let mut tags = Vec::with_capacity(before);
     let mut frames: Vec<(usize, u16)> = Vec::new();
     for (part, q) in parts.iter().enumerate() {
-        let own = Params::from_cloud(q.cloud);
-        p.means.extend(own.means);
-        p.log_scales.extend(own.log_scales);
-        p.rotations.extend(own.rotations);
-        p.opacity_logits.extend(own.opacity_logits);
-        p.sh.extend(own.sh);
+        p.append(Params::from_cloud(q.cloud));
         for i in 0..q.cloud.len() {
             let label = q.cloud.labels.as_ref().map_or(0, |l| l[i]);
             let frame = match frames.iter().position(|&f| f == (part, label)) {

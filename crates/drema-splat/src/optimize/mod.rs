@@ -45,6 +45,28 @@ pub struct Params {
 }
 
 impl Params {
+    /// No Gaussians, of `kind` at SH degree `sh_degree`.
+    pub fn new(kind: SplatKind, sh_degree: usize) -> Self {
+        Self {
+            kind,
+            sh_degree,
+            means: Vec::new(),
+            log_scales: Vec::new(),
+            rotations: Vec::new(),
+            opacity_logits: Vec::new(),
+            sh: Vec::new(),
+        }
+    }
+
+    /// Appends `other`'s Gaussians (same kind and degree).
+    pub fn append(&mut self, other: Params) {
+        self.means.extend(other.means);
+        self.log_scales.extend(other.log_scales);
+        self.rotations.extend(other.rotations);
+        self.opacity_logits.extend(other.opacity_logits);
+        self.sh.extend(other.sh);
+    }
+
     /// The parameters of `cloud` (labels are not parameters: they stay with the cloud).
     pub fn from_cloud(cloud: &GaussianCloud) -> Self {
         let f = |v: &[f32]| -> Vec<f64> { v.iter().map(|&x| x as f64).collect() };

@@ -143,15 +143,7 @@ mod tests {
     use crate::optimize::raster::{FrameGrad, RasterOptions, backward, forward};
 
     fn local() -> Params {
-        let mut p = Params {
-            kind: SplatKind::Gaussian3d,
-            sh_degree: 3,
-            means: Vec::new(),
-            log_scales: Vec::new(),
-            rotations: Vec::new(),
-            opacity_logits: Vec::new(),
-            sh: Vec::new(),
-        };
+        let mut p = Params::new(SplatKind::Gaussian3d, 3);
         for i in 0..6 {
             let f = i as f64;
             p.means

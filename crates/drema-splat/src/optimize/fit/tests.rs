@@ -154,11 +154,7 @@ fn composed(background: &GaussianCloud, links: &GaussianCloud, k: usize) -> Para
     let frame_of: Vec<usize> = labels.iter().map(|&l| l as usize).collect();
     let poses = [link_pose(k, 0), link_pose(k, 1)];
     let posed = crate::optimize::rigid::to_world_framed(&local, &frame_of, &poses);
-    world.means.extend(posed.means);
-    world.log_scales.extend(posed.log_scales);
-    world.rotations.extend(posed.rotations);
-    world.opacity_logits.extend(posed.opacity_logits);
-    world.sh.extend(posed.sh);
+    world.append(posed);
     world
 }
 

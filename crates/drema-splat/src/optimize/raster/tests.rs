@@ -51,15 +51,7 @@ fn camera() -> CameraFrame {
 /// `n` Gaussians (or surfels) in front of [`camera`], SH degree 3, opacities 0.2–0.9.
 fn scene(kind: SplatKind, n: usize, seed: u64) -> Params {
     let mut rng = Rng(seed);
-    let mut p = Params {
-        kind,
-        sh_degree: 3,
-        means: Vec::new(),
-        log_scales: Vec::new(),
-        rotations: Vec::new(),
-        opacity_logits: Vec::new(),
-        sh: Vec::new(),
-    };
+    let mut p = Params::new(kind, 3);
     for _ in 0..n {
         p.means.push([
             rng.uniform(-0.35, 0.35),
