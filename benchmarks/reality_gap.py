@@ -10,7 +10,10 @@ Reads a finished (or partly finished) `python -m drema.experiment --reality pybu
   imagined robot's joint positions at that instant, each object at the world model's pose for
   it (mapped from the world model's object frame to the task's by their poses at the start) —
   and TinyRenderer renders the same camera. Reported per task: colour PSNR on the pixels both
-  images cover, object-mask and robot-mask IoU, median depth difference.
+  images cover, object-mask and robot-mask IoU (also per camera), median depth difference.
+- **Remnants.** PyBullet renders every scan view of each world's scan state; the fraction of
+  its robot pixels where a background Gaussian's centre lies within 1 cm of the robot's
+  surface: robot the removal left in the background (drawn where the arm no longer is).
 - **Physics.** Every accepted imagined episode (grid and random transforms) is executed in
   PyBullet from its transformed scene: the task's objects moved by the episode's transform, its
   keyframes run by PyBullet's IK and position control; success is the task's own check on the
@@ -90,6 +93,7 @@ def set_state(scene: Scene, names, q, objects: dict[str, np.ndarray]) -> None:
 
 def rendering_gap(task: str, task_dir: Path) -> dict:
     psnr, obj_iou, robot_iou, depth_err = [], [], [], []
+    per_camera: dict[str, list[float]] = {}
     for folder, r in accepted(task_dir, ("imagined_grid", "imagined_random")):
         if r["transform"]["kind"] != "identity":
             continue
@@ -102,7 +106,7 @@ def rendering_gap(task: str, task_dir: Path) -> dict:
         ep = drema.read_episode(folder / r["file"])
         scene = Scene(inst)
         try:
-            for cam in ep.cameras.values():
+            for cam_name, cam in ep.cameras.items():
                 for i in range(len(cam.rgb)):
                     t = cam.time_ns[i]
                     step = int(np.argmin(np.abs(ep.step_time_ns.astype(np.int64) - int(t))))
@@ -135,6 +139,8 @@ def rendering_gap(task: str, task_dir: Path) -> dict:
                             a, b = sel(mask), sel(m)
                             if (a | b).sum() > 0:
                                 out.append(float((a & b).sum() / (a | b).sum()))
+                                if out is robot_iou:
+                                    per_camera.setdefault(cam_name, []).append(out[-1])
         finally:
             scene.close()
     mean = lambda v: round(float(np.mean(v)), 4) if v else None  # noqa: E731
@@ -144,6 +150,60 @@ def rendering_gap(task: str, task_dir: Path) -> dict:
         "object_iou": mean(obj_iou),
         "robot_iou": mean(robot_iou),
         "depth_median_abs_m": mean(depth_err),
+        "robot_iou_per_camera": {c: mean(v) for c, v in per_camera.items()},
+    }
+
+
+def world_remnants(world_dir: Path, inst: dict) -> tuple[int, int]:
+    """How much of the scan-pose robot the removal left in a world's background: PyBullet
+    renders every scan view of the scan's state (``inst``, robot at its scan posture); a robot
+    pixel is a remnant when a background Gaussian's centre projects into it within 1 cm of the
+    robot's depth there and more than 1 cm above the table plane (the table filled up to the
+    base is not robot). Returns (robot pixels, remnant pixels) over all scan views."""
+    from plyfile import PlyData
+
+    world = json.loads((world_dir / "world.json").read_text())
+    v = PlyData.read(str(world_dir / world["background"]))["vertex"]
+    means = np.stack([v["x"], v["y"], v["z"]], axis=1).astype(np.float64)
+    plane = np.asarray(world["table"]["plane"])
+    means = means[means @ plane[:3] + plane[3] > 0.01]
+    robot_px = remnant_px = 0
+    scene = Scene(inst)
+    try:
+        for cam in world["scan_cameras"]:
+            w, h = cam["width"], cam["height"]
+            pose = pose_matrix(cam["pose"])
+            _, depth, mask, _ = scene.render(pose, w, h, 2 * math.atan(0.5 * h / cam["fy"]))
+            local = (means - pose[:3, 3]) @ pose[:3, :3]
+            local = local[local[:, 2] > 0.05]
+            z = local[:, 2]
+            u = np.round(cam["fx"] * local[:, 0] / z + cam["cx"]).astype(int)
+            r = np.round(cam["fy"] * local[:, 1] / z + cam["cy"]).astype(int)
+            ok = (u >= 0) & (u < w) & (r >= 0) & (r < h)
+            u, r, z = u[ok], r[ok], z[ok]
+            robot = mask == 1000
+            on = robot[r, u] & (np.abs(z - depth[r, u]) < 0.01)
+            hit = np.zeros((h, w), bool)
+            hit[r[on], u[on]] = True
+            robot_px += int(robot.sum())
+            remnant_px += int(hit.sum())
+    finally:
+        scene.close()
+    return robot_px, remnant_px
+
+
+def remnants(task: str, task_dir: Path) -> dict:
+    """:func:`world_remnants` over every world of a task: the fraction of the scan-pose
+    robot's pixels that are remnants."""
+    robot_px = remnant_px = 0
+    for world_dir in sorted((task_dir / "worlds").iterdir()):
+        seed = int(world_dir.name)
+        inst = PyBulletReality.instance(task, seed % VARIATIONS[task], seed, "id")
+        a, b = world_remnants(world_dir, inst)
+        robot_px, remnant_px = robot_px + a, remnant_px + b
+    return {
+        "robot_pixels": robot_px,
+        "remnant_fraction": round(remnant_px / robot_px, 4) if robot_px else None,
     }
 
 
@@ -193,22 +253,24 @@ def main() -> None:
     out = {}
     for task in tasks:
         out[task] = {
-            "rendering": rendering_gap(task, root / task),
+            "rendering": rendering_gap(task, root / task) | remnants(task, root / task),
             "physics": physics_gap(task, root / task, a.limit),
         }
         print(task, json.dumps(out[task]), flush=True)
     (root / "gap.json").write_text(json.dumps(out, indent=1))
     print(
-        "\n| task | frames | PSNR | object IoU | robot IoU | depth, median | "
-        "imagined episodes that succeed in PyBullet |"
+        "\n| task | frames | PSNR | object IoU | robot IoU (lowest camera) | remnants | "
+        "depth, median | imagined episodes that succeed in PyBullet |"
     )
-    print("|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|")
     for task, g in out.items():
         r, ph = g["rendering"], g["physics"]
         fmt = lambda v, f: "–" if v is None else f.format(v)  # noqa: E731
         print(
             f"| {task} | {r['frames']} | {fmt(r['psnr_db'], '{:.1f} dB')} | "
-            f"{fmt(r['object_iou'], '{:.2f}')} | {fmt(r['robot_iou'], '{:.2f}')} | "
+            f"{fmt(r['object_iou'], '{:.2f}')} | {fmt(r['robot_iou'], '{:.2f}')} "
+            f"({fmt(min(r['robot_iou_per_camera'].values(), default=None), '{:.2f}')}) | "
+            f"{fmt(r['remnant_fraction'] and 100 * r['remnant_fraction'], '{:.1f} %')} | "
             f"{fmt(r['depth_median_abs_m'] and r['depth_median_abs_m'] * 1000, '{:.1f} mm')} | "
             f"{ph['succeed_in_pybullet']}/{ph['accepted']} |"
         )

@@ -117,6 +117,9 @@ class Settings:
     # build --optimize's iterations for every world model (0: the surfel initialisation as it
     # is, the runs before 2026-12-25 afternoon); issue [16] point 5 compares the two.
     optimize: int = 0
+    # PyBullet reality: import its bags without pybullet_data's URDF, so the world models use
+    # drema's bundled Panda (issue [16] point 4: what a user who passes no URDF gets).
+    bundled_robot: bool = False
     batch_size: int = 16
     lr: float = 2e-3
     ood_episodes: int = 25
@@ -171,7 +174,7 @@ class TaskRun:
     def __init__(self, out: Path, task: str, s: Settings, stages: CellStore) -> None:
         self.out, self.task, self.s, self.stages = out / task, task, s, stages
         self.root = out
-        self.reality = reality_of(s.reality, s.image_size)
+        self.reality = reality_of(s.reality, s.image_size, s.bundled_robot)
         self.out.mkdir(parents=True, exist_ok=True)
 
     def stage(self, name: str, compute: Any) -> dict[str, Any]:
@@ -1213,6 +1216,12 @@ def main(argv: list[str] | None = None) -> None:
         "(build --optimize; default: none)",
     )
     p.add_argument(
+        "--bundled-robot",
+        action="store_true",
+        help="PyBullet reality: import its scans and demos without pybullet_data's URDF, so "
+        "the world models use drema's bundled Panda (default: pybullet_data's own URDF)",
+    )
+    p.add_argument(
         "--multi-task",
         action="store_true",
         help="also train one heatmap policy on every task's data, (a) and (c)",
@@ -1258,6 +1267,11 @@ def main(argv: list[str] | None = None) -> None:
         if a.optimize < 0:
             p.error("--optimize must be at least 0")
         s.optimize = a.optimize
+    if a.bundled_robot:
+        if a.reality != "pybullet":
+            p.error("--bundled-robot is for --reality pybullet (the reference suite's robot is "
+                    "the bundled Panda already)")  # fmt: skip
+        s.bundled_robot = True
     if a.precision is not None:
         s.precision = a.precision
     if a.lr_schedule is not None:

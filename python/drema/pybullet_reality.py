@@ -115,14 +115,23 @@ def _cli() -> str:
     )
 
 
-def import_ros2(bag: Path, mapping: str, out: Path, scan: bool) -> str:
-    """``drema-cli import ros2 [--scan] BAG --map MAP -o OUT --urdf … --robot …``; returns its
-    output. Raises RuntimeError with drema's message when it fails."""
+def import_ros2(
+    bag: Path,
+    mapping: str,
+    out: Path,
+    scan: bool,
+    robot: tuple[Path, Path] | None = (URDF, ROBOT_TOML),
+) -> str:
+    """``drema-cli import ros2 [--scan] BAG --map MAP -o OUT --urdf … --robot …`` with
+    ``robot``'s URDF and robot.toml (pybullet_data's Panda by default); returns its output.
+    With ``robot=None`` the bag is imported with no URDF nor description, as by a user who
+    passes none: drema takes its bundled Panda (same joint names). Raises RuntimeError with
+    drema's message when it fails."""
     map_file = bag.with_suffix(".map.toml")
     map_file.write_text(mapping)
+    given = [] if robot is None else ["--urdf", str(robot[0]), "--robot", str(robot[1])]
     cmd = [_cli(), "import", "ros2", *(["--scan"] if scan else []), str(bag), "--map",
-           str(map_file), "-o", str(out), "--urdf", str(URDF), "--robot", str(ROBOT_TOML),
-           "--package-path", str(PANDA_DIR)]  # fmt: skip
+           str(map_file), "-o", str(out), *given, "--package-path", str(PANDA_DIR)]  # fmt: skip
     run = subprocess.run(cmd, capture_output=True, text=True)
     if run.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed:\n{run.stderr}")
@@ -486,11 +495,14 @@ class Scene:
         return out
 
 
-def _demo_mapping(inst: dict[str, Any], rig: list[dict[str, Any]]) -> str:
+def _demo_mapping(inst: dict[str, Any], rig: list[dict[str, Any]], tcp_link: str) -> str:
+    """The import map of a demo bag; ``tcp_link`` is the description's TCP link (whose pose,
+    with the description's offset, is the TCP): ``panda_hand`` for pybullet_data's Panda,
+    ``panda_tcp`` for drema's bundled one."""
     text = (
         f'task = "{inst["task"]}"\ninstruction = "{inst["instruction"]}"\n'
         f'variation = {inst["variation"]}\nworld_frame = "world"\ntolerance_s = 0.01\n'
-        'joint_states = "/joint_states"\n\n[tcp]\nlink = "panda_hand"\n\n'
+        f'joint_states = "/joint_states"\n\n[tcp]\nlink = "{tcp_link}"\n\n'
         '[gripper]\ntopic = "/gripper/open"\n\n[keyframes]\ntopic = "/keyframes"\n'
     )
     for c in rig:
@@ -511,8 +523,19 @@ class PyBulletReality:
     tasks = TASKS
     package_path = (PANDA_DIR,)
 
-    def __init__(self, size: int = 128) -> None:
+    def __init__(
+        self,
+        size: int = 128,
+        bundled_robot: bool = False,
+        robot_files: tuple[Path, Path] | None = None,
+    ) -> None:
+        """``bundled_robot``: import bags without a URDF, so that drema's world models use its
+        bundled Panda (what a user who passes no URDF gets); else with ``robot_files`` (a URDF
+        and its robot.toml of the same robot), by default pybullet_data's own. PyBullet itself
+        always simulates and renders pybullet_data's Panda."""
         self.size = size
+        self.bundled_robot = bundled_robot
+        self.robot_files = None if bundled_robot else (robot_files or (URDF, ROBOT_TOML))
 
     @staticmethod
     def instance(task: str, variation: int, seed: int, placement: str) -> dict[str, Any]:
@@ -543,7 +566,15 @@ class PyBulletReality:
                 inst = self.instance(task, i % VARIATIONS[task], s, "id")
                 bag = Path(tmp) / f"{task}_{s:06d}.mcap"
                 if self._record_bag(inst, rig, bag):
-                    import_ros2(bag, _demo_mapping(inst, rig), out, scan=False)
+                    import_ros2(
+                        bag,
+                        _demo_mapping(
+                            inst, rig, "panda_tcp" if self.bundled_robot else "panda_hand"
+                        ),
+                        out,
+                        scan=False,
+                        robot=self.robot_files,
+                    )
                     files.append(out / bag.name)
         return files
 
@@ -661,7 +692,7 @@ class PyBulletReality:
                     'camera_info = "/scan/color/camera_info"\nmask = "/scan/mask"\n\n'
                     "[mask_labels]\n" + "".join(f'{n} = "{v}"\n' for n, v in labels.items())
                 )
-                return import_ros2(bag, mapping, out, scan=True)
+                return import_ros2(bag, mapping, out, scan=True, robot=self.robot_files)
         finally:
             scene.close()
 

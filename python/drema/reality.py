@@ -90,14 +90,16 @@ class ReferenceReality:
         )
 
 
-def reality_of(name: str, size: int = 128) -> Reality:
-    """The reality called ``name`` (``reference`` or ``pybullet``)."""
+def reality_of(name: str, size: int = 128, bundled_robot: bool = False) -> Reality:
+    """The reality called ``name`` (``reference`` or ``pybullet``). ``bundled_robot``
+    (PyBullet only): its bags are imported without a URDF, so the world models use drema's
+    bundled Panda."""
     if name == "reference":
         return ReferenceReality(size)
     if name == "pybullet":
         from drema.pybullet_reality import PyBulletReality
 
-        return PyBulletReality(size)
+        return PyBulletReality(size, bundled_robot=bundled_robot)
     raise ValueError(f"unknown reality {name!r}; the realities are {', '.join(REALITIES)}")
 
 

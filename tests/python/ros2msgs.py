@@ -4,6 +4,8 @@ mcap` writes them."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 from drema.ros2bag import (  # noqa: F401  (re-exported for the tests)
     DEFS,
@@ -117,6 +119,9 @@ LINK_TO_COLOR = ((0.0, 0.015, 0.0), (0.0, 0.0, 0.0, 1.0))
 COLOR_TO_OPTICAL = ((0.0, 0.0, 0.0), (-0.5, 0.5, -0.5, 0.5))
 
 
+BUNDLED_MESHES = Path(__file__).resolve().parents[2] / "crates/drema-sim/assets/drema_panda"
+
+
 class PyBulletRobot:
     """A URDF in PyBullet: per-joint parent → child transforms, as robot_state_publisher
     publishes them on /tf, and link poses in the base frame."""
@@ -127,6 +132,11 @@ class PyBulletRobot:
         self.pb = pb
         path = folder / "robot_for_tf.urdf"
         path.write_text(urdf_text)
+        # The bundled Panda's meshes are package://drema_panda/…, which PyBullet looks for
+        # beside the URDF.
+        package = folder / "drema_panda"
+        if "package://drema_panda/" in urdf_text and not package.exists():
+            package.symlink_to(BUNDLED_MESHES, target_is_directory=True)
         self.client = pb.connect(pb.DIRECT)
         self.body = pb.loadURDF(str(path), useFixedBase=True, physicsClientId=self.client)
         self.base = pb.getBodyInfo(self.body, physicsClientId=self.client)[0].decode()

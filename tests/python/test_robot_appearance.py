@@ -103,3 +103,40 @@ def test_drema_draws_the_silhouette_pybullet_draws():
         recall = (hit & shrunk).sum() / shrunk.sum()
         assert precision > 0.99, (q, precision)
         assert recall > 0.98, (q, recall)
+
+
+def hits(surface, frames, view, proj) -> np.ndarray:
+    """The pixels of a PyBullet camera that ``drema.robot_surface``'s samples land on, posed
+    by PyBullet's link frames."""
+    links, index, points, _ = surface
+    world = np.empty_like(points)
+    for k, name in enumerate(links):
+        sel = index == k
+        if sel.any():
+            p, r = frames[name]
+            world[sel] = points[sel] @ r.T + p
+    clip = np.c_[world, np.ones(len(world))] @ (proj @ view).T
+    ndc = clip[:, :3] / clip[:, 3:4]
+    u = np.floor((ndc[:, 0] + 1) / 2 * W).astype(int)
+    v = np.floor((1 - ndc[:, 1]) / 2 * H).astype(int)
+    inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)
+    hit = np.zeros((H, W), bool)
+    hit[v[inside], u[inside]] = True
+    return hit
+
+
+def test_the_bundled_panda_draws_the_real_pandas_silhouette():
+    """A user who passes no URDF gets the real Panda's shape: the bundled Panda's visual
+    surface (its built-in meshes, decimated), posed by PyBullet's link frames of pybullet_data's
+    Panda, covers PyBullet's silhouette of that robot as well as pybullet_data's own meshes do
+    (the IoU of both is bounded by the two rasterisations' edge rules, about 0.93)."""
+    bundled = Path(__file__).resolve().parents[2] / "crates/drema-sim/assets/panda.urdf"
+    ours = drema.robot_surface(str(bundled), spacing=0.002)
+    real = drema.robot_surface(str(URDF), spacing=0.002, package_path=[ROOT])
+    for q in ([0.0, -0.4, 0.0, -2.2, 0.0, 1.9, 0.8], [0.6, 0.3, -0.4, -1.6, 0.5, 2.4, -0.3]):
+        mask, frames, view, proj = pybullet_view(q)
+        iou = {}
+        for name, surface in (("bundled", ours), ("pybullet_data", real)):
+            hit = hits(surface, frames, view, proj)
+            iou[name] = (hit & mask).sum() / (hit | mask).sum()
+        assert iou["bundled"] > 0.9 and iou["bundled"] > iou["pybullet_data"] - 0.01, (q, iou)

@@ -285,12 +285,12 @@ def test_a_tcp_link_is_placed_by_forward_kinematics_through_the_urdf(tmp_path):
     ep = drema.read_episode(tmp_path / "demos" / "fk.mcap")
     # PyBullet's FK of the same URDF (the bundled Panda's, which the import used without
     # --urdf) at the same joint states, base at BASE_T.
+    # Loaded where it lies: PyBullet finds its package://drema_panda/ meshes beside it.
     bundled = Path(__file__).resolve().parents[2] / "crates/drema-sim/assets/panda.urdf"
-    (tmp_path / "robot.urdf").write_text(bundled.read_text())
     client = pb.connect(pb.DIRECT)
     try:
         robot = pb.loadURDF(
-            str(tmp_path / "robot.urdf"),
+            str(bundled),
             basePosition=BASE_T,
             useFixedBase=True,
             physicsClientId=client,

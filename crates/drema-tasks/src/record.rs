@@ -53,7 +53,7 @@ fn urdf_color(robot: &urdf_rs::Robot, material: &Option<urdf_rs::Material>) -> [
 
 impl SceneView {
     /// The view of `instance`: table, objects and the robot's visual geometry (its meshes, or
-    /// the bundled Panda's primitives); an error when a visual mesh cannot be loaded.
+    /// its primitives for a URDF without meshes); an error when a visual mesh cannot be loaded.
     pub fn of(instance: &TaskInstance) -> Result<Self, SimError> {
         let t = table();
         let slab = Shape::Cuboid {
@@ -89,7 +89,7 @@ impl SceneView {
                 .any(|v| matches!(v.geometry, urdf_rs::Geometry::Mesh { .. }))
         });
         // A URDF with meshes is drawn from them (the robot's own visual meshes and colours);
-        // the bundled Panda's primitives are tessellated here as they always were.
+        // a URDF drawn only from primitives has them tessellated here.
         if has_meshes {
             for (link, color, triangles) in link_visual_meshes(model)? {
                 let mut mesh = TriangleMesh {

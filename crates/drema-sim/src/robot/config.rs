@@ -11,7 +11,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::SimError;
 
-/// The bundled Franka Emika Panda URDF (primitive collision geometry; see
+/// The bundled Franka Emika Panda URDF (primitive collision geometry, the real Panda's visual
+/// meshes behind `package://drema_panda/`, a package built into drema; see
 /// `assets/make_panda_urdf.py`), embedded so the default robot needs no files.
 pub const PANDA_URDF: &str = include_str!("../../assets/panda.urdf");
 

@@ -6,10 +6,12 @@
 //! simulators; the physics side (rapier multibody, f32) is built from the same parsed URDF in
 //! `physics/scene.rs`.
 //!
-//! Files: `config` (descriptions and the bundled Panda), `package` (mesh URI resolution),
+//! Files: `config` (descriptions and the bundled Panda), `builtin` (the Panda's embedded
+//! meshes, package `drema_panda`), `package` (mesh URI resolution),
 //! `chain` (URDF → chain, FK, Jacobian), `ik` (inverse kinematics on the chain).
 
 pub(crate) mod appearance;
+mod builtin;
 mod chain;
 mod config;
 mod ik;

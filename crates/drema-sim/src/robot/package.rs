@@ -1,6 +1,7 @@
 //! `package://` resolution of URDF mesh URIs as ROS users expect: roots from the caller
 //! (`--package-path`), then `DREMA_PACKAGE_PATH`, `ROS_PACKAGE_PATH` and `AMENT_PREFIX_PATH`
-//! (its `share/` folders), then the URDF's own folder (what PyBullet does with pybullet_data),
+//! (its `share/` folders), then the packages built into drema (`drema_panda`), then the URDF's
+//! own folder (what PyBullet does with pybullet_data),
 //! and never a path outside its root.
 
 use std::path::{Component, Path, PathBuf};
@@ -119,13 +120,19 @@ impl PackageResolver {
                     return Ok(file);
                 }
             }
-            // Not in any root: the URDF's own folder, as the folder holding the package, then
-            // as the package's own root (and its parent, ROS's `<package>/urdf/` layout).
             let package = rel
                 .components()
                 .next()
                 .map(|c| c.as_os_str().to_string_lossy().into_owned())
                 .unwrap_or_default();
+            // Not in any root: a package built into drema (the bundled Panda's meshes).
+            if package == super::builtin::PANDA_PACKAGE
+                && let Some(file) = within(super::builtin::root()?, rel, uri, &mut searched)?
+            {
+                return Ok(file);
+            }
+            // Then the URDF's own folder, as the folder holding the package, then as the
+            // package's own root (and its parent, ROS's `<package>/urdf/` layout).
             let inside: PathBuf = rel.components().skip(1).collect();
             let parent = urdf_dir.parent().filter(|p| !p.as_os_str().is_empty());
             let fallbacks = [

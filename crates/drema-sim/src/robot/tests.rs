@@ -2,7 +2,7 @@
 
 use std::path::{Path, PathBuf};
 
-use nalgebra::{Isometry3, Vector3};
+use nalgebra::{Isometry3, Point3, Vector3};
 
 use crate::SimError;
 
@@ -157,44 +157,92 @@ fn package_uris_cannot_escape_their_root() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
+/// `(triangles, Kd colours)` of one of the bundled Panda's OBJ + MTL files, read with a
+/// parser of the test's own (not mesh-loader).
+fn bundled_mesh(name: &str) -> (Vec<[Point3<f64>; 3]>, Vec<[f64; 3]>) {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/drema_panda/meshes");
+    let obj = std::fs::read_to_string(dir.join(format!("{name}.obj"))).unwrap();
+    let mtl = std::fs::read_to_string(dir.join(format!("{name}.mtl"))).unwrap();
+    let mut v = Vec::new();
+    let mut tris = Vec::new();
+    for line in obj.lines() {
+        let p: Vec<&str> = line.split_whitespace().collect();
+        match p.first() {
+            Some(&"v") => v.push(Point3::new(
+                p[1].parse().unwrap(),
+                p[2].parse().unwrap(),
+                p[3].parse().unwrap(),
+            )),
+            Some(&"f") => {
+                let i: Vec<usize> = p[1..]
+                    .iter()
+                    .map(|t| t.parse::<usize>().unwrap() - 1)
+                    .collect();
+                tris.push([v[i[0]], v[i[1]], v[i[2]]]);
+            }
+            _ => {}
+        }
+    }
+    let kd = mtl
+        .lines()
+        .filter_map(|l| l.strip_prefix("Kd "))
+        .map(|l| {
+            let c: Vec<f64> = l.split_whitespace().map(|x| x.parse().unwrap()).collect();
+            [c[0], c[1], c[2]]
+        })
+        .collect();
+    (tris, kd)
+}
+
 #[test]
-fn the_panda_surface_lies_on_its_primitives_in_its_materials() {
+fn the_panda_surface_lies_on_its_own_meshes_in_their_colours() {
     use super::appearance::*;
     let panda = RobotModel::panda();
-    let surfaces = link_surfaces(&panda, 0.004, 0).unwrap();
-    let finger = surfaces
-        .iter()
-        .find(|s| s.link == "panda_leftfinger")
-        .unwrap();
-    // Box 0.02 × 0.012 × 0.044 m at its origin offset: every sample on a face.
-    let area = 2.0 * (0.02 * 0.012 + 0.02 * 0.044 + 0.012 * 0.044);
-    assert!((finger.area - area).abs() < 1e-9, "{}", finger.area);
-    assert_eq!(
-        finger.samples.len(),
-        (area / 0.004f64.powi(2)).ceil() as usize
-    );
-    let visual = &panda
-        .urdf
-        .links
-        .iter()
-        .find(|l| l.name == "panda_leftfinger")
-        .unwrap()
-        .visual[0];
-    let origin = super::chain::urdf_pose(&visual.origin);
-    for s in &finger.samples {
-        let q = origin.inverse() * s.position;
-        let h = [0.01, 0.006, 0.022];
-        let outside = (0..3)
-            .map(|a| q[a].abs() - h[a])
-            .fold(f64::NEG_INFINITY, f64::max);
-        assert!(
-            outside.abs() < 1e-9,
-            "a sample {outside} m off the finger's faces"
-        );
-        assert_eq!(s.color, [0.2, 0.2, 0.2]);
+    // The visuals are the built-in package's meshes, resolved to files that exist.
+    for link in &panda.urdf.links {
+        for v in &link.visual {
+            match &v.geometry {
+                rapier3d_urdf::urdf_rs::Geometry::Mesh { filename, .. } => {
+                    assert!(Path::new(filename).is_file(), "{filename}")
+                }
+                other => panic!("link {}: a primitive visual {other:?}", link.name),
+            }
+        }
     }
-    let link1 = surfaces.iter().find(|s| s.link == "panda_link1").unwrap();
-    assert!(link1.samples.iter().all(|s| s.color == [0.92, 0.92, 0.92]));
+    let surfaces = link_surfaces(&panda, 0.004, 0).unwrap();
+    let area = |t: &[Point3<f64>; 3]| 0.5 * (t[1] - t[0]).cross(&(t[2] - t[0])).norm();
+    for (link, mesh) in [
+        ("panda_leftfinger", "finger"),
+        ("panda_rightfinger", "finger"),
+        ("panda_link1", "link1"),
+        ("panda_hand", "hand"),
+    ] {
+        let (tris, kd) = bundled_mesh(mesh);
+        let surface = surfaces.iter().find(|s| s.link == link).unwrap();
+        let expected: f64 = tris.iter().map(area).sum();
+        assert!(
+            (surface.area - expected).abs() < 1e-6 * expected,
+            "{link}: {} against {expected} m²",
+            surface.area
+        );
+        assert!(surface.samples.len() as f64 >= 0.9 * expected / 0.004f64.powi(2));
+        // Every sample has one of the mesh's own material colours (no URDF colour wins).
+        for s in &surface.samples {
+            assert!(
+                kd.iter()
+                    .any(|c| (0..3).all(|k| (c[k] - s.color[k]).abs() < 1e-6)),
+                "{link}: colour {:?} is none of {kd:?}",
+                s.color
+            );
+        }
+    }
+    // The right finger is the left one turned half a turn about z: mirrored in y.
+    let side = |link: &str| {
+        let s = surfaces.iter().find(|s| s.link == link).unwrap();
+        s.samples.iter().map(|p| p.position.y).sum::<f64>() / s.samples.len() as f64
+    };
+    let (left, right) = (side("panda_leftfinger"), side("panda_rightfinger"));
+    assert!(left > 0.005 && right < -0.005, "{left} {right}");
     // Links without geometry have no samples.
     let tcp = surfaces.iter().find(|s| s.link == "panda_tcp").unwrap();
     assert!(tcp.samples.is_empty());
