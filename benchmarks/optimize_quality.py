@@ -1,7 +1,7 @@
 """Point 3 of issue [16]: what the photometric optimisation buys on held-out scan views.
 
     python benchmarks/optimize_quality.py [--tasks place_cube,pick_cup] [--sensors clean,realistic]
-        [--pybullet place_cube] [--iterations 600] [--downscale 2] [--out results-optimize/]
+        [--pybullet place_cube] [--iterations 300] [--downscale 1] [--out results-optimize/]
 
 For every task and sensor it records the reference scan (`drema-cli tasks scan --sensor S`, or
 `--wrist` for the sensor `wrist`: the arm moves the hand camera, so the robot is seen in a new
@@ -62,8 +62,8 @@ def main() -> None:
     ap.add_argument("--tasks", default="place_cube,pick_cup,put_in_box")
     ap.add_argument("--sensors", default="clean,realistic")
     ap.add_argument("--pybullet", default="place_cube", help="tasks scanned by PyBullet too")
-    ap.add_argument("--iterations", type=int, default=600)
-    ap.add_argument("--downscale", type=int, default=2)
+    ap.add_argument("--iterations", type=int, default=300)
+    ap.add_argument("--downscale", type=int, default=1)
     ap.add_argument("--out", type=Path, default=Path("results-optimize"))
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)

@@ -10,7 +10,10 @@ Reads a finished (or partly finished) `python -m drema.experiment --reality pybu
   imagined robot's joint positions at that instant, each object at the world model's pose for
   it (mapped from the world model's object frame to the task's by their poses at the start) —
   and TinyRenderer renders the same camera. Reported per task: colour PSNR on the pixels both
-  images cover, object-mask and robot-mask IoU (also per camera), median depth difference.
+  images cover (also split: the table's interior, and the table within 3 pixels of the far
+  field — where sub-pixel edge placement and drema's antialiased edge over nothing against
+  TinyRenderer's aliased one over its sky decide), object-mask and robot-mask IoU (also per
+  camera), median depth difference.
 - **Remnants.** PyBullet renders every scan view of each world's scan state; the fraction of
   its robot pixels where a background Gaussian's centre lies within 1 cm of the robot's
   surface: robot the removal left in the background (drawn where the arm no longer is).
@@ -94,6 +97,8 @@ def set_state(scene: Scene, names, q, objects: dict[str, np.ndarray]) -> None:
 def rendering_gap(task: str, task_dir: Path) -> dict:
     psnr, obj_iou, robot_iou, depth_err = [], [], [], []
     per_camera: dict[str, list[float]] = {}
+    # Squared colour error and channel count: the table's interior, its far-field edge.
+    regions = {"table_interior": [0.0, 0], "table_far_edge": [0.0, 0]}
     for folder, r in accepted(task_dir, ("imagined_grid", "imagined_random")):
         if r["transform"]["kind"] != "identity":
             continue
@@ -129,6 +134,18 @@ def rendering_gap(task: str, task_dir: Path) -> dict:
                     diff = rgb[both].astype(np.float64) - cam.rgb[i][both].astype(np.float64)
                     mse = float(np.mean(diff**2))
                     psnr.append(10 * math.log10(255**2 / max(mse, 1e-9)))
+                    if cam.mask is not None:
+                        table = (mask == 0) & (depth > 0)
+                        inner = erode(table, 3)
+                        far = ~erode(depth > 0, 3)
+                        ours = both & (cam.mask[i] == 0)
+                        err = ((rgb.astype(np.float64) - cam.rgb[i]) ** 2).sum(-1)
+                        for name, sel in (
+                            ("table_interior", inner & ours),
+                            ("table_far_edge", table & ~inner & far & ours),
+                        ):
+                            regions[name][0] += float(err[sel].sum())
+                            regions[name][1] += 3 * int(sel.sum())
                     depth_err.append(float(np.median(np.abs(depth[both] - cam.depth[i][both]))))
                     if cam.mask is not None:
                         m = cam.mask[i]
@@ -151,7 +168,24 @@ def rendering_gap(task: str, task_dir: Path) -> dict:
         "robot_iou": mean(robot_iou),
         "depth_median_abs_m": mean(depth_err),
         "robot_iou_per_camera": {c: mean(v) for c, v in per_camera.items()},
+        **{
+            f"psnr_{name}_db": round(10 * math.log10(255**2 / max(e / n, 1e-9)), 2) if n else None
+            for name, (e, n) in regions.items()
+        },
     }
+
+
+def erode(m: np.ndarray, steps: int) -> np.ndarray:
+    """``m`` eroded ``steps`` times by the 4-neighbourhood."""
+    m = m.copy()
+    for _ in range(steps):
+        e = m.copy()
+        e[1:] &= m[:-1]
+        e[:-1] &= m[1:]
+        e[:, 1:] &= m[:, :-1]
+        e[:, :-1] &= m[:, 1:]
+        m = e
+    return m
 
 
 def world_remnants(world_dir: Path, inst: dict) -> tuple[int, int]:

@@ -5,6 +5,8 @@ plain OBJ + MTL (no texture) into crates/drema-sim/assets/drema_panda/meshes/.
 
     pip install pybullet fast-simplification pillow numpy   # a scratch venv, not a dependency
     python crates/drema-sim/assets/make_panda_meshes.py [--keep 0.15]
+
+(--keep: the fraction of the arm links' triangles kept; the hand and fingers are kept whole.)
 """
 
 from __future__ import annotations
@@ -117,7 +119,9 @@ def main() -> None:
             used, inverse = np.unique(faces, return_inverse=True)
             pts = v[used]
             f = inverse.reshape(-1, 3)
-            target = 1.0 - args.keep if len(f) > 200 else 0.0
+            # The hand and fingers are kept whole: a wrist camera sees them from centimetres.
+            whole = name in ("hand", "finger") or len(f) <= 200
+            target = 0.0 if whole else 1.0 - args.keep
             if target > 0:
                 pts, f = fast_simplification.simplify(pts.astype(np.float32), f, target)
             colour = tuple(
