@@ -73,20 +73,7 @@ def test_drema_draws_the_silhouette_pybullet_draws():
     assert len(np.unique(np.round(colors, 2), axis=0)) > 5
     for q in ([0.0, -0.4, 0.0, -2.2, 0.0, 1.9, 0.8], [0.6, 0.3, -0.4, -1.6, 0.5, 2.4, -0.3]):
         mask, frames, view, proj = pybullet_view(q)
-        world = np.empty_like(points)
-        for k, name in enumerate(links):
-            sel = index == k
-            if not sel.any():
-                continue
-            p, r = frames[name]
-            world[sel] = points[sel] @ r.T + p
-        clip = np.c_[world, np.ones(len(world))] @ (proj @ view).T
-        ndc = clip[:, :3] / clip[:, 3:4]
-        u = np.floor((ndc[:, 0] + 1) / 2 * W).astype(int)
-        v = np.floor((1 - ndc[:, 1]) / 2 * H).astype(int)
-        inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)
-        hit = np.zeros((H, W), bool)
-        hit[v[inside], u[inside]] = True
+        hit = hits((links, index, points, colors), frames, view, proj)
         # One pixel of slack either way: the two rasterisations round edges differently.
         grown = mask.copy()
         grown[1:] |= mask[:-1]
