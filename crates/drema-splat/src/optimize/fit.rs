@@ -114,6 +114,14 @@ pub struct FitOptions {
     pub raster: RasterOptions,
     /// Seed of the view order and the split samples.
     pub seed: u64,
+    /// Mip-Splatting's 3D smoothing filter, its `s` (0.2; 0: none): every Gaussian is fitted
+    /// and kept convolved with an isotropic Gaussian of σ = √s · z / f at the finest sampling
+    /// any training view has of it (its nearest view's pixel footprint), so that no detail
+    /// finer than the views could see is fitted — what otherwise shows as speckle in a view
+    /// closer than the scan's (a wrist camera). Measured (docs/splats.md): PyBullet's pick_cup
+    /// frames 28.2 → 28.6 dB, its wrist camera 25.5 → 27.7 dB, at −0.1 dB on held-out scan
+    /// views and 5 % more time. The filter is baked into the scales at the end.
+    pub filter_3d: f64,
 }
 
 impl Default for FitOptions {
@@ -126,6 +134,7 @@ impl Default for FitOptions {
             densify: Some(Densify::default()),
             raster: RasterOptions::default(),
             seed: 0,
+            filter_3d: 0.2,
         }
     }
 }
@@ -314,6 +323,71 @@ fn rebuild(
     *tags = out;
 }
 
+/// The 3D filter's σ² of every Gaussian of `p` (see [`FitOptions::filter_3d`]): `s · (z/f)²`
+/// at the view that samples it finest among those whose image (with a 15 % margin) it falls
+/// in, its frames posed as that view has them; Gaussians no view sees take the largest σ².
+fn filter_variances(
+    p: &Params,
+    frame_of: &[usize],
+    poses: &[Vec<Pose>],
+    views: &[TargetView],
+    s: f64,
+) -> Vec<f64> {
+    let finest: Vec<f64> = (0..p.len())
+        .into_par_iter()
+        .with_min_len(1024)
+        .map(|i| {
+            let m = nalgebra::Point3::from(p.means[i]);
+            let mut best = f64::INFINITY;
+            for (v, view) in views.iter().enumerate() {
+                let world = poses[v][frame_of[i]] * m;
+                let c = view.camera.t_world_camera.inverse_transform_point(&world);
+                if c.z <= 1e-3 {
+                    continue;
+                }
+                let k = &view.camera.intrinsics;
+                let (w, h) = (view.camera.width as f64, view.camera.height as f64);
+                let (u, r) = (k.fx * c.x / c.z + k.cx, k.fy * c.y / c.z + k.cy);
+                if u < -0.15 * w || u > 1.15 * w || r < -0.15 * h || r > 1.15 * h {
+                    continue;
+                }
+                best = best.min(c.z / k.fx.max(k.fy));
+            }
+            best
+        })
+        .collect();
+    let largest = finest
+        .iter()
+        .copied()
+        .filter(|f| f.is_finite())
+        .fold(0.0, f64::max);
+    finest
+        .iter()
+        .map(|&f| {
+            s * if f.is_finite() {
+                f * f
+            } else {
+                largest * largest
+            }
+        })
+        .collect()
+}
+
+/// `log_scales` with the 3D filter of variances `var` convolved in: σ' = √(σ² + var) on
+/// every axis a Gaussian uses (a surfel's two).
+fn filtered(log_scales: &mut [[f64; 3]], var: &[f64], kind: SplatKind) {
+    let used = if kind == SplatKind::Surfel2d { 2 } else { 3 };
+    log_scales
+        .par_iter_mut()
+        .zip(var.par_iter())
+        .with_min_len(4096)
+        .for_each(|(l, &v)| {
+            for x in &mut l[..used] {
+                *x = 0.5 * ((2.0 * *x).exp() + v).ln();
+            }
+        });
+}
+
 /// Where a Gaussian belongs while it is fitted: its part, its label there (0 without labels)
 /// and the index of its frame in the run's frame table.
 #[derive(Debug, Clone, Copy)]
@@ -444,6 +518,30 @@ pub fn fit_parts(
     // The world-frame copy of the parameters, and each Gaussian's frame (reused buffers).
     let mut posed = p.zeros_like();
     let mut frame_of: Vec<usize> = Vec::new();
+    // The 3D filter: every view's frame poses, and each Gaussian's σ² (after every
+    // densification again).
+    let filter = options.filter_3d > 0.0;
+    let view_poses: Vec<Vec<Pose>> = if filter {
+        (0..views.len())
+            .map(|v| {
+                frames
+                    .iter()
+                    .map(|&(part, label)| (parts[part].pose)(v, label))
+                    .collect()
+            })
+            .collect()
+    } else {
+        Vec::new()
+    };
+    let variances = |p: &Params, tags: &[Tag]| {
+        let frame_of: Vec<usize> = tags.iter().map(|t| t.frame).collect();
+        filter_variances(p, &frame_of, &view_poses, views, options.filter_3d)
+    };
+    let mut var = if filter {
+        variances(&p, &tags)
+    } else {
+        Vec::new()
+    };
     for it in 0..n_iter {
         if order.is_empty() {
             order = (0..views.len()).collect();
@@ -463,19 +561,39 @@ pub fn fit_parts(
             .map(|&(part, label)| (parts[part].pose)(at, label))
             .collect();
         let moved = poses.iter().any(|q| *q != Pose::identity());
+        if moved || filter {
+            posed.copy_from(&p);
+        }
+        if filter {
+            filtered(&mut posed.log_scales, &var, p.kind);
+        }
         if moved {
             frame_of.clear();
             frame_of.extend(tags.iter().map(|t| t.frame));
-            posed.copy_from(&p);
             pose_in_place(&mut posed, &frame_of, &poses, raster.sh_degree);
         }
-        let world = if moved { &posed } else { &p };
+        let world = if moved || filter { &posed } else { &p };
         let (frame, tape) = forward(world, &view.camera, &raster)?;
         let (value, frame_grad) =
             photometric(&frame, &view.rgb, view.depth.as_deref(), &options.loss);
         let (mut g, screen) = backward_with_screen(world, &tape, &frame_grad);
         if moved {
             pull_back_in_place(&mut g, &frame_of, &poses, raster.sh_degree);
+        }
+        if filter {
+            // ∂σ'/∂log σ = σ² / σ'² (σ' = √(σ² + var)).
+            let used = if p.kind == SplatKind::Surfel2d { 2 } else { 3 };
+            g.log_scales
+                .par_iter_mut()
+                .zip(p.log_scales.par_iter())
+                .zip(var.par_iter())
+                .with_min_len(4096)
+                .for_each(|((g, l), &v)| {
+                    for a in 0..used {
+                        let s2 = (2.0 * l[a]).exp();
+                        g[a] *= s2 / (s2 + v);
+                    }
+                });
         }
         for (i, s) in screen {
             grad_sum[i] += s;
@@ -550,6 +668,13 @@ pub fn fit_parts(
         rebuild(&mut p, &mut adam, &mut tags, &keep, &extra);
         grad_sum = vec![0.0; p.len()];
         grad_count = vec![0; p.len()];
+        if filter {
+            var = variances(&p, &tags);
+        }
+    }
+    // The filter baked in: what was fitted is what is kept.
+    if filter {
+        filtered(&mut p.log_scales, &var, p.kind);
     }
     // Back into the parts, each with its own Gaussians in order.
     for (part, q) in parts.iter_mut().enumerate() {

@@ -296,3 +296,38 @@ fn parts_of_different_degrees_are_refused() {
     let e = fit_parts(&mut parts, &v, &FitOptions::default(), &mut |_, _| {}).unwrap_err();
     assert!(e.to_string().contains("SH degree"), "{e}");
 }
+
+#[test]
+fn the_3d_filter_is_the_nearest_views_footprint_and_is_baked_into_the_scales() {
+    // Two cameras 1 m and 2 m along x from the origin (f = 60 px): a Gaussian at the origin is
+    // sampled finest by the nearer, σ_f² = 0.2 · (1/60)²; one far outside both images takes
+    // the largest σ_f² of those seen.
+    let near = look_at(Vector3::new(1.0, 0.0, 0.0), "near");
+    let far = look_at(Vector3::new(2.0, 0.0, 0.0), "far");
+    let views: Vec<TargetView> = [near, far]
+        .into_iter()
+        .map(|camera| TargetView {
+            rgb: vec![[0.0; 3]; 64 * 48],
+            depth: None,
+            camera,
+        })
+        .collect();
+    let mut p = Params::new(SplatKind::Gaussian3d, 0);
+    p.means = vec![[0.0; 3], [0.3, 0.0, 0.0], [0.0, 50.0, 0.0]];
+    p.log_scales = vec![[0.001f64.ln(); 3]; 3];
+    p.rotations = vec![[0.0, 0.0, 0.0, 1.0]; 3];
+    p.opacity_logits = vec![0.0; 3];
+    p.sh = vec![[0.0; 3]; 3];
+    let poses = vec![vec![Pose::identity()]; 2];
+    let var = filter_variances(&p, &[0, 0, 0], &poses, &views, 0.2);
+    let expected = 0.2 * (1.0f64 / 60.0).powi(2);
+    assert!((var[0] - expected).abs() < 1e-12 * expected, "{var:?}");
+    // 0.3 m nearer the cameras: 0.7 m from the nearer.
+    let nearer = 0.2 * (0.7f64 / 60.0).powi(2);
+    assert!((var[1] - nearer).abs() < 1e-12 * nearer, "{var:?}");
+    assert_eq!(var[2], var[0].max(var[1]));
+    let mut scales = p.log_scales.clone();
+    filtered(&mut scales, &var, SplatKind::Gaussian3d);
+    let sigma = scales[0][0].exp();
+    assert!((sigma - (1e-6 + expected).sqrt()).abs() < 1e-12);
+}
