@@ -340,18 +340,16 @@ fn filter_variances(
             let m = nalgebra::Point3::from(p.means[i]);
             let mut best = f64::INFINITY;
             for (v, view) in views.iter().enumerate() {
-                let world = poses[v][frame_of[i]] * m;
-                let c = view.camera.t_world_camera.inverse_transform_point(&world);
-                if c.z <= 1e-3 {
+                let cam = &view.camera;
+                let Some((uv, z)) = cam.project_world(&(poses[v][frame_of[i]] * m)) else {
                     continue;
+                };
+                let (w, h) = (cam.width as f64, cam.height as f64);
+                let inside = (-0.15 * w..=1.15 * w).contains(&uv.x)
+                    && (-0.15 * h..=1.15 * h).contains(&uv.y);
+                if z > 1e-3 && inside {
+                    best = best.min(z / cam.intrinsics.fx.max(cam.intrinsics.fy));
                 }
-                let k = &view.camera.intrinsics;
-                let (w, h) = (view.camera.width as f64, view.camera.height as f64);
-                let (u, r) = (k.fx * c.x / c.z + k.cx, k.fy * c.y / c.z + k.cy);
-                if u < -0.15 * w || u > 1.15 * w || r < -0.15 * h || r > 1.15 * h {
-                    continue;
-                }
-                best = best.min(c.z / k.fx.max(k.fy));
             }
             best
         })
@@ -373,10 +371,15 @@ fn filter_variances(
         .collect()
 }
 
+/// The axes a Gaussian of `kind` uses: a surfel's two, a 3D Gaussian's three.
+fn used_axes(kind: SplatKind) -> usize {
+    if kind == SplatKind::Surfel2d { 2 } else { 3 }
+}
+
 /// `log_scales` with the 3D filter of variances `var` convolved in: σ' = √(σ² + var) on
 /// every axis a Gaussian uses (a surfel's two).
 fn filtered(log_scales: &mut [[f64; 3]], var: &[f64], kind: SplatKind) {
-    let used = if kind == SplatKind::Surfel2d { 2 } else { 3 };
+    let used = used_axes(kind);
     log_scales
         .par_iter_mut()
         .zip(var.par_iter())
@@ -582,7 +585,7 @@ pub fn fit_parts(
         }
         if filter {
             // ∂σ'/∂log σ = σ² / σ'² (σ' = √(σ² + var)).
-            let used = if p.kind == SplatKind::Surfel2d { 2 } else { 3 };
+            let used = used_axes(p.kind);
             g.log_scales
                 .par_iter_mut()
                 .zip(p.log_scales.par_iter())
@@ -623,7 +626,7 @@ pub fn fit_parts(
         let mut extra = Vec::new();
         for &(i, _) in &candidates {
             let s = p.log_scales[i].map(f64::exp);
-            let used = if p.kind == SplatKind::Surfel2d { 2 } else { 3 };
+            let used = used_axes(p.kind);
             let largest = s[..used].iter().fold(0.0f64, |a, &b| a.max(b));
             if largest <= d.percent_dense * scale {
                 extra.push((i, p.means[i], p.log_scales[i]));
