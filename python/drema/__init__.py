@@ -225,6 +225,7 @@ def build(
     optimize: bool | int = False,
     holdout: int = 8,
     downscale: int = 1,
+    fit_backend: str = "auto",
 ) -> WorldModel:
     """Build the world model of ``scan`` into ``out`` (docs/world.md) and load it.
 
@@ -235,8 +236,10 @@ def build(
     message)`` is called as the build goes. ``optimize`` fits every Gaussian to the scan's
     images (``True``: 300 iterations, an int: that many; docs/splats.md), keeping every
     ``holdout``-th view out and measuring it before and after (``manifest["build"]
-    ["optimize"]``), at 1/``downscale`` of the views' resolution. It is off by default: it
-    costs minutes where the rest of the build costs seconds. The GIL is released while it
+    ["optimize"]``), at 1/``downscale`` of the views' resolution, compositing on
+    ``fit_backend`` (``"auto"``: wgpu on a GPU, else the CPU; ``"cpu"``; ``"wgpu"``, which
+    takes lavapipe where there is no GPU). It is off by default: it costs minutes where the
+    rest of the build costs seconds. The GIL is released while it
     runs. Raises :class:`WorldError` naming the file and the problem."""
     iterations = None
     if optimize is True:
@@ -257,6 +260,7 @@ def build(
         optimize=iterations,
         holdout=holdout,
         downscale=downscale,
+        fit_backend=fit_backend,
     )
     return WorldModel.load(out)
 

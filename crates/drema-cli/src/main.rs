@@ -270,9 +270,9 @@ enum Bench {
         #[arg(long)]
         stages: bool,
     },
-    /// Photometric optimisation on the CPU: the differentiable rasteriser's forward and
-    /// backward passes and whole iterations (loss and Adam included), a seeded scene fitted to
-    /// five views of itself.
+    /// Photometric optimisation: the differentiable rasteriser's forward and backward passes
+    /// and whole iterations (loss and Adam included), a seeded scene fitted to five views of
+    /// itself.
     Optimize {
         /// Gaussians in the scene.
         #[arg(long, default_value_t = 50_000)]
@@ -283,6 +283,10 @@ enum Bench {
         /// Iterations timed.
         #[arg(long, default_value_t = 20)]
         iterations: usize,
+        /// Where it composites: cpu, wgpu (any adapter, lavapipe included) or auto (wgpu on a
+        /// GPU, else the CPU).
+        #[arg(long, default_value = "cpu")]
+        backend: drema_splat::optimize::fit::Compositing,
         /// Print JSON instead of text.
         #[arg(long)]
         json: bool,
@@ -335,8 +339,9 @@ fn dispatch(command: Command) -> anyhow::Result<()> {
             gaussians,
             size,
             iterations,
+            backend,
             json,
-        }) => bench::optimize(gaussians, size, iterations, json),
+        }) => bench::optimize(gaussians, size, iterations, backend, json),
         Command::Tasks(command) => match command {
             Tasks::List => tasks::list(),
             Tasks::Record(request) => tasks::record(request),

@@ -362,12 +362,13 @@ fn camera_of(c: &Bound<'_, PyDict>, i: usize) -> PyResult<CameraFrame> {
 /// (optional) is called with (stage, done, total, message). `object_props` is a TOML/JSON
 /// properties file, `robot_splats` a robot appearance asset (`drema-cli robot`). Returns the
 /// manifest as JSON. `optimize` (iterations, or none) runs the photometric optimisation,
-/// keeping every `holdout`-th view out (0: none) at 1/`downscale` of the views' resolution.
+/// keeping every `holdout`-th view out (0: none) at 1/`downscale` of the views' resolution,
+/// compositing on `fit_backend` ("auto": wgpu on a GPU, else the CPU; "cpu"; "wgpu").
 #[pyfunction]
 #[allow(clippy::too_many_arguments)]
 #[pyo3(signature = (scan, out, *, use_masks = true, density = 700.0, friction = 0.5,
     object_props = None, robot_splats = None, complete_robot = true, fill_table = true,
-    progress = None, optimize = None, holdout = 8, downscale = 1))]
+    progress = None, optimize = None, holdout = 8, downscale = 1, fit_backend = "auto"))]
 fn build(
     py: Python<'_>,
     scan: PathBuf,
@@ -383,10 +384,13 @@ fn build(
     optimize: Option<usize>,
     holdout: usize,
     downscale: u32,
+    fit_backend: &str,
 ) -> PyResult<String> {
     if !(1..=8).contains(&downscale) {
         return Err(DremaError::new_err("downscale must be 1 to 8"));
     }
+    let compositing: drema_splat::optimize::fit::Compositing =
+        fit_backend.parse().map_err(DremaError::new_err)?;
     let result = py.detach(|| -> Result<String, String> {
         let episode = drema_core::format::EpisodeReader::open(&scan)
             .and_then(|r| r.read_episode())
@@ -404,6 +408,7 @@ fn build(
                     ..Default::default()
                 };
                 o.fit.iterations = iterations;
+                o.fit.compositing = compositing;
                 o
             }),
             ..Default::default()

@@ -392,18 +392,22 @@ pub struct OptimizeBenchmark {
     pub psnr: (f64, f64),
     /// Worker threads.
     pub threads: usize,
+    /// The compositor timed ("CPU", "wgpu on …").
+    pub compositor: String,
 }
 
-/// Runs [`OptimizeBenchmark`].
+/// Runs [`OptimizeBenchmark`], compositing as `compositing` says.
 pub fn optimize(
     gaussians: usize,
     size: u32,
     iterations: usize,
+    compositing: crate::optimize::fit::Compositing,
 ) -> Result<OptimizeBenchmark, SplatError> {
     use crate::optimize::Params;
     use crate::optimize::fit::{FitOptions, TargetView, fit};
     use crate::optimize::loss::{LossWeights, photometric, psnr};
-    use crate::optimize::raster::{RasterOptions, backward, forward};
+    use crate::optimize::raster::{RasterOptions, backward_with, forward, forward_with};
+    let compositor = compositing.open()?;
     let truth = random_scene(gaussians, 1);
     let cams = cameras(size);
     let raster = RasterOptions::default();
@@ -436,11 +440,11 @@ pub fn optimize(
     let (mut fwd, mut bwd) = (Vec::new(), Vec::new());
     for v in &views {
         let t = Instant::now();
-        let (frame, tape) = forward(&start, &v.camera, &raster)?;
+        let (frame, tape) = forward_with(&start, &v.camera, &raster, compositor.as_ref())?;
         fwd.push(t.elapsed().as_secs_f64());
         let (_, g) = photometric(&frame, &v.rgb, v.depth.as_deref(), &LossWeights::default());
         let t = Instant::now();
-        std::hint::black_box(backward(&start, &tape, &g));
+        std::hint::black_box(backward_with(&start, &tape, &g, compositor.as_ref())?);
         bwd.push(t.elapsed().as_secs_f64());
     }
     fwd.sort_by(f64::total_cmp);
@@ -449,6 +453,7 @@ pub fn optimize(
         iterations,
         densify: None,
         sh_every: 1,
+        compositing,
         ..FitOptions::default()
     };
     let t = Instant::now();
@@ -463,6 +468,7 @@ pub fn optimize(
         iteration_s,
         psnr: (before, quality(&cloud)?),
         threads: rayon::current_num_threads(),
+        compositor: compositor.describe(),
     })
 }
 
@@ -471,7 +477,7 @@ impl std::fmt::Display for OptimizeBenchmark {
         write!(
             f,
             "{:>8} Gaussians, views {}×{}: forward {:.1} ms, backward {:.1} ms, {:.1} ms an \
-             iteration over {} iterations (PSNR {:.1} → {:.1} dB; {} threads)",
+             iteration over {} iterations (PSNR {:.1} → {:.1} dB; {}, {} threads)",
             self.gaussians,
             self.size,
             self.size,
@@ -481,6 +487,7 @@ impl std::fmt::Display for OptimizeBenchmark {
             self.iterations,
             self.psnr.0,
             self.psnr.1,
+            self.compositor,
             self.threads
         )
     }

@@ -64,10 +64,11 @@ pub(crate) fn optimize(
     gaussians: usize,
     size: u32,
     iterations: usize,
+    backend: drema_splat::optimize::fit::Compositing,
     json: bool,
 ) -> anyhow::Result<()> {
     warn_if_debug_build();
-    let b = drema_splat::bench::optimize(gaussians, size, iterations)?;
+    let b = drema_splat::bench::optimize(gaussians, size, iterations, backend)?;
     if json {
         println!("{}", serde_json::to_string_pretty(&b)?);
     } else {

@@ -144,6 +144,10 @@ pub(crate) struct OptimizeArgs {
     /// worse fit at full resolution (measured: docs/splats.md).
     #[arg(long, default_value_t = 1, requires = "optimize")]
     pub(crate) downscale: u32,
+    /// Where the optimisation composites and runs its backward pass: auto (wgpu on a GPU,
+    /// else the CPU), cpu, or wgpu (any adapter, lavapipe included).
+    #[arg(long, default_value = "auto", requires = "optimize")]
+    pub(crate) fit_backend: drema_splat::optimize::fit::Compositing,
 }
 
 impl OptimizeArgs {
@@ -162,6 +166,7 @@ impl OptimizeArgs {
             ..Default::default()
         };
         o.fit.iterations = self.iterations;
+        o.fit.compositing = self.fit_backend;
         Ok(Some(o))
     }
 }

@@ -332,6 +332,7 @@ pub(super) fn optimize_world(
         held_out_views: held.len(),
         downscale: options.downscale.max(1),
         sh_degree: degree,
+        compositor: report.compositor.clone(),
         before,
         after,
     };

@@ -259,6 +259,10 @@ pub struct OptimizeRecord {
     pub downscale: u32,
     /// SH degree of the optimised clouds.
     pub sh_degree: usize,
+    /// Where it composited ("CPU", "wgpu on …"; empty in manifests written before it was
+    /// recorded).
+    #[serde(default)]
+    pub compositor: String,
     /// The held-out views before the optimisation (none without held-out views).
     pub before: Option<ViewQuality>,
     /// The held-out views after it.

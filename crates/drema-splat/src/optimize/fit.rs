@@ -17,8 +17,9 @@ use rand_distr::{Distribution, StandardNormal};
 use rayon::prelude::*;
 
 use super::Params;
+use super::gpu::WgpuCompositor;
 use super::loss::{LossValue, LossWeights, photometric};
-use super::raster::{RasterOptions, backward_with_screen, forward};
+use super::raster::{Compositor, CpuCompositor, RasterOptions, backward_with, forward_with};
 use super::rigid::{pose_in_place, pull_back_in_place};
 use crate::SplatError;
 use crate::cloud::{GaussianCloud, SplatKind};
@@ -122,6 +123,61 @@ pub struct FitOptions {
     /// frames 28.2 → 28.6 dB, its wrist camera 25.5 → 27.7 dB, at −0.1 dB on held-out scan
     /// views and 5 % more time. The filter is baked into the scales at the end.
     pub filter_3d: f64,
+    /// Where the rasteriser composites and runs its backward pass: [`Compositing::Auto`]
+    /// (the default) takes a GPU when wgpu finds one and the CPU otherwise.
+    pub compositing: Compositing,
+}
+
+/// The compositor a [`fit`] uses (see [`super::raster::Compositor`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Compositing {
+    /// [`CpuCompositor`]: rayon, f64.
+    Cpu,
+    /// [`WgpuCompositor`]: WGSL compute passes, f32, on the first adapter wgpu finds (a CPU
+    /// driver such as lavapipe included); an error when there is none.
+    Wgpu,
+    /// wgpu when its adapter is a GPU, the CPU otherwise (lavapipe composites more slowly
+    /// than the CPU compositor: docs/performance.md).
+    #[default]
+    Auto,
+}
+
+impl std::str::FromStr for Compositing {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s.to_ascii_lowercase().as_str() {
+            "cpu" => Ok(Self::Cpu),
+            "wgpu" | "gpu" => Ok(Self::Wgpu),
+            "auto" => Ok(Self::Auto),
+            other => Err(format!(
+                "unknown optimisation backend {other:?} (cpu, wgpu or auto)"
+            )),
+        }
+    }
+}
+
+impl Compositing {
+    /// The compositor this choice opens.
+    pub fn open(self) -> Result<Box<dyn Compositor>, SplatError> {
+        Ok(match self {
+            Self::Cpu => Box::new(CpuCompositor),
+            Self::Wgpu => Box::new(WgpuCompositor::new()?),
+            Self::Auto => match WgpuCompositor::new() {
+                Ok(g) if !g.is_cpu_adapter() => Box::new(g),
+                Ok(g) => {
+                    log::info!(
+                        "photometric optimisation on the CPU: wgpu's adapter {} is a CPU driver",
+                        g.adapter()
+                    );
+                    Box::new(CpuCompositor)
+                }
+                Err(e) => {
+                    log::info!("photometric optimisation on the CPU: {e}");
+                    Box::new(CpuCompositor)
+                }
+            },
+        })
+    }
 }
 
 impl Default for FitOptions {
@@ -135,6 +191,7 @@ impl Default for FitOptions {
             raster: RasterOptions::default(),
             seed: 0,
             filter_3d: 0.2,
+            compositing: Compositing::Auto,
         }
     }
 }
@@ -158,6 +215,9 @@ pub struct FitReport {
     pub last_loss: f64,
     /// Wall time, seconds.
     pub seconds: f64,
+    /// The compositor that ran ([`super::raster::Compositor::describe`]; empty when nothing
+    /// was fitted).
+    pub compositor: String,
 }
 
 /// Adam's moments for every parameter, in the layout of [`Params`].
@@ -483,6 +543,7 @@ pub fn fit_parts(
             first_loss: 0.0,
             last_loss: 0.0,
             seconds: 0.0,
+            compositor: String::new(),
         });
     }
     // One parameter set for all parts, each Gaussian tagged with its part and frame.
@@ -503,6 +564,7 @@ pub fn fit_parts(
             tags.push(Tag { part, label, frame });
         }
     }
+    let compositor = options.compositing.open()?;
     let mut adam = Adam::new(&p);
     let scale = extent(views);
     let mut rng = ChaCha8Rng::seed_from_u64(options.seed);
@@ -576,10 +638,10 @@ pub fn fit_parts(
             pose_in_place(&mut posed, &frame_of, &poses, raster.sh_degree);
         }
         let world = if moved || filter { &posed } else { &p };
-        let (frame, tape) = forward(world, &view.camera, &raster)?;
+        let (frame, tape) = forward_with(world, &view.camera, &raster, compositor.as_ref())?;
         let (value, frame_grad) =
             photometric(&frame, &view.rgb, view.depth.as_deref(), &options.loss);
-        let (mut g, screen) = backward_with_screen(world, &tape, &frame_grad);
+        let (mut g, screen) = backward_with(world, &tape, &frame_grad, compositor.as_ref())?;
         if moved {
             pull_back_in_place(&mut g, &frame_of, &poses, raster.sh_degree);
         }
@@ -699,6 +761,7 @@ pub fn fit_parts(
         first_loss: mean(&losses[..tenth]),
         last_loss: mean(&losses[n_iter - tenth..]),
         seconds: started.elapsed().as_secs_f64(),
+        compositor: compositor.describe(),
     })
 }
 

@@ -14,6 +14,7 @@
 //! takes the world-frame gradients back to that frame.
 
 pub mod fit;
+pub mod gpu;
 pub mod loss;
 pub mod raster;
 pub mod rigid;

@@ -104,18 +104,18 @@ impl FrameGrad {
 
 /// A pinhole camera's constants.
 #[derive(Debug, Clone)]
-struct Camera {
+pub(super) struct Camera {
     /// World → camera rotation and translation.
     w: Matrix3<f64>,
     t: Vector3<f64>,
     /// Camera centre, world frame.
     eye: Vector3<f64>,
-    fx: f64,
-    fy: f64,
-    cx: f64,
-    cy: f64,
-    width: usize,
-    height: usize,
+    pub(super) fx: f64,
+    pub(super) fy: f64,
+    pub(super) cx: f64,
+    pub(super) cy: f64,
+    pub(super) width: usize,
+    pub(super) height: usize,
     /// The Jacobian's x/z and y/z clamp.
     lx: (f64, f64),
     ly: (f64, f64),
@@ -163,42 +163,42 @@ impl Camera {
 
 /// One Gaussian projected into the camera.
 #[derive(Debug, Clone, Copy)]
-struct Splat {
+pub(super) struct Splat {
     /// The Gaussian.
-    index: usize,
+    pub(super) index: usize,
     /// Image position, pixels.
-    mean: [f64; 2],
+    pub(super) mean: [f64; 2],
     /// Conic (a, b, c) of `a dx² + 2 b dx dy + c dy²` (3DGS).
-    conic: [f64; 3],
+    pub(super) conic: [f64; 3],
     /// Camera-frame z of the centre, metres.
-    depth: f64,
-    opacity: f64,
-    color: [f64; 3],
+    pub(super) depth: f64,
+    pub(super) opacity: f64,
+    pub(super) color: [f64; 3],
     /// Footprint box in whole pixels, inclusive: x0, y0, x1, y1 (clamped to the image).
-    bounds: [i64; 4],
+    pub(super) bounds: [i64; 4],
     /// 2DGS: camera-frame centre, σ-scaled tangents and their cross product.
-    p: Vector3<f64>,
-    a: Vector3<f64>,
-    b: Vector3<f64>,
-    n: Vector3<f64>,
+    pub(super) p: Vector3<f64>,
+    pub(super) a: Vector3<f64>,
+    pub(super) b: Vector3<f64>,
+    pub(super) n: Vector3<f64>,
 }
 
 /// What [`backward`] needs of a [`forward`] call.
 #[derive(Debug, Clone)]
 pub struct Tape {
-    camera: Camera,
-    options: RasterOptions,
-    kind: SplatKind,
+    pub(super) camera: Camera,
+    pub(super) options: RasterOptions,
+    pub(super) kind: SplatKind,
     /// Projected splats, front to back.
-    splats: Vec<Splat>,
+    pub(super) splats: Vec<Splat>,
     /// Tile t's splats (positions in `splats`) are `list[start[t]..start[t + 1]]`.
-    start: Vec<usize>,
-    list: Vec<u32>,
+    pub(super) start: Vec<usize>,
+    pub(super) list: Vec<u32>,
     /// Per pixel: how many of its tile's list entries were read up to its last contribution,
     /// its final transmittance and its weighted depth sum.
-    last: Vec<u32>,
-    trans: Vec<f64>,
-    depth_sum: Vec<f64>,
+    pub(super) last: Vec<u32>,
+    pub(super) trans: Vec<f64>,
+    pub(super) depth_sum: Vec<f64>,
 }
 
 impl Tape {
@@ -407,7 +407,7 @@ fn evaluate(s: &Splat, surfel: bool, x: i64, y: i64, camera: &Camera) -> Option<
     })
 }
 
-struct Hit {
+pub(super) struct Hit {
     alpha: f64,
     depth: f64,
     /// The Gaussian's value (alpha before opacity and cap).
@@ -460,17 +460,54 @@ impl TileArea {
     }
 }
 
+/// Where the per-pixel work of the rasteriser runs — compositing the binned splats front to
+/// back and its backward pass, the O(pixels × depth) part — while projection, sorting and
+/// binning (and their backward pass) stay on the CPU: [`CpuCompositor`] (rayon) or
+/// [`super::gpu::WgpuCompositor`] (WGSL compute passes, f32). Both follow the same rules and
+/// are tested against each other.
+pub trait Compositor: Send + Sync {
+    /// Composites `tape`'s binned splats and records each pixel's last contribution, final
+    /// transmittance and weighted depth sum in it; returns the frame.
+    fn composite(&self, tape: &mut Tape) -> Result<Frame, SplatError>;
+    /// The gradients of the loss with respect to each drawn splat's image-space quantities
+    /// (colour, opacity, depth, image position, conic; 2DGS: the camera-frame surfel), given
+    /// its gradients `grad` with respect to the frame.
+    fn composite_backward(&self, tape: &Tape, grad: &FrameGrad) -> Result<SplatGrads, SplatError>;
+    /// The compositor in words ("CPU", "wgpu on llvmpipe (Vulkan, Cpu)").
+    fn describe(&self) -> String;
+}
+
+/// Per drawn splat (in the tape's front-to-back order), the loss's gradients with respect to
+/// its image-space quantities: what [`Compositor::composite_backward`] returns and
+/// [`backward_with`] takes back to the parameters.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SplatGrads(pub(super) Vec<[f64; SLOTS]>);
+
+/// The reference compositor: tiles in parallel on rayon's threads, f64.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct CpuCompositor;
+
 /// One composited pixel: its index, colour, alpha, expected depth, the list entries read up
 /// to its last contribution, final transmittance and weighted depth sum.
 type Composited = (usize, [f64; 3], f64, f64, u32, f64, f64);
 
 /// Renders `params` from `camera` (`T_world_camera`, pinhole) and records what [`backward`]
-/// needs. Errors name the camera when it has lens distortion, or the cloud when its arrays
-/// disagree in length.
+/// needs, compositing on the CPU. Errors name the camera when it has lens distortion, or the
+/// cloud when its arrays disagree in length.
 pub fn forward(
     params: &Params,
     camera: &CameraFrame,
     options: &RasterOptions,
+) -> Result<(Frame, Tape), SplatError> {
+    forward_with(params, camera, options, &CpuCompositor)
+}
+
+/// [`forward`] with the compositing done by `compositor`.
+pub fn forward_with(
+    params: &Params,
+    camera: &CameraFrame,
+    options: &RasterOptions,
+    compositor: &dyn Compositor,
 ) -> Result<(Frame, Tape), SplatError> {
     check(params)?;
     let cam = Camera::new(camera)?;
@@ -504,81 +541,103 @@ pub fn forward(
             fill[t] += 1;
         }
     }
-    let surfel = params.kind == SplatKind::Surfel2d;
-    let bg = options.background;
-    let per_tile: Vec<Vec<Composited>> = (0..tiles)
-        .into_par_iter()
-        .map(|t| {
-            let area = TileArea::new(t, tiles_x, w, h);
-            let entries = &list[start[t]..start[t + 1]];
-            // Splat by splat, front to back, over the pixels of its box in this tile (the
-            // same per-pixel order as a loop over the list per pixel; a pixel that saturates
-            // takes nothing more).
-            let m = area.len();
-            let (mut trans, mut color, mut dsum) = (vec![1.0; m], vec![[0.0; 3]; m], vec![0.0; m]);
-            let (mut last, mut done) = (vec![0u32; m], vec![false; m]);
-            for (k, &e) in entries.iter().enumerate() {
-                let s = &splats[e as usize];
-                for (j, x, y) in area.pixels_of(&s.bounds) {
-                    if done[j] {
-                        continue;
-                    }
-                    let Some(hit) = evaluate(s, surfel, x, y, &cam) else {
-                        continue;
-                    };
-                    let next = trans[j] * (1.0 - hit.alpha);
-                    if next < MIN_TRANSMITTANCE {
-                        done[j] = true;
-                        continue;
-                    }
-                    let weight = hit.alpha * trans[j];
-                    for ch in 0..3 {
-                        color[j][ch] += s.color[ch] * weight;
-                    }
-                    dsum[j] += hit.depth * weight;
-                    trans[j] = next;
-                    last[j] = k as u32 + 1;
-                }
-            }
-            (0..m)
-                .map(|j| {
-                    let alpha = 1.0 - trans[j];
-                    let depth = if alpha > 0.0 { dsum[j] / alpha } else { 0.0 };
-                    let c: [f64; 3] = std::array::from_fn(|ch| color[j][ch] + trans[j] * bg[ch]);
-                    (area.index(j), c, alpha, depth, last[j], trans[j], dsum[j])
-                })
-                .collect()
-        })
-        .collect();
     let n = w * h;
-    let mut frame = Frame {
-        width: w,
-        height: h,
-        color: vec![[0.0; 3]; n],
-        alpha: vec![0.0; n],
-        depth: vec![0.0; n],
-    };
-    let (mut last, mut trans, mut depth_sum) = (vec![0u32; n], vec![1.0; n], vec![0.0; n]);
-    for (i, c, a, d, l, t, s) in per_tile.into_iter().flatten() {
-        frame.color[i] = c;
-        frame.alpha[i] = a;
-        frame.depth[i] = d;
-        last[i] = l;
-        trans[i] = t;
-        depth_sum[i] = s;
-    }
-    let tape = Tape {
+    let mut tape = Tape {
         camera: cam,
         options: options.clone(),
         kind: params.kind,
         splats,
         start,
         list,
-        last,
-        trans,
-        depth_sum,
+        last: vec![0; n],
+        trans: vec![1.0; n],
+        depth_sum: vec![0.0; n],
     };
+    let frame = compositor.composite(&mut tape)?;
     Ok((frame, tape))
+}
+
+impl Compositor for CpuCompositor {
+    fn composite(&self, tape: &mut Tape) -> Result<Frame, SplatError> {
+        let cam = &tape.camera;
+        let (w, h) = (cam.width, cam.height);
+        let tiles_x = w.div_ceil(TILE);
+        let tiles = tape.start.len() - 1;
+        let surfel = tape.kind == SplatKind::Surfel2d;
+        let bg = tape.options.background;
+        let (splats, start, list) = (&tape.splats, &tape.start, &tape.list);
+        let per_tile: Vec<Vec<Composited>> = (0..tiles)
+            .into_par_iter()
+            .map(|t| {
+                let area = TileArea::new(t, tiles_x, w, h);
+                let entries = &list[start[t]..start[t + 1]];
+                // Splat by splat, front to back, over the pixels of its box in this tile (the
+                // same per-pixel order as a loop over the list per pixel; a pixel that
+                // saturates takes nothing more).
+                let m = area.len();
+                let (mut trans, mut color, mut dsum) =
+                    (vec![1.0; m], vec![[0.0; 3]; m], vec![0.0; m]);
+                let (mut last, mut done) = (vec![0u32; m], vec![false; m]);
+                for (k, &e) in entries.iter().enumerate() {
+                    let s = &splats[e as usize];
+                    for (j, x, y) in area.pixels_of(&s.bounds) {
+                        if done[j] {
+                            continue;
+                        }
+                        let Some(hit) = evaluate(s, surfel, x, y, cam) else {
+                            continue;
+                        };
+                        let next = trans[j] * (1.0 - hit.alpha);
+                        if next < MIN_TRANSMITTANCE {
+                            done[j] = true;
+                            continue;
+                        }
+                        let weight = hit.alpha * trans[j];
+                        for ch in 0..3 {
+                            color[j][ch] += s.color[ch] * weight;
+                        }
+                        dsum[j] += hit.depth * weight;
+                        trans[j] = next;
+                        last[j] = k as u32 + 1;
+                    }
+                }
+                (0..m)
+                    .map(|j| {
+                        let alpha = 1.0 - trans[j];
+                        let depth = if alpha > 0.0 { dsum[j] / alpha } else { 0.0 };
+                        let c: [f64; 3] =
+                            std::array::from_fn(|ch| color[j][ch] + trans[j] * bg[ch]);
+                        (area.index(j), c, alpha, depth, last[j], trans[j], dsum[j])
+                    })
+                    .collect()
+            })
+            .collect();
+        let n = w * h;
+        let mut frame = Frame {
+            width: w,
+            height: h,
+            color: vec![[0.0; 3]; n],
+            alpha: vec![0.0; n],
+            depth: vec![0.0; n],
+        };
+        for (i, c, a, d, l, t, s) in per_tile.into_iter().flatten() {
+            frame.color[i] = c;
+            frame.alpha[i] = a;
+            frame.depth[i] = d;
+            tape.last[i] = l;
+            tape.trans[i] = t;
+            tape.depth_sum[i] = s;
+        }
+        Ok(frame)
+    }
+
+    fn composite_backward(&self, tape: &Tape, grad: &FrameGrad) -> Result<SplatGrads, SplatError> {
+        Ok(SplatGrads(composite_backward_cpu(tape, grad)))
+    }
+
+    fn describe(&self) -> String {
+        "CPU".into()
+    }
 }
 
 fn check(params: &Params) -> Result<(), SplatError> {
@@ -609,7 +668,7 @@ fn check(params: &Params) -> Result<(), SplatError> {
 /// Gradient slots per projected splat (the per-worker buffers): colour 0–2, opacity 3, the
 /// centre's camera z 4, image position 5–6, conic 7–9 (3DGS); camera-frame centre 10–12 and
 /// σ-scaled tangents 13–15, 16–18 (2DGS).
-const SLOTS: usize = 19;
+pub(super) const SLOTS: usize = 19;
 
 /// Accumulates ∂L/∂(alpha, depth) of one splat at one pixel into its slots.
 #[allow(clippy::too_many_arguments)]
@@ -694,6 +753,48 @@ pub fn backward_with_screen(
     tape: &Tape,
     grad: &FrameGrad,
 ) -> (Params, Vec<(usize, f64)>) {
+    to_parameters(params, tape, &composite_backward_cpu(tape, grad))
+}
+
+/// [`backward_with_screen`] with the compositing's backward pass done by `compositor` (the
+/// one that composited `tape`, or another: they follow the same rules).
+pub fn backward_with(
+    params: &Params,
+    tape: &Tape,
+    grad: &FrameGrad,
+    compositor: &dyn Compositor,
+) -> Result<(Params, Vec<(usize, f64)>), SplatError> {
+    let slots = compositor.composite_backward(tape, grad)?;
+    if slots.0.len() != tape.splats.len() {
+        return Err(SplatError::Invalid {
+            file: compositor.describe(),
+            problem: format!(
+                "{} splat gradients for {} drawn splats",
+                slots.0.len(),
+                tape.splats.len()
+            ),
+        });
+    }
+    Ok(to_parameters(params, tape, &slots.0))
+}
+
+/// Pixel `i`'s ∂L/∂(weighted depth sum) and ∂L/∂alpha in total (the expected depth is the
+/// depth sum over alpha where alpha > 0).
+pub(super) fn pixel_grads(tape: &Tape, grad: &FrameGrad, i: usize) -> (f64, f64) {
+    let alpha = 1.0 - tape.trans[i];
+    if alpha > 0.0 {
+        let g = grad.depth[i];
+        (
+            g / alpha,
+            grad.alpha[i] - g * tape.depth_sum[i] / (alpha * alpha),
+        )
+    } else {
+        (0.0, grad.alpha[i])
+    }
+}
+
+/// The compositing's backward pass on the CPU: per drawn splat, its slots.
+fn composite_backward_cpu(tape: &Tape, grad: &FrameGrad) -> Vec<[f64; SLOTS]> {
     let cam = &tape.camera;
     let (w, h) = (cam.width, cam.height);
     let tiles_x = w.div_ceil(TILE);
@@ -702,7 +803,7 @@ pub fn backward_with_screen(
     let bg = tape.options.background;
     let workers = rayon::current_num_threads().max(1);
     // Worker k owns tiles k, k + workers, …: its own buffer, no atomics.
-    let slots = (0..workers)
+    (0..workers)
         .into_par_iter()
         .map(|k| {
             let mut acc = vec![[0.0; SLOTS]; tape.splats.len()];
@@ -720,20 +821,10 @@ pub fn backward_with_screen(
                 for j in 0..m {
                     let i = area.index(j);
                     let t_final = tape.trans[i];
-                    let alpha = 1.0 - t_final;
                     trans[j] = t_final;
                     after_c[j] = bg.map(|b| b * t_final);
                     last[j] = tape.last[i] as usize;
-                    // depth = Dsum / alpha where alpha > 0.
-                    g_pixel[j] = if alpha > 0.0 {
-                        let g = grad.depth[i];
-                        (
-                            g / alpha,
-                            grad.alpha[i] - g * tape.depth_sum[i] / (alpha * alpha),
-                        )
-                    } else {
-                        (0.0, grad.alpha[i])
-                    };
+                    g_pixel[j] = pixel_grads(tape, grad, i);
                 }
                 let deepest = last.iter().copied().max().unwrap_or(0);
                 // Splat by splat, back to front, over the pixels it contributed to.
@@ -778,18 +869,30 @@ pub fn backward_with_screen(
             }
             a
         })
-        .unwrap_or_default();
+        .unwrap_or_else(|| vec![[0.0; SLOTS]; tape.splats.len()])
+}
+
+/// From the splats' slots back to every parameter, and the densification's view-space
+/// gradients.
+fn to_parameters(
+    params: &Params,
+    tape: &Tape,
+    slots: &[[f64; SLOTS]],
+) -> (Params, Vec<(usize, f64)>) {
+    let cam = &tape.camera;
+    let (w, h) = (cam.width, cam.height);
+    let surfel = tape.kind == SplatKind::Surfel2d;
     let per_splat: Vec<(usize, Params1)> = tape
         .splats
         .par_iter()
-        .zip(&slots)
+        .zip(slots)
         .map(|(s, acc)| (s.index, project_backward(params, s, acc, tape)))
         .collect();
     let (half_w, half_h) = (0.5 * w as f64, 0.5 * h as f64);
     let screen = tape
         .splats
         .iter()
-        .zip(&slots)
+        .zip(slots)
         .map(|(s, acc)| {
             let (gu, gv) = if surfel {
                 let z = s.p.z;

@@ -7,6 +7,7 @@ use nalgebra::{Point3, Vector3};
 
 use super::*;
 use crate::optimize::loss::psnr;
+use crate::optimize::raster::forward;
 
 /// A camera at `eye` looking at the origin (optical frame: z forward, y down).
 fn look_at(eye: Vector3<f64>, name: &str) -> CameraFrame {

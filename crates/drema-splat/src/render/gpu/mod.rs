@@ -9,17 +9,17 @@
 //! off-centre principal points, near-plane cases, many cameras); on machines without a GPU the
 //! tests run on Mesa's lavapipe (Vulkan on the CPU).
 
-use std::sync::mpsc;
-
 use bytemuck::{Pod, Zeroable};
 use drema_core::camera::{CameraFrame, Distortion};
-use wgpu::util::DeviceExt;
 
 use super::api::{RenderOptions, RenderOutput, Renderer, TILE};
 use super::project::prepare;
 use super::supersample::{downsample, scaled};
 use crate::SplatError;
 use crate::cloud::{GaussianCloud, SplatKind};
+
+mod device;
+pub(crate) use device::{Gpu, dispatch};
 
 /// The WGSL sources, by file name (each is one compute pass).
 pub const SHADERS: [(&str, &str); 5] = [
@@ -135,9 +135,7 @@ struct Pipelines {
 /// The wgpu backend (see the module docs). Holds one device; `render` may be called from any
 /// thread.
 pub struct WgpuRenderer {
-    device: wgpu::Device,
-    queue: wgpu::Queue,
-    info: wgpu::AdapterInfo,
+    gpu: Gpu,
     pipelines: Pipelines,
 }
 
@@ -149,178 +147,36 @@ impl std::fmt::Debug for WgpuRenderer {
     }
 }
 
-fn gpu_error(problem: impl std::fmt::Display) -> SplatError {
-    SplatError::Gpu {
-        problem: problem.to_string(),
-    }
-}
-
 impl WgpuRenderer {
     /// Opens the first adapter wgpu offers (a real GPU before a CPU driver such as lavapipe);
     /// `Err` when there is none or its device cannot be created.
     pub fn new() -> Result<Self, SplatError> {
-        let instance =
-            wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
-        let adapter = pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions {
-            power_preference: wgpu::PowerPreference::HighPerformance,
-            force_fallback_adapter: false,
-            compatible_surface: None,
-            ..Default::default()
-        }))
-        .map_err(|e| gpu_error(format!("no wgpu adapter: {e}")))?;
-        let info = adapter.get_info();
-        let limits = adapter.limits();
-        if limits.max_storage_buffers_per_shader_stage < 7 {
-            return Err(gpu_error(format!(
-                "adapter {} allows {} storage buffers per stage; the renderer needs 7",
-                info.name, limits.max_storage_buffers_per_shader_stage
-            )));
-        }
-        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
-            label: Some("drema-splat"),
-            required_limits: limits,
-            ..Default::default()
-        }))
-        .map_err(|e| gpu_error(format!("adapter {}: {e}", info.name)))?;
-        let module = |name: &str, src: &str| {
-            device.create_shader_module(wgpu::ShaderModuleDescriptor {
-                label: Some(name),
-                source: wgpu::ShaderSource::Wgsl(src.into()),
-            })
-        };
-        let [project, scan, sort, bin, raster] = SHADERS.map(|(n, s)| module(n, s));
-        let pipeline = |m: &wgpu::ShaderModule, entry: &str| {
-            device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-                label: Some(entry),
-                layout: None,
-                module: m,
-                entry_point: Some(entry),
-                compilation_options: Default::default(),
-                cache: None,
-            })
-        };
+        let gpu = Gpu::open(7)?;
+        let one =
+            |(name, src): (&str, &str), entry: &str| gpu.pipeline(name, src, &[entry]).remove(0);
+        let [project, scan, sort, bin, raster] = SHADERS;
+        let mut sorts = gpu.pipeline(sort.0, sort.1, &["histogram", "scatter"]);
+        let mut bins = gpu.pipeline(bin.0, bin.1, &["emit", "ranges"]);
         let pipelines = Pipelines {
-            project: pipeline(&project, "main"),
-            scan: pipeline(&scan, "main"),
-            histogram: pipeline(&sort, "histogram"),
-            scatter: pipeline(&sort, "scatter"),
-            emit: pipeline(&bin, "emit"),
-            ranges: pipeline(&bin, "ranges"),
-            raster: pipeline(&raster, "main"),
+            project: one(project, "main"),
+            scan: one(scan, "main"),
+            scatter: sorts.remove(1),
+            histogram: sorts.remove(0),
+            ranges: bins.remove(1),
+            emit: bins.remove(0),
+            raster: one(raster, "main"),
         };
-        Ok(Self {
-            device,
-            queue,
-            info,
-            pipelines,
-        })
+        Ok(Self { gpu, pipelines })
     }
 
     /// The adapter in words: name, backend and device type (e.g. "llvmpipe (Vulkan, Cpu)").
     pub fn adapter(&self) -> String {
-        format!(
-            "{} ({:?}, {:?})",
-            self.info.name, self.info.backend, self.info.device_type
-        )
+        self.gpu.adapter()
     }
 
     /// Whether the adapter is a CPU driver (lavapipe, llvmpipe, WARP) rather than a GPU.
     pub fn is_cpu_adapter(&self) -> bool {
-        self.info.device_type == wgpu::DeviceType::Cpu
-    }
-
-    fn storage(&self, label: &str, bytes: &[u8]) -> wgpu::Buffer {
-        self.device
-            .create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                label: Some(label),
-                contents: bytes,
-                usage: wgpu::BufferUsages::STORAGE
-                    | wgpu::BufferUsages::COPY_SRC
-                    | wgpu::BufferUsages::COPY_DST,
-            })
-    }
-
-    fn empty(&self, label: &str, size: u64) -> wgpu::Buffer {
-        self.device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some(label),
-            size: size.max(16),
-            usage: wgpu::BufferUsages::STORAGE
-                | wgpu::BufferUsages::COPY_SRC
-                | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: false,
-        })
-    }
-
-    fn uniform<T: Pod>(&self, value: &T) -> wgpu::Buffer {
-        self.device
-            .create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                label: Some("params"),
-                contents: bytemuck::bytes_of(value),
-                usage: wgpu::BufferUsages::UNIFORM,
-            })
-    }
-
-    /// A bind group of `buffers` at bindings 0, 1, …, leaving out the bindings in `unused`
-    /// (an entry point's layout holds only the bindings it uses).
-    fn bind(
-        &self,
-        pipeline: &wgpu::ComputePipeline,
-        buffers: &[&wgpu::Buffer],
-        unused: &[u32],
-    ) -> wgpu::BindGroup {
-        let entries: Vec<wgpu::BindGroupEntry> = buffers
-            .iter()
-            .enumerate()
-            .filter(|(i, _)| !unused.contains(&(*i as u32)))
-            .map(|(i, b)| wgpu::BindGroupEntry {
-                binding: i as u32,
-                resource: b.as_entire_binding(),
-            })
-            .collect();
-        self.device.create_bind_group(&wgpu::BindGroupDescriptor {
-            label: None,
-            layout: &pipeline.get_bind_group_layout(0),
-            entries: &entries,
-        })
-    }
-
-    /// Reads buffers back (one wait for all of them).
-    fn read(&self, buffers: &[(&wgpu::Buffer, u64)]) -> Result<Vec<Vec<u8>>, SplatError> {
-        let mut encoder = self.device.create_command_encoder(&Default::default());
-        let staging: Vec<wgpu::Buffer> = buffers
-            .iter()
-            .map(|(b, size)| {
-                let s = self.device.create_buffer(&wgpu::BufferDescriptor {
-                    label: Some("readback"),
-                    size: (*size).max(4),
-                    usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-                    mapped_at_creation: false,
-                });
-                encoder.copy_buffer_to_buffer(b, 0, &s, 0, (*size).max(4));
-                s
-            })
-            .collect();
-        self.queue.submit([encoder.finish()]);
-        let (tx, rx) = mpsc::channel();
-        for s in &staging {
-            let tx = tx.clone();
-            s.slice(..)
-                .map_async(wgpu::MapMode::Read, move |r| drop(tx.send(r)));
-        }
-        self.device
-            .poll(wgpu::PollType::wait_indefinitely())
-            .map_err(gpu_error)?;
-        for _ in &staging {
-            rx.recv().map_err(gpu_error)?.map_err(gpu_error)?;
-        }
-        staging
-            .iter()
-            .map(|s| {
-                let data = s.slice(..).get_mapped_range().map_err(gpu_error)?.to_vec();
-                s.unmap();
-                Ok(data)
-            })
-            .collect()
+        self.gpu.info.device_type == wgpu::DeviceType::Cpu
     }
 
     /// Renders `cloud` (world frame) from every camera (`T_world_camera`); the same outputs as
@@ -341,19 +197,9 @@ impl WgpuRenderer {
             return Ok(super::cpu::render(cloud, cameras, options));
         }
         let big: Vec<CameraFrame> = cameras.iter().map(|c| scaled(c, k)).collect();
-        // wgpu reports validation and memory errors to an error scope; without one they would
-        // panic in wgpu's default handler.
-        let oom = self.device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
-        let invalid = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
-        let outs = self.render_native(cloud, &big, options);
-        let errors = [
-            pollster::block_on(invalid.pop()),
-            pollster::block_on(oom.pop()),
-        ];
-        if let Some(e) = errors.into_iter().flatten().next() {
-            return Err(gpu_error(e));
-        }
-        let outs = outs?;
+        let outs = self
+            .gpu
+            .scoped(|| self.render_native(cloud, &big, options))?;
         Ok(outs
             .into_iter()
             .zip(cameras)
@@ -389,9 +235,9 @@ impl WgpuRenderer {
             .collect();
         let coeffs = cloud.coefficients();
         let sh: Vec<f32> = cloud.sh.iter().flatten().copied().collect();
-        let gauss_buf = self.storage("gaussians", bytemuck::cast_slice(&gauss));
-        let sh_buf = self.storage("sh", bytemuck::cast_slice(&sh));
-        let totals = self.empty("totals", 8 * cameras.len() as u64);
+        let gauss_buf = self.gpu.storage("gaussians", bytemuck::cast_slice(&gauss));
+        let sh_buf = self.gpu.storage("sh", bytemuck::cast_slice(&sh));
+        let totals = self.gpu.empty("totals", 8 * cameras.len() as u64);
         let groups = |count: usize| {
             let g = count.div_ceil(256).max(1) as u32;
             (g.min(65_535), g.div_ceil(65_535))
@@ -404,29 +250,33 @@ impl WgpuRenderer {
             counts: wgpu::Buffer,
             offsets: wgpu::Buffer,
         }
-        let mut encoder = self.device.create_command_encoder(&Default::default());
+        let mut encoder = self.gpu.device.create_command_encoder(&Default::default());
         let mut views = Vec::with_capacity(cameras.len());
         for (ci, camera) in cameras.iter().enumerate() {
             let params = camera_params(camera, options, n, cloud.sh_degree, surfel, coeffs);
-            let splats = self.empty("splats", 64 * n as u64);
-            let surfels = self.empty("surfels", if surfel { 64 * n as u64 } else { 64 });
-            let counts = self.empty("counts", 4 * n as u64);
-            let offsets = self.empty("offsets", 4 * n as u64);
-            let cam = self.uniform(&params);
-            let bg = self.bind(
+            let splats = self.gpu.empty("splats", 64 * n as u64);
+            let surfels = self
+                .gpu
+                .empty("surfels", if surfel { 64 * n as u64 } else { 64 });
+            let counts = self.gpu.empty("counts", 4 * n as u64);
+            let offsets = self.gpu.empty("offsets", 4 * n as u64);
+            let cam = self.gpu.uniform(&params);
+            let bg = self.gpu.bind(
                 &self.pipelines.project,
                 &[&cam, &gauss_buf, &sh_buf, &splats, &surfels, &counts],
                 &[],
             );
             dispatch(&mut encoder, &self.pipelines.project, &bg, groups(n));
             encoder.copy_buffer_to_buffer(&counts, 0, &offsets, 0, 4 * n as u64);
-            let scan = self.uniform(&ScanParams {
+            let scan = self.gpu.uniform(&ScanParams {
                 len: n as u32,
                 total_slot: ci as u32,
                 pad0: 0,
                 pad1: 0,
             });
-            let sg = self.bind(&self.pipelines.scan, &[&scan, &offsets, &totals], &[]);
+            let sg = self
+                .gpu
+                .bind(&self.pipelines.scan, &[&scan, &offsets, &totals], &[]);
             dispatch(&mut encoder, &self.pipelines.scan, &sg, (1, 1));
             views.push(View {
                 splats,
@@ -435,12 +285,12 @@ impl WgpuRenderer {
                 offsets,
             });
         }
-        self.queue.submit([encoder.finish()]);
-        let totals_bytes = self.read(&[(&totals, 4 * cameras.len() as u64)])?;
+        self.gpu.queue.submit([encoder.finish()]);
+        let totals_bytes = self.gpu.read(&[(&totals, 4 * cameras.len() as u64)])?;
         let entries: Vec<u32> = bytemuck::cast_slice::<u8, u32>(&totals_bytes[0]).to_vec();
 
         // Submission 2: emit keys, sort by (tile, depth), tile ranges, rasterize.
-        let mut encoder = self.device.create_command_encoder(&Default::default());
+        let mut encoder = self.gpu.device.create_command_encoder(&Default::default());
         let mut images = Vec::with_capacity(cameras.len());
         for (ci, (camera, view)) in cameras.iter().zip(&views).enumerate() {
             let (w, h) = (camera.width, camera.height);
@@ -450,20 +300,20 @@ impl WgpuRenderer {
             let bytes = 4 * total as u64;
             let keys = [
                 [
-                    self.empty("key_hi", bytes),
-                    self.empty("key_lo", bytes),
-                    self.empty("values", bytes),
+                    self.gpu.empty("key_hi", bytes),
+                    self.gpu.empty("key_lo", bytes),
+                    self.gpu.empty("values", bytes),
                 ],
                 [
-                    self.empty("key_hi'", bytes),
-                    self.empty("key_lo'", bytes),
-                    self.empty("values'", bytes),
+                    self.gpu.empty("key_hi'", bytes),
+                    self.gpu.empty("key_lo'", bytes),
+                    self.gpu.empty("values'", bytes),
                 ],
             ];
-            let ranges = self.empty("ranges", 8 * (tiles_x * tiles_y) as u64);
-            let image = self.empty("image", 32 * (w * h) as u64);
+            let ranges = self.gpu.empty("ranges", 8 * (tiles_x * tiles_y) as u64);
+            let image = self.gpu.empty("image", 32 * (w * h) as u64);
             encoder.clear_buffer(&ranges, 0, None);
-            let bin = self.uniform(&BinParams {
+            let bin = self.gpu.uniform(&BinParams {
                 count: n as u32,
                 total: total as u32,
                 width: w,
@@ -475,7 +325,7 @@ impl WgpuRenderer {
             });
             let mut sorted = 0;
             if total > 0 {
-                let bg = self.bind(
+                let bg = self.gpu.bind(
                     &self.pipelines.emit,
                     &[
                         &bin,
@@ -492,7 +342,7 @@ impl WgpuRenderer {
                 dispatch(&mut encoder, &self.pipelines.emit, &bg, groups(n));
                 // Depth (key_lo) in four 8-bit digits, then the tile index in as many as needed.
                 let blocks = total.div_ceil(256) as u32;
-                let hist = self.empty("block_hist", 4 * 256 * blocks as u64);
+                let hist = self.gpu.empty("block_hist", 4 * 256 * blocks as u64);
                 let tile_digits = if tiles_x * tiles_y <= 256 {
                     1
                 } else if tiles_x * tiles_y <= 65_536 {
@@ -505,27 +355,29 @@ impl WgpuRenderer {
                     .chain((0..tile_digits).map(|d| (1u32, 8 * d)));
                 for (word, shift) in passes {
                     let (src, dst) = (&keys[sorted], &keys[1 - sorted]);
-                    let params = self.uniform(&SortParams {
+                    let params = self.gpu.uniform(&SortParams {
                         len: total as u32,
                         blocks,
                         word,
                         shift,
                     });
-                    let hg = self.bind(
+                    let hg = self.gpu.bind(
                         &self.pipelines.histogram,
                         &[
                             &params, &src[0], &src[1], &src[2], &dst[0], &dst[1], &dst[2], &hist,
                         ],
                         &[3, 4, 5, 6],
                     );
-                    let scan = self.uniform(&ScanParams {
+                    let scan = self.gpu.uniform(&ScanParams {
                         len: 256 * blocks,
                         total_slot: (cameras.len() + ci) as u32,
                         pad0: 0,
                         pad1: 0,
                     });
-                    let sg = self.bind(&self.pipelines.scan, &[&scan, &hist, &totals], &[]);
-                    let xg = self.bind(
+                    let sg = self
+                        .gpu
+                        .bind(&self.pipelines.scan, &[&scan, &hist, &totals], &[]);
+                    let xg = self.gpu.bind(
                         &self.pipelines.scatter,
                         &[
                             &params, &src[0], &src[1], &src[2], &dst[0], &dst[1], &dst[2], &hist,
@@ -537,7 +389,7 @@ impl WgpuRenderer {
                     dispatch(&mut encoder, &self.pipelines.scatter, &xg, groups(total));
                     sorted = 1 - sorted;
                 }
-                let rg = self.bind(
+                let rg = self.gpu.bind(
                     &self.pipelines.ranges,
                     &[
                         &bin,
@@ -554,7 +406,7 @@ impl WgpuRenderer {
                 dispatch(&mut encoder, &self.pipelines.ranges, &rg, groups(total));
             }
             let k = &camera.intrinsics;
-            let raster = self.uniform(&RasterParams {
+            let raster = self.gpu.uniform(&RasterParams {
                 dims: [w, h, tiles_x, surfel as u32],
                 background: [
                     options.background[0],
@@ -564,7 +416,7 @@ impl WgpuRenderer {
                 ],
                 ray: [k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32],
             });
-            let rg = self.bind(
+            let rg = self.gpu.bind(
                 &self.pipelines.raster,
                 &[
                     &raster,
@@ -584,9 +436,9 @@ impl WgpuRenderer {
             );
             images.push((image, 32 * (w * h) as u64));
         }
-        self.queue.submit([encoder.finish()]);
+        self.gpu.queue.submit([encoder.finish()]);
         let reads: Vec<(&wgpu::Buffer, u64)> = images.iter().map(|(b, n)| (b, *n)).collect();
-        let data = self.read(&reads)?;
+        let data = self.gpu.read(&reads)?;
         Ok(cameras
             .iter()
             .zip(data)
@@ -613,19 +465,6 @@ impl WgpuRenderer {
             })
             .collect())
     }
-}
-
-/// Records one compute pass: `pipeline` with `bind_group` over (x, y) workgroups.
-fn dispatch(
-    encoder: &mut wgpu::CommandEncoder,
-    pipeline: &wgpu::ComputePipeline,
-    bind_group: &wgpu::BindGroup,
-    (x, y): (u32, u32),
-) {
-    let mut pass = encoder.begin_compute_pass(&Default::default());
-    pass.set_pipeline(pipeline);
-    pass.set_bind_group(0, bind_group, &[]);
-    pass.dispatch_workgroups(x, y, 1);
 }
 
 fn camera_params(
