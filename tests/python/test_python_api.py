@@ -109,6 +109,8 @@ def test_an_optimised_world_is_built_measured_and_generated_from(sample_dataset,
     assert "optimize" in stages and stages[-1] == "coverage"
     o = world.manifest["build"]["optimize"]
     assert o["iterations"] == 60 and o["sh_degree"] == 3 and o["held_out_views"] > 0
+    # auto: wgpu on a GPU, the CPU otherwise (lavapipe is a CPU driver).
+    assert o["compositor"] == "CPU" or o["compositor"].startswith("wgpu on"), o
     assert o["after"]["psnr"] > o["before"]["psnr"] + 0.3, o
     assert o["after"]["ssim"] > o["before"]["ssim"], o
     demos = sorted((root / "demos").glob("*.mcap"))
@@ -122,6 +124,8 @@ def test_an_optimised_world_is_built_measured_and_generated_from(sample_dataset,
     assert any(r["accepted"] for r in manifest["candidates"]), manifest["candidates"]
     with pytest.raises(drema.DremaError, match="downscale"):
         drema.build(root / "scan.mcap", tmp_path / "bad", optimize=1, downscale=0)
+    with pytest.raises(drema.DremaError, match="optimisation backend"):
+        drema.build(root / "scan.mcap", tmp_path / "bad", optimize=1, fit_backend="tpu")
 
 
 def test_build_and_generate_from_python_on_the_sample(sample_dataset):

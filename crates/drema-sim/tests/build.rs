@@ -732,6 +732,7 @@ fn optimisation_fits_the_scan_and_the_world_keeps_it() {
     let (_, scan, plain) = slide_block();
     let mut optimize = drema_sim::build::OptimizeOptions::default();
     optimize.fit.iterations = 80;
+    optimize.fit.compositing = drema_splat::optimize::fit::Compositing::Cpu;
     let options = BuildOptions {
         optimize: Some(optimize),
         ..BuildOptions::default()
@@ -750,6 +751,7 @@ fn optimisation_fits_the_scan_and_the_world_keeps_it() {
     );
     let record = world.manifest.build.optimize.clone().expect("recorded");
     assert_eq!(record.iterations, 80);
+    assert_eq!(record.compositor, "CPU");
     assert_eq!(
         record.held_out_views + record.train_views,
         plain.manifest.build.views

@@ -246,6 +246,9 @@ pub(crate) fn world_summary(dir: &Path, world: &WorldModel) -> String {
             o.gaussians.0,
             o.gaussians.1
         );
+        if !o.compositor.is_empty() {
+            let _ = writeln!(s, "  composited on {}", o.compositor);
+        }
         if let Some(line) = o.held_out_summary() {
             let _ = writeln!(s, "  {line}");
         }
