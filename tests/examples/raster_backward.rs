@@ -90,6 +90,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         color: rows(w, "color")?,
         alpha: values(w, "alpha")?,
         depth: values(w, "depth")?,
+        normal: Vec::new(),
     };
     let g = backward(&params, &tape, &grad);
     let mut boxes = vec![None; params.len()];

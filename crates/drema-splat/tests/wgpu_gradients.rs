@@ -1,6 +1,7 @@
 //! The wgpu compositor of the photometric optimisation against the CPU one, on seeded scenes
 //! (3DGS at SH degree 3 and 2DGS, off-centre principal points, many tiles): the frames, every
-//! parameter kind's gradient of 3DGS's photometric loss, and the result of a short fit. Runs on
+//! parameter kind's gradient of 3DGS's photometric loss (for 2DGS with its depth–normal
+//! consistency), and the result of a short fit. Runs on
 //! any adapter wgpu finds — on CI that is Mesa's lavapipe (installed by scripts/test.sh).
 //! Without an adapter the tests fail, unless `DREMA_SKIP_WGPU=1` says to skip them.
 //!
@@ -14,7 +15,7 @@ use drema_splat::cloud::{GaussianCloud, SplatKind};
 use drema_splat::optimize::Params;
 use drema_splat::optimize::fit::{Compositing, FitOptions, TargetView, fit};
 use drema_splat::optimize::gpu::WgpuCompositor;
-use drema_splat::optimize::loss::{LossWeights, photometric, psnr};
+use drema_splat::optimize::loss::{LossWeights, normal_consistency, photometric, psnr};
 use drema_splat::optimize::raster::{
     CpuCompositor, RasterOptions, backward_with, forward, forward_with,
 };
@@ -104,12 +105,22 @@ fn check(kind: SplatKind) {
             if cf.alpha[i] > 0.05 {
                 d = d.max((cf.depth[i] - gf.depth[i]).abs() / cf.depth[i]);
             }
+            if let Some(nc) = cf.normal.get(i) {
+                for (a, b) in nc.iter().zip(&gf.normal[i]) {
+                    d = d.max((a - b).abs());
+                }
+            }
             worst = worst.max(d);
             off += usize::from(d > 1e-4);
         }
         // Gradients of the photometric loss (RGB L1 + D-SSIM, depth L1).
         let depth = Some(target.depth.as_slice());
-        let (_, grad) = photometric(&cf, &target.color, depth, &LossWeights::default());
+        let (_, mut grad) = photometric(&cf, &target.color, depth, &LossWeights::default());
+        if kind == SplatKind::Surfel2d {
+            // 2DGS's depth–normal consistency, at 20× its weight to make it count here.
+            assert_eq!(gf.normal.len(), cf.normal.len());
+            normal_consistency(&cf, &camera.intrinsics, 1.0, &mut grad);
+        }
         let (c, _) = backward_with(&p, &ct, &grad, &CpuCompositor).expect("CPU backward");
         let (g, _) = backward_with(&p, &gt, &grad, &gpu).expect("wgpu backward");
         let errors = [

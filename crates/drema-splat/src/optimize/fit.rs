@@ -18,7 +18,7 @@ use rayon::prelude::*;
 
 use super::Params;
 use super::gpu::WgpuCompositor;
-use super::loss::{LossValue, LossWeights, photometric};
+use super::loss::{LossValue, LossWeights, normal_consistency, photometric};
 use super::raster::{Compositor, CpuCompositor, RasterOptions, backward_with, forward_with};
 use super::rigid::{pose_in_place, pull_back_in_place};
 use crate::SplatError;
@@ -123,6 +123,9 @@ pub struct FitOptions {
     /// frames 28.2 → 28.6 dB, its wrist camera 25.5 → 27.7 dB, at −0.1 dB on held-out scan
     /// views and 5 % more time. The filter is baked into the scales at the end.
     pub filter_3d: f64,
+    /// 2DGS: the depth–normal consistency ([`LossWeights::normal`]) applies from this
+    /// fraction of the iterations on (2DGS: 7 000 of 30 000).
+    pub normal_from: f64,
     /// Where the rasteriser composites and runs its backward pass: [`Compositing::Auto`]
     /// (the default) takes a GPU when wgpu finds one and the CPU otherwise.
     pub compositing: Compositing,
@@ -191,6 +194,7 @@ impl Default for FitOptions {
             raster: RasterOptions::default(),
             seed: 0,
             filter_3d: 0.2,
+            normal_from: 7.0 / 30.0,
             compositing: Compositing::Auto,
         }
     }
@@ -639,8 +643,17 @@ pub fn fit_parts(
         }
         let world = if moved || filter { &posed } else { &p };
         let (frame, tape) = forward_with(world, &view.camera, &raster, compositor.as_ref())?;
-        let (value, frame_grad) =
+        let (mut value, mut frame_grad) =
             photometric(&frame, &view.rgb, view.depth.as_deref(), &options.loss);
+        let lambda = options.loss.normal;
+        if p.kind == SplatKind::Surfel2d
+            && lambda > 0.0
+            && it as f64 >= options.normal_from * n_iter as f64
+        {
+            let k = &view.camera.intrinsics;
+            value.normal = normal_consistency(&frame, k, lambda, &mut frame_grad);
+            value.total += lambda * value.normal;
+        }
         let (mut g, screen) = backward_with(world, &tape, &frame_grad, compositor.as_ref())?;
         if moved {
             pull_back_in_place(&mut g, &frame_of, &poses, raster.sh_degree);

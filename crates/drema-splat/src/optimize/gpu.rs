@@ -43,6 +43,7 @@ pub(crate) struct DiffSplat {
     pub a: [f32; 4],
     pub b: [f32; 4],
     pub n: [f32; 4],
+    pub normal: [f32; 4],
 }
 
 /// The wgpu compositor (see the module docs): one device, three pipelines.
@@ -65,7 +66,7 @@ impl WgpuCompositor {
     /// Opens the first adapter wgpu offers (a GPU before a CPU driver such as lavapipe);
     /// `Err` when there is none or its device cannot be created.
     pub fn new() -> Result<Self, SplatError> {
-        let gpu = Gpu::open(6)?;
+        let gpu = Gpu::open(7)?;
         let mut p = gpu.pipeline("composite.wgsl", SHADER, &["forward", "backward", "reduce"]);
         let reduce = p.remove(2);
         let backward = p.remove(1);
@@ -130,6 +131,7 @@ impl WgpuCompositor {
                     a: v3(&s.a),
                     b: v3(&s.b),
                     n: v3(&s.n),
+                    normal: v3(&s.normal),
                 }
             })
             .collect();
@@ -159,31 +161,45 @@ fn floats(bytes: &[u8]) -> Vec<f32> {
 impl Compositor for WgpuCompositor {
     fn composite(&self, tape: &mut Tape) -> Result<Frame, SplatError> {
         let n = tape.camera.width * tape.camera.height;
-        let (color, state) = self.gpu.scoped(|| {
+        let surfel = tape.kind == SplatKind::Surfel2d;
+        let out = self.gpu.scoped(|| {
+            let g = &self.gpu;
             let [params, splats, starts, list] = self.upload(tape);
-            let color = self.gpu.empty("pix_color", 16 * n as u64);
-            let state = self.gpu.empty("pix_state", 16 * n as u64);
-            let bind = self.gpu.bind(
-                &self.forward,
-                &[&params, &splats, &starts, &list, &color, &state],
-                &[],
-            );
-            let mut encoder = self.gpu.device.create_command_encoder(&Default::default());
+            let color = g.empty("pix_color", 16 * n as u64);
+            let state = g.empty("pix_state", 16 * n as u64);
+            let normal = g.empty("pix_normal", 16 * n as u64);
+            let none = g.empty("unused", 16);
+            let buffers = [
+                &params, &splats, &starts, &list, &color, &state, &none, &none, &none, &none,
+                &none, &none, &normal,
+            ];
+            let bind = g.bind(&self.forward, &buffers, &[6, 7, 8, 9, 10, 11]);
+            let mut encoder = g.device.create_command_encoder(&Default::default());
             dispatch(&mut encoder, &self.forward, &bind, Self::tiles(tape));
-            self.gpu.queue.submit([encoder.finish()]);
-            let mut out = self
-                .gpu
-                .read(&[(&color, 16 * n as u64), (&state, 16 * n as u64)])?;
-            let state = out.pop().expect("two buffers");
-            Ok((floats(&out.pop().expect("two buffers")), state))
+            g.queue.submit([encoder.finish()]);
+            let size = 16 * n as u64;
+            let mut wanted = vec![(&color, size), (&state, size)];
+            if surfel {
+                wanted.push((&normal, size));
+            }
+            g.read(&wanted)
         })?;
-        let state: Vec<[f32; 4]> = bytemuck::pod_collect_to_vec(&state);
+        let color = floats(&out[0]);
+        let state: Vec<[f32; 4]> = bytemuck::pod_collect_to_vec(&out[1]);
+        let normal: Vec<[f32; 4]> = out
+            .get(2)
+            .map(|b| bytemuck::pod_collect_to_vec(b))
+            .unwrap_or_default();
         let mut frame = Frame {
             width: tape.camera.width,
             height: tape.camera.height,
             color: vec![[0.0; 3]; n],
             alpha: vec![0.0; n],
             depth: vec![0.0; n],
+            normal: normal
+                .iter()
+                .map(|v| [v[0] as f64, v[1] as f64, v[2] as f64])
+                .collect(),
         };
         for i in 0..n {
             let c = &color[4 * i..4 * i + 4];
@@ -208,6 +224,14 @@ impl Compositor for WgpuCompositor {
         }
         let mut g0 = vec![[0f32; 4]; n];
         let mut g1 = vec![[0f32; 4]; n];
+        let g2: Vec<[f32; 4]> = if grad.normal.is_empty() || tape.kind != SplatKind::Surfel2d {
+            vec![[0.0; 4]; n]
+        } else {
+            grad.normal
+                .iter()
+                .map(|v| [v[0] as f32, v[1] as f32, v[2] as f32, 0.0])
+                .collect()
+        };
         for i in 0..n {
             let (g_dsum, g_alpha) = pixel_grads(tape, grad, i);
             let c = grad.color[i];
@@ -239,10 +263,11 @@ impl Compositor for WgpuCompositor {
             let unused = g.empty("unused", 16);
             let pix_grad = g.storage("pix_grad", bytemuck::cast_slice(&g0));
             let pix_grad2 = g.storage("pix_grad2", bytemuck::cast_slice(&g1));
-            let entries = g.empty("entry_grads", 80 * tape.list.len() as u64);
+            let pix_grad3 = g.storage("pix_grad3", bytemuck::cast_slice(&g2));
+            let entries = g.empty("entry_grads", 96 * tape.list.len() as u64);
             let owner_start = g.storage("owner_start", bytemuck::cast_slice(&owner_start));
             let owners = g.storage("owners", bytemuck::cast_slice(&owners));
-            let splat_grads = g.empty("splat_grads", 80 * count as u64);
+            let splat_grads = g.empty("splat_grads", 96 * count as u64);
             let buffers = [
                 &params,
                 &splats,
@@ -256,9 +281,11 @@ impl Compositor for WgpuCompositor {
                 &owner_start,
                 &owners,
                 &splat_grads,
+                &unused,
+                &pix_grad3,
             ];
-            let back = g.bind(&self.backward, &buffers, &[4, 5, 9, 10, 11]);
-            let reduce = g.bind(&self.reduce, &buffers, &[1, 2, 3, 4, 5, 6, 7]);
+            let back = g.bind(&self.backward, &buffers, &[4, 5, 9, 10, 11, 12]);
+            let reduce = g.bind(&self.reduce, &buffers, &[1, 2, 3, 4, 5, 6, 7, 12, 13]);
             let mut encoder = g.device.create_command_encoder(&Default::default());
             dispatch(&mut encoder, &self.backward, &back, Self::tiles(tape));
             let groups = count.div_ceil(256) as u32;
@@ -269,10 +296,10 @@ impl Compositor for WgpuCompositor {
                 (groups.min(65_535), groups.div_ceil(65_535)),
             );
             g.queue.submit([encoder.finish()]);
-            Ok(floats(&g.read(&[(&splat_grads, 80 * count as u64)])?[0]))
+            Ok(floats(&g.read(&[(&splat_grads, 96 * count as u64)])?[0]))
         })?;
         Ok(SplatGrads(
-            out.chunks_exact(20)
+            out.chunks_exact(24)
                 .map(|c| std::array::from_fn::<f64, SLOTS, _>(|k| c[k] as f64))
                 .collect(),
         ))

@@ -6,6 +6,8 @@
 // Pixel loops index several images at once.
 #![allow(clippy::needless_range_loop)]
 
+use nalgebra::Vector3;
+
 use super::raster::{Frame, FrameGrad};
 
 /// SSIM's stabilising constants for values in 0–1.
@@ -99,6 +101,9 @@ pub struct LossWeights {
     pub ssim: f64,
     /// Weight of the depth L1 (metres) where the target has depth.
     pub depth: f64,
+    /// 2DGS: weight of the depth–normal consistency ([`normal_consistency`]; 2DGS: 0.05),
+    /// from [`super::fit::FitOptions::normal_from`] of the iterations on. 3DGS has none.
+    pub normal: f64,
 }
 
 impl Default for LossWeights {
@@ -106,6 +111,7 @@ impl Default for LossWeights {
         Self {
             ssim: 0.2,
             depth: 0.1,
+            normal: 0.05,
         }
     }
 }
@@ -121,6 +127,8 @@ pub struct LossValue {
     pub ssim: f64,
     /// Mean absolute depth error where the target has depth, metres (0 where none has).
     pub depth_l1: f64,
+    /// 2DGS: the depth–normal consistency's mean error (0 where it is not applied).
+    pub normal: f64,
 }
 
 /// The loss of `frame` against the target `rgb` (0–1, row-major) and `depth` (metres, 0 =
@@ -175,9 +183,82 @@ pub fn photometric(
             l1,
             ssim,
             depth_l1,
+            normal: 0.0,
         },
         grad,
     )
+}
+
+/// 2DGS's depth–normal consistency, added into `grad`: `weight · Σ (1 − N·Ñ) / (w h)` over
+/// the pixels whose four neighbours have depth, where N is the frame's composited surfel
+/// normal and Ñ the normal of the expected-depth map there — the cross product of its
+/// back-projected points' central differences along the rows and the columns (camera frame,
+/// `camera`'s pinhole intrinsics), normalised and scaled by the pixel's alpha (held
+/// constant), as 2DGS computes it. Gradients go into both the normals and the depths.
+/// Returns the term's mean error `Σ (1 − N·Ñ) / (w h)`, unweighted; 0 for a frame without
+/// normals (3DGS).
+pub fn normal_consistency(
+    frame: &Frame,
+    camera: &drema_core::camera::PinholeIntrinsics,
+    weight: f64,
+    grad: &mut FrameGrad,
+) -> f64 {
+    let (w, h) = (frame.width, frame.height);
+    let n = w * h;
+    if frame.normal.len() != n || w < 3 || h < 3 {
+        return 0.0;
+    }
+    if grad.normal.len() != n {
+        grad.normal = vec![[0.0; 3]; n];
+    }
+    let ray = |i: usize| {
+        Vector3::new(
+            ((i % w) as f64 - camera.cx) / camera.fx,
+            ((i / w) as f64 - camera.cy) / camera.fy,
+            1.0,
+        )
+    };
+    let point = |i: usize| ray(i) * frame.depth[i];
+    let scale = weight / n as f64;
+    let mut error = 0.0;
+    for y in 1..h - 1 {
+        for x in 1..w - 1 {
+            let i = y * w + x;
+            let (up, down, left, right) = (i - w, i + w, i - 1, i + 1);
+            if [up, down, left, right]
+                .iter()
+                .any(|&j| frame.depth[j] <= 0.0)
+            {
+                continue;
+            }
+            let a = point(down) - point(up);
+            let b = point(right) - point(left);
+            let c = a.cross(&b);
+            let len = c.norm();
+            if len <= 0.0 {
+                continue;
+            }
+            let unit = c / len;
+            let alpha = frame.alpha[i];
+            let rendered = Vector3::from(frame.normal[i]);
+            error += 1.0 - alpha * rendered.dot(&unit);
+            if weight == 0.0 {
+                continue;
+            }
+            for ch in 0..3 {
+                grad.normal[i][ch] -= scale * alpha * unit[ch];
+            }
+            let g_unit = -scale * alpha * rendered;
+            let g_c = (g_unit - unit * unit.dot(&g_unit)) / len;
+            let g_a = b.cross(&g_c);
+            let g_b = g_c.cross(&a);
+            grad.depth[down] += ray(down).dot(&g_a);
+            grad.depth[up] -= ray(up).dot(&g_a);
+            grad.depth[right] += ray(right).dot(&g_b);
+            grad.depth[left] -= ray(left).dot(&g_b);
+        }
+    }
+    error / n as f64
 }
 
 /// Mean SSIM of two RGB images (0–1, row-major), the 3DGS evaluation metric.
@@ -233,6 +314,74 @@ mod tests {
     }
 
     #[test]
+    fn the_depth_normal_term_is_zero_on_a_plane_and_its_gradient_matches_finite_differences() {
+        use drema_core::camera::PinholeIntrinsics;
+        let (w, h) = (15, 11);
+        let k = PinholeIntrinsics::new(20.0, 22.0, 7.2, 4.9);
+        // A tilted plane z = 1 + 0.2 x' + 0.1 y' seen with its own normal: no error.
+        let n = w * h;
+        let ray = |i: usize| {
+            Vector3::new(
+                ((i % w) as f64 - k.cx) / k.fx,
+                ((i / w) as f64 - k.cy) / k.fy,
+                1.0,
+            )
+        };
+        // The plane n·X = d with n = (0.2, 0.1, −1) (facing the camera), d = −1.
+        let plane = Vector3::new(0.2, 0.1, -1.0);
+        let depth: Vec<f64> = (0..n).map(|i| -1.0 / plane.dot(&ray(i))).collect();
+        let unit = plane.normalize();
+        let frame = Frame {
+            width: w,
+            height: h,
+            color: vec![[0.0; 3]; n],
+            alpha: vec![1.0; n],
+            depth,
+            normal: vec![[unit.x, unit.y, unit.z]; n],
+        };
+        let mut grad = FrameGrad::zeros(w, h);
+        let e = normal_consistency(&frame, &k, 1.0, &mut grad);
+        assert!(e.abs() < 1e-12, "a plane seen with its own normal: {e}");
+        // A bumpy surface, normals and alphas off: against central differences.
+        let mut frame = frame;
+        for i in 0..n {
+            frame.depth[i] *= 1.0 + 0.03 * ((i * 13 % 7) as f64 - 3.0) / 3.0;
+            frame.normal[i] = [0.3 * ((i % 5) as f64 - 2.0), 0.2 * ((i % 3) as f64), -0.8];
+            frame.alpha[i] = 0.5 + 0.05 * (i % 9) as f64;
+        }
+        frame.depth[3 * w + 4] = 0.0; // no depth: its neighbours are left out
+        let weight = 0.7;
+        let mut grad = FrameGrad::zeros(w, h);
+        let e = normal_consistency(&frame, &k, weight, &mut grad);
+        assert!(e > 0.0);
+        let eval = |f: &Frame| weight * normal_consistency(f, &k, 0.0, &mut FrameGrad::zeros(w, h));
+        let step = 1e-6;
+        for i in [w + 1, 2 * w + 5, 5 * w + 7, 9 * w + 12, 3 * w + 5] {
+            let (mut a, mut b) = (frame.clone(), frame.clone());
+            a.depth[i] += step;
+            b.depth[i] -= step;
+            let fd = (eval(&a) - eval(&b)) / (2.0 * step);
+            assert!(
+                (fd - grad.depth[i]).abs() <= 1e-6 * fd.abs().max(1e-2),
+                "depth {i}: {fd} vs {}",
+                grad.depth[i]
+            );
+            for ch in 0..3 {
+                let (mut a, mut b) = (frame.clone(), frame.clone());
+                a.normal[i][ch] += step;
+                b.normal[i][ch] -= step;
+                let fd = (eval(&a) - eval(&b)) / (2.0 * step);
+                assert!((fd - grad.normal[i][ch]).abs() < 1e-8, "normal {i}/{ch}");
+            }
+        }
+        assert_eq!(
+            grad.normal[3 * w + 5],
+            [0.0; 3],
+            "a neighbour without depth"
+        );
+    }
+
+    #[test]
     fn the_loss_gradient_matches_finite_differences() {
         let (w, h) = (19, 13);
         let target = image(w, h, 3);
@@ -247,10 +396,12 @@ mod tests {
             depth: (0..w * h)
                 .map(|i| 1.0031 + 0.013 * (i % 5) as f64)
                 .collect(),
+            normal: Vec::new(),
         };
         let weights = LossWeights {
             ssim: 0.2,
             depth: 0.5,
+            normal: 0.0,
         };
         let (value, grad) = photometric(&frame, &target, Some(&depth_target), &weights);
         assert!(value.total > 0.0 && value.depth_l1 > 0.0);

@@ -77,6 +77,11 @@ pub struct Frame {
     pub alpha: Vec<f64>,
     /// Expected z-depth (the weights' mean), metres; 0 where alpha is 0.
     pub depth: Vec<f64>,
+    /// 2DGS: the surfels' unit normals (camera frame, each turned to face the camera)
+    /// composited with the colours' weights, not normalised (its length is at most alpha);
+    /// empty for 3DGS. 2DGS's depth–normal consistency compares it with the normals of the
+    /// depth map ([`super::loss::normal_consistency`]).
+    pub normal: Vec<[f64; 3]>,
 }
 
 /// The loss's gradients with respect to a [`Frame`]'s images (same shapes).
@@ -88,6 +93,8 @@ pub struct FrameGrad {
     pub alpha: Vec<f64>,
     /// ∂L/∂depth.
     pub depth: Vec<f64>,
+    /// ∂L/∂normal (2DGS); empty: zero.
+    pub normal: Vec<[f64; 3]>,
 }
 
 impl FrameGrad {
@@ -98,6 +105,7 @@ impl FrameGrad {
             color: vec![[0.0; 3]; n],
             alpha: vec![0.0; n],
             depth: vec![0.0; n],
+            normal: Vec::new(),
         }
     }
 }
@@ -181,6 +189,8 @@ pub(super) struct Splat {
     pub(super) a: Vector3<f64>,
     pub(super) b: Vector3<f64>,
     pub(super) n: Vector3<f64>,
+    /// 2DGS: the unit normal turned to face the camera (`±n / |n|`, camera frame).
+    pub(super) normal: Vector3<f64>,
 }
 
 /// What [`backward`] needs of a [`forward`] call.
@@ -349,6 +359,7 @@ fn project(params: &Params, i: usize, camera: &Camera, options: &RasterOptions) 
     } else {
         (Vector3::zeros(), Vector3::zeros())
     };
+    let n = ta.cross(&tb);
     Some(Splat {
         index: i,
         mean: [u, v],
@@ -360,8 +371,18 @@ fn project(params: &Params, i: usize, camera: &Camera, options: &RasterOptions) 
         p,
         a: ta,
         b: tb,
-        n: ta.cross(&tb),
+        n,
+        normal: facing(&n, &p),
     })
+}
+
+/// `n / |n|` turned to face a camera at the origin looking at `p` (zero for a zero `n`).
+fn facing(n: &Vector3<f64>, p: &Vector3<f64>) -> Vector3<f64> {
+    let len = n.norm();
+    if len == 0.0 {
+        return Vector3::zeros();
+    }
+    if n.dot(p) > 0.0 { -n / len } else { n / len }
 }
 
 /// The splat's alpha and depth at pixel (x, y), or `None` outside its box or below the
@@ -488,8 +509,8 @@ pub struct SplatGrads(pub(super) Vec<[f64; SLOTS]>);
 pub struct CpuCompositor;
 
 /// One composited pixel: its index, colour, alpha, expected depth, the list entries read up
-/// to its last contribution, final transmittance and weighted depth sum.
-type Composited = (usize, [f64; 3], f64, f64, u32, f64, f64);
+/// to its last contribution, final transmittance, weighted depth sum and normal sum.
+type Composited = (usize, [f64; 3], f64, f64, u32, f64, f64, [f64; 3]);
 
 /// Renders `params` from `camera` (`T_world_camera`, pinhole) and records what [`backward`]
 /// needs, compositing on the CPU. Errors name the camera when it has lens distortion, or the
@@ -577,6 +598,7 @@ impl Compositor for CpuCompositor {
                 let m = area.len();
                 let (mut trans, mut color, mut dsum) =
                     (vec![1.0; m], vec![[0.0; 3]; m], vec![0.0; m]);
+                let mut normal = vec![[0.0; 3]; m];
                 let (mut last, mut done) = (vec![0u32; m], vec![false; m]);
                 for (k, &e) in entries.iter().enumerate() {
                     let s = &splats[e as usize];
@@ -597,6 +619,11 @@ impl Compositor for CpuCompositor {
                             color[j][ch] += s.color[ch] * weight;
                         }
                         dsum[j] += hit.depth * weight;
+                        if surfel {
+                            for ch in 0..3 {
+                                normal[j][ch] += s.normal[ch] * weight;
+                            }
+                        }
                         trans[j] = next;
                         last[j] = k as u32 + 1;
                     }
@@ -607,7 +634,8 @@ impl Compositor for CpuCompositor {
                         let depth = if alpha > 0.0 { dsum[j] / alpha } else { 0.0 };
                         let c: [f64; 3] =
                             std::array::from_fn(|ch| color[j][ch] + trans[j] * bg[ch]);
-                        (area.index(j), c, alpha, depth, last[j], trans[j], dsum[j])
+                        let i = area.index(j);
+                        (i, c, alpha, depth, last[j], trans[j], dsum[j], normal[j])
                     })
                     .collect()
             })
@@ -619,11 +647,19 @@ impl Compositor for CpuCompositor {
             color: vec![[0.0; 3]; n],
             alpha: vec![0.0; n],
             depth: vec![0.0; n],
+            normal: if surfel {
+                vec![[0.0; 3]; n]
+            } else {
+                Vec::new()
+            },
         };
-        for (i, c, a, d, l, t, s) in per_tile.into_iter().flatten() {
+        for (i, c, a, d, l, t, s, nn) in per_tile.into_iter().flatten() {
             frame.color[i] = c;
             frame.alpha[i] = a;
             frame.depth[i] = d;
+            if surfel {
+                frame.normal[i] = nn;
+            }
             tape.last[i] = l;
             tape.trans[i] = t;
             tape.depth_sum[i] = s;
@@ -666,9 +702,9 @@ fn check(params: &Params) -> Result<(), SplatError> {
 }
 
 /// Gradient slots per projected splat (the per-worker buffers): colour 0–2, opacity 3, the
-/// centre's camera z 4, image position 5–6, conic 7–9 (3DGS); camera-frame centre 10–12 and
-/// σ-scaled tangents 13–15, 16–18 (2DGS).
-pub(super) const SLOTS: usize = 19;
+/// centre's camera z 4, image position 5–6, conic 7–9 (3DGS); camera-frame centre 10–12,
+/// σ-scaled tangents 13–15, 16–18 and the facing unit normal 19–21 (2DGS).
+pub(super) const SLOTS: usize = 22;
 
 /// Accumulates ∂L/∂(alpha, depth) of one splat at one pixel into its slots.
 #[allow(clippy::too_many_arguments)]
@@ -801,6 +837,7 @@ fn composite_backward_cpu(tape: &Tape, grad: &FrameGrad) -> Vec<[f64; SLOTS]> {
     let tiles = tape.start.len() - 1;
     let surfel = tape.kind == SplatKind::Surfel2d;
     let bg = tape.options.background;
+    let with_normal = surfel && !grad.normal.is_empty();
     let workers = rayon::current_num_threads().max(1);
     // Worker k owns tiles k, k + workers, …: its own buffer, no atomics.
     (0..workers)
@@ -816,6 +853,7 @@ fn composite_backward_cpu(tape: &Tape, grad: &FrameGrad) -> Vec<[f64; SLOTS]> {
                 let mut trans = vec![0.0; m];
                 let mut after_c = vec![[0.0; 3]; m];
                 let mut after_d = vec![0.0; m];
+                let mut after_n = vec![[0.0; 3]; m];
                 let mut g_pixel = vec![(0.0, 0.0); m];
                 let mut last = vec![0usize; m];
                 for j in 0..m {
@@ -854,6 +892,15 @@ fn composite_backward_cpu(tape: &Tape, grad: &FrameGrad) -> Vec<[f64; SLOTS]> {
                         }
                         g_a += g_dsum * (hit.depth * before - after_d[j] / one_minus);
                         after_d[j] += hit.depth * weight;
+                        if with_normal {
+                            let gn = grad.normal[i];
+                            for ch in 0..3 {
+                                a[19 + ch] += gn[ch] * weight;
+                                g_a +=
+                                    gn[ch] * (s.normal[ch] * before - after_n[j][ch] / one_minus);
+                                after_n[j][ch] += s.normal[ch] * weight;
+                            }
+                        }
                         pixel_backward(s, surfel, &hit, x, y, cam, g_a, g_dsum * weight, a);
                         trans[j] = before;
                     }
@@ -974,8 +1021,25 @@ fn project_backward(params: &Params, s: &Splat, acc: &[f64; SLOTS], tape: &Tape)
         for a in 0..3 {
             g_p[a] += acc[10 + a];
         }
-        let ga = cam.w.transpose() * Vector3::new(acc[13], acc[14], acc[15]);
-        let gb = cam.w.transpose() * Vector3::new(acc[16], acc[17], acc[18]);
+        let mut ga = Vector3::new(acc[13], acc[14], acc[15]);
+        let mut gb = Vector3::new(acc[16], acc[17], acc[18]);
+        // The facing normal ±c/|c|, c = a × b (camera frame): through the normalisation and
+        // the cross product to the tangents.
+        let g_normal = Vector3::new(acc[19], acc[20], acc[21]);
+        let len = s.n.norm();
+        if len > 0.0 && g_normal != Vector3::zeros() {
+            let unit = s.n / len;
+            let g_unit = if s.normal.dot(&unit) < 0.0 {
+                -g_normal
+            } else {
+                g_normal
+            };
+            let g_c = (g_unit - unit * unit.dot(&g_unit)) / len;
+            ga += s.b.cross(&g_c);
+            gb += g_c.cross(&s.a);
+        }
+        let ga = cam.w.transpose() * ga;
+        let gb = cam.w.transpose() * gb;
         g_m.set_column(0, &ga);
         g_m.set_column(1, &gb);
     } else {

@@ -192,6 +192,7 @@ mod tests {
                 .collect(),
             alpha: (0..n).map(|i| (i as f64 * 0.11).cos()).collect(),
             depth: (0..n).map(|i| (i as f64 * 0.05).sin()).collect(),
+            normal: Vec::new(),
         }
     }
 

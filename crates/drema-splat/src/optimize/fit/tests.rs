@@ -332,3 +332,93 @@ fn the_3d_filter_is_the_nearest_views_footprint_and_is_baked_into_the_scales() {
     let sigma = scales[0][0].exp();
     assert!((sigma - (1e-6 + expected).sqrt()).abs() < 1e-12);
 }
+
+#[test]
+fn the_depth_normal_term_turns_surfels_into_the_surface() {
+    // 2DGS surfels tiling the table plane z = 0, each tilted up to ~60° off it: their depth
+    // map is the plane, their normals are not. The photometric loss barely sees the tilt (a
+    // flat grey); 2DGS's depth–normal consistency turns them back into the plane.
+    let mut rng = ChaCha8Rng::seed_from_u64(17);
+    let mut truth = GaussianCloud::new(SplatKind::Surfel2d, 0);
+    for i in 0..15 {
+        for j in 0..15 {
+            let mean = [-0.21 + 0.03 * i as f32, -0.21 + 0.03 * j as f32, 0.0];
+            let grey = 0.1 * ((i + j) % 3) as f32;
+            truth.push(
+                mean,
+                [-3.6, -3.6, 0.0],
+                [0.0, 0.0, 0.0, 1.0],
+                3.0,
+                &[[grey; 3]],
+                None,
+            );
+        }
+    }
+    let p = Params::from_cloud(&truth);
+    let views: Vec<TargetView> = (0..8)
+        .map(|i| {
+            let a = i as f64 * std::f64::consts::TAU / 8.0;
+            let camera = look_at(
+                Vector3::new(0.5 * a.cos(), 0.5 * a.sin(), 0.7),
+                &format!("view{i}"),
+            );
+            let (frame, _) = forward(&p, &camera, &RasterOptions::default()).unwrap();
+            TargetView {
+                camera,
+                rgb: frame.color,
+                depth: Some(frame.depth),
+            }
+        })
+        .collect();
+    let mut start = truth.clone();
+    for q in &mut start.rotations {
+        let axis = Vector3::new(
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+            0.0,
+        );
+        let r = UnitQuaternion::from_scaled_axis(axis.normalize() * rng.random_range(0.5..1.0));
+        *q = [r.i as f32, r.j as f32, r.k as f32, r.w as f32];
+    }
+    // Mean |cos| of the angle between each surfel's normal and the plane's.
+    let alignment = |c: &GaussianCloud| {
+        c.rotations
+            .iter()
+            .map(|q| {
+                let r = UnitQuaternion::from_quaternion(Quaternion::new(
+                    q[3] as f64,
+                    q[0] as f64,
+                    q[1] as f64,
+                    q[2] as f64,
+                ));
+                (r * Vector3::z()).z.abs()
+            })
+            .sum::<f64>()
+            / c.len() as f64
+    };
+    let fitted = |normal: f64| {
+        let mut c = start.clone();
+        let options = FitOptions {
+            iterations: 160,
+            densify: None,
+            filter_3d: 0.0,
+            normal_from: 0.0,
+            loss: LossWeights {
+                normal,
+                ..LossWeights::default()
+            },
+            compositing: Compositing::Cpu,
+            ..FitOptions::default()
+        };
+        fit(&mut c, &views, &options, &mut |_, _| {}).unwrap();
+        alignment(&c)
+    };
+    let (before, without, with) = (alignment(&start), fitted(0.0), fitted(0.05));
+    eprintln!(
+        "alignment with the plane: {before:.3} at the start, {without:.3} fitted without the term, {with:.3} with it"
+    );
+    assert!(
+        with > without + 0.03,
+        "{before} → {without} without, {with} with"
+    );
+}

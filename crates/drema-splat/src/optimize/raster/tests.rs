@@ -143,7 +143,8 @@ fn the_forward_pass_renders_what_the_reference_renderer_does() {
     }
 }
 
-/// A random linear loss of the three images: Σ wc·colour + wa·alpha + wd·depth.
+/// A random linear loss of the four images: Σ wc·colour + wa·alpha + wd·depth + wn·normal
+/// (the normal is 2DGS's only).
 fn loss_weights(seed: u64) -> FrameGrad {
     let mut rng = Rng(seed);
     let n = (W * H) as usize;
@@ -153,6 +154,9 @@ fn loss_weights(seed: u64) -> FrameGrad {
             .collect(),
         alpha: (0..n).map(|_| rng.uniform(-1.0, 1.0)).collect(),
         depth: (0..n).map(|_| rng.uniform(-1.0, 1.0)).collect(),
+        normal: (0..n)
+            .map(|_| [0, 1, 2].map(|_| rng.uniform(-1.0, 1.0)))
+            .collect(),
     }
 }
 
@@ -164,6 +168,11 @@ fn loss(p: &Params, g: &FrameGrad) -> f64 {
             l += g.color[i][ch] * f.color[i][ch];
         }
         l += g.alpha[i] * f.alpha[i] + g.depth[i] * f.depth[i];
+        if let Some(n) = f.normal.get(i) {
+            for ch in 0..3 {
+                l += g.normal[i][ch] * n[ch];
+            }
+        }
     }
     l
 }
@@ -188,6 +197,11 @@ fn check_gradients(kind: SplatKind, n: usize, seed: u64, sh_degree: usize) -> [(
                 l += weights.color[i][ch] * f.color[i][ch];
             }
             l += weights.alpha[i] * f.alpha[i] + weights.depth[i] * f.depth[i];
+            if let Some(n) = f.normal.get(i) {
+                for ch in 0..3 {
+                    l += weights.normal[i][ch] * n[ch];
+                }
+            }
         }
         l
     };

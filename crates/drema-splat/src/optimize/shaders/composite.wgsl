@@ -5,9 +5,9 @@
 // one invocation per pixel, a tree reduction in workgroup memory per splat: no atomics on
 // floats), and sums each splat's entries (`reduce`).
 //
-// Gradient slots per splat, 5 × vec4 (the CPU's SLOTS = 19, slot 19 unused): colour 0–2,
+// Gradient slots per splat, 6 × vec4 (the CPU's SLOTS = 22, slots 22–23 unused): colour 0–2,
 // opacity 3, the centre's camera z 4, image position 5–6, conic 7–9 (3DGS); camera-frame
-// centre 10–12 and σ-scaled tangents 13–15, 16–18 (2DGS).
+// centre 10–12, σ-scaled tangents 13–15, 16–18 and the facing unit normal 19–21 (2DGS).
 
 const MIN_ALPHA: f32 = 0.003921569; // 1 / 255
 const MAX_ALPHA: f32 = 0.99;
@@ -35,6 +35,8 @@ struct Splat {
     a: vec4<f32>,
     b: vec4<f32>,
     n: vec4<f32>,
+    // 2DGS: the unit normal turned to face the camera
+    normal: vec4<f32>,
 }
 
 @group(0) @binding(0) var<uniform> params: Params;
@@ -49,12 +51,15 @@ struct Splat {
 // backward: ∂L/∂colour and ∂L/∂alpha in total; ∂L/∂(depth sum), final transmittance, last
 @group(0) @binding(6) var<storage, read> pix_grad: array<vec4<f32>>;
 @group(0) @binding(7) var<storage, read> pix_grad2: array<vec4<f32>>;
-// 5 vec4 per list entry
+// 6 vec4 per list entry
 @group(0) @binding(8) var<storage, read_write> entry_grads: array<vec4<f32>>;
 // reduce: splat k's entries are owners[owner_start[k] .. owner_start[k + 1]]
 @group(0) @binding(9) var<storage, read> owner_start: array<u32>;
 @group(0) @binding(10) var<storage, read> owners: array<u32>;
 @group(0) @binding(11) var<storage, read_write> splat_grads: array<vec4<f32>>;
+// forward (2DGS): the composited facing normals; backward: ∂L/∂normal
+@group(0) @binding(12) var<storage, read_write> pix_normal: array<vec4<f32>>;
+@group(0) @binding(13) var<storage, read> pix_grad3: array<vec4<f32>>;
 
 struct Hit {
     ok: bool,
@@ -135,6 +140,7 @@ fn forward(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) l
     var trans = 1.0;
     var color = vec3<f32>(0.0);
     var dsum = 0.0;
+    var normal = vec3<f32>(0.0);
     var last = 0u;
     for (var k = first; k < end; k++) {
         let s = splats[list[k]];
@@ -149,12 +155,14 @@ fn forward(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) l
         let weight = h.alpha * trans;
         color += s.color.xyz * weight;
         dsum += h.depth * weight;
+        normal += s.normal.xyz * weight;
         trans = next;
         last = k - first + 1u;
     }
     let i = y * params.dims.x + x;
     pix_color[i] = vec4<f32>(color + trans * params.background.xyz, trans);
     pix_state[i] = vec4<f32>(dsum, bitcast<f32>(last), 0.0, 0.0);
+    pix_normal[i] = vec4<f32>(normal, 0.0);
 }
 
 var<workgroup> red0: array<vec4<f32>, 256>;
@@ -194,6 +202,8 @@ fn backward(
     var trans = 0.0;
     var after_c = vec3<f32>(0.0);
     var after_d = 0.0;
+    var after_n = vec3<f32>(0.0);
+    var gn = vec3<f32>(0.0);
     var gc = vec3<f32>(0.0);
     var g_alpha_total = 0.0;
     var g_dsum = 0.0;
@@ -208,6 +218,7 @@ fn backward(
         g_dsum = g1.x;
         t_final = g1.y;
         last = bitcast<u32>(g1.z);
+        gn = pix_grad3[i].xyz;
         trans = t_final;
         after_c = params.background.xyz * t_final;
     }
@@ -237,6 +248,7 @@ fn backward(
         var v2 = vec4<f32>(0.0);
         var v3 = vec4<f32>(0.0);
         var v4 = vec4<f32>(0.0);
+        var v5 = vec4<f32>(0.0);
         var took_part = false;
         if inside && k < last {
             let h = evaluate(s, xi, yi);
@@ -251,6 +263,10 @@ fn backward(
                 after_c += s.color.xyz * weight;
                 g_a += g_dsum * (h.depth * before - after_d / one_minus);
                 after_d += h.depth * weight;
+                // 2DGS: the normal composites as a colour without background.
+                let g_normal = gn * weight;
+                g_a += dot(gn, s.normal.xyz * before - after_n / one_minus);
+                after_n += s.normal.xyz * weight;
                 let g_depth = g_dsum * weight;
                 trans = before;
                 // ∂L/∂(alpha, depth) of this splat at this pixel into its slots.
@@ -307,6 +323,10 @@ fn backward(
                     v3 = vec4<f32>(g_p.z, g_ta);
                     v4 = vec4<f32>(g_tb, 0.0);
                 }
+                if is_surfel {
+                    v4.w = g_normal.x;
+                    v5 = vec4<f32>(g_normal.y, g_normal.z, 0.0, 0.0);
+                }
             }
         }
         let slot = kk % 3u;
@@ -325,19 +345,20 @@ fn backward(
         red2[li] = v2;
         reduce_tree(li);
         if li == 0u {
-            entry_grads[e * 5u] = red0[0];
-            entry_grads[e * 5u + 1u] = red1[0];
-            entry_grads[e * 5u + 2u] = red2[0];
+            entry_grads[e * 6u] = red0[0];
+            entry_grads[e * 6u + 1u] = red1[0];
+            entry_grads[e * 6u + 2u] = red2[0];
         }
         if is_surfel {
             workgroupBarrier();
             red0[li] = v3;
             red1[li] = v4;
-            red2[li] = vec4<f32>(0.0);
+            red2[li] = v5;
             reduce_tree(li);
             if li == 0u {
-                entry_grads[e * 5u + 3u] = red0[0];
-                entry_grads[e * 5u + 4u] = red1[0];
+                entry_grads[e * 6u + 3u] = red0[0];
+                entry_grads[e * 6u + 4u] = red1[0];
+                entry_grads[e * 6u + 5u] = red2[0];
             }
         }
         workgroupBarrier();
@@ -355,17 +376,20 @@ fn reduce(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups
     var acc2 = vec4<f32>(0.0);
     var acc3 = vec4<f32>(0.0);
     var acc4 = vec4<f32>(0.0);
+    var acc5 = vec4<f32>(0.0);
     for (var j = owner_start[k]; j < owner_start[k + 1u]; j++) {
-        let e = owners[j] * 5u;
+        let e = owners[j] * 6u;
         acc0 += entry_grads[e];
         acc1 += entry_grads[e + 1u];
         acc2 += entry_grads[e + 2u];
         acc3 += entry_grads[e + 3u];
         acc4 += entry_grads[e + 4u];
+        acc5 += entry_grads[e + 5u];
     }
-    splat_grads[k * 5u] = acc0;
-    splat_grads[k * 5u + 1u] = acc1;
-    splat_grads[k * 5u + 2u] = acc2;
-    splat_grads[k * 5u + 3u] = acc3;
-    splat_grads[k * 5u + 4u] = acc4;
+    splat_grads[k * 6u] = acc0;
+    splat_grads[k * 6u + 1u] = acc1;
+    splat_grads[k * 6u + 2u] = acc2;
+    splat_grads[k * 6u + 3u] = acc3;
+    splat_grads[k * 6u + 4u] = acc4;
+    splat_grads[k * 6u + 5u] = acc5;
 }
