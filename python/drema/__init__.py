@@ -225,7 +225,7 @@ def build(
     optimize: bool | int = False,
     holdout: int = 8,
     downscale: int = 1,
-    fit_backend: str = "auto",
+    fit_backend: str = "cpu",
 ) -> WorldModel:
     """Build the world model of ``scan`` into ``out`` (docs/world.md) and load it.
 
@@ -237,10 +237,12 @@ def build(
     images (``True``: 300 iterations, an int: that many; docs/splats.md), keeping every
     ``holdout``-th view out and measuring it before and after (``manifest["build"]
     ["optimize"]``), at 1/``downscale`` of the views' resolution, compositing on
-    ``fit_backend`` (``"auto"``: wgpu on a GPU, else the CPU; ``"cpu"``; ``"wgpu"``, which
-    takes lavapipe where there is no GPU). It is off by default: it costs minutes where the
-    rest of the build costs seconds. The GIL is released while it
-    runs. Raises :class:`WorldError` naming the file and the problem."""
+    ``fit_backend``: ``"cpu"``; ``"auto"``, wgpu on a GPU and the CPU otherwise; ``"wgpu"``,
+    which takes lavapipe where there is no GPU. Both of the latter load the Vulkan driver into
+    this process, and lavapipe's LLVM has crashed PyTorch's triton on import after it: ask for
+    them on a GPU machine, or build with ``drema-cli``. It is off by default: it costs minutes
+    where the rest of the build costs seconds. The GIL is released while it runs. Raises
+    :class:`WorldError` naming the file and the problem."""
     iterations = None
     if optimize is True:
         iterations = 300

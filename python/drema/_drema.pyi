@@ -37,7 +37,7 @@ def build(
     optimize: int | None = None,
     holdout: int = 8,
     downscale: int = 1,
-    fit_backend: str = "auto",
+    fit_backend: str = "cpu",
 ) -> str: ...
 def robot_surface(
     urdf: str, spacing: float = 0.004, package_path: list[str] = ...

@@ -140,11 +140,13 @@ def tf(parent: str, child: str, m, t_ns: int) -> dict:
     }
 
 
-def write_rgbd(writer, schemas, prefix, frame_id, t_ns, rgb, depth_m, k, mask=None):
+def write_rgbd(writer, schemas, prefix, frame_id, t_ns, rgb, depth_m, k, mask=None, log_ns=None):
     """One RealSense-style frame: `<prefix>/color/image_raw/compressed` (JPEG),
     `<prefix>/aligned_depth_to_color/image_raw` (16UC1, mm) and `<prefix>/color/camera_info`
-    (k = fx, fy, cx, cy), all stamped `t_ns` in `frame_id`; with `mask`, a segmenter's labels
-    on `<prefix>/mask` (16UC1)."""
+    (k = fx, fy, cx, cy), all stamped `t_ns` in `frame_id` and logged at `log_ns` (default
+    `t_ns`: no transport latency); with `mask`, a segmenter's labels on `<prefix>/mask`
+    (16UC1)."""
+    log_ns = t_ns if log_ns is None else log_ns
     from PIL import Image
 
     h, w = rgb.shape[:2]
@@ -156,7 +158,7 @@ def write_rgbd(writer, schemas, prefix, frame_id, t_ns, rgb, depth_m, k, mask=No
         f"{prefix}/color/image_raw/compressed",
         schemas["sensor_msgs/CompressedImage"],
         image,
-        log_time=t_ns,
+        log_time=log_ns,
     )
     mm = np.nan_to_num(np.asarray(depth_m) * 1000.0).round().astype("<u2")
     dep = {
@@ -167,7 +169,7 @@ def write_rgbd(writer, schemas, prefix, frame_id, t_ns, rgb, depth_m, k, mask=No
         f"{prefix}/aligned_depth_to_color/image_raw",
         schemas["sensor_msgs/Image"],
         dep,
-        log_time=t_ns,
+        log_time=log_ns,
     )
     fx, fy, cx, cy = (float(v) for v in k[:4])
     info = {
@@ -179,7 +181,7 @@ def write_rgbd(writer, schemas, prefix, frame_id, t_ns, rgb, depth_m, k, mask=No
         "roi": {"x_offset": 0, "y_offset": 0, "height": 0, "width": 0, "do_rectify": False},
     }  # fmt: skip
     writer.write_message(
-        f"{prefix}/color/camera_info", schemas["sensor_msgs/CameraInfo"], info, log_time=t_ns
+        f"{prefix}/color/camera_info", schemas["sensor_msgs/CameraInfo"], info, log_time=log_ns
     )
     if mask is not None:
         labels = np.asarray(mask).astype("<u2")
@@ -187,4 +189,4 @@ def write_rgbd(writer, schemas, prefix, frame_id, t_ns, rgb, depth_m, k, mask=No
             "header": header, "height": h, "width": w, "encoding": "16UC1",
             "is_bigendian": 0, "step": 2 * w, "data": list(labels.tobytes()),
         }  # fmt: skip
-        writer.write_message(f"{prefix}/mask", schemas["sensor_msgs/Image"], msg, log_time=t_ns)
+        writer.write_message(f"{prefix}/mask", schemas["sensor_msgs/Image"], msg, log_time=log_ns)

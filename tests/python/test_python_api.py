@@ -109,8 +109,7 @@ def test_an_optimised_world_is_built_measured_and_generated_from(sample_dataset,
     assert "optimize" in stages and stages[-1] == "coverage"
     o = world.manifest["build"]["optimize"]
     assert o["iterations"] == 60 and o["sh_degree"] == 3 and o["held_out_views"] > 0
-    # auto: wgpu on a GPU, the CPU otherwise (lavapipe is a CPU driver).
-    assert o["compositor"] == "CPU" or o["compositor"].startswith("wgpu on"), o
+    assert o["compositor"] == "CPU", o  # the default fit_backend
     assert o["after"]["psnr"] > o["before"]["psnr"] + 0.3, o
     assert o["after"]["ssim"] > o["before"]["ssim"], o
     demos = sorted((root / "demos").glob("*.mcap"))

@@ -25,8 +25,60 @@ CAM_Q = (1.0, 0.0, 0.0, 0.0)  # x, y, z, w: 180° about x
 BASE_T = (0.1, 0.2, 0.0)
 
 
+# The joints other than joint 1 stay at DreMa's rest posture (shared/PANDA.md).
+REST = [0.0, 0.1745, 0.0, -0.8727, 0.0, 1.2217, 0.7854]
+# panda_link0 → panda_link7 joint origins (xyz, rpy), then the flange, hand and TCP (PANDA.md).
+CHAIN = [
+    ((0, 0, 0.333), (0, 0, 0)),
+    ((0, 0, 0), (-np.pi / 2, 0, 0)),
+    ((0, -0.316, 0), (np.pi / 2, 0, 0)),
+    ((0.0825, 0, 0), (np.pi / 2, 0, 0)),
+    ((-0.0825, 0.384, 0), (-np.pi / 2, 0, 0)),
+    ((0, 0, 0), (np.pi / 2, 0, 0)),
+    ((0.088, 0, 0), (np.pi / 2, 0, 0)),
+]
+
+
+def _origin(xyz, rpy) -> np.ndarray:
+    r, p, y = rpy
+    rx = np.array([[1, 0, 0], [0, np.cos(r), -np.sin(r)], [0, np.sin(r), np.cos(r)]])
+    ry = np.array([[np.cos(p), 0, np.sin(p)], [0, 1, 0], [-np.sin(p), 0, np.cos(p)]])
+    rz = np.array([[np.cos(y), -np.sin(y), 0], [np.sin(y), np.cos(y), 0], [0, 0, 1]])
+    t = np.eye(4)
+    t[:3, :3] = rz @ ry @ rx
+    t[:3, 3] = xyz
+    return t
+
+
+def joints_at(t: float) -> list[float]:
+    """The arm's joint positions at t: joint 1 moves in [0, 1.5) s and [2.52, 3.5) s."""
+    q1 = min(t, 1.5) + max(0.0, min(t, 3.5) - 2.52)
+    return [q1, *REST[1:]]
+
+
+def tcp_pose_at(t: float) -> np.ndarray:
+    """`T_world_tcp` at t: the bundled Panda's forward kinematics of `joints_at(t)` at its TCP
+    (between the fingertips), its base at BASE_T — what a real rig's tf would publish."""
+    m = _origin(BASE_T, (0, 0, 0))
+    for (xyz, rpy), q in zip(CHAIN, joints_at(t)):
+        m = m @ _origin(xyz, rpy) @ _origin((0, 0, 0), (0, 0, q))
+    return m @ _origin((0, 0, 0.107), (0, 0, -np.pi / 4)) @ _origin((0, 0, 0.1034), (0, 0, 0))
+
+
 def tcp_at(t: float) -> tuple[float, float, float]:
-    return (0.4 + 0.1 * t, 0.0, 0.3 - 0.05 * t)
+    return tuple(float(v) for v in tcp_pose_at(t)[:3, 3])
+
+
+def _quaternion(r: np.ndarray) -> dict:
+    """x, y, z, w of the rotation matrix `r` (Shepperd's method)."""
+    w = np.sqrt(max(0.0, 1 + r[0, 0] + r[1, 1] + r[2, 2])) / 2
+    x = np.sqrt(max(0.0, 1 + r[0, 0] - r[1, 1] - r[2, 2])) / 2
+    y = np.sqrt(max(0.0, 1 - r[0, 0] + r[1, 1] - r[2, 2])) / 2
+    z = np.sqrt(max(0.0, 1 - r[0, 0] - r[1, 1] + r[2, 2])) / 2
+    x = np.copysign(x, r[2, 1] - r[1, 2])
+    y = np.copysign(y, r[0, 2] - r[2, 0])
+    z = np.copysign(z, r[1, 0] - r[0, 1])
+    return {"x": float(x), "y": float(y), "z": float(z), "w": float(w)}
 
 
 def write_bag(
@@ -36,11 +88,14 @@ def write_bag(
     skipped: bool = True,
     chunk_size: int = 1 << 20,
     camera_lag_ns: int = 0,
+    tcp_frame_shift: float = 0.0,
 ) -> dict:
     """A 4 s recording at 50 Hz: the arm moves, rests at 1.5 s, the gripper closes at 2 s, it
     moves again at 2.52 s and rests from 3.5 s to the end. `camera_lag_ns`: the camera's
     header stamps run this far behind the recorder's clock (another machine's clock). Returns
-    the ground truth."""
+    the ground truth. `tcp_frame_shift`: the tf's panda_hand_tcp sits this far along the TCP's
+    z from where the joint states put the bundled Panda's TCP (a bag recorded at another
+    TCP)."""
     truth = {"images": {}, "depths": {}}
     with open(path, "wb") as f:
         w = Writer(f, chunk_size=chunk_size)
@@ -71,17 +126,18 @@ def write_bag(
             t_ns = int(round(t * 1e9)) + 10**9
             # Joint 1 moves in [0, 1.5) s and [2.52, 3.5) s, at rest otherwise.
             moving = t < 1.5 or 2.52 - 1e-9 <= t < 3.5
-            q1 = min(t, 1.5) + max(0.0, min(t, 3.5) - 2.52)
             finger = 0.04 if t < 2.0 else 0.01
             js = {
                 "header": {**stamp(t_ns), "frame_id": ""},
                 "name": JOINTS,
-                "position": [q1] + [0.0] * 6 + [finger],
+                "position": [*joints_at(t), finger],
                 "velocity": [1.0 if moving else 0.0] + [0.0] * 7,
                 "effort": [],
             }
             w.write_message("/joint_states", s["sensor_msgs/JointState"], js, log_time=t_ns)
-            x, y, z = tcp_at(t)
+            tcp = tcp_pose_at(t) @ _origin((0, 0, tcp_frame_shift), (0, 0, 0))
+            x, y, z = (float(v) for v in tcp[:3, 3])
+            r_world_tcp = tcp[:3, :3]
             tf = {
                 "transforms": [
                     {
@@ -89,7 +145,7 @@ def write_bag(
                         "child_frame_id": "panda_hand_tcp",
                         "transform": {
                             "translation": {"x": x, "y": y, "z": z},
-                            "rotation": {"x": 0.0, "y": 1.0, "z": 0.0, "w": 0.0},
+                            "rotation": _quaternion(r_world_tcp),
                         },
                     }
                 ]
@@ -101,7 +157,8 @@ def write_bag(
                 "header": {**stamp(t_ns), "frame_id": "cam_optical"},
                 "pose": {
                     "position": {"x": cx, "y": cy, "z": cz},
-                    "orientation": {"x": 0.0, "y": 0.0, "z": 1.0, "w": 0.0},
+                    # The camera's optical frame is the world turned 180° about x.
+                    "orientation": _quaternion(np.diag([1.0, -1.0, -1.0]) @ r_world_tcp),
                 },
             }
             w.write_message("/tcp_pose", s["geometry_msgs/PoseStamped"], pose, log_time=t_ns)
@@ -212,6 +269,18 @@ def run_import(tmp_path, bag, mapping: str, out: str = "demos"):
     )
 
 
+def test_a_bag_recorded_at_another_tcp_is_refused_with_the_tcp_that_fixes_it(tmp_path):
+    """Issue [17] point 5: keyframe TCP poses 6 cm beyond where the bag's own joint states put
+    the description's TCP are refused, naming both poses and the `[tcp]` that fixes them."""
+    bag = tmp_path / "demo.mcap"
+    write_bag(bag, keyframe_topic=False, tcp_frame_shift=0.06)
+    r = run_import(tmp_path, bag, MAP.replace("{extra}", ""))
+    assert r.returncode != 0
+    assert "disagrees with itself" in r.stderr and "mm apart" in r.stderr, r.stderr
+    assert '[tcp] link = "panda_tcp", xyz = [0.0000, 0.0000, 0.0600]' in r.stderr, r.stderr
+    assert not (tmp_path / "demos" / "demo.mcap").exists()
+
+
 def test_a_keyframe_less_bag_becomes_an_episode_with_discovered_keyframes(tmp_path):
     bag = tmp_path / "demo.mcap"
     truth = write_bag(bag, keyframe_topic=False)
@@ -227,10 +296,10 @@ def test_a_keyframe_less_bag_becomes_an_episode_with_discovered_keyframes(tmp_pa
     # rest's last state; the rest from 3.5 s is the end at 4.0 s.
     assert [round(x, 2) for x in secs] == [2.5, 4.0], secs
     assert list(ep.keyframe_gripper_open) == [False, False]
-    # Each keyframe's TCP pose is /tf's panda_hand_tcp at that time (180° about y).
+    # Each keyframe's TCP pose is /tf's panda_hand_tcp at that time.
     for x, pose in zip(secs, ep.keyframe_t_world_tcp):
         assert np.allclose(pose[:3, 3], tcp_at(x), atol=1e-9)
-        assert np.allclose(pose[:3, :3], np.diag([-1.0, 1.0, -1.0]), atol=1e-9)
+        assert np.allclose(pose[:3, :3], tcp_pose_at(x)[:3, :3], atol=1e-9)
     # Every joint state is a step, with its values.
     assert len(ep.step_time_ns) == 201 and ep.joint_names == JOINTS
     assert np.isclose(ep.joint_positions[-1, 0], 2.48)
@@ -270,8 +339,8 @@ def test_a_tcp_pose_topic_in_another_frame_is_resolved_through_tf(tmp_path):
     secs = [(int(t) - 10**9) / 1e9 for t in ep.keyframe_time_ns]
     for x, pose in zip(secs, ep.keyframe_t_world_tcp):
         assert np.allclose(pose[:3, 3], tcp_at(x), atol=1e-9)
-        # 180° about x (the camera) after 180° about z (the pose): 180° about y.
-        assert np.allclose(pose[:3, :3], np.diag([-1.0, 1.0, -1.0]), atol=1e-9)
+        # Resolved through the camera's static transform back to the world's rotation.
+        assert np.allclose(pose[:3, :3], tcp_pose_at(x)[:3, :3], atol=1e-9)
 
 
 def test_a_tcp_link_is_placed_by_forward_kinematics_through_the_urdf(tmp_path):
@@ -513,13 +582,15 @@ def test_cameras_sharing_topics_each_get_their_observations(tmp_path):
     assert r.returncode == 2 and "different depth_scale" in r.stderr, r.stderr
 
 
-def test_a_camera_clock_offset_is_estimated_reported_and_correctable(tmp_path):
+def test_a_fixed_cameras_clock_offset_is_not_guessed_from_log_times_and_is_correctable(tmp_path):
+    """A fixed camera's stamps 40 ms behind: its depth alone cannot measure that (the camera
+    does not move; tests/python/test_ros2_clock.py measures wrist cameras), and the log times
+    cannot tell a clock offset from transport latency — so no value is suggested."""
     bag = tmp_path / "lag.mcap"
     write_bag(bag, keyframe_topic=False, skipped=False, camera_lag_ns=40_000_000)
     r = run_import(tmp_path, bag, MAP.replace("{extra}", ""))
     assert r.returncode == 0, r.stderr
-    assert "camera front: its stamps are 40.0 ms behind the joint states' clock" in r.stderr
-    assert "stamp_offset_s = 0.040" in r.stderr
+    assert "clock" not in r.stderr and "stamp_offset_s =" not in r.stderr, r.stderr
     # 40 ms off: with a 20 ms tolerance the frames are not paired (and it says so) …
     assert "no colour frame within 0.02 s" in r.stderr
     # … with the offset set they are, and the warning is gone.

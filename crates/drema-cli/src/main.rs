@@ -137,6 +137,12 @@ enum Import {
         /// Panda's without --urdf). Its `urdf` is used when --urdf is not given.
         #[arg(long)]
         robot: Option<PathBuf>,
+        /// Measure every camera's clock offset against the joint states from motion (a camera
+        /// on the arm: the offset that makes consecutive depth frames agree under the tf
+        /// poses) and pair its frames with it, as `stamp_offset_s = "auto"` does for one
+        /// camera. Without it the offsets are measured and reported, not applied.
+        #[arg(long)]
+        estimate_clock_offset: bool,
         #[command(flatten)]
         packages: report::PackagePaths,
     },
@@ -374,6 +380,7 @@ fn dispatch(command: Command) -> anyhow::Result<()> {
             scan,
             urdf,
             robot,
+            estimate_clock_offset,
             packages,
         }) => {
             let robot = import::ImportRobot {
@@ -382,9 +389,9 @@ fn dispatch(command: Command) -> anyhow::Result<()> {
                 package_paths: packages,
             };
             if scan {
-                import::ros2_scan(&bag, &map, &out, &robot)
+                import::ros2_scan(&bag, &map, &out, &robot, estimate_clock_offset)
             } else {
-                import::ros2(&bag, &map, &out, &robot)
+                import::ros2(&bag, &map, &out, &robot, estimate_clock_offset)
             }
         }
         Command::Render {

@@ -363,12 +363,12 @@ fn camera_of(c: &Bound<'_, PyDict>, i: usize) -> PyResult<CameraFrame> {
 /// properties file, `robot_splats` a robot appearance asset (`drema-cli robot`). Returns the
 /// manifest as JSON. `optimize` (iterations, or none) runs the photometric optimisation,
 /// keeping every `holdout`-th view out (0: none) at 1/`downscale` of the views' resolution,
-/// compositing on `fit_backend` ("auto": wgpu on a GPU, else the CPU; "cpu"; "wgpu").
+/// compositing on `fit_backend` ("cpu"; "auto": wgpu on a GPU, else the CPU; "wgpu").
 #[pyfunction]
 #[allow(clippy::too_many_arguments)]
 #[pyo3(signature = (scan, out, *, use_masks = true, density = 700.0, friction = 0.5,
     object_props = None, robot_splats = None, complete_robot = true, fill_table = true,
-    progress = None, optimize = None, holdout = 8, downscale = 1, fit_backend = "auto"))]
+    progress = None, optimize = None, holdout = 8, downscale = 1, fit_backend = "cpu"))]
 fn build(
     py: Python<'_>,
     scan: PathBuf,

@@ -376,3 +376,101 @@ fn robust_verification_keeps_only_what_survives_perturbed_physics() {
     }
     assert!(refused > 0, "no nominal acceptance failed the harsh trials");
 }
+
+#[test]
+fn a_demo_recorded_at_another_tcp_is_refused_with_the_tcp_that_fixes_it() {
+    let (world, demo) = setup();
+    // The demo replays in its own world model, and its keyframes agree with its joints.
+    assert_eq!(demo.replay_failure, None);
+    let robot = world.robot.as_ref().expect("robot");
+    let agreement = drema_sim::robot::demo_agreement(&robot.model, &robot.base, &demo.episode);
+    assert!(agreement.agrees(), "{agreement:?}");
+    assert!(
+        agreement.compared >= 3 && agreement.distance_m < 1e-3,
+        "{agreement:?}"
+    );
+    // Keyframes recorded 16 cm further along the TCP's z (the fingertips where the
+    // description's TCP is the hand): refused, with the [tcp] that makes them agree.
+    let along = nalgebra::Isometry3::translation(0.0, 0.0, 0.16);
+    let mut shifted = demo.episode.clone();
+    for k in &mut shifted.keyframes {
+        k.action.t_world_tcp *= along;
+    }
+    let fix = drema_sim::robot::demo_agreement(&robot.model, &robot.base, &shifted)
+        .tcp_fix
+        .expect("one fixed transform in the TCP frame");
+    let want = robot.model.tcp_offset * along;
+    let off = (fix.translation.vector - want.translation.vector).norm();
+    assert!(off < 1e-3, "the suggested [tcp] is {off} m from the truth");
+    let err = prepare_demo(world, "shifted.mcap", shifted, &small(0))
+        .expect_err("a demo whose keyframes are not where its joints put the TCP");
+    let text = err.to_string();
+    eprintln!("{text}");
+    assert!(
+        text.contains("shifted.mcap") && text.contains("mm apart"),
+        "{text}"
+    );
+    let t = fix.translation.vector;
+    let xyz = format!("xyz = [{:.4}, {:.4}, {:.4}]", t.x, t.y, t.z);
+    assert!(
+        text.contains("[tcp]") && text.contains(&xyz),
+        "{text} should suggest {xyz}"
+    );
+    // The same offset in the world frame (the base 5 cm off): the base is named instead.
+    let mut moved = demo.episode.clone();
+    let base = nalgebra::Isometry3::translation(0.05, -0.02, 0.0);
+    for k in &mut moved.keyframes {
+        k.action.t_world_tcp = base * k.action.t_world_tcp;
+    }
+    let fix = drema_sim::robot::demo_agreement(&robot.model, &robot.base, &moved)
+        .base_fix
+        .expect("one fixed transform in the world frame");
+    let off = (fix.translation.vector - (base * robot.base).translation.vector).norm();
+    assert!(off < 1e-3, "the suggested base is {off} m from the truth");
+    let text = prepare_demo(world, "moved.mcap", moved, &small(0))
+        .expect_err("a demo whose base is elsewhere")
+        .to_string();
+    // (Its TCP keeps one orientation, so a fixed TCP offset explains it too.)
+    assert!(text.contains("base is elsewhere"), "{text}");
+    // Keyframes and joints of different motions: neither fix is offered.
+    let mut scrambled = demo.episode.clone();
+    let n = scrambled.keyframes.len();
+    for i in 0..n / 2 {
+        let (a, b) = (
+            scrambled.keyframes[i].action.t_world_tcp,
+            scrambled.keyframes[n - 1 - i].action.t_world_tcp,
+        );
+        scrambled.keyframes[i].action.t_world_tcp = b;
+        scrambled.keyframes[n - 1 - i].action.t_world_tcp = a;
+    }
+    let text = prepare_demo(world, "scrambled.mcap", scrambled, &small(0))
+        .expect_err("scrambled keyframes")
+        .to_string();
+    assert!(text.contains("not of the same motion"), "{text}");
+}
+
+#[test]
+fn a_demo_whose_own_replay_fails_is_reported_before_any_candidate() {
+    let (world, demo) = setup();
+    // The block's recorded goal moved 10 cm: the replay cannot reach it.
+    let mut episode = demo.episode.clone();
+    let last = episode.keyframes.len() - 1;
+    for (_, pose) in episode.keyframes[last].objects.iter_mut() {
+        pose.translation.vector.y += 0.10;
+    }
+    if let Some(step) = episode.steps.last_mut() {
+        for (_, pose) in step.objects.iter_mut() {
+            pose.translation.vector.y += 0.10;
+        }
+    }
+    let context = prepare_demo(world, "moved_goal.mcap", episode, &small(1)).expect("prepared");
+    let why = context.replay_failure.clone().expect("the replay fails");
+    assert!(
+        why.contains("error_above_tau") && why.contains("mm from its goal"),
+        "{why}"
+    );
+    let dir = tempfile::tempdir().expect("tempdir");
+    let manifest =
+        generate(world, "world", &[context], &small(1), dir.path(), &|_| {}).expect("generate");
+    assert_eq!(manifest.failed_replays.get("moved_goal.mcap"), Some(&why));
+}

@@ -75,7 +75,14 @@ fn generate_command(
             || file.display().to_string(),
             |n| n.to_string_lossy().into_owned(),
         );
-        contexts.push(prepare_demo(&world, &name, episode, options)?);
+        let context = prepare_demo(&world, &name, episode, options)?;
+        if let Some(why) = &context.replay_failure {
+            eprintln!(
+                "warning: demo {name}: its own untransformed replay fails in the world model \
+                 ({why}); its candidates will mostly fail for the same reason"
+            );
+        }
+        contexts.push(context);
     }
     let bar = counter("imagining");
     let on_event = |e: GenerateEvent| {

@@ -5,8 +5,9 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 use drema_sim::robot::RobotModel;
 
-/// A camera clock offset (s) from the joint states' above which the import warns.
-const CLOCK_OFFSET_WARNING_S: f64 = 0.005;
+/// A measured camera clock offset (s) farther than this (and than three standard errors) from
+/// the one the frames are paired with is warned about.
+const CLOCK_OFFSET_WARNING_S: f64 = 0.003;
 
 /// The robot of an import: `--urdf`, `--robot` (robot.toml) and `--package-path`.
 pub(crate) struct ImportRobot {
@@ -38,9 +39,15 @@ impl ImportRobot {
 }
 
 /// `drema-cli import ros2`: the bag as one episode in `out`, named after the bag.
-pub(crate) fn ros2(bag: &Path, map: &Path, out: &Path, robot: &ImportRobot) -> anyhow::Result<()> {
-    use drema_core::format::ros2::{Ros2Mapping, import_ros2};
-    let mapping = Ros2Mapping::load(map)?;
+pub(crate) fn ros2(
+    bag: &Path,
+    map: &Path,
+    out: &Path,
+    robot: &ImportRobot,
+    estimate_clock: bool,
+) -> anyhow::Result<()> {
+    use drema_core::format::ros2::import_ros2;
+    let mapping = load_mapping(map, estimate_clock)?;
     let (urdf_text, description_text, model) = robot.load()?;
     // `[tcp] link`: forward kinematics of the bag's joint states through the URDF.
     let robot = mapping.tcp.link.as_ref().map(|_| &model);
@@ -85,6 +92,7 @@ pub(crate) fn ros2(bag: &Path, map: &Path, out: &Path, robot: &ImportRobot) -> a
     episode.robot_urdf = urdf_text;
     episode.robot_description = description_text;
     warn_about(&report, &mapping);
+    check_agreement(bag, &episode, &model, &report)?;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let stem = bag
         .file_stem()
@@ -111,6 +119,57 @@ pub(crate) fn ros2(bag: &Path, map: &Path, out: &Path, robot: &ImportRobot) -> a
     Ok(())
 }
 
+/// Refuses a demo whose keyframe TCP poses are not where the forward kinematics of its own
+/// joint states puts the description's TCP (issue \[17\] point 5). The base pose is the
+/// bag's own where its tf carries the URDF's root link; without it a disagreement that one fixed
+/// world-frame transform explains is the unknown base pose, not an error (`generate` checks
+/// again against the world model's base).
+fn check_agreement(
+    bag: &Path,
+    episode: &drema_core::episode::Episode,
+    model: &RobotModel,
+    report: &drema_core::format::ros2::Ros2Report,
+) -> anyhow::Result<()> {
+    let arm = model.arm_joint_names();
+    let has_joints = episode
+        .steps
+        .first()
+        .is_some_and(|s| arm.iter().all(|n| s.joints.position(n).is_some()));
+    if episode.keyframes.is_empty() || !has_joints {
+        return Ok(());
+    }
+    let known_base = report
+        .frames_in_world
+        .get(&model.root_link)
+        .or_else(|| episode.steps.first()?.links.get(&model.root_link))
+        .map(|root| root * model.t_root_base);
+    let base = known_base.unwrap_or_else(nalgebra::Isometry3::identity);
+    let agreement = drema_sim::robot::demo_agreement(model, &base, episode);
+    if agreement.agrees() || (known_base.is_none() && agreement.base_fix.is_some()) {
+        return Ok(());
+    }
+    anyhow::bail!(
+        "{}: the demo disagrees with itself: {}",
+        bag.display(),
+        agreement.describe(model)
+    )
+}
+
+/// The mapping at `map`, every camera's `stamp_offset_s` set to `"auto"` when
+/// `estimate_clock` (`--estimate-clock-offset`).
+fn load_mapping(
+    map: &Path,
+    estimate_clock: bool,
+) -> anyhow::Result<drema_core::format::ros2::Ros2Mapping> {
+    let mut mapping = drema_core::format::ros2::Ros2Mapping::load(map)?;
+    if estimate_clock {
+        for c in &mut mapping.cameras {
+            c.stamp_offset_s = drema_core::format::ros2::StampOffset::Auto;
+        }
+    }
+    Ok(mapping)
+}
+
 /// The warnings every import prints: skipped types, cut-off files, clock offsets, unpaired
 /// frames.
 fn warn_about(
@@ -125,24 +184,39 @@ fn warn_about(
     for (file, t) in &report.truncated {
         eprintln!("warning: {}", truncation_warning(file, t));
     }
-    for (camera, offset, cam, joints) in &report.clock_offsets {
-        let set = mapping
-            .cameras
-            .iter()
-            .find(|c| &c.name == camera)
-            .map_or(0.0, |c| c.stamp_offset_s);
-        if (offset - set).abs() > CLOCK_OFFSET_WARNING_S {
+    for e in &report.clock_estimates {
+        let Some(c) = mapping.cameras.iter().find(|c| c.name == e.camera) else {
+            continue;
+        };
+        // `"auto"` (or --estimate-clock-offset) pairs the frames with the measured offset.
+        let auto = c.stamp_offset_s == drema_core::format::ros2::StampOffset::Auto;
+        let used = if auto {
+            e.offset_s
+        } else {
+            c.stamp_offset_s.seconds()
+        };
+        let applied = auto;
+        let away = e.offset_s - used;
+        // Only a confident measurement away from what the frames are paired with.
+        if !applied && away.abs() > CLOCK_OFFSET_WARNING_S.max(3.0 * e.uncertainty_s) {
             eprintln!(
-                "warning: camera {camera}: its stamps are {:.1} ms {} the joint states' clock \
-                 (median log time − stamp: {:.1} ms for the camera, {:.1} ms for the joint \
-                 states); frames are paired with stamp_offset_s = {set} — check the clock \
-                 sync (chrony/PTP) of the machine that stamps the camera, or set \
-                 `stamp_offset_s = {:.3}` on the camera in the mapping",
-                offset.abs() * 1e3,
-                if *offset > 0.0 { "behind" } else { "ahead of" },
-                cam * 1e3,
-                joints * 1e3,
-                offset
+                "warning: camera {}: measured from motion ({}, {} frame pairs), its frames \
+                 were taken {:.1} ± {:.1} ms {} their stamps say, but they are paired with \
+                 stamp_offset_s = {used}: pass --estimate-clock-offset, or set \
+                 `stamp_offset_s = {:.4}` (or \"auto\") on the camera in the mapping",
+                e.camera,
+                e.method,
+                e.pairs,
+                e.offset_s.abs() * 1e3,
+                e.uncertainty_s * 1e3,
+                if e.offset_s > 0.0 { "after" } else { "before" },
+                e.offset_s
+            );
+        } else if applied {
+            eprintln!(
+                "camera {}: clock offset measured from motion: stamp_offset_s = {:+.4} ± \
+                 {:.4} s over {} frame pairs, applied",
+                e.camera, e.offset_s, e.uncertainty_s, e.pairs
             );
         }
     }
@@ -157,9 +231,10 @@ pub(crate) fn ros2_scan(
     map: &Path,
     out: &Path,
     robot: &ImportRobot,
+    estimate_clock: bool,
 ) -> anyhow::Result<()> {
-    use drema_core::format::ros2::{Ros2Mapping, import_ros2_scan};
-    let mapping = Ros2Mapping::load(map)?;
+    use drema_core::format::ros2::import_ros2_scan;
+    let mapping = load_mapping(map, estimate_clock)?;
     let (urdf_text, description_text, _) = robot.load()?;
     let (mut episode, report) = import_ros2_scan(bag, &mapping)?;
     episode.robot_urdf = urdf_text;

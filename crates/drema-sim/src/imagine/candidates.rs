@@ -81,6 +81,16 @@ pub fn prepare_demo(
             )));
         }
     }
+    // Its keyframes must be where its own joint states put the description's TCP.
+    if let Some(robot) = &world.robot {
+        let agreement = crate::robot::demo_agreement(&robot.model, &robot.base, &demo);
+        if !agreement.agrees() {
+            return Err(bad(format!(
+                "the demo disagrees with itself: {}",
+                agreement.describe(&robot.model)
+            )));
+        }
+    }
     let world_initial = world.initial_object_poses();
     let demo_initial = demo
         .steps
@@ -100,6 +110,7 @@ pub fn prepare_demo(
         goal: ObjectStates::new(),
         goal_source: String::new(),
         initial_joints,
+        replay_failure: None,
     };
     if known {
         // The demo starts in the scanned layout: its object frames differ from the world
@@ -109,6 +120,9 @@ pub fn prepare_demo(
             context.goal.insert(n.clone(), demo_final[n] * offset);
         }
         context.goal_source = "demo".into();
+        // The untransformed replay, before any candidate: when the demo itself fails in the
+        // world model, say why (its candidates will mostly fail for the same reason).
+        context.replay_failure = replay_failure(world, &context, options)?;
     } else {
         let identity = Candidate {
             id: 0,
@@ -120,6 +134,34 @@ pub fn prepare_demo(
         context.goal_source = "replay".into();
     }
     Ok(context)
+}
+
+/// Why the untransformed replay of `context` fails in the world model, or `None` when its
+/// objects end within τ of the goal.
+fn replay_failure(
+    world: &WorldModel,
+    context: &DemoContext,
+    options: &GenerateOptions,
+) -> Result<Option<String>, GenerateError> {
+    let identity = Candidate {
+        id: 0,
+        transform: EquivariantTransform::Identity,
+    };
+    let (final_objects, outcome, _) = simulate(world, context, &identity, options, None, 0)?;
+    if let Some(reason) = outcome.reason {
+        return Ok(Some(format!("{reason}: {}", outcome.detail)));
+    }
+    let Some(final_objects) = final_objects else {
+        return Ok(Some("the replay ended without object poses".into()));
+    };
+    let v = drema_core::verify::verify_final_positions(&final_objects, &context.goal, options.tau);
+    Ok(v.rejection.map(|_| {
+        format!(
+            "error_above_tau: an object ended {:.1} mm from its goal (τ = {:.1} mm)",
+            v.max_error * 1e3,
+            options.tau * 1e3
+        )
+    }))
 }
 
 /// The candidates of a demo.

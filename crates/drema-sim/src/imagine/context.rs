@@ -27,6 +27,9 @@ pub struct DemoContext {
     pub goal_source: String,
     /// The robot's joint state at the start of the demo.
     pub initial_joints: Option<JointState>,
+    /// Why the demo's own untransformed replay fails in the world model (`reason: detail`),
+    /// found before any candidate runs; `None` when it succeeds.
+    pub replay_failure: Option<String>,
 }
 
 /// A camera of the demo, fixed in the world or carried by a robot link.

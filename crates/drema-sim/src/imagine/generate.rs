@@ -114,6 +114,10 @@ pub fn generate(
         options: options.clone(),
         acceptance,
         candidates,
+        failed_replays: demos
+            .iter()
+            .filter_map(|d| Some((d.name.clone(), d.replay_failure.clone()?)))
+            .collect(),
     };
     let path = out.join(if shards > 1 {
         format!("dataset.shard{shard}of{shards}.json")

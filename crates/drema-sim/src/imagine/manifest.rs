@@ -66,6 +66,10 @@ pub struct DatasetManifest {
     pub acceptance: BTreeMap<String, (usize, usize)>,
     /// Every candidate of this shard, accepted or rejected, by index.
     pub candidates: Vec<CandidateRecord>,
+    /// Demos whose own untransformed replay fails in the world model, with the reason (their
+    /// candidates mostly fail for the same one).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub failed_replays: BTreeMap<String, String>,
 }
 
 /// Progress of a run.

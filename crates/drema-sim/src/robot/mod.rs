@@ -7,9 +7,11 @@
 //! `physics/scene.rs`.
 //!
 //! Files: `config` (descriptions and the bundled Panda), `builtin` (the Panda's embedded
-//! meshes, package `drema_panda`), `package` (mesh URI resolution),
+//! meshes, package `drema_panda`), `package` (mesh URI resolution), `agreement` (a demo's
+//! keyframes against the forward kinematics of its own joint states),
 //! `chain` (URDF → chain, FK, Jacobian), `ik` (inverse kinematics on the chain).
 
+mod agreement;
 pub(crate) mod appearance;
 mod builtin;
 mod chain;
@@ -19,6 +21,7 @@ mod package;
 #[cfg(test)]
 mod tests;
 
+pub use agreement::{AGREEMENT_ANGLE_RAD, AGREEMENT_DISTANCE_M, Agreement, demo_agreement};
 pub use appearance::{
     CompletionOptions, DEFAULT_ROBOT_COLOR, LinkSurface, LinkVisualMesh, RobotAppearance,
     SurfaceSample, complete_robot, link_surfaces, link_surfaces_spaced, link_visual_meshes,

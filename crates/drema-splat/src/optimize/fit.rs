@@ -126,8 +126,11 @@ pub struct FitOptions {
     /// 2DGS: the depth–normal consistency ([`LossWeights::normal`]) applies from this
     /// fraction of the iterations on (2DGS: 7 000 of 30 000).
     pub normal_from: f64,
-    /// Where the rasteriser composites and runs its backward pass: [`Compositing::Auto`]
-    /// (the default) takes a GPU when wgpu finds one and the CPU otherwise.
+    /// Where the rasteriser composites and runs its backward pass: [`Compositing::Cpu`] by
+    /// default. [`Compositing::Auto`] (`build --fit-backend`'s default) takes a GPU when wgpu
+    /// finds one, but finding out loads the Vulkan driver into the process — Mesa's lavapipe
+    /// brings its own LLVM, and PyTorch's triton crashed on import in the same process after
+    /// it — so a library caller asks for it.
     pub compositing: Compositing,
 }
 
@@ -135,13 +138,13 @@ pub struct FitOptions {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Compositing {
     /// [`CpuCompositor`]: rayon, f64.
+    #[default]
     Cpu,
     /// [`WgpuCompositor`]: WGSL compute passes, f32, on the first adapter wgpu finds (a CPU
     /// driver such as lavapipe included); an error when there is none.
     Wgpu,
     /// wgpu when its adapter is a GPU, the CPU otherwise (lavapipe composites more slowly
     /// than the CPU compositor: docs/performance.md).
-    #[default]
     Auto,
 }
 
@@ -195,7 +198,7 @@ impl Default for FitOptions {
             seed: 0,
             filter_3d: 0.2,
             normal_from: 7.0 / 30.0,
-            compositing: Compositing::Auto,
+            compositing: Compositing::Cpu,
         }
     }
 }

@@ -110,9 +110,6 @@ pub(super) fn read_bag(bag: &Path, mapping: &Ros2Mapping) -> Result<BagData, Ros
     // By topic: one topic may feed several cameras (a shared camera_info or depth stream).
     let mut infos: BTreeMap<String, Vec<(u64, CameraInfo)>> = BTreeMap::new();
     let mut frames: BTreeMap<String, Vec<(u64, Frame)>> = BTreeMap::new();
-    // Per topic, log time − header stamp (ns, signed): each stream's latency on the recorder's
-    // clock, whose differences between streams estimate their clock offsets.
-    let mut latency: BTreeMap<String, Vec<i64>> = BTreeMap::new();
     let mut seen_topics: BTreeMap<String, String> = BTreeMap::new();
     let mut profile = None;
 
@@ -143,12 +140,10 @@ pub(super) fn read_bag(bag: &Path, mapping: &Ros2Mapping) -> Result<BagData, Ros
                 .or_default() += 1;
             return;
         }
-        let mut stamp_or = |h: &Header| {
+        // Header stamps are the streams' clocks; their differences to the log times are mostly
+        // transport latency, so they are not read as clock offsets (see `clock.rs`).
+        let stamp_or = |h: &Header| {
             if h.stamp.ns() > 0 {
-                latency
-                    .entry(m.topic.to_string())
-                    .or_default()
-                    .push(m.log_time as i64 - h.stamp.ns() as i64);
                 h.stamp.ns()
             } else {
                 m.log_time
@@ -324,7 +319,6 @@ pub(super) fn read_bag(bag: &Path, mapping: &Ros2Mapping) -> Result<BagData, Ros
     for (parent, child, pose) in mapping.static_transforms() {
         tf.statics.insert(child, (parent, pose));
     }
-    report.clock_offsets = clock_offsets(mapping, &latency);
     Ok(BagData {
         report,
         tf,
@@ -335,6 +329,54 @@ pub(super) fn read_bag(bag: &Path, mapping: &Ros2Mapping) -> Result<BagData, Ros
         infos,
         frames,
     })
+}
+
+/// Every camera's clock offset measured from motion (see `clock.rs`), where it can be: a
+/// camera with depth frames that moves in tf.
+pub(super) fn measure_clocks(
+    mapping: &Ros2Mapping,
+    tf: &TfTree,
+    infos: &BTreeMap<String, Vec<(u64, CameraInfo)>>,
+    frames: &BTreeMap<String, Vec<(u64, Frame)>>,
+) -> Vec<super::clock::ClockEstimate> {
+    let tol = (mapping.tolerance_s * 1e9) as u64;
+    mapping
+        .cameras
+        .iter()
+        .filter_map(|c| {
+            let list = frames.get(c.depth.as_ref()?)?;
+            let info = &infos.get(&c.camera_info)?.first()?.1;
+            let frame = c.frame.clone().or_else(|| {
+                list.iter().find_map(|(_, f)| match f {
+                    Frame::Depth(_, id) if !id.is_empty() => Some(id.clone()),
+                    _ => None,
+                })
+            })?;
+            let k = super::clock::Pinhole {
+                fx: info.k[0],
+                fy: info.k[4],
+                cx: info.k[2],
+                cy: info.k[5],
+            };
+            super::clock::estimate(&c.name, list, &frame, &k, tf, &mapping.world_frame, tol)
+        })
+        .collect()
+}
+
+/// `mapping` with every `stamp_offset_s = "auto"` replaced by the offset measured for its
+/// camera (0 where none could be measured: the report says so).
+pub(super) fn with_measured_offsets(
+    mapping: &Ros2Mapping,
+    estimates: &[super::clock::ClockEstimate],
+) -> Ros2Mapping {
+    let mut out = mapping.clone();
+    for c in &mut out.cameras {
+        if c.stamp_offset_s == StampOffset::Auto {
+            let measured = estimates.iter().find(|e| e.camera == c.name);
+            c.stamp_offset_s = StampOffset::Seconds(measured.map_or(0.0, |e| e.offset_s));
+        }
+    }
+    out
 }
 
 /// Converts the bag at `bag` (an MCAP file or a rosbag2 folder) with `mapping` into one episode (URDF not attached) and a report.
@@ -361,6 +403,9 @@ pub fn import_ros2(
         frames,
     } = read_bag(bag, mapping)?;
     let tol = (mapping.tolerance_s * 1e9) as u64;
+    report.clock_estimates = measure_clocks(mapping, &tf, &infos, &frames);
+    let measured = with_measured_offsets(mapping, &report.clock_estimates);
+    let mapping = &measured;
     let gripper_at = |i: usize, t: u64| -> Result<bool, String> {
         if let Some(j) = &mapping.gripper.joint {
             let js = &joints[i].1;
@@ -449,6 +494,19 @@ pub fn import_ros2(
         return Err(bag_err("no keyframes found".into()));
     }
     let world = mapping.world_frame.as_str();
+    if let Some((t0, _)) = joints.first() {
+        let names: Vec<String> = tf
+            .statics
+            .keys()
+            .chain(tf.dynamic.keys())
+            .cloned()
+            .collect();
+        for frame in names {
+            if let Ok(pose) = tf.lookup(world, &frame, *t0, tol) {
+                report.frames_in_world.insert(frame, pose);
+            }
+        }
+    }
     let tcp_at = |i: usize, t: u64| -> Result<Pose, String> {
         if let Some(frame) = &mapping.tcp.frame {
             tf.lookup(world, frame, t, tol)
@@ -550,7 +608,7 @@ pub fn import_ros2(
                 ));
             };
             // The camera's own clock: a frame stamped s was taken at s + stamp_offset_s.
-            let tc = (t as i128 - (c.stamp_offset_s * 1e9).round() as i128).max(0) as u64;
+            let tc = (t as i128 - (c.stamp_offset_s.seconds() * 1e9).round() as i128).max(0) as u64;
             let rgb = c.image.as_ref().and_then(|_| within(&rgbs, tc, tol));
             let depth = c.depth.as_ref().and_then(|_| within(&depths, tc, tol));
             if c.image.is_some() && rgb.is_none() {
@@ -618,37 +676,4 @@ pub fn import_ros2(
         episode.observations.insert(c.name.clone(), observations);
     }
     Ok((episode, report))
-}
-
-/// Each camera's clock offset from the joint states', estimated as the difference of the
-/// streams' median latency (log time − header stamp): a camera whose stamps come from another
-/// machine's clock, or a driver that stamps late, shows it. (camera, offset s, its median
-/// latency s, the joint states' median latency s); cameras with no stamped messages are left
-/// out.
-fn clock_offsets(
-    mapping: &Ros2Mapping,
-    latency: &BTreeMap<String, Vec<i64>>,
-) -> Vec<(String, f64, f64, f64)> {
-    let median = |topic: &str| -> Option<f64> {
-        let mut v = latency.get(topic)?.clone();
-        if v.is_empty() {
-            return None;
-        }
-        v.sort_unstable();
-        Some(v[v.len() / 2] as f64 * 1e-9)
-    };
-    let Some(joints) = median(&mapping.joint_states) else {
-        return Vec::new();
-    };
-    mapping
-        .cameras
-        .iter()
-        .filter_map(|c| {
-            let topic = c.image.as_ref().or(c.depth.as_ref())?;
-            let cam = median(topic)?;
-            // Latency cam − joints = (stamp_joints − stamp_cam) for simultaneous messages: the
-            // camera's stamps lag the joint states' clock by this much.
-            Some((c.name.clone(), cam - joints, cam, joints))
-        })
-        .collect()
 }

@@ -238,10 +238,58 @@ pub struct CameraMapping {
     /// Metres per unit of integer depth (0.001 for millimetres).
     #[serde(default = "default_depth_scale")]
     pub depth_scale: f64,
-    /// How far the camera's stamps are behind the joint states' clock, s (the import estimates
-    /// it and warns above 5 ms): a frame stamped `s` is paired as taken at `s + stamp_offset_s`.
+    /// The correction of the camera's stamps to the joint states' clock, s: a frame stamped
+    /// `s` is paired as taken at `s + stamp_offset_s` (a camera whose stamps run 15 ms late
+    /// takes −0.015). `"auto"`: the offset the import measures from motion
+    /// ([`super::ClockEstimate`]).
     #[serde(default)]
-    pub stamp_offset_s: f64,
+    pub stamp_offset_s: StampOffset,
+}
+
+/// A camera's `stamp_offset_s`: seconds, or `"auto"` (measured from motion at import).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum StampOffset {
+    /// This many seconds (0 by default).
+    Seconds(f64),
+    /// `"auto"`: measured by the import.
+    Auto,
+}
+
+impl Default for StampOffset {
+    fn default() -> Self {
+        Self::Seconds(0.0)
+    }
+}
+
+impl StampOffset {
+    /// The offset in seconds (0 for `Auto` before the import has measured it).
+    pub fn seconds(&self) -> f64 {
+        match self {
+            Self::Seconds(s) => *s,
+            Self::Auto => 0.0,
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for StampOffset {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        #[derive(Deserialize)]
+        #[serde(untagged)]
+        enum Raw {
+            Number(f64),
+            Text(String),
+        }
+        match Raw::deserialize(d)? {
+            Raw::Number(s) if s.is_finite() => Ok(Self::Seconds(s)),
+            Raw::Number(s) => Err(serde::de::Error::custom(format!(
+                "stamp_offset_s must be finite, not {s}"
+            ))),
+            Raw::Text(t) if t == "auto" => Ok(Self::Auto),
+            Raw::Text(t) => Err(serde::de::Error::custom(format!(
+                "stamp_offset_s is seconds or \"auto\", not {t:?}"
+            ))),
+        }
+    }
 }
 
 pub(super) fn default_depth_scale() -> f64 {

@@ -15,6 +15,7 @@
 //! `keyframes` (discovery), `import` (the whole conversion), `report` (errors and what was seen).
 
 mod align;
+mod clock;
 mod decode;
 mod import;
 mod keyframes;
@@ -26,10 +27,12 @@ mod scan;
 mod tests;
 mod tf;
 
+pub use clock::ClockEstimate;
 pub use import::import_ros2;
 pub use keyframes::{DiscoveredKeyframe, KeyframeCause, discover_keyframes};
 pub use mapping::{
-    CameraMapping, GripperSource, KeyframeRule, Ros2Mapping, ScanRule, StaticTransform, TcpSource,
+    CameraMapping, GripperSource, KeyframeRule, Ros2Mapping, ScanRule, StampOffset,
+    StaticTransform, TcpSource,
 };
 pub use report::{Ros2Error, Ros2Report};
 pub use scan::{ScanFrames, import_ros2_scan};

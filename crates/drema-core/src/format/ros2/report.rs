@@ -41,13 +41,17 @@ pub struct Ros2Report {
     pub explicit_keyframes: bool,
     /// A scan import's frames, per camera: how many there were and what became of them.
     pub scan_frames: Vec<super::ScanFrames>,
-    /// Per camera: (name, estimated clock offset of its stamps behind the joint states', s,
-    /// its median latency (log time − stamp) s, the joint states' median latency s).
-    pub clock_offsets: Vec<(String, f64, f64, f64)>,
     /// The joints whose motion and rests made discovered keyframes (empty with a keyframe
     /// topic).
     pub arm_joints: Vec<String>,
     /// Files of the bag that were cut off (no footer) and read up to their last complete
     /// record, with what was lost.
     pub truncated: Vec<(PathBuf, crate::format::Truncation)>,
+    /// The world pose (the mapping's `world_frame`) of every frame the bag's tf tree holds,
+    /// at the first joint state's time, where it resolves: what `import ros2` needs to know
+    /// where the robot's base stood.
+    pub frames_in_world: BTreeMap<String, crate::geometry::Pose>,
+    /// Each camera's clock offset measured from motion, where it could be measured (cameras
+    /// that move in tf); applied to the cameras whose `stamp_offset_s` is `"auto"`.
+    pub clock_estimates: Vec<super::clock::ClockEstimate>,
 }

@@ -85,6 +85,9 @@ pub fn import_ros2_scan(
         frames,
         ..
     } = read_bag(bag, mapping)?;
+    report.clock_estimates = measure_clocks(mapping, &tf, &infos, &frames);
+    let measured = with_measured_offsets(mapping, &report.clock_estimates);
+    let mapping = &measured;
     let tol = (mapping.tolerance_s * 1e9) as u64;
     let world = mapping.world_frame.as_str();
     let rule = &mapping.scan;
@@ -117,7 +120,7 @@ pub fn import_ros2_scan(
             })
             .collect();
         let info_list = infos.get(&c.camera_info).map(Vec::as_slice).unwrap_or(&[]);
-        let offset = (c.stamp_offset_s * 1e9).round() as i128;
+        let offset = (c.stamp_offset_s.seconds() * 1e9).round() as i128;
         let mut mine = Vec::new();
         for (t, f) in list(&c.image) {
             let Frame::Rgb(rgb, header_frame) = f else {

@@ -285,3 +285,36 @@ fn depth_images_scale_millimetres_and_drop_invalid_floats() {
     };
     assert!(decode_image(&short, 0.001).unwrap_err().contains("bytes"));
 }
+
+#[test]
+fn stamp_offsets_are_seconds_or_auto_and_nothing_else() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let mapping = |offset: &str| {
+        let path = dir.path().join("map.toml");
+        std::fs::write(
+            &path,
+            format!(
+                "task = \"t\"\nworld_frame = \"world\"\njoint_states = \"/joint_states\"\n\
+                 [[cameras]]\nname = \"wrist\"\ndepth = \"/d\"\ncamera_info = \"/i\"\n{offset}"
+            ),
+        )
+        .expect("write");
+        Ros2Mapping::load(&path)
+    };
+    let offset = |text: &str| mapping(text).expect("parses").cameras[0].stamp_offset_s;
+    assert_eq!(offset(""), StampOffset::Seconds(0.0));
+    assert_eq!(
+        offset("stamp_offset_s = -0.015"),
+        StampOffset::Seconds(-0.015)
+    );
+    assert_eq!(offset("stamp_offset_s = 0"), StampOffset::Seconds(0.0));
+    assert_eq!(offset("stamp_offset_s = \"auto\""), StampOffset::Auto);
+    assert_eq!(StampOffset::Auto.seconds(), 0.0);
+    let err = mapping("stamp_offset_s = \"soon\"")
+        .expect_err("not a value")
+        .to_string();
+    assert!(
+        err.contains("map.toml") && err.contains("\"auto\""),
+        "{err}"
+    );
+}

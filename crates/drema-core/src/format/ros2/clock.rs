@@ -1,0 +1,220 @@
+//! Temporal calibration from the data itself (issue \[17\] point 1): how far a camera's stamps
+//! are off the joint states' clock, measured from motion — never from log times, whose
+//! differences between streams are mostly transport latency.
+//!
+//! For a camera that moves in tf (on the arm), the offset `δ` that makes consecutive depth
+//! frames most consistent under the tf poses at `stamp + δ`: the pixels of one frame
+//! back-projected, carried into the next frame's camera and compared with its depth (the mean
+//! of truncated absolute depth residuals), over a 1-D search of ±100 ms in 2 ms steps refined
+//! to 0.1 ms. The uncertainty is the spread of the estimates of eight disjoint blocks of frame
+//! pairs (its standard error). A camera that stands still in tf has no such signal:
+//! [`estimate`] returns `None` for it.
+
+use nalgebra::Point3;
+
+use super::decode::Frame;
+use super::tf::TfTree;
+use crate::geometry::Pose;
+use crate::image::DepthImage;
+
+/// The search range either side of zero, s.
+pub const SEARCH_S: f64 = 0.1;
+/// Residuals are truncated here, metres (occlusion edges, holes).
+const TRUNCATE_M: f64 = 0.02;
+/// Disjoint blocks of frame pairs for the uncertainty.
+const BLOCKS: usize = 8;
+
+/// A camera's clock offset measured from motion.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ClockEstimate {
+    /// The camera (the mapping's name).
+    pub camera: String,
+    /// The `stamp_offset_s` that makes its frames agree with the joint states' clock: a frame
+    /// stamped `s` was taken at `s + offset_s`, s.
+    pub offset_s: f64,
+    /// One standard error of the estimate, s.
+    pub uncertainty_s: f64,
+    /// Consecutive frame pairs compared.
+    pub pairs: usize,
+    /// How it was measured ("depth consistency of consecutive frames under the tf poses").
+    pub method: String,
+}
+
+/// Pinhole constants of the depth frames.
+pub(super) struct Pinhole {
+    pub fx: f64,
+    pub fy: f64,
+    pub cx: f64,
+    pub cy: f64,
+}
+
+/// One depth frame: its stamp and image.
+struct DepthFrame<'a> {
+    stamp: u64,
+    depth: &'a DepthImage,
+    /// Camera-frame points of a grid of its pixels with depth.
+    points: Vec<Point3<f64>>,
+}
+
+/// `depth` at the image point (u, v): bilinear between the four pixels around it where all
+/// four have depth within 2 cm of each other (a smooth surface), else the nearest pixel's.
+fn sample(depth: &DepthImage, u: f64, v: f64) -> Option<f64> {
+    if u < 0.0 || v < 0.0 {
+        return None;
+    }
+    let (x0, y0) = (u.floor() as u32, v.floor() as u32);
+    let corners = [(x0, y0), (x0 + 1, y0), (x0, y0 + 1), (x0 + 1, y0 + 1)]
+        .map(|(x, y)| depth.depth(x, y).map(f64::from));
+    if let [Some(a), Some(b), Some(c), Some(d)] = corners {
+        let (lo, hi) = [a, b, c, d]
+            .iter()
+            .fold((f64::MAX, f64::MIN), |(l, h), &z| (l.min(z), h.max(z)));
+        if hi - lo < 0.02 {
+            let (fx, fy) = (u - x0 as f64, v - y0 as f64);
+            return Some((a * (1.0 - fx) + b * fx) * (1.0 - fy) + (c * (1.0 - fx) + d * fx) * fy);
+        }
+    }
+    depth
+        .depth(u.round() as u32, v.round() as u32)
+        .map(f64::from)
+}
+
+/// The clock offset of a camera whose depth frames are `frames` (its depth topic, stamps in
+/// ns), optical frame `frame` in tf, intrinsics `k`, with tf `tf` in `world`. `None` when the
+/// camera does not move in tf over the frames, or when it has fewer than 9 depth frames.
+pub(super) fn estimate(
+    camera: &str,
+    frames: &[(u64, Frame)],
+    frame: &str,
+    k: &Pinhole,
+    tf: &TfTree,
+    world: &str,
+    tolerance: u64,
+) -> Option<ClockEstimate> {
+    let mut depth: Vec<DepthFrame<'_>> = frames
+        .iter()
+        .filter_map(|(t, f)| match f {
+            Frame::Depth(d, _) => Some(DepthFrame {
+                stamp: *t,
+                depth: d,
+                points: Vec::new(),
+            }),
+            _ => None,
+        })
+        .collect();
+    depth.sort_by_key(|d| d.stamp);
+    depth.dedup_by_key(|d| d.stamp);
+    if depth.len() < 9 {
+        return None;
+    }
+    let margin = (SEARCH_S * 1e9) as u64 + tolerance;
+    let pose = |t: u64| tf.lookup(world, frame, t, margin).ok();
+    // Does the camera move in tf? Some frame more than 1 cm or 1° from the first.
+    let first = pose(depth[0].stamp)?;
+    let moves = depth.iter().any(|d| {
+        pose(d.stamp).is_some_and(|p| {
+            (p.translation.vector - first.translation.vector).norm() > 0.01
+                || p.rotation.angle_to(&first.rotation) > 1f64.to_radians()
+        })
+    });
+    if !moves {
+        return None;
+    }
+    // About 2 000 samples per frame.
+    for d in &mut depth {
+        let (w, h) = (d.depth.width(), d.depth.height());
+        let step = (((w * h) as f64 / 2000.0).sqrt().floor() as usize).max(1);
+        for y in (0..h).step_by(step) {
+            for x in (0..w).step_by(step) {
+                if let Some(z) = d.depth.depth(x, y) {
+                    let z = z as f64;
+                    d.points.push(Point3::new(
+                        (x as f64 - k.cx) / k.fx * z,
+                        (y as f64 - k.cy) / k.fy * z,
+                        z,
+                    ));
+                }
+            }
+        }
+    }
+    let pairs = depth.len() - 1;
+    let block_of = |i: usize| i * BLOCKS / pairs;
+    // Per block: Σ truncated |residual| and the count, at δ (ns), over the pairs `wanted` takes.
+    let sums = |delta_ns: i64, wanted: &dyn Fn(usize) -> bool| -> [(f64, usize); BLOCKS] {
+        let at = |t: u64| pose((t as i64 + delta_ns).max(0) as u64);
+        let mut out = [(0.0, 0usize); BLOCKS];
+        for i in (0..pairs).filter(|&i| wanted(block_of(i))) {
+            let (Some(ti), Some(tj)) = (at(depth[i].stamp), at(depth[i + 1].stamp)) else {
+                continue;
+            };
+            let t_ji: Pose = tj.inverse() * ti;
+            let dj = depth[i + 1].depth;
+            let slot = &mut out[block_of(i)];
+            for p in &depth[i].points {
+                let q = t_ji * p;
+                if q.z <= 1e-3 {
+                    continue;
+                }
+                let u = k.fx * q.x / q.z + k.cx;
+                let v = k.fy * q.y / q.z + k.cy;
+                if let Some(z) = sample(dj, u, v) {
+                    slot.0 += (q.z - z).abs().min(TRUNCATE_M);
+                    slot.1 += 1;
+                }
+            }
+        }
+        out
+    };
+    let mean = |s: &[(f64, usize)]| {
+        let (sum, n) = s.iter().fold((0.0, 0), |(a, b), (c, d)| (a + c, b + d));
+        (n > 0).then(|| sum / n as f64)
+    };
+    // The coarse grid, every block at once.
+    let reach = (SEARCH_S * 1e9) as i64;
+    let grid: Vec<(i64, [(f64, usize); BLOCKS])> = (-50..=50)
+        .map(|s| {
+            let d = s * reach / 50;
+            (d, sums(d, &|_| true))
+        })
+        .collect();
+    // Refined around the grid's best in 0.5 ms then 0.1 ms steps, for all pairs (`None`) or
+    // one block.
+    let refine = |block: Option<usize>| -> Option<f64> {
+        let wanted = |b: usize| block.is_none_or(|k| k == b);
+        let pick = |s: &[(f64, usize); BLOCKS]| match block {
+            None => mean(s),
+            Some(b) => mean(&s[b..=b]),
+        };
+        let mut centre = grid
+            .iter()
+            .filter_map(|(d, s)| Some((*d, pick(s)?)))
+            .min_by(|a, b| a.1.total_cmp(&b.1))?
+            .0;
+        for step in [500_000i64, 100_000] {
+            centre = (-5..=5)
+                .filter_map(|s| {
+                    let d = centre + s * step;
+                    Some((d, pick(&sums(d, &wanted))?))
+                })
+                .min_by(|a, b| a.1.total_cmp(&b.1))?
+                .0;
+        }
+        Some(centre as f64 * 1e-9)
+    };
+    let offset_s = refine(None)?;
+    let blocks: Vec<f64> = (0..BLOCKS).filter_map(|b| refine(Some(b))).collect();
+    let uncertainty_s = if blocks.len() >= 2 {
+        let m = blocks.iter().sum::<f64>() / blocks.len() as f64;
+        let var = blocks.iter().map(|b| (b - m).powi(2)).sum::<f64>() / (blocks.len() - 1) as f64;
+        (var / blocks.len() as f64).sqrt()
+    } else {
+        f64::INFINITY
+    };
+    Some(ClockEstimate {
+        camera: camera.to_string(),
+        offset_s,
+        uncertainty_s: uncertainty_s.max(1e-4),
+        pairs,
+        method: "depth consistency of consecutive frames under the tf poses".into(),
+    })
+}
