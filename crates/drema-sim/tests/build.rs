@@ -794,3 +794,73 @@ fn optimisation_fits_the_scan_and_the_world_keeps_it() {
     assert_eq!(back.background.sh_degree, 3);
     assert_eq!(back.background.len(), world.background.len());
 }
+
+#[test]
+fn a_wrist_scans_hand_eye_error_is_found_and_corrected() {
+    // place_cube scanned by the hand camera (the arm moves), its recorded camera poses then
+    // published with a hand–eye error of 3 mm and 0.3° (in the camera frame).
+    let instance = TaskKind::PlaceCube.instance(0, 1, Placement::InDistribution);
+    let options = ScanOptions {
+        wrist: true,
+        views: 48,
+        width: 160,
+        height: 120,
+        ..Default::default()
+    };
+    let clean = record_scan(&instance, &options).expect("scan");
+    let error = nalgebra::Isometry3::from_parts(
+        nalgebra::Translation3::new(0.0, 0.003, 0.0),
+        UnitQuaternion::from_scaled_axis(Vector3::new(0.3f64.to_radians(), 0.0, 0.0)),
+    );
+    let mut wrong = clean.clone();
+    for list in wrong.observations.values_mut() {
+        for o in list {
+            o.camera.t_world_camera *= error;
+        }
+    }
+    let built = |scan: &Episode| build(scan, "wrist scan", &BuildOptions::default(), &mut |_| {});
+    let (a, b) = (built(&clean).expect("clean"), built(&wrong).expect("wrong"));
+    let (ha, hb) = (
+        a.manifest
+            .build
+            .hand_eye
+            .clone()
+            .expect("a wrist scan is refined"),
+        b.manifest
+            .build
+            .hand_eye
+            .clone()
+            .expect("a wrist scan is refined"),
+    );
+    eprintln!("clean: {ha:?}\nwith the error: {hb:?}");
+    // The clean scan needs nothing.
+    assert!(
+        !ha.applied && ha.distance < 3e-4 && ha.angle < 0.03f64.to_radians(),
+        "{ha:?}"
+    );
+    // The error's rotation is recovered within 0.1°, and the views agree again.
+    assert!(hb.applied, "{hb:?}");
+    let found = UnitQuaternion::from_euler_angles(hb.rpy[0], hb.rpy[1], hb.rpy[2]);
+    let off = (found * error.rotation).angle().to_degrees();
+    assert!(off < 0.1, "rotation recovered to within {off}°: {hb:?}");
+    // … and its translation (across the hand's motion: 3 mm along the camera's y) within 1 mm.
+    let t = Vector3::from(hb.translation);
+    let t_off = (found * error.translation.vector + t).norm();
+    eprintln!("recovered to within {:.2} mm and {off:.3}°", t_off * 1e3);
+    assert!(
+        t_off < 1e-3,
+        "translation recovered to within {t_off} m: {hb:?}"
+    );
+    assert!(hb.rms_after < hb.rms_before, "{hb:?}");
+    // The objects stand where the clean scan's do, within 1.5 mm.
+    for (oa, ob) in a.objects.iter().zip(&b.objects) {
+        let d = (oa.pose.translation.vector - ob.pose.translation.vector).norm();
+        assert!(
+            d < 1.5e-3,
+            "{}: {:.2} mm from the clean build",
+            oa.record.name,
+            d * 1e3
+        );
+    }
+    assert_eq!(a.objects.len(), b.objects.len(), "no spurious objects");
+}

@@ -234,6 +234,23 @@ pub(crate) fn world_summary(dir: &Path, world: &WorldModel) -> String {
             c.fraction * 100.0
         );
     }
+    if let Some(h) = &m.build.hand_eye {
+        let _ = writeln!(
+            s,
+            "hand–eye   {}: correction {:.2} mm, {:.3}° over {} view pairs (depth disagreement {:.2} → {:.2} mm RMS){}",
+            h.link,
+            h.distance * 1e3,
+            h.angle.to_degrees(),
+            h.pairs,
+            h.rms_before * 1e3,
+            h.rms_after * 1e3,
+            if h.applied {
+                ", applied"
+            } else {
+                ", not applied"
+            }
+        );
+    }
     if let Some(o) = &m.build.optimize {
         let _ = writeln!(
             s,

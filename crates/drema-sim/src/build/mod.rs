@@ -6,7 +6,8 @@
 //!    next view) refuse the scan with a [`BuildError`] naming the file and the view.
 //! 2. **Robot**: the URDF (the scan's attachment, else the bundled Panda) posed at the scan's
 //!    joint state; back-projected points within `robot_margin` of its link geometry are the
-//!    robot's, not the scene's.
+//!    robot's, not the scene's. A wrist scan's hand–eye transform is refined against the
+//!    views' depth first (`handeye`, [`BuildOptions::refine_hand_eye`]).
 //! 3. **Table**: RANSAC plane (seeded) on the remaining points, refined by least squares; the
 //!    convex hull of its inliers is the slab's outline.
 //! 4. **Objects**: from the scan's instance masks (any segmenter: per-view labels are matched
@@ -29,7 +30,7 @@
 //!    — with every 8th view held out and measured before and after.
 //! 7. **Coverage** of each policy camera by the finished model.
 //!
-//! One file per step — `views`, `robot`, `table`, `segment`, `objects`, `gaussians`,
+//! One file per step — `views`, `robot`, `handeye`, `table`, `segment`, `objects`, `gaussians`,
 //! `optimize`, `coverage` — with `options` (settings, events, errors) beneath them and `pipeline` (the
 //! [`build`] that runs them in order) above.
 
@@ -38,6 +39,7 @@ mod asset;
 mod coverage;
 mod fill;
 mod gaussians;
+mod handeye;
 mod objects;
 mod optimize;
 mod options;

@@ -101,6 +101,10 @@ pub struct BuildOptions {
     /// The photometric optimisation of every Gaussian against the scan's views (step 6d), or
     /// none (the surfel initialisation as it is).
     pub optimize: Option<OptimizeOptions>,
+    /// Refine a wrist scan's hand–eye transform against the views' depth before fusion (step
+    /// 2b); applied when it moves the camera by more than 0.3 mm or 0.03° and lowers the
+    /// views' depth disagreement.
+    pub refine_hand_eye: bool,
 }
 
 impl Default for BuildOptions {
@@ -117,6 +121,7 @@ impl Default for BuildOptions {
             seed: 0,
             table_thickness: 0.05,
             robot_margin: 0.02,
+            refine_hand_eye: true,
             object_margin: 0.01,
             min_object_height: 0.004,
             cluster_voxel: 0.003,

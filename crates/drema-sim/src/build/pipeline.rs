@@ -16,6 +16,7 @@ use super::appearance::*;
 use super::coverage::*;
 use super::fill::*;
 use super::gaussians::*;
+use super::handeye::*;
 use super::objects::*;
 use super::optimize::*;
 use super::options::*;
@@ -84,6 +85,72 @@ pub fn build(
         }
     };
     let postures = robot.as_ref().map(|r| &r.4);
+
+    // 2b. A wrist scan's hand–eye transform, refined against the views' depth.
+    let refined = match (&robot, options.refine_hand_eye) {
+        (Some((_, model, _, _, postures)), true) => {
+            refine_hand_eye(&views, postures, model.wrist_link(), options.robot_margin)
+        }
+        _ => None,
+    };
+    let mut hand_eye_record = None;
+    let views: Vec<View> = match &refined {
+        Some((cameras, found)) => {
+            let t = found.correction.translation.vector;
+            let (r, p, y) = found.correction.rotation.euler_angles();
+            let distance = t.norm();
+            let angle = found.correction.rotation.angle();
+            let applied =
+                (distance > 3e-4 || angle > 0.03f64.to_radians()) && found.rms.1 < found.rms.0;
+            say(
+                BuildStage::Views,
+                1,
+                1,
+                format!(
+                    "hand–eye ({}) against {} view pairs: correction {:.2} mm, {:.3}° \
+                     (depth disagreement {:.2} → {:.2} mm RMS){}",
+                    found.link,
+                    found.pairs,
+                    distance * 1e3,
+                    angle.to_degrees(),
+                    found.rms.0 * 1e3,
+                    found.rms.1 * 1e3,
+                    if applied {
+                        ", applied"
+                    } else {
+                        ": within the noise, not applied"
+                    }
+                ),
+            );
+            hand_eye_record = Some(crate::world::HandEyeRecord {
+                link: found.link.clone(),
+                translation: [t.x, t.y, t.z],
+                rpy: [r, p, y],
+                distance,
+                angle,
+                rms_before: found.rms.0,
+                rms_after: found.rms.1,
+                pairs: found.pairs,
+                applied,
+            });
+            if applied {
+                views
+                    .iter()
+                    .zip(cameras)
+                    .map(|(v, c)| View {
+                        time_ns: v.time_ns,
+                        camera: c,
+                        rgb: v.rgb,
+                        depth: v.depth,
+                        mask: v.mask,
+                    })
+                    .collect()
+            } else {
+                views
+            }
+        }
+        None => views,
+    };
     let points = back_project(&views, postures, options);
 
     // 3. Table.
@@ -316,6 +383,7 @@ pub fn build(
             background_voxel: options.background_voxel,
             warnings: Vec::new(),
             optimize: optimized,
+            hand_eye: hand_eye_record,
         },
     };
     let mut world = WorldModel {

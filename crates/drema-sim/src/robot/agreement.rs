@@ -29,7 +29,7 @@ pub struct Agreement {
     /// See `distance_m`.
     pub angle_rad: f64,
     /// When the recorded poses are the forward kinematics' moved by one fixed transform in
-    /// the TCP frame (within 2 mm and 1°): the `[tcp]` offset (`T_link_tcp` in the
+    /// the TCP frame (each within the agreement's 5 mm and 3° of it): the `[tcp]` offset (`T_link_tcp` in the
     /// description's TCP link) that makes them agree.
     pub tcp_fix: Option<Pose>,
     /// When they are moved by one fixed transform in the world frame instead: the robot base
@@ -180,7 +180,8 @@ pub fn demo_agreement(model: &RobotModel, t_world_base: &Pose, episode: &Episode
     out
 }
 
-/// The mean of `poses` when every one is within 2 mm and 1° of it.
+/// The mean of `poses` when every one is within [`AGREEMENT_DISTANCE_M`] and
+/// [`AGREEMENT_ANGLE_RAD`] of it: with the mean as the fix, every keyframe agrees.
 fn constant(poses: &[Pose]) -> Option<Pose> {
     let first = poses.first()?;
     let n = poses.len() as f64;
@@ -201,8 +202,8 @@ fn constant(poses: &[Pose]) -> Option<Pose> {
     poses
         .iter()
         .all(|p| {
-            (p.translation.vector - t).norm() <= 0.002
-                && p.rotation.angle_to(&mean.rotation) <= 1f64.to_radians()
+            (p.translation.vector - t).norm() <= AGREEMENT_DISTANCE_M
+                && p.rotation.angle_to(&mean.rotation) <= AGREEMENT_ANGLE_RAD
         })
         .then_some(mean)
 }

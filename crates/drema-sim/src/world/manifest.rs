@@ -239,6 +239,33 @@ pub struct BuildRecord {
     /// The photometric optimisation, when the build ran one (`build --optimize`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub optimize: Option<OptimizeRecord>,
+    /// The hand–eye refinement of a wrist scan, when the scan's camera rides on the robot.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub hand_eye: Option<HandEyeRecord>,
+}
+
+/// What the hand–eye refinement of a wrist scan found (`build`, step 2b).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HandEyeRecord {
+    /// The link the camera rides on.
+    pub link: String,
+    /// The correction `X_published⁻¹ · X_refined` in the camera frame: translation, metres.
+    pub translation: [f64; 3],
+    /// … and rotation, URDF roll, pitch, yaw, radians.
+    pub rpy: [f64; 3],
+    /// Its length, metres, and angle, radians.
+    pub distance: f64,
+    /// See `distance`.
+    pub angle: f64,
+    /// RMS depth disagreement between neighbouring views before and after, metres.
+    pub rms_before: f64,
+    /// See `rms_before`.
+    pub rms_after: f64,
+    /// View pairs compared.
+    pub pairs: usize,
+    /// Whether the views were posed with the refined transform.
+    pub applied: bool,
 }
 
 /// What the photometric optimisation of a build did and measured.
