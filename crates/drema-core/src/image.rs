@@ -156,6 +156,31 @@ impl DepthImage {
             .filter(|d| d.is_finite() && *d > 0.0)
     }
 
+    /// Depth at the image point `(u, v)` (pixel centres at integer coordinates), metres:
+    /// bilinear between the four pixels around it where all four have depth within
+    /// `max_step` metres of each other (one smooth surface), else the nearest pixel's; `None`
+    /// outside the image or where that pixel has no value.
+    pub fn sample(&self, u: f64, v: f64, max_step: f64) -> Option<f64> {
+        if !(u >= 0.0 && v >= 0.0) {
+            return None;
+        }
+        let (x0, y0) = (u.floor() as u32, v.floor() as u32);
+        let corners = [(x0, y0), (x0 + 1, y0), (x0, y0 + 1), (x0 + 1, y0 + 1)]
+            .map(|(x, y)| self.depth(x, y).map(f64::from));
+        if let [Some(a), Some(b), Some(c), Some(d)] = corners {
+            let lo = a.min(b).min(c).min(d);
+            let hi = a.max(b).max(c).max(d);
+            if hi - lo < max_step {
+                let (fx, fy) = (u - x0 as f64, v - y0 as f64);
+                return Some(
+                    (a * (1.0 - fx) + b * fx) * (1.0 - fy) + (c * (1.0 - fx) + d * fx) * fy,
+                );
+            }
+        }
+        self.depth(u.round() as u32, v.round() as u32)
+            .map(f64::from)
+    }
+
     /// Converts 16-bit millimetre depth (as in 16UC1 PNGs from RGB-D drivers) to metres;
     /// 0 stays "no value".
     pub fn from_millimetres(width: u32, height: u32, mm: &[u16]) -> Result<Self, ImageSizeError> {
@@ -235,6 +260,13 @@ mod tests {
             (None, None, Some(0.75))
         );
         let mm = DepthImage::from_millimetres(2, 1, &[0, 1250]).unwrap();
+        // Bilinear on one surface, the nearest pixel across a step, nothing outside.
+        let d = DepthImage::new(3, 2, vec![1.0, 1.1, 3.0, 1.2, 1.3, 3.0]).unwrap();
+        assert!((d.sample(0.5, 0.5, 0.5).unwrap() - 1.15).abs() < 1e-6);
+        assert!((d.sample(0.5, 0.5, 0.02).unwrap() - 1.3).abs() < 1e-6);
+        assert!((d.sample(1.6, 0.2, 0.5).unwrap() - 3.0).abs() < 1e-6);
+        assert_eq!(d.sample(-0.1, 0.0, 0.02), None);
+        assert_eq!(d.sample(9.0, 0.0, 0.02), None);
         assert_eq!(mm.depth(1, 0), Some(1.25));
     }
 }

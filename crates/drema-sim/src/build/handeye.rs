@@ -80,27 +80,6 @@ fn perturbed(x: &Pose, d: &Vector6<f64>) -> Pose {
     x * delta
 }
 
-/// Depth at the image point (u, v), bilinear where the four pixels agree within 2 cm.
-fn sample(depth: &drema_core::image::DepthImage, u: f64, v: f64) -> Option<f64> {
-    if u < 0.0 || v < 0.0 {
-        return None;
-    }
-    let (x0, y0) = (u.floor() as u32, v.floor() as u32);
-    let c = [(x0, y0), (x0 + 1, y0), (x0, y0 + 1), (x0 + 1, y0 + 1)]
-        .map(|(x, y)| depth.depth(x, y).map(f64::from));
-    if let [Some(a), Some(b), Some(cc), Some(d)] = c {
-        let lo = a.min(b).min(cc).min(d);
-        let hi = a.max(b).max(cc).max(d);
-        if hi - lo < 0.02 {
-            let (fx, fy) = (u - x0 as f64, v - y0 as f64);
-            return Some((a * (1.0 - fx) + b * fx) * (1.0 - fy) + (cc * (1.0 - fx) + d * fx) * fy);
-        }
-    }
-    depth
-        .depth(u.round() as u32, v.round() as u32)
-        .map(f64::from)
-}
-
 /// Refines the hand–eye transform of a wrist scan (see the module docs). Returns the views'
 /// refined cameras and what was found, or `None` when the scan's camera rides on no link of
 /// `wrist` at a fixed transform, or nothing overlaps.
@@ -163,7 +142,7 @@ pub(super) fn refine_hand_eye(
                     .map(|p| {
                         let q = t_ji * p;
                         let px = b.camera.intrinsics.project(&q)?;
-                        let z = sample(b.depth, px.x, px.y)?;
+                        let z = b.depth.sample(px.x, px.y, 0.02)?;
                         Some(q.z - z)
                     })
                     .collect()

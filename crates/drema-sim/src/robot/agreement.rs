@@ -71,33 +71,18 @@ impl Agreement {
             self.compared
         );
         let tcp = self.tcp_fix.map(|fix| {
-            let t = fix.translation.vector;
-            let (r, pi, y) = fix.rotation.euler_angles();
+            let (xyz, rpy) = parts(&fix);
             format!(
-                "the demo was recorded at another TCP: with `[tcp] link = {:?}, xyz = [{:.4}, \
-                 {:.4}, {:.4}], rpy = [{:.4}, {:.4}, {:.4}]` in the robot.toml they agree",
-                model.description.tcp.link,
-                clean(t.x),
-                clean(t.y),
-                clean(t.z),
-                clean(r),
-                clean(pi),
-                clean(y)
+                "the demo was recorded at another TCP: with `[tcp] link = {:?}, xyz = [{xyz}], \
+                 rpy = [{rpy}]` in the robot.toml they agree",
+                model.description.tcp.link
             )
         });
         let base = self.base_fix.map(|fix| {
-            let t = fix.translation.vector;
-            let (r, pi, y) = fix.rotation.euler_angles();
+            let (xyz, rpy) = parts(&fix);
             format!(
                 "the robot's base is elsewhere than the world model puts it (a wrong base link \
-                 or base pose): a base at xyz ({:.4}, {:.4}, {:.4}) m, rpy ({:.4}, {:.4}, \
-                 {:.4}) would make them agree",
-                clean(t.x),
-                clean(t.y),
-                clean(t.z),
-                clean(r),
-                clean(pi),
-                clean(y)
+                 or base pose): a base at xyz ({xyz}) m, rpy ({rpy}) would make them agree"
             )
         });
         match (tcp, base) {
@@ -119,6 +104,14 @@ impl Agreement {
         }
         s
     }
+}
+
+/// `pose`'s translation and URDF roll, pitch, yaw as "x, y, z" at four decimals.
+fn parts(pose: &Pose) -> (String, String) {
+    let t = pose.translation.vector;
+    let (r, p, y) = pose.rotation.euler_angles();
+    let list = |v: [f64; 3]| v.map(|x| format!("{:.4}", clean(x))).join(", ");
+    (list([t.x, t.y, t.z]), list([r, p, y]))
 }
 
 /// `v`, with what prints as −0.0000 at four decimals printed as 0.0000.

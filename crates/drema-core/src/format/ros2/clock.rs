@@ -56,29 +56,6 @@ struct DepthFrame<'a> {
     points: Vec<Point3<f64>>,
 }
 
-/// `depth` at the image point (u, v): bilinear between the four pixels around it where all
-/// four have depth within 2 cm of each other (a smooth surface), else the nearest pixel's.
-fn sample(depth: &DepthImage, u: f64, v: f64) -> Option<f64> {
-    if u < 0.0 || v < 0.0 {
-        return None;
-    }
-    let (x0, y0) = (u.floor() as u32, v.floor() as u32);
-    let corners = [(x0, y0), (x0 + 1, y0), (x0, y0 + 1), (x0 + 1, y0 + 1)]
-        .map(|(x, y)| depth.depth(x, y).map(f64::from));
-    if let [Some(a), Some(b), Some(c), Some(d)] = corners {
-        let (lo, hi) = [a, b, c, d]
-            .iter()
-            .fold((f64::MAX, f64::MIN), |(l, h), &z| (l.min(z), h.max(z)));
-        if hi - lo < 0.02 {
-            let (fx, fy) = (u - x0 as f64, v - y0 as f64);
-            return Some((a * (1.0 - fx) + b * fx) * (1.0 - fy) + (c * (1.0 - fx) + d * fx) * fy);
-        }
-    }
-    depth
-        .depth(u.round() as u32, v.round() as u32)
-        .map(f64::from)
-}
-
 /// The clock offset of a camera whose depth frames are `frames` (its depth topic, stamps in
 /// ns), optical frame `frame` in tf, intrinsics `k`, with tf `tf` in `world`. `None` when the
 /// camera does not move in tf over the frames, or when it has fewer than 9 depth frames.
@@ -157,7 +134,7 @@ pub(super) fn estimate(
                 }
                 let u = k.fx * q.x / q.z + k.cx;
                 let v = k.fy * q.y / q.z + k.cy;
-                if let Some(z) = sample(dj, u, v) {
+                if let Some(z) = dj.sample(u, v, 0.02) {
                     slot.0 += (q.z - z).abs().min(TRUNCATE_M);
                     slot.1 += 1;
                 }
