@@ -123,7 +123,7 @@ def test_an_optimised_world_is_built_measured_and_generated_from(sample_dataset,
     assert any(r["accepted"] for r in manifest["candidates"]), manifest["candidates"]
     with pytest.raises(drema.DremaError, match="downscale"):
         drema.build(root / "scan.mcap", tmp_path / "bad", optimize=1, downscale=0)
-    with pytest.raises(drema.DremaError, match="optimisation backend"):
+    with pytest.raises(drema.DremaError, match="backend"):
         drema.build(root / "scan.mcap", tmp_path / "bad", optimize=1, fit_backend="tpu")
 
 

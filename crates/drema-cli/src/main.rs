@@ -292,7 +292,7 @@ enum Bench {
         /// Where it composites: cpu, wgpu (any adapter, lavapipe included) or auto (wgpu on a
         /// GPU, else the CPU).
         #[arg(long, default_value = "cpu")]
-        backend: drema_splat::optimize::fit::Compositing,
+        backend: drema_splat::render::Backend,
         /// Print JSON instead of text.
         #[arg(long)]
         json: bool,

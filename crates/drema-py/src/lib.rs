@@ -389,7 +389,7 @@ fn build(
     if !(1..=8).contains(&downscale) {
         return Err(DremaError::new_err("downscale must be 1 to 8"));
     }
-    let compositing: drema_splat::optimize::fit::Compositing =
+    let compositing: drema_splat::render::Backend =
         fit_backend.parse().map_err(DremaError::new_err)?;
     let result = py.detach(|| -> Result<String, String> {
         let episode = drema_core::format::EpisodeReader::open(&scan)

@@ -732,7 +732,7 @@ fn optimisation_fits_the_scan_and_the_world_keeps_it() {
     let (_, scan, plain) = slide_block();
     let mut optimize = drema_sim::build::OptimizeOptions::default();
     optimize.fit.iterations = 80;
-    optimize.fit.compositing = drema_splat::optimize::fit::Compositing::Cpu;
+    optimize.fit.compositing = drema_splat::render::Backend::Cpu;
     let options = BuildOptions {
         optimize: Some(optimize),
         ..BuildOptions::default()

@@ -401,13 +401,13 @@ pub fn optimize(
     gaussians: usize,
     size: u32,
     iterations: usize,
-    compositing: crate::optimize::fit::Compositing,
+    compositing: crate::render::Backend,
 ) -> Result<OptimizeBenchmark, SplatError> {
     use crate::optimize::Params;
     use crate::optimize::fit::{FitOptions, TargetView, fit};
     use crate::optimize::loss::{LossWeights, photometric, psnr};
     use crate::optimize::raster::{RasterOptions, backward_with, forward, forward_with};
-    let compositor = compositing.open()?;
+    let compositor = crate::optimize::fit::open_compositor(compositing)?;
     let truth = random_scene(gaussians, 1);
     let cams = cameras(size);
     let raster = RasterOptions::default();

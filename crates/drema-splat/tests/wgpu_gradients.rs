@@ -13,12 +13,13 @@
 use drema_core::camera::CameraFrame;
 use drema_splat::cloud::{GaussianCloud, SplatKind};
 use drema_splat::optimize::Params;
-use drema_splat::optimize::fit::{Compositing, FitOptions, TargetView, fit};
+use drema_splat::optimize::fit::{FitOptions, TargetView, fit};
 use drema_splat::optimize::gpu::WgpuCompositor;
 use drema_splat::optimize::loss::{LossWeights, normal_consistency, photometric, psnr};
 use drema_splat::optimize::raster::{
     CpuCompositor, RasterOptions, backward_with, forward, forward_with,
 };
+use drema_splat::render::Backend;
 
 fn gpu() -> Option<WgpuCompositor> {
     match WgpuCompositor::new() {
@@ -212,7 +213,7 @@ fn a_fit_on_wgpu_ends_where_the_cpu_fit_does() {
             / views.len() as f64
     };
     let mut results = Vec::new();
-    for compositing in [Compositing::Cpu, Compositing::Wgpu] {
+    for compositing in [Backend::Cpu, Backend::Wgpu] {
         let mut cloud = start.clone();
         let options = FitOptions {
             iterations: 120,

@@ -64,7 +64,7 @@ pub(crate) fn optimize(
     gaussians: usize,
     size: u32,
     iterations: usize,
-    backend: drema_splat::optimize::fit::Compositing,
+    backend: drema_splat::render::Backend,
     json: bool,
 ) -> anyhow::Result<()> {
     warn_if_debug_build();

@@ -147,7 +147,7 @@ pub(crate) struct OptimizeArgs {
     /// Where the optimisation composites and runs its backward pass: auto (wgpu on a GPU,
     /// else the CPU), cpu, or wgpu (any adapter, lavapipe included).
     #[arg(long, default_value = "auto", requires = "optimize")]
-    pub(crate) fit_backend: drema_splat::optimize::fit::Compositing,
+    pub(crate) fit_backend: drema_splat::render::Backend,
 }
 
 impl OptimizeArgs {

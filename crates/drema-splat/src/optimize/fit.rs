@@ -23,6 +23,7 @@ use super::raster::{Compositor, CpuCompositor, RasterOptions, backward_with, for
 use super::rigid::{pose_in_place, pull_back_in_place};
 use crate::SplatError;
 use crate::cloud::{GaussianCloud, SplatKind};
+use crate::render::Backend;
 
 /// One posed target view: RGB in 0–1 and depth in metres (0 = none), row-major at the
 /// camera's resolution.
@@ -126,64 +127,38 @@ pub struct FitOptions {
     /// 2DGS: the depth–normal consistency ([`LossWeights::normal`]) applies from this
     /// fraction of the iterations on (2DGS: 7 000 of 30 000).
     pub normal_from: f64,
-    /// Where the rasteriser composites and runs its backward pass: [`Compositing::Cpu`] by
-    /// default. [`Compositing::Auto`] (`build --fit-backend`'s default) takes a GPU when wgpu
+    /// Where the rasteriser composites and runs its backward pass ([`open_compositor`]):
+    /// [`Backend::Cpu`] by default. [`Backend::Auto`] (`build --fit-backend`'s default) takes a GPU when wgpu
     /// finds one, but finding out loads the Vulkan driver into the process — Mesa's lavapipe
     /// brings its own LLVM, and PyTorch's triton crashed on import in the same process after
     /// it — so a library caller asks for it.
-    pub compositing: Compositing,
+    pub compositing: Backend,
 }
 
-/// The compositor a [`fit`] uses (see [`super::raster::Compositor`]).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum Compositing {
-    /// [`CpuCompositor`]: rayon, f64.
-    #[default]
-    Cpu,
-    /// [`WgpuCompositor`]: WGSL compute passes, f32, on the first adapter wgpu finds (a CPU
-    /// driver such as lavapipe included); an error when there is none.
-    Wgpu,
-    /// wgpu when its adapter is a GPU, the CPU otherwise (lavapipe composites more slowly
-    /// than the CPU compositor: docs/performance.md).
-    Auto,
-}
-
-impl std::str::FromStr for Compositing {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s.to_ascii_lowercase().as_str() {
-            "cpu" => Ok(Self::Cpu),
-            "wgpu" | "gpu" => Ok(Self::Wgpu),
-            "auto" => Ok(Self::Auto),
-            other => Err(format!(
-                "unknown optimisation backend {other:?} (cpu, wgpu or auto)"
-            )),
-        }
-    }
-}
-
-impl Compositing {
-    /// The compositor this choice opens.
-    pub fn open(self) -> Result<Box<dyn Compositor>, SplatError> {
-        Ok(match self {
-            Self::Cpu => Box::new(CpuCompositor),
-            Self::Wgpu => Box::new(WgpuCompositor::new()?),
-            Self::Auto => match WgpuCompositor::new() {
-                Ok(g) if !g.is_cpu_adapter() => Box::new(g),
-                Ok(g) => {
-                    log::info!(
-                        "photometric optimisation on the CPU: wgpu's adapter {} is a CPU driver",
-                        g.adapter()
-                    );
-                    Box::new(CpuCompositor)
-                }
-                Err(e) => {
-                    log::info!("photometric optimisation on the CPU: {e}");
-                    Box::new(CpuCompositor)
-                }
-            },
-        })
-    }
+/// The compositor `backend` names (the renderer's choice, [`Backend`]): `Cpu` the
+/// [`CpuCompositor`] (rayon, f64), `Wgpu` the [`WgpuCompositor`] (WGSL, f32) on the first
+/// adapter wgpu finds (lavapipe included; an error without one), `Auto` wgpu when its adapter
+/// is a GPU and the CPU otherwise (lavapipe composites more slowly than the CPU compositor:
+/// docs/performance.md).
+pub fn open_compositor(backend: Backend) -> Result<Box<dyn Compositor>, SplatError> {
+    Ok(match backend {
+        Backend::Cpu => Box::new(CpuCompositor),
+        Backend::Wgpu => Box::new(WgpuCompositor::new()?),
+        Backend::Auto => match WgpuCompositor::new() {
+            Ok(g) if !g.is_cpu_adapter() => Box::new(g),
+            Ok(g) => {
+                log::info!(
+                    "photometric optimisation on the CPU: wgpu's adapter {} is a CPU driver",
+                    g.adapter()
+                );
+                Box::new(CpuCompositor)
+            }
+            Err(e) => {
+                log::info!("photometric optimisation on the CPU: {e}");
+                Box::new(CpuCompositor)
+            }
+        },
+    })
 }
 
 impl Default for FitOptions {
@@ -198,7 +173,7 @@ impl Default for FitOptions {
             seed: 0,
             filter_3d: 0.2,
             normal_from: 7.0 / 30.0,
-            compositing: Compositing::Cpu,
+            compositing: Backend::Cpu,
         }
     }
 }
@@ -571,7 +546,7 @@ pub fn fit_parts(
             tags.push(Tag { part, label, frame });
         }
     }
-    let compositor = options.compositing.open()?;
+    let compositor = open_compositor(options.compositing)?;
     let mut adam = Adam::new(&p);
     let scale = extent(views);
     let mut rng = ChaCha8Rng::seed_from_u64(options.seed);

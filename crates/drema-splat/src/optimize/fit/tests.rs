@@ -407,7 +407,7 @@ fn the_depth_normal_term_turns_surfels_into_the_surface() {
                 normal,
                 ..LossWeights::default()
             },
-            compositing: Compositing::Cpu,
+            compositing: Backend::Cpu,
             ..FitOptions::default()
         };
         fit(&mut c, &views, &options, &mut |_, _| {}).unwrap();
