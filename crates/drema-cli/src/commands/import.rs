@@ -130,14 +130,7 @@ fn check_agreement(
     model: &RobotModel,
     report: &drema_core::format::ros2::Ros2Report,
 ) -> anyhow::Result<()> {
-    let arm = model.arm_joint_names();
-    let has_joints = episode
-        .steps
-        .first()
-        .is_some_and(|s| arm.iter().all(|n| s.joints.position(n).is_some()));
-    if episode.keyframes.is_empty() || !has_joints {
-        return Ok(());
-    }
+    // (A demo without the arm's joint states compares no keyframe, and agrees.)
     let known_base = report
         .frames_in_world
         .get(&model.root_link)
@@ -189,13 +182,12 @@ fn warn_about(
             continue;
         };
         // `"auto"` (or --estimate-clock-offset) pairs the frames with the measured offset.
-        let auto = c.stamp_offset_s == drema_core::format::ros2::StampOffset::Auto;
-        let used = if auto {
+        let applied = c.stamp_offset_s == drema_core::format::ros2::StampOffset::Auto;
+        let used = if applied {
             e.offset_s
         } else {
             c.stamp_offset_s.seconds()
         };
-        let applied = auto;
         let away = e.offset_s - used;
         // Only a confident measurement away from what the frames are paired with.
         if !applied && away.abs() > CLOCK_OFFSET_WARNING_S.max(3.0 * e.uncertainty_s) {

@@ -40,35 +40,29 @@ pub(super) struct HandEye {
     pub pairs: usize,
 }
 
-/// The link whose frame carries every view's camera at one fixed transform (within 1 mm and
-/// 0.1°), among `links` (the robot's, posed per view), and that transform; `None` when the
-/// camera does not move or rides on no link.
-fn carrier(views: &[View], postures: &RobotPostures, wrist: &str) -> Option<(String, Pose)> {
-    let moved = views.iter().any(|v| {
-        let a = views[0].camera.t_world_camera;
-        let b = v.camera.t_world_camera;
-        (a.translation.vector - b.translation.vector).norm() > 0.01
-    });
+/// Whether every view's camera rides on link `wrist` at one fixed transform (within 1 mm and
+/// 0.1°) while the camera moves: the link's pose in every view and that transform, or `None`.
+fn carrier(views: &[View], postures: &RobotPostures, wrist: &str) -> Option<(Vec<Pose>, Pose)> {
+    let first = views[0].camera.t_world_camera.translation.vector;
+    let moved = views
+        .iter()
+        .any(|v| (v.camera.t_world_camera.translation.vector - first).norm() > 0.01);
     if !moved {
         return None;
     }
-    let link_pose = |i: usize, name: &str| {
-        postures
-            .at(i)
-            .links
-            .iter()
-            .find(|(n, _)| n == name)
-            .map(|(_, p)| *p)
-    };
-    let x0 = link_pose(0, wrist)?.inverse() * views[0].camera.t_world_camera;
-    let fixed = (0..views.len()).all(|i| {
-        link_pose(i, wrist).is_some_and(|h| {
-            let x = h.inverse() * views[i].camera.t_world_camera;
-            (x.translation.vector - x0.translation.vector).norm() < 1e-3
-                && x.rotation.angle_to(&x0.rotation) < 0.1f64.to_radians()
+    let hand: Vec<Pose> = (0..views.len())
+        .map(|i| {
+            let links = &postures.at(i).links;
+            links.iter().find(|(n, _)| n == wrist).map(|(_, p)| *p)
         })
+        .collect::<Option<_>>()?;
+    let x0 = hand[0].inverse() * views[0].camera.t_world_camera;
+    let fixed = hand.iter().zip(views).all(|(h, v)| {
+        let x = h.inverse() * v.camera.t_world_camera;
+        (x.translation.vector - x0.translation.vector).norm() < 1e-3
+            && x.rotation.angle_to(&x0.rotation) < 0.1f64.to_radians()
     });
-    fixed.then(|| (wrist.to_string(), x0))
+    fixed.then_some((hand, x0))
 }
 
 /// `p` moved by the six parameters `d` (rotation vector, then translation; right-multiplied).
@@ -89,18 +83,7 @@ pub(super) fn refine_hand_eye(
     wrist: &str,
     robot_margin: f64,
 ) -> Option<(Vec<CameraFrame>, HandEye)> {
-    let (link, x0) = carrier(views, postures, wrist)?;
-    let hand: Vec<Pose> = (0..views.len())
-        .map(|i| {
-            postures
-                .at(i)
-                .links
-                .iter()
-                .find(|(n, _)| *n == link)
-                .map(|(_, p)| *p)
-                .expect("carrier checked every view")
-        })
-        .collect();
+    let (hand, x0) = carrier(views, postures, wrist)?;
     // Camera-frame samples of every view, the robot's pixels left out.
     let samples: Vec<Vec<Point3<f64>>> = views
         .par_iter()
@@ -272,7 +255,7 @@ pub(super) fn refine_hand_eye(
     Some((
         cameras,
         HandEye {
-            link,
+            link: wrist.to_string(),
             correction: x0.inverse() * x,
             rms: (before, after),
             pairs: pairs.len(),
