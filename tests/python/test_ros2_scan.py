@@ -80,9 +80,10 @@ def test_a_wrist_scan_bag_imports_and_builds_like_the_reference_scan(tmp_path):
     assert len(a) <= len(b), (a, b)  # no spurious objects
 
 
-def test_fixed_cameras_keep_their_sharpest_frame_each(tmp_path):
+def test_fixed_cameras_keep_their_sharp_frames_and_build_merges_them(tmp_path):
     """A scan from twelve fixed cameras (as a multi-camera rig records one): each publishes its
-    view three times, the robot stands still; each camera keeps one frame."""
+    view three times, the robot stands still; each camera keeps its three sharp frames, and
+    `build` merges each camera's frames into one view (issue [17] point 4)."""
     from mcap_ros2.writer import Writer
     from ros2msgs import _tf, identity_tf, register_all, rig_map, stamp, write_rgbd
 
@@ -128,17 +129,26 @@ def test_fixed_cameras_keep_their_sharpest_frame_each(tmp_path):
     )
     assert r.returncode == 0, r.stderr
     for i in range(len(poses)):
-        assert f"cam{i}: 3 frames, 1 kept, 0 blurred, 2 redundant" in r.stdout, r.stdout
+        assert (
+            f"cam{i}: 3 frames, 3 kept (a still camera: build merges them into one view), "
+            "0 blurred, 0 redundant" in r.stdout
+        ), r.stdout
     got = drema.read_episode(out)
     assert sorted(got.cameras) == sorted(f"cam{i}" for i in range(len(poses)))
     for i in range(len(poses)):
         assert np.allclose(
             np.asarray(got.cameras[f"cam{i}"].t_world_camera)[0], poses[i], atol=1e-9
         )
-    # One posture: the robot did not move.
+    # One posture: the robot did not move; one view per camera.
     r = drema_cli("build", str(out), "-o", str(tmp_path / "world"))
     assert r.returncode == 0, r.stderr
     assert "robot moving" not in r.stdout
+    for i in range(len(poses)):
+        assert f"camera cam{i}: 3 frames from 1 still pose merged into 1 view" in r.stdout, (
+            r.stdout
+        )
+    manifest = json.loads((tmp_path / "world" / "world.json").read_text())
+    assert manifest["build"]["views"] == len(poses)
     assert len(positions(tmp_path / "world")) >= 3
 
 

@@ -190,31 +190,7 @@ enum Tasks {
     /// Fidelity of imagination: record expert demos, scan and build their scenes, imagine every
     /// candidate, and replay the accepted ones in the reference scene with the objects at the
     /// transformed poses; reports the success rate per task.
-    Fidelity {
-        /// Task names (default: all).
-        #[arg(long)]
-        task: Vec<String>,
-        /// Demos per task (seeds seed, seed+1, …).
-        #[arg(long, default_value_t = 2)]
-        demos: usize,
-        /// First seed.
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        /// Seeded random candidates per demo instead of the paper's grid.
-        #[arg(long)]
-        random: Option<usize>,
-        /// Robust verification: accept a candidate only if it also succeeds under this many
-        /// seeded perturbations of friction, mass and initial pose (0 = off).
-        #[arg(long, default_value_t = 0)]
-        robust: usize,
-        /// Print the reports as JSON.
-        #[arg(long)]
-        json: bool,
-        /// Sensor model of the scans and demos: clean, realistic, or one perturbation
-        /// (depth, hand-eye, colour, segmenter, no-masks); see docs/quality.md.
-        #[arg(long, default_value = "clean")]
-        sensor: String,
-    },
+    Fidelity(tasks::FidelityRequest),
     /// Render each task's start and goal (front camera) as PNG files.
     Pictures {
         /// Output folder (created).
@@ -362,15 +338,7 @@ fn dispatch(command: Command) -> anyhow::Result<()> {
             } => tasks::check(episodes, seed, &placement, task, json, &robot),
             Tasks::Quality(request) => tasks::quality(request),
             Tasks::Images(request) => tasks::images(request),
-            Tasks::Fidelity {
-                task,
-                demos,
-                seed,
-                random,
-                robust,
-                json,
-                sensor,
-            } => tasks::fidelity(&task, demos, seed, random, robust, json, &sensor),
+            Tasks::Fidelity(request) => tasks::fidelity(request),
             Tasks::Pictures { out, width, height } => tasks::pictures(&out, width, height),
         },
         Command::Import(Import::Ros2 {

@@ -207,7 +207,7 @@ fn bad_scans_are_refused_with_the_reason() {
     let (_, scan, _) = slide_block();
     let mut few = scan.clone();
     for list in few.observations.values_mut() {
-        list.truncate(5);
+        list.truncate(2);
     }
     let err = build(
         &few,
@@ -217,10 +217,10 @@ fn bad_scans_are_refused_with_the_reason() {
     )
     .expect_err("too few views");
     assert!(
-        matches!(err, BuildError::TooFewViews { found: 5, .. }),
+        matches!(err, BuildError::TooFewViews { found: 2, .. }),
         "{err}"
     );
-    assert!(err.to_string().starts_with("few.mcap: 5 views"), "{err}");
+    assert!(err.to_string().starts_with("few.mcap: 2 views"), "{err}");
 
     let mut no_depth = scan.clone();
     no_depth.observations.values_mut().next().expect("camera")[3].depth = None;
@@ -863,4 +863,90 @@ fn a_wrist_scans_hand_eye_error_is_found_and_corrected() {
         );
     }
     assert_eq!(a.objects.len(), b.objects.len(), "no spurious objects");
+}
+
+#[test]
+fn three_fixed_cameras_build_the_scene_their_frames_merged_and_the_unseen_completed() {
+    // stack_blocks seen only by the policy rig's three fixed cameras (front, two shoulders),
+    // 12 frames each with RealSense-like depth noise and holes (issue [17] point 4).
+    let instance = TaskKind::StackBlocks.instance(0, 0, Placement::InDistribution);
+    let scan_with = |frames: usize| {
+        record_scan(
+            &instance,
+            &ScanOptions {
+                width: 240,
+                height: 180,
+                fixed_frames: Some(frames),
+                sensor: drema_tasks::sensor::SensorModel::named("depth").expect("a sensor"),
+                ..Default::default()
+            },
+        )
+        .expect("a fixed-camera scan")
+    };
+    let scan = scan_with(12);
+    assert_eq!(scan.observations.len(), 3);
+    let world = build(
+        &scan,
+        "fixed.mcap",
+        &BuildOptions::default(),
+        &mut no_progress(),
+    )
+    .expect("three fixed cameras build");
+    let m = &world.manifest.build;
+    assert_eq!(m.views, 3, "one view per still camera");
+    assert_eq!(m.still_cameras.len(), 3);
+    assert!(
+        m.still_cameras
+            .iter()
+            .all(|c| c.frames == 12 && c.views == 1)
+    );
+    assert!(
+        m.warnings.iter().any(|w| w.starts_with("only 3 views")),
+        "{:?}",
+        m.warnings
+    );
+    let (report, _) =
+        drema_tasks::quality::assess(&instance, &world, &BuildOptions::default().policy_cameras)
+            .expect("assess");
+    // Every block, nothing else.
+    assert_eq!(world.objects.len(), instance.objects.len());
+    for (o, r) in world.objects.iter().zip(&report.objects) {
+        assert!(
+            r.position_error < 0.003,
+            "{}: {} m off",
+            r.name,
+            r.position_error
+        );
+        // 125 cm³ blocks: the far sides no camera sees are completed by extrusion, not by the
+        // grid's padding (which made them 3 % too large before).
+        assert!(
+            (o.record.volume * 1e6 - 125.0).abs() < 15.0,
+            "{}: {} cm³",
+            r.name,
+            o.record.volume * 1e6
+        );
+        let f = o.record.observed_fraction.expect("a fused object has one");
+        assert!(f > 0.5 && f < 0.97, "{}: {f} observed", r.name);
+    }
+    // Merging is what makes it work: the same cameras' single frames place the blocks worse.
+    let single = build(
+        &scan_with(1),
+        "single.mcap",
+        &BuildOptions::default(),
+        &mut no_progress(),
+    )
+    .expect("single frames build");
+    assert!(single.manifest.build.still_cameras.is_empty());
+    let (one, _) =
+        drema_tasks::quality::assess(&instance, &single, &BuildOptions::default().policy_cameras)
+            .expect("assess");
+    let mean = |r: &drema_tasks::quality::QualityReport| {
+        r.objects.iter().map(|o| o.chamfer).sum::<f64>() / r.objects.len().max(1) as f64
+    };
+    eprintln!(
+        "Chamfer, 12 frames merged: {} m; one frame: {} m",
+        mean(&report),
+        mean(&one)
+    );
+    assert!(mean(&report) < mean(&one), "merging did not help");
 }

@@ -160,6 +160,47 @@ impl TsdfGrid {
         }
     }
 
+    /// Bounds what is unobserved: every voxel no view observed whose centre (world frame) is
+    /// not `inside` counts as free space instead of solid. A few views leave an object's far
+    /// side unobserved out to the grid's border; the caller says where the object can be (its
+    /// observed footprint extruded to the table, say). A later [`integrate`](Self::integrate)
+    /// overrides the mark.
+    pub fn bound_unobserved(&mut self, inside: impl Fn(&Point3<f64>) -> bool + Sync) {
+        let [nx, ny, _] = self.dims;
+        let this = &*self;
+        let outside: Vec<usize> = (0..self.weight.len())
+            .into_par_iter()
+            .filter(|&index| {
+                let (i, j, k) = (index % nx, (index / nx) % ny, index / (nx * ny));
+                this.weight[index] == 0.0 && !inside(&this.centre(i, j, k))
+            })
+            .collect();
+        for index in outside {
+            self.sdf[index] = 1.0;
+            self.weight[index] = f32::MIN_POSITIVE;
+        }
+    }
+
+    /// Whether a view observed the surface near `p` (world frame): one of the eight voxels
+    /// around it has a fused signed distance inside the truncation band (not a free-space mark,
+    /// not unobserved, not bounded by [`bound_unobserved`](Self::bound_unobserved)).
+    pub fn observed_near(&self, p: &Point3<f64>) -> bool {
+        let g: [f64; 3] = std::array::from_fn(|a| (p[a] - self.origin[a]) / self.voxel);
+        (0..8).any(|corner| {
+            let idx: Option<[usize; 3]> = (0..3)
+                .map(|a| {
+                    let c = g[a].floor() as i64 + ((corner >> a) & 1) as i64;
+                    (c >= 0 && (c as usize) < self.dims[a]).then_some(c as usize)
+                })
+                .collect::<Option<Vec<usize>>>()
+                .map(|v| [v[0], v[1], v[2]]);
+            idx.is_some_and(|[i, j, k]| {
+                let index = i + self.dims[0] * (j + self.dims[1] * k);
+                self.weight[index] >= 1.0 && self.sdf[index] < 0.99
+            })
+        })
+    }
+
     /// Fraction of voxels some view observed.
     pub fn observed_fraction(&self) -> f64 {
         self.weight.iter().filter(|&&w| w > 0.0).count() as f64 / self.weight.len().max(1) as f64

@@ -343,6 +343,7 @@ pub fn fidelity(
     candidates: drema_sim::imagine::CandidateSource,
     robust: drema_sim::imagine::Robustness,
     sensor: &crate::sensor::SensorModel,
+    fixed_frames: Option<usize>,
 ) -> Result<FidelityReport, drema_sim::imagine::GenerateError> {
     use crate::record::{RecordOptions, ScanOptions, record_demo, record_scan};
     use drema_sim::imagine::{GenerateOptions, generate, prepare_demo};
@@ -378,6 +379,7 @@ pub fn fidelity(
         report.demos += 1;
         let scan_options = ScanOptions {
             sensor: sensor.clone(),
+            fixed_frames,
             ..ScanOptions::default()
         };
         let scan = record_scan(&instance, &scan_options)?;

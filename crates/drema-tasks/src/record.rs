@@ -378,6 +378,10 @@ pub struct ScanOptions {
     /// What the sensor does to each frame (depth noise and holes, hand–eye error, colour,
     /// masks); [`SensorModel::clean`] by default.
     pub sensor: SensorModel,
+    /// A fixed-camera scan instead: the policy rig's fixed cameras (front, left and right
+    /// shoulder) at `width` × `height`, each recording this many frames from where it stands,
+    /// every frame with its own sensor noise (`views`, `robot_views` and `wrist` are not used).
+    pub fixed_frames: Option<usize>,
 }
 
 impl Default for ScanOptions {
@@ -393,6 +397,7 @@ impl Default for ScanOptions {
             robot_views: 24,
             wrist: false,
             sensor: SensorModel::clean(),
+            fixed_frames: None,
         }
     }
 }
@@ -412,6 +417,9 @@ pub fn record_scan(instance: &TaskInstance, options: &ScanOptions) -> Result<Epi
     let scene = instance.build_scene()?;
     let mut view = SceneView::of(instance)?;
     view.options.depth_noise = options.depth_noise;
+    if let Some(frames) = options.fixed_frames {
+        return record_fixed_scan(instance, &scene, &view, options, frames);
+    }
     if options.wrist {
         return record_wrist_scan(instance, &scene, &view, options);
     }
@@ -473,6 +481,72 @@ pub fn record_scan(instance: &TaskInstance, options: &ScanOptions) -> Result<Epi
         list.push(obs);
     }
     episode.observations.insert("scan".into(), list);
+    Ok(episode)
+}
+
+/// A fixed-camera scan: the policy rig's fixed cameras, `frames` frames each from where they
+/// stand (one rendering per camera, then each frame its own sensor noise, as a still camera
+/// records), the robot at rest (one step).
+fn record_fixed_scan(
+    instance: &TaskInstance,
+    scene: &Scene,
+    view: &SceneView,
+    options: &ScanOptions,
+    frames: usize,
+) -> Result<Episode, SimError> {
+    if frames == 0 {
+        return Err(SimError::InvalidObject {
+            object: "scan".into(),
+            problem: "a fixed-camera scan needs at least one frame per camera".into(),
+        });
+    }
+    let mut meta = metadata(instance);
+    meta.kind = EpisodeKind::Scan;
+    let mut episode = Episode::new(meta);
+    episode.robot_urdf = Some(instance.robot.urdf.clone());
+    episode.robot_description = Some(instance.robot.model.description.to_toml());
+    episode.steps.push(Step {
+        time_ns: 0,
+        joints: scene.joint_state(),
+        links: scene.link_poses().into_iter().collect(),
+        objects: scene.object_poses(),
+    });
+    let items = view.items(scene);
+    let rig = CameraRig::default();
+    let mut index = 0u64;
+    for (c, (name, pose, fov)) in rig.fixed.iter().enumerate() {
+        let camera = CameraFrame {
+            name: name.clone(),
+            t_world_camera: *pose,
+            intrinsics: PinholeIntrinsics::from_vertical_fov(*fov, options.width, options.height),
+            width: options.width,
+            height: options.height,
+        };
+        let mut o = view.options.clone();
+        o.seed = c as u64;
+        let still = render(&camera, &items, &o);
+        let mut list = Vec::with_capacity(frames);
+        for f in 0..frames {
+            // The renderer's own depth noise (`depth_noise`) is seeded per frame too.
+            let (rgb, depth, mask) = if o.depth_noise > 0.0 {
+                o.seed = index;
+                render(&camera, &items, &o)
+            } else {
+                still.clone()
+            };
+            let mut obs = CameraObservation {
+                time_ns: (f as u64 + 1) * 33_333_333 + c as u64 * 1_000_000,
+                camera: camera.clone(),
+                rgb: Some(rgb),
+                depth: Some(depth),
+                mask: Some(mask),
+            };
+            options.sensor.apply(&mut obs, index);
+            index += 1;
+            list.push(obs);
+        }
+        episode.observations.insert(name.clone(), list);
+    }
     Ok(episode)
 }
 

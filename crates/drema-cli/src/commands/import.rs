@@ -249,10 +249,15 @@ pub(crate) fn ros2_scan(
                 .collect::<Vec<_>>()
                 .join(", ");
             format!(
-                "{}: {} frames, {} kept, {} blurred, {} redundant{}",
+                "{}: {} frames, {} kept{}, {} blurred, {} redundant{}",
                 f.camera,
                 f.frames,
                 f.kept,
+                if f.still {
+                    " (a still camera: build merges them into one view)"
+                } else {
+                    ""
+                },
                 f.blurred,
                 f.redundant,
                 if unmatched > 0 {

@@ -180,7 +180,7 @@ pub(crate) fn world_summary(dir: &Path, world: &WorldModel) -> String {
         let t = o.pose.translation.vector;
         let _ = writeln!(
             s,
-            "  {:>2} {:<16} at ({:.3}, {:.3}, {:.3}) m  {:7.1} cm³  {:6.3} kg  {:>6} Gaussians  {:>5} triangles  {} collider parts{}",
+            "  {:>2} {:<16} at ({:.3}, {:.3}, {:.3}) m  {:7.1} cm³  {:6.3} kg  {:>6} Gaussians  {:>5} triangles  {} collider parts{}{}",
             o.record.label,
             o.record.name,
             t.x,
@@ -195,7 +195,10 @@ pub(crate) fn world_summary(dir: &Path, world: &WorldModel) -> String {
                 (_, false) => ", flat marker (fixed, no contacts)",
                 (true, true) => ", fixed",
                 _ => "",
-            }
+            },
+            o.record
+                .observed_fraction
+                .map_or(String::new(), |f| format!(", {:.0} % observed", f * 100.0))
         );
     }
     let _ = writeln!(s, "background {} Gaussians", world.background.len());
@@ -232,6 +235,18 @@ pub(crate) fn world_summary(dir: &Path, world: &WorldModel) -> String {
             "coverage   {:<16} {:5.1} %",
             c.camera,
             c.fraction * 100.0
+        );
+    }
+    for c in &m.build.still_cameras {
+        let _ = writeln!(
+            s,
+            "still      camera {}: {} frames from {} still pose{} merged into {} view{} (median depth)",
+            c.camera,
+            c.frames,
+            c.views,
+            if c.views == 1 { "" } else { "s" },
+            c.views,
+            if c.views == 1 { "" } else { "s" }
         );
     }
     if let Some(h) = &m.build.hand_eye {

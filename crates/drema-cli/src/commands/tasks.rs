@@ -134,12 +134,49 @@ pub(crate) struct ScanRequest {
     /// table (two rings), its joint state recorded at every frame.
     #[arg(long)]
     pub(crate) wrist: bool,
+    /// A fixed-camera scan instead: the policy rig's three fixed cameras (front, left and
+    /// right shoulder), this many frames each from where they stand, every frame with its own
+    /// sensor noise (as a lab rig with still cameras records).
+    #[arg(long, value_name = "FRAMES", conflicts_with = "wrist")]
+    pub(crate) fixed: Option<usize>,
     /// Sensor model: clean, realistic, or one perturbation (depth, hand-eye, colour,
     /// segmenter, no-masks); see docs/quality.md.
     #[arg(long, default_value = "clean")]
     pub(crate) sensor: String,
     #[command(flatten)]
     pub(crate) robot: RobotArgs,
+}
+
+/// The arguments of `tasks fidelity` (see its `--help`).
+#[derive(clap::Args)]
+pub(crate) struct FidelityRequest {
+    /// Task names (default: all).
+    #[arg(long)]
+    pub(crate) task: Vec<String>,
+    /// Demos per task (seeds seed, seed+1, …).
+    #[arg(long, default_value_t = 2)]
+    pub(crate) demos: usize,
+    /// First seed.
+    #[arg(long, default_value_t = 0)]
+    pub(crate) seed: u64,
+    /// Seeded random candidates per demo instead of the paper's grid.
+    #[arg(long)]
+    pub(crate) random: Option<usize>,
+    /// Robust verification: accept a candidate only if it also succeeds under this many
+    /// seeded perturbations of friction, mass and initial pose (0 = off).
+    #[arg(long, default_value_t = 0)]
+    pub(crate) robust: usize,
+    /// Print the reports as JSON.
+    #[arg(long)]
+    pub(crate) json: bool,
+    /// Sensor model of the scans and demos: clean, realistic, or one perturbation
+    /// (depth, hand-eye, colour, segmenter, no-masks); see docs/quality.md.
+    #[arg(long, default_value = "clean")]
+    pub(crate) sensor: String,
+    /// Scan each scene with the policy rig's three fixed cameras instead of the orbit, this
+    /// many frames each (see `tasks scan --fixed`).
+    #[arg(long, value_name = "FRAMES")]
+    pub(crate) fixed: Option<usize>,
 }
 
 /// The arguments of `tasks quality` (see its `--help`).
@@ -177,6 +214,11 @@ pub(crate) struct QualityRequest {
     /// A wrist-camera scan (the arm moves the hand camera) instead of the orbiting camera.
     #[arg(long)]
     pub(crate) wrist: bool,
+    /// A fixed-camera scan instead: the policy rig's three fixed cameras (front, left and
+    /// right shoulder), this many frames each from where they stand, every frame with its own
+    /// sensor noise (as a lab rig with still cameras records).
+    #[arg(long, value_name = "FRAMES", conflicts_with = "wrist")]
+    pub(crate) fixed: Option<usize>,
     #[command(flatten)]
     pub(crate) robot: RobotArgs,
 }
@@ -349,6 +391,7 @@ pub(crate) fn scan(request: ScanRequest) -> anyhow::Result<()> {
         height,
         depth_noise,
         wrist,
+        fixed,
         sensor,
         robot,
     } = request;
@@ -363,6 +406,7 @@ pub(crate) fn scan(request: ScanRequest) -> anyhow::Result<()> {
         height,
         depth_noise,
         wrist,
+        fixed_frames: fixed,
         sensor: SensorModel::named(&sensor).map_err(anyhow::Error::msg)?,
         ..Default::default()
     };
@@ -371,7 +415,13 @@ pub(crate) fn scan(request: ScanRequest) -> anyhow::Result<()> {
     println!(
         "wrote a {}-view {width}×{height} {}scan of {} to {}",
         scan.observations.values().map(Vec::len).sum::<usize>(),
-        if wrist { "wrist-camera " } else { "" },
+        if fixed.is_some() {
+            "fixed-camera "
+        } else if wrist {
+            "wrist-camera "
+        } else {
+            ""
+        },
         task.name(),
         out.display()
     );
@@ -431,6 +481,7 @@ pub(crate) fn quality(request: QualityRequest) -> anyhow::Result<()> {
         json,
         sensor,
         wrist,
+        fixed,
         robot,
     } = request;
     let package_paths = robot.packages.package_paths.clone();
@@ -450,6 +501,7 @@ pub(crate) fn quality(request: QualityRequest) -> anyhow::Result<()> {
                 height,
                 depth_noise,
                 wrist,
+                fixed_frames: fixed,
                 sensor: sensor.clone(),
                 ..Default::default()
             },
@@ -477,9 +529,15 @@ pub(crate) fn quality(request: QualityRequest) -> anyhow::Result<()> {
             }
         }
         if !json {
+            let scanned = match fixed {
+                Some(f) => format!("3 fixed cameras × {f} frames"),
+                None if wrist => format!("{views} wrist views"),
+                None => format!("{views} views"),
+            };
             println!(
-                "{} (seed {seed}, {views} views {width}×{height}, build {:.1} s)",
+                "{} (seed {seed}, {scanned} {width}×{height}, {} views built, build {:.1} s)",
                 t.name(),
+                world.manifest.build.views,
                 world.manifest.build.seconds
             );
             for o in &report.objects {
@@ -522,17 +580,19 @@ pub(crate) fn quality(request: QualityRequest) -> anyhow::Result<()> {
 }
 
 /// `tasks fidelity`: imagined episodes replayed in the reference scenes, per task.
-pub(crate) fn fidelity(
-    task: &[String],
-    demos: usize,
-    seed: u64,
-    random: Option<usize>,
-    robust: usize,
-    json: bool,
-    sensor: &str,
-) -> anyhow::Result<()> {
-    let list = tasks_named(task)?;
-    let sensor = SensorModel::named(sensor).map_err(anyhow::Error::msg)?;
+pub(crate) fn fidelity(request: FidelityRequest) -> anyhow::Result<()> {
+    let FidelityRequest {
+        task,
+        demos,
+        seed,
+        random,
+        robust,
+        json,
+        sensor,
+        fixed,
+    } = request;
+    let list = tasks_named(&task)?;
+    let sensor = SensorModel::named(&sensor).map_err(anyhow::Error::msg)?;
     let robust = drema_sim::imagine::Robustness {
         trials: robust,
         ..Default::default()
@@ -543,7 +603,8 @@ pub(crate) fn fidelity(
             count,
         });
         let start = Instant::now();
-        let r = drema_tasks::quality::fidelity(t, demos, seed, source, robust.clone(), &sensor)?;
+        let r =
+            drema_tasks::quality::fidelity(t, demos, seed, source, robust.clone(), &sensor, fixed)?;
         if !json {
             println!(
                 "{:<14} {} demos, {} candidates, {} accepted, {} succeed in reality: {:5.1} %  ({:.0} s)",

@@ -1,10 +1,13 @@
-//! Step 2b: the hand–eye refinement of a wrist scan (issue \[17\] point 2). A camera carried
-//! by a link has one fixed transform `X = T_link_camera`; a published calibration off by a
-//! few millimetres and tenths of a degree places every view slightly wrong, and the views then
-//! disagree about the scene (objects shift, pieces of table and arm become objects). Before
-//! fusion, `X` is refined as the shared unknown of every view: the depth of each view,
-//! carried into its next three views' cameras at `T_world_link(view) · X`, must match their
-//! depth. Gauss–Newton with Huber weights on the depth residuals (numeric Jacobian in the six
+//! Step 2b: the hand–eye refinement of a moving camera's scan (issue \[17\] point 2). A
+//! camera carried by a link has one fixed transform `X = T_link_camera`; a published
+//! calibration off by a few millimetres and tenths of a degree places every view slightly
+//! wrong, and the views then disagree about the scene (objects shift, pieces of table and arm
+//! become objects). Before fusion, `X` is refined as the shared unknown of every view: the
+//! depth of each view, carried into its next three views' cameras at `T_world_link(view) · X`,
+//! must match their depth. A moving camera that rides on no robot link (a tracked camera, an
+//! orbit rig) has a mount calibration instead: its recorded poses are the "link" and `X` is a
+//! correction in the camera frame that starts at the identity, the same unknown for every
+//! view. Gauss–Newton with Huber weights on the depth residuals (numeric Jacobian in the six
 //! parameters of a correction `X ← X · exp(δ)`), robot pixels left out (the arm moves).
 
 use drema_core::camera::CameraFrame;
@@ -30,7 +33,7 @@ type Residuals = Vec<Option<f64>>;
 /// What the refinement found.
 #[derive(Debug, Clone, PartialEq)]
 pub(super) struct HandEye {
-    /// The link the camera rides on.
+    /// The link the camera rides on, or `camera <name> mount` for a moving camera on no link.
     pub link: String,
     /// The correction `X_published⁻¹ · X_refined` (camera frame).
     pub correction: Pose,
@@ -40,9 +43,22 @@ pub(super) struct HandEye {
     pub pairs: usize,
 }
 
-/// Whether every view's camera rides on link `wrist` at one fixed transform (within 1 mm and
-/// 0.1°) while the camera moves: the link's pose in every view and that transform, or `None`.
-fn carrier(views: &[View], postures: &RobotPostures, wrist: &str) -> Option<(Vec<Pose>, Pose)> {
+/// What carries a moving camera: the carrier's pose in every view, the camera's transform on
+/// it, and its name (the link, or `camera <name> mount`). `None` when the views come from more
+/// than one camera or the camera stands still (nothing to refine against).
+///
+/// A camera that rides on link `wrist` at one fixed transform (within 1 mm and 0.1°) is carried
+/// by that link; any other moving camera by its mount (its own recorded poses, transform the
+/// identity).
+fn carrier(
+    views: &[View],
+    postures: Option<&RobotPostures>,
+    wrist: Option<&str>,
+) -> Option<(Vec<Pose>, Pose, String)> {
+    let name = &views.first()?.camera.name;
+    if views.iter().any(|v| &v.camera.name != name) {
+        return None;
+    }
     let first = views[0].camera.t_world_camera.translation.vector;
     let moved = views
         .iter()
@@ -50,19 +66,31 @@ fn carrier(views: &[View], postures: &RobotPostures, wrist: &str) -> Option<(Vec
     if !moved {
         return None;
     }
-    let hand: Vec<Pose> = (0..views.len())
-        .map(|i| {
-            let links = &postures.at(i).links;
-            links.iter().find(|(n, _)| n == wrist).map(|(_, p)| *p)
+    let on_link = |postures: &RobotPostures, wrist: &str| -> Option<(Vec<Pose>, Pose, String)> {
+        let hand: Vec<Pose> = (0..views.len())
+            .map(|i| {
+                let links = &postures.at(i).links;
+                links.iter().find(|(n, _)| n == wrist).map(|(_, p)| *p)
+            })
+            .collect::<Option<_>>()?;
+        let x0 = hand[0].inverse() * views[0].camera.t_world_camera;
+        let fixed = hand.iter().zip(views).all(|(h, v)| {
+            let x = h.inverse() * v.camera.t_world_camera;
+            (x.translation.vector - x0.translation.vector).norm() < 1e-3
+                && x.rotation.angle_to(&x0.rotation) < 0.1f64.to_radians()
+        });
+        fixed.then(|| (hand, x0, wrist.to_string()))
+    };
+    postures
+        .zip(wrist)
+        .and_then(|(p, w)| on_link(p, w))
+        .or_else(|| {
+            Some((
+                views.iter().map(|v| v.camera.t_world_camera).collect(),
+                Pose::identity(),
+                format!("camera {name} mount"),
+            ))
         })
-        .collect::<Option<_>>()?;
-    let x0 = hand[0].inverse() * views[0].camera.t_world_camera;
-    let fixed = hand.iter().zip(views).all(|(h, v)| {
-        let x = h.inverse() * v.camera.t_world_camera;
-        (x.translation.vector - x0.translation.vector).norm() < 1e-3
-            && x.rotation.angle_to(&x0.rotation) < 0.1f64.to_radians()
-    });
-    fixed.then_some((hand, x0))
 }
 
 /// `p` moved by the six parameters `d` (rotation vector, then translation; right-multiplied).
@@ -74,34 +102,36 @@ fn perturbed(x: &Pose, d: &Vector6<f64>) -> Pose {
     x * delta
 }
 
-/// Refines the hand–eye transform of a wrist scan (see the module docs). Returns the views'
-/// refined cameras and what was found, or `None` when the scan's camera rides on no link of
-/// `wrist` at a fixed transform, or nothing overlaps.
+/// Refines the hand–eye (or mount) transform of a moving camera's scan (see the module docs):
+/// `postures` and `wrist` are the robot's, where the scan has one (its pixels are left out).
+/// Returns the views' refined cameras and what was found, or `None` when the views come from
+/// several cameras or a still one, or nothing overlaps.
 pub(super) fn refine_hand_eye(
     views: &[View],
-    postures: &RobotPostures,
-    wrist: &str,
+    postures: Option<&RobotPostures>,
+    wrist: Option<&str>,
     robot_margin: f64,
 ) -> Option<(Vec<CameraFrame>, HandEye)> {
-    let (hand, x0) = carrier(views, postures, wrist)?;
+    let (hand, x0, link) = carrier(views, postures, wrist)?;
     // Camera-frame samples of every view, the robot's pixels left out.
     let samples: Vec<Vec<Point3<f64>>> = views
         .par_iter()
         .enumerate()
         .map(|(i, v)| {
-            let (w, h) = (v.depth.width(), v.depth.height());
+            let depth = v.depth;
+            let (w, h) = (depth.width(), depth.height());
             let step = (((w * h) as f64 / SAMPLES as f64).sqrt().floor() as u32).max(1);
-            let geometry = postures.at(i);
+            let geometry = postures.map(|p| p.at(i));
             let mut out = Vec::new();
             for y in (0..h).step_by(step as usize) {
                 for x in (0..w).step_by(step as usize) {
-                    let Some(d) = v.depth.depth(x, y) else {
+                    let Some(d) = depth.depth(x, y) else {
                         continue;
                     };
                     let world = v
                         .camera
                         .unproject_world(&Point2::new(x as f64, y as f64), d as f64);
-                    if geometry.nearest(&world, robot_margin).is_some() {
+                    if geometry.is_some_and(|g| g.nearest(&world, robot_margin).is_some()) {
                         continue;
                     }
                     out.push(v.camera.t_world_camera.inverse() * world);
@@ -119,13 +149,13 @@ pub(super) fn refine_hand_eye(
             .par_iter()
             .map(|&(i, j)| {
                 let t_ji = (hand[j] * x).inverse() * (hand[i] * x);
-                let b = &views[j];
+                let (b, depth) = (&views[j], views[j].depth);
                 samples[i]
                     .iter()
                     .map(|p| {
                         let q = t_ji * p;
                         let px = b.camera.intrinsics.project(&q)?;
-                        let z = b.depth.sample(px.x, px.y, 0.02)?;
+                        let z = depth.sample(px.x, px.y, 0.02)?;
                         Some(q.z - z)
                     })
                     .collect()
@@ -255,7 +285,7 @@ pub(super) fn refine_hand_eye(
     Some((
         cameras,
         HandEye {
-            link: wrist.to_string(),
+            link,
             correction: x0.inverse() * x,
             rms: (before, after),
             pairs: pairs.len(),

@@ -3,11 +3,13 @@
 //!
 //! 1. **Views**: every camera observation with RGB and depth; too few views, a view without
 //!    depth, or camera poses that do not agree with their neighbours (depth reprojected into the
-//!    next view) refuse the scan with a [`BuildError`] naming the file and the view.
+//!    next view) refuse the scan with a [`BuildError`] naming the file and the view. A still
+//!    camera's frames from one pose are merged into one view first (`still`: median depth,
+//!    mean colour, most frequent label), so a rig of three or four fixed cameras builds.
 //! 2. **Robot**: the URDF (the scan's attachment, else the bundled Panda) posed at the scan's
 //!    joint state; back-projected points within `robot_margin` of its link geometry are the
-//!    robot's, not the scene's. A wrist scan's hand–eye transform is refined against the
-//!    views' depth first (`handeye`, [`BuildOptions::refine_hand_eye`]).
+//!    robot's, not the scene's. A moving camera's hand–eye (or mount) transform is refined
+//!    against the views' depth first (`handeye`, [`BuildOptions::refine_hand_eye`]).
 //! 3. **Table**: RANSAC plane (seeded) on the remaining points, refined by least squares; the
 //!    convex hull of its inliers is the slab's outline.
 //! 4. **Objects**: from the scan's instance masks (any segmenter: per-view labels are matched
@@ -30,7 +32,7 @@
 //!    — with every 8th view held out and measured before and after.
 //! 7. **Coverage** of each policy camera by the finished model.
 //!
-//! One file per step — `views`, `robot`, `handeye`, `table`, `segment`, `objects`, `gaussians`,
+//! One file per step — `still`, `views`, `robot`, `handeye`, `table`, `segment`, `objects`, `gaussians`,
 //! `optimize`, `coverage` — with `options` (settings, events, errors) beneath them and `pipeline` (the
 //! [`build`] that runs them in order) above.
 
@@ -46,6 +48,7 @@ mod options;
 mod pipeline;
 mod robot;
 mod segment;
+mod still;
 mod table;
 mod views;
 

@@ -29,7 +29,12 @@ pub(super) fn file_stem(name: &str) -> String {
         .collect()
 }
 
-/// TSDF fusion of one object's masked depth, cut at the table plane.
+/// An object with less of its surface observed than this is warned about.
+const UNOBSERVED_WARNING: f64 = 0.6;
+
+/// TSDF fusion of one object's masked depth, cut at the table plane, what no view observed
+/// completed by extrusion of its footprint to the table; and the fraction of its surface
+/// some view observed.
 pub(super) fn fuse_mesh(
     views: &[View],
     labels: &Labels,
@@ -37,7 +42,7 @@ pub(super) fn fuse_mesh(
     pts: &[Point3<f64>],
     table: &Table,
     options: &BuildOptions,
-) -> Result<Mesh, BuildError> {
+) -> Result<(Mesh, f64), BuildError> {
     let pct = |axis: usize, q: f64| {
         let mut v: Vec<f64> = pts.iter().map(|p| p[axis]).collect();
         v.sort_by(f64::total_cmp);
@@ -112,8 +117,35 @@ pub(super) fn fuse_mesh(
             }
         });
     }
+    // What no view observed is solid only over the object's observed footprint, up to its
+    // observed top: completion by extrusion to the table. With a scan from all around this
+    // changes nothing (the far side is observed); with three fixed cameras the far side would
+    // otherwise reach out to the grid's padded border.
+    let (e1, e2) = plane_basis(&table.normal);
+    let flat = |p: &Point3<f64>| (p.coords.dot(&e1), p.coords.dot(&e2));
+    let mut footprint: Vec<(f64, f64)> = pts.iter().map(flat).collect();
+    let footprint = convex_hull_2d(&mut footprint);
+    let mut heights: Vec<f64> = pts.iter().map(|p| table.height(p)).collect();
+    heights.sort_by(f64::total_cmp);
+    let top = heights[((heights.len() - 1) as f64 * 0.995) as usize];
+    let margin = voxel;
+    grid.bound_unobserved(|p| {
+        table.height(p) <= top + margin && inside_convex(&footprint, flat(p), margin)
+    });
     let n = table.normal;
-    Ok(grid.mesh(Some([n.x, n.y, n.z, table.d])))
+    let mesh = grid.mesh(Some([n.x, n.y, n.z, table.d]));
+    // The observed fraction of its surface: area-uniform samples near a fused observation.
+    let samples = mesh.sample_surface(2000, 7);
+    let observed = if samples.is_empty() {
+        0.0
+    } else {
+        samples
+            .iter()
+            .filter(|p| grid.observed_near(&Point3::from(**p)))
+            .count() as f64
+            / samples.len() as f64
+    };
+    Ok((mesh, observed))
 }
 
 /// A flat marker's own points among those its masks gave: the points within `band` of its
@@ -332,12 +364,12 @@ pub(super) fn reconstruct_objects(
         let p75 = heights[(heights.len() * 3 / 4).min(heights.len() - 1)];
         let median = heights[heights.len() / 2];
         let flat = p75 < options.flat_height;
-        let (mesh, collider) = if flat {
+        let (mesh, collider, observed) = if flat {
             let top = marker_points(&pts, inputs.table, median, options.flat_height);
             let prism = flat_prism(&top, inputs.table, median.max(0.001));
-            (prism.clone(), vec![prism])
+            (prism.clone(), vec![prism], None)
         } else {
-            let mesh = fuse_mesh(
+            let (mesh, observed) = fuse_mesh(
                 inputs.views,
                 inputs.labels,
                 label,
@@ -350,7 +382,15 @@ pub(super) fn reconstruct_objects(
                 continue;
             }
             let parts = convex_parts(&mesh, options.max_convex_parts, warnings, name);
-            (mesh, parts)
+            if observed < UNOBSERVED_WARNING {
+                warnings.push(format!(
+                    "object {name}: {:.0} % of its surface was observed; the rest is completed \
+                     by extrusion of its footprint to the table (scan it from more sides to \
+                     see its true shape)",
+                    observed * 100.0
+                ));
+            }
+            (mesh, parts, Some(observed))
         };
         // Collider parts (VHACD voxelises) may reach a little below the table top; an object
         // that starts interpenetrating the table is pushed out and slides. Raise it clear.
@@ -401,6 +441,7 @@ pub(super) fn reconstruct_objects(
                 fixed: flat || options.fixed_objects.contains(name),
                 collidable: !flat,
                 build_seconds: 0.0,
+                observed_fraction: observed,
             },
             pose,
             gaussians,

@@ -101,9 +101,9 @@ pub struct BuildOptions {
     /// The photometric optimisation of every Gaussian against the scan's views (step 6d), or
     /// none (the surfel initialisation as it is).
     pub optimize: Option<OptimizeOptions>,
-    /// Refine a wrist scan's hand–eye transform against the views' depth before fusion (step
-    /// 2b); applied when it moves the camera by more than 0.3 mm or 0.03° and lowers the
-    /// views' depth disagreement.
+    /// Refine a moving camera's hand–eye transform (or, off the robot, its mount's calibration)
+    /// against the views' depth before fusion (step 2b); applied when it moves the camera by
+    /// more than 0.3 mm or 0.03° and lowers the views' RMS depth disagreement by over 3 %.
     pub refine_hand_eye: bool,
 }
 
@@ -111,7 +111,7 @@ impl Default for BuildOptions {
     fn default() -> Self {
         let policy_cameras = crate::rig::CameraRig::default().fixed_frames();
         Self {
-            min_views: 8,
+            min_views: 3,
             min_object_views: 3,
             min_pose_agreement: 0.5,
             stride: 2,

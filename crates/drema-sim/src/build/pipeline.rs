@@ -22,8 +22,16 @@ use super::optimize::*;
 use super::options::*;
 use super::robot::*;
 use super::segment::*;
+use super::still::*;
 use super::table::*;
 use super::views::*;
+
+/// A hand–eye correction is applied only when it lowers the views' RMS depth disagreement
+/// below this fraction of what it was.
+const MIN_HAND_EYE_GAIN: f64 = 0.97;
+
+/// Fewer views than this is a few-view scan (three or four fixed cameras), warned about.
+const FEW_VIEWS: usize = 8;
 
 /// Builds the world model of `scan` (`source` names it in errors and the manifest),
 /// reporting progress to `progress`.
@@ -45,9 +53,55 @@ pub fn build(
         })
     };
 
+    // 1a. A still camera's frames from one pose become one view.
+    let (scan, merged) = merge_still_frames(scan);
+    let scan = scan.as_ref();
+    for m in &merged {
+        if m.views < m.frames {
+            say(
+                BuildStage::Views,
+                0,
+                1,
+                format!(
+                    "camera {}: {} frames from {} still pose{} merged into {} view{} (median depth)",
+                    m.camera,
+                    m.frames,
+                    m.views,
+                    if m.views == 1 { "" } else { "s" },
+                    m.views,
+                    if m.views == 1 { "" } else { "s" }
+                ),
+            );
+        }
+    }
+    // Merged views are each a consensus of several frames: a one-frame error (a flying pixel,
+    // a segmenter's blob) is already voted out, and with three or four cameras a surface that
+    // one camera sees is all there is of it. Few views are cheap to use at every pixel.
+    let few = BuildOptions {
+        // Every pixel: three views at the orbit's stride leave a flat marker too few points
+        // to outline it.
+        stride: 1,
+        background_views: 1,
+        min_object_views: options.min_object_views.min(2),
+        ..options.clone()
+    };
+    let options = if merged.iter().any(|m| m.views < m.frames) {
+        &few
+    } else {
+        options
+    };
+
     // 1. Views.
     let views = collect_views(scan, &file, options)?;
     say(BuildStage::Views, 0, 1, format!("{} views", views.len()));
+    if views.len() < FEW_VIEWS {
+        warnings.push(format!(
+            "only {} views: what no camera saw (the far sides of objects, the table behind \
+             them) is completed — objects closed by extrusion to the table (observed fraction \
+             per object in world.json), the table by nearest-colour fill",
+            views.len()
+        ));
+    }
     check_poses(&views, options, &file)?;
     say(BuildStage::Views, 1, 1, "camera poses agree".into());
 
@@ -87,12 +141,17 @@ pub fn build(
     let postures = robot.as_ref().map(|r| &r.4);
 
     // 2b. A wrist scan's hand–eye transform, refined against the views' depth.
-    let refined = match (&robot, options.refine_hand_eye) {
-        (Some((_, model, _, _, postures)), true) => {
-            refine_hand_eye(&views, postures, model.wrist_link(), options.robot_margin)
-        }
-        _ => None,
-    };
+    let refined = options
+        .refine_hand_eye
+        .then(|| {
+            refine_hand_eye(
+                &views,
+                postures,
+                robot.as_ref().map(|r| r.1.wrist_link()),
+                options.robot_margin,
+            )
+        })
+        .flatten();
     let mut hand_eye_record = None;
     let views: Vec<View> = match &refined {
         Some((cameras, found)) => {
@@ -100,8 +159,11 @@ pub fn build(
             let (r, p, y) = found.correction.rotation.euler_angles();
             let distance = t.norm();
             let angle = found.correction.rotation.angle();
-            let applied =
-                (distance > 3e-4 || angle > 0.03f64.to_radians()) && found.rms.1 < found.rms.0;
+            // Applied when it is a correction at all and the views agree better by more than
+            // the noise's wobble: under RealSense-like noise (5.4 mm RMS between views) a
+            // 0.4 % gain came with a rotation 0.17° off the truth.
+            let applied = (distance > 3e-4 || angle > 0.03f64.to_radians())
+                && found.rms.1 < MIN_HAND_EYE_GAIN * found.rms.0;
             say(
                 BuildStage::Views,
                 1,
@@ -384,6 +446,15 @@ pub fn build(
             warnings: Vec::new(),
             optimize: optimized,
             hand_eye: hand_eye_record,
+            still_cameras: merged
+                .iter()
+                .filter(|m| m.views < m.frames)
+                .map(|m| crate::world::StillCameraRecord {
+                    camera: m.camera.clone(),
+                    frames: m.frames,
+                    views: m.views,
+                })
+                .collect(),
         },
     };
     let mut world = WorldModel {

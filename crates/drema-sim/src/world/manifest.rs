@@ -103,6 +103,11 @@ pub struct ObjectRecord {
     pub collidable: bool,
     /// Seconds its reconstruction took.
     pub build_seconds: f64,
+    /// Fraction of its mesh's surface some scan view observed (0–1); the rest was completed
+    /// by extrusion of its observed footprint to the table. Absent for flat markers (a prism
+    /// under their seen top) and for worlds built before it was recorded.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub observed_fraction: Option<f64>,
 }
 
 /// The robot.
@@ -242,13 +247,29 @@ pub struct BuildRecord {
     /// The hand–eye refinement of a wrist scan, when the scan's camera rides on the robot.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub hand_eye: Option<HandEyeRecord>,
+    /// Still cameras whose frames from one pose were merged into one view each (step 1a).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub still_cameras: Vec<StillCameraRecord>,
 }
 
-/// What the hand–eye refinement of a wrist scan found (`build`, step 2b).
+/// A still camera of the scan: its frames and the views they were merged into (`build`,
+/// step 1a: per pixel the median depth, the mean colour, the most frequent label).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StillCameraRecord {
+    /// The camera.
+    pub camera: String,
+    /// Frames it recorded.
+    pub frames: usize,
+    /// Views they became (one per still pose).
+    pub views: usize,
+}
+
+/// What the hand–eye (or mount) refinement of a moving camera's scan found (`build`, step 2b).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct HandEyeRecord {
-    /// The link the camera rides on.
+    /// The link the camera rides on, or `camera <name> mount` for a moving camera on no link.
     pub link: String,
     /// The correction `X_published⁻¹ · X_refined` in the camera frame: translation, metres.
     pub translation: [f64; 3],

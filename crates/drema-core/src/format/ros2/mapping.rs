@@ -79,6 +79,8 @@ fn identity_xyzw() -> [f64; 4] {
 /// energy (mean squared intensity gradient) is below `blur_ratio` × the median of its camera's
 /// frames; of the sharp frames, sharpest first, a frame is kept when it differs from every kept
 /// frame by at least `min_baseline_m` of camera travel or `min_angle_deg` of viewing direction.
+/// A camera that stands still (all its sharp frames within that of its first) keeps its
+/// `still_frames` sharpest frames instead, which `build` merges into one less noisy view.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ScanRule {
@@ -91,6 +93,9 @@ pub struct ScanRule {
     /// A frame sharper than this fraction of its camera's median gradient energy is sharp.
     #[serde(default = "default_blur_ratio")]
     pub blur_ratio: f64,
+    /// Sharp frames a still camera keeps (30).
+    #[serde(default = "default_still_frames")]
+    pub still_frames: usize,
 }
 
 impl Default for ScanRule {
@@ -99,6 +104,7 @@ impl Default for ScanRule {
             min_baseline_m: default_min_baseline(),
             min_angle_deg: default_min_angle(),
             blur_ratio: default_blur_ratio(),
+            still_frames: default_still_frames(),
         }
     }
 }
@@ -109,6 +115,10 @@ fn default_min_baseline() -> f64 {
 
 fn default_min_angle() -> f64 {
     5.0
+}
+
+fn default_still_frames() -> usize {
+    30
 }
 
 fn default_blur_ratio() -> f64 {

@@ -35,6 +35,9 @@ pub struct ScanFrames {
     pub redundant: usize,
     /// Frames kept.
     pub kept: usize,
+    /// Whether the camera stood still (every sharp frame within the coverage rule's baseline
+    /// and angle of its first): its sharpest `still_frames` are kept, for `build` to merge.
+    pub still: bool,
 }
 
 /// One candidate frame.
@@ -203,17 +206,40 @@ pub fn import_ros2_scan(
         candidates.extend(mine);
         summaries.push(summary);
     }
+    // A still camera (every sharp frame within the coverage rule's baseline and angle of its
+    // first) keeps up to `still_frames` of its sharpest frames: `build` merges them into one
+    // view of less noise (median depth).
+    let min_angle = rule.min_angle_deg.to_radians();
+    let axis = |p: &Pose| p.rotation * nalgebra::Vector3::z();
+    let close = |a: &Pose, b: &Pose| {
+        (a.translation.vector - b.translation.vector).norm() < rule.min_baseline_m
+            && axis(a).angle(&axis(b)) < min_angle
+    };
+    let still: Vec<bool> = (0..mapping.cameras.len())
+        .map(|ci| {
+            let mut mine = candidates.iter().filter(|c| c.camera == ci);
+            let first = mine.next().map(|c| c.pose);
+            first.is_some_and(|f| mine.all(|c| close(&c.pose, &f)))
+        })
+        .collect();
     // Coverage: sharpest first, a frame is kept when it differs from every kept one.
     candidates.sort_by(|a, b| b.sharpness.total_cmp(&a.sharpness));
-    let min_angle = rule.min_angle_deg.to_radians();
     let mut kept: Vec<Candidate> = Vec::new();
+    let mut still_kept = vec![0usize; mapping.cameras.len()];
     for c in candidates {
-        let axis = c.pose.rotation * nalgebra::Vector3::z();
-        let distinct = kept.iter().all(|k| {
-            let baseline = (c.pose.translation.vector - k.pose.translation.vector).norm();
-            let angle = axis.angle(&(k.pose.rotation * nalgebra::Vector3::z()));
-            baseline >= rule.min_baseline_m || angle >= min_angle
-        });
+        if still[c.camera] {
+            if still_kept[c.camera] < rule.still_frames.max(1) {
+                still_kept[c.camera] += 1;
+                kept.push(c);
+            } else {
+                summaries[c.camera].redundant += 1;
+            }
+            continue;
+        }
+        let distinct = kept
+            .iter()
+            .filter(|k| !still[k.camera])
+            .all(|k| !close(&c.pose, &k.pose));
         if distinct {
             kept.push(c);
         } else {
@@ -270,6 +296,9 @@ pub fn import_ros2_scan(
                 objects: ObjectStates::new(),
             });
         }
+    }
+    for (summary, still) in summaries.iter_mut().zip(&still) {
+        summary.still = *still;
     }
     report.scan_frames = summaries;
     Ok((episode, report))
