@@ -950,3 +950,47 @@ fn three_fixed_cameras_build_the_scene_their_frames_merged_and_the_unseen_comple
     );
     assert!(mean(&report) < mean(&one), "merging did not help");
 }
+
+#[test]
+fn an_object_the_views_see_through_is_a_phantom() {
+    // Issue [17] point 3: an object needs consistent support across views.
+    let (_, scan, world) = slide_block();
+    let views: Vec<_> = scan
+        .observations
+        .values()
+        .flatten()
+        .filter_map(|o| Some((&o.camera, o.depth.as_ref()?)))
+        .collect();
+    let in_world =
+        |o: &drema_sim::world::WorldObject, offset: Vector3<f64>| drema_splat::tsdf::Mesh {
+            vertices: o
+                .mesh
+                .vertices
+                .iter()
+                .map(|v| {
+                    let p = o.pose * Point3::from(*v) + offset;
+                    [p.x, p.y, p.z]
+                })
+                .collect(),
+            triangles: o.mesh.triangles.clone(),
+        };
+    let block = world
+        .objects
+        .iter()
+        .find(|o| o.record.name == "block")
+        .expect("the block");
+    // The built block is where the views see it; the build recorded as much.
+    let here = drema_sim::build::seen_through(&in_world(block, Vector3::zeros()), &views)
+        .expect("the views see the block");
+    assert!(here < 0.15, "the block itself is seen through {here}");
+    assert_eq!(block.record.seen_through.map(|f| f < 0.15), Some(true));
+    // The same block 15 cm up in the air, or 8 cm aside on bare table, is a phantom.
+    for offset in [Vector3::new(0.0, 0.0, 0.15), Vector3::new(0.0, 0.08, 0.0)] {
+        let there = drema_sim::build::seen_through(&in_world(block, offset), &views)
+            .expect("the views see there");
+        assert!(
+            there > 0.5,
+            "a block moved by {offset:?} is seen through only {there}"
+        );
+    }
+}

@@ -54,5 +54,6 @@ mod views;
 
 pub use asset::robot_appearance;
 pub use coverage::coverage;
+pub use objects::seen_through;
 pub use options::{BuildError, BuildEvent, BuildOptions, BuildStage, OptimizeOptions};
 pub use pipeline::build;

@@ -442,6 +442,7 @@ pub(super) fn reconstruct_objects(
                 collidable: !flat,
                 build_seconds: 0.0,
                 observed_fraction: observed,
+                seen_through: None,
             },
             pose,
             gaussians,
@@ -475,6 +476,107 @@ pub(super) fn relabel_densely(objects: &mut [WorldObject], labels: Labels) -> La
                 .collect()
         })
         .collect()
+}
+
+/// Objects found by clustering smaller than this are background (a fragment of table edge or
+/// arm that views disagree about), m³; a mask's object is kept at any size.
+const MIN_CLUSTER_VOLUME: f64 = 2e-6;
+/// An object that more of its surface's sightings contradict than support is a phantom.
+const MAX_CONTRADICTED: f64 = 0.5;
+
+/// How much the views see through a surface (`mesh`, world frame): of 300 area-uniform points
+/// on it, each sighting in a view's image (`T_world_camera` and metric z-depth) where the depth
+/// meets the point (within 1 cm or 2 %) supports it; one where the view sees more than 2 cm
+/// or 3 % beyond it contradicts it (points behind something nearer say nothing). The
+/// contradicting fraction of the sightings, 0 (every view agrees it is there) to 1 (a
+/// phantom); `None` when no view sights it.
+pub fn seen_through(
+    mesh: &drema_splat::tsdf::Mesh,
+    views: &[(
+        &drema_core::camera::CameraFrame,
+        &drema_core::image::DepthImage,
+    )],
+) -> Option<f64> {
+    let samples = mesh.sample_surface(300, 11);
+    let (mut support, mut contradict) = (0usize, 0usize);
+    for (camera, depth) in views {
+        for s in &samples {
+            let Some((px, z)) = camera.project_world(&Point3::from(*s)) else {
+                continue;
+            };
+            let (x, y) = (px.x.round(), px.y.round());
+            if x < 0.0 || y < 0.0 || x >= depth.width() as f64 || y >= depth.height() as f64 {
+                continue;
+            }
+            let Some(d) = depth.depth(x as u32, y as u32) else {
+                continue;
+            };
+            let d = d as f64;
+            if (d - z).abs() <= (0.01f64).max(0.02 * z) {
+                support += 1;
+            } else if d > z + (0.02f64).max(0.03 * z) {
+                contradict += 1;
+            }
+        }
+    }
+    let seen = support + contradict;
+    (seen > 0).then(|| contradict as f64 / seen as f64)
+}
+
+/// Removes phantom objects, warning with each one's name; their pixels become background.
+/// An object needs consistent support across views ([`seen_through`]: views that see through
+/// it, to the table behind, contradict it): more contradiction than support, or (found by
+/// clustering, `from_masks` false) a volume under 2 cm³, and it is background. Records each
+/// kept object's `seen_through`.
+pub(super) fn refuse_unsupported(
+    objects: &mut Vec<WorldObject>,
+    views: &[View],
+    from_masks: bool,
+    warnings: &mut Vec<String>,
+) {
+    objects.retain_mut(|o| {
+        if o.record.fixed && !o.record.collidable {
+            return true; // a flat marker: its prism lies on the table the views see
+        }
+        if !from_masks && o.record.volume < MIN_CLUSTER_VOLUME {
+            warnings.push(format!(
+                "object {} ({:.2} cm³, found by clustering) is smaller than {:.0} cm³ and was \
+                 made background (a fragment views disagree about); a mask naming it keeps it",
+                o.record.name,
+                o.record.volume * 1e6,
+                MIN_CLUSTER_VOLUME * 1e6
+            ));
+            return false;
+        }
+        let world = Mesh {
+            vertices: o
+                .mesh
+                .vertices
+                .iter()
+                .map(|v| {
+                    let p = o.pose * Point3::from(*v);
+                    [p.x, p.y, p.z]
+                })
+                .collect(),
+            triangles: o.mesh.triangles.clone(),
+        };
+        let cameras: Vec<_> = views.iter().map(|v| (v.camera, v.depth)).collect();
+        let Some(contradicted) = seen_through(&world, &cameras) else {
+            return true;
+        };
+        o.record.seen_through = Some(contradicted);
+        if contradicted > MAX_CONTRADICTED {
+            warnings.push(format!(
+                "object {} is a phantom and was made background: the views see through {:.0} % \
+                 of its surface where they see it at all (camera poses that disagree, a \
+                 segmenter's mistake)",
+                o.record.name,
+                contradicted * 100.0
+            ));
+            return false;
+        }
+        true
+    });
 }
 
 /// Area of the convex hull of `points` projected on the table plane, m².

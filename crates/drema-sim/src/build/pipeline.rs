@@ -281,6 +281,7 @@ pub fn build(
         &mut objects,
         &options.object_props,
     ));
+    refuse_unsupported(&mut objects, &views, from_masks, &mut warnings);
     refuse_implausible(&mut objects, &table, options, &mut warnings);
     if objects.is_empty() {
         return Err(BuildError::Scan {

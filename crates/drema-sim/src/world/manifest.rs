@@ -108,6 +108,11 @@ pub struct ObjectRecord {
     /// under their seen top) and for worlds built before it was recorded.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub observed_fraction: Option<f64>,
+    /// Fraction of the scan views' sightings of its surface that saw through it (0: every
+    /// view agrees it is there; over 0.5 and the build made it background as a phantom).
+    /// Absent for flat markers and worlds built before it was recorded.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub seen_through: Option<f64>,
 }
 
 /// The robot.
