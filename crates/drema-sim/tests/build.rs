@@ -994,3 +994,60 @@ fn an_object_the_views_see_through_is_a_phantom() {
         );
     }
 }
+
+#[test]
+fn fixed_cameras_calibration_errors_are_found_against_the_robot() {
+    // Issue [17] point 2 for fixed cameras: the policy rig's three cameras, each published
+    // 3 mm / 0.3° off (in its camera frame), refined one by one against the robot's surface.
+    let instance = TaskKind::PlaceCube.instance(0, 0, Placement::InDistribution);
+    let sensor = drema_tasks::sensor::SensorModel::named("hand-eye").expect("a sensor");
+    let error = sensor.hand_eye_error();
+    let scan_with = |sensor: drema_tasks::sensor::SensorModel| {
+        record_scan(
+            &instance,
+            &ScanOptions {
+                width: 240,
+                height: 180,
+                fixed_frames: Some(2),
+                sensor,
+                ..Default::default()
+            },
+        )
+        .expect("a fixed-camera scan")
+    };
+    let built = |scan: &Episode| {
+        build(
+            scan,
+            "fixed.mcap",
+            &BuildOptions::default(),
+            &mut no_progress(),
+        )
+        .expect("builds")
+    };
+    let clean = built(&scan_with(drema_tasks::sensor::SensorModel::clean()));
+    let wrong = built(&scan_with(sensor));
+    // The clean rig needs nothing.
+    for c in &clean.manifest.build.camera_corrections {
+        assert!(!c.applied, "{c:?}");
+    }
+    let found = &wrong.manifest.build.camera_corrections;
+    assert_eq!(found.len(), 3, "{found:?}");
+    for c in found {
+        assert!(c.applied, "{c:?}");
+        assert!(c.rms_after < 0.6 * c.rms_before, "{c:?}");
+        let r = UnitQuaternion::from_euler_angles(c.rpy[0], c.rpy[1], c.rpy[2]);
+        let off = (r * error.rotation).angle().to_degrees();
+        let t_off = (r * error.translation.vector + Vector3::from(c.translation)).norm();
+        eprintln!(
+            "{}: recovered within {:.2} mm and {off:.3}°",
+            c.camera,
+            t_off * 1e3
+        );
+        assert!(off < 0.1, "{}: rotation off by {off}°", c.camera);
+        assert!(t_off < 1e-3, "{}: translation off by {t_off} m", c.camera);
+    }
+    for (a, b) in clean.objects.iter().zip(&wrong.objects) {
+        let d = (a.pose.translation.vector - b.pose.translation.vector).norm();
+        assert!(d < 1.5e-3, "{}: {d} m from the clean rig's", a.record.name);
+    }
+}

@@ -249,6 +249,23 @@ pub(crate) fn world_summary(dir: &Path, world: &WorldModel) -> String {
             if c.views == 1 { "" } else { "s" }
         );
     }
+    for c in &m.build.camera_corrections {
+        let _ = writeln!(
+            s,
+            "camera     {} against the robot ({} pixels): correction {:.2} mm, {:.3}° (distance to its surface {:.2} → {:.2} mm RMS){}",
+            c.camera,
+            c.points,
+            c.distance * 1e3,
+            c.angle.to_degrees(),
+            c.rms_before * 1e3,
+            c.rms_after * 1e3,
+            if c.applied {
+                ", applied"
+            } else {
+                ", not applied"
+            }
+        );
+    }
     if let Some(h) = &m.build.hand_eye {
         let _ = writeln!(
             s,

@@ -9,7 +9,8 @@
 //! 2. **Robot**: the URDF (the scan's attachment, else the bundled Panda) posed at the scan's
 //!    joint state; back-projected points within `robot_margin` of its link geometry are the
 //!    robot's, not the scene's. A moving camera's hand–eye (or mount) transform is refined
-//!    against the views' depth first (`handeye`, [`BuildOptions::refine_hand_eye`]).
+//!    against the views' depth first, and a rig of fixed cameras' poses against the robot's
+//!    URDF surface (`extrinsics`) (`handeye`, [`BuildOptions::refine_hand_eye`]).
 //! 3. **Table**: RANSAC plane (seeded) on the remaining points, refined by least squares; the
 //!    convex hull of its inliers is the slab's outline.
 //! 4. **Objects**: from the scan's instance masks (any segmenter: per-view labels are matched
@@ -32,13 +33,14 @@
 //!    — with every 8th view held out and measured before and after.
 //! 7. **Coverage** of each policy camera by the finished model.
 //!
-//! One file per step — `still`, `views`, `robot`, `handeye`, `table`, `segment`, `objects`, `gaussians`,
+//! One file per step — `still`, `views`, `robot`, `handeye`, `extrinsics`, `table`, `segment`, `objects`, `gaussians`,
 //! `optimize`, `coverage` — with `options` (settings, events, errors) beneath them and `pipeline` (the
 //! [`build`] that runs them in order) above.
 
 mod appearance;
 mod asset;
 mod coverage;
+mod extrinsics;
 mod fill;
 mod gaussians;
 mod handeye;

@@ -123,7 +123,26 @@ pub(super) fn fuse_mesh(
     // otherwise reach out to the grid's padded border.
     let (e1, e2) = plane_basis(&table.normal);
     let flat = |p: &Point3<f64>| (p.coords.dot(&e1), p.coords.dot(&e2));
-    let mut footprint: Vec<(f64, f64)> = pts.iter().map(flat).collect();
+    // The footprint of its body: a dilated mask's border pixels read the table around the
+    // object, and their points would widen the hull by the dilation; and of its dense part:
+    // a flying pixel is alone in its 5 mm footprint cell, the object's surface is not.
+    let cell = |p: &Point3<f64>| {
+        let (a, b) = flat(p);
+        ((a / 0.005).floor() as i64, (b / 0.005).floor() as i64)
+    };
+    let mut counts: HashMap<(i64, i64), usize> = HashMap::new();
+    for p in pts.iter().filter(|p| table.height(p) > 0.003) {
+        *counts.entry(cell(p)).or_default() += 1;
+    }
+    let body: Vec<&Point3<f64>> = pts
+        .iter()
+        .filter(|p| table.height(p) > 0.003 && counts.get(&cell(p)).is_some_and(|n| *n >= 3))
+        .collect();
+    let mut footprint: Vec<(f64, f64)> = if body.len() >= 10 {
+        body.into_iter().map(flat).collect()
+    } else {
+        pts.iter().map(flat).collect()
+    };
     let footprint = convex_hull_2d(&mut footprint);
     let mut heights: Vec<f64> = pts.iter().map(|p| table.height(p)).collect();
     heights.sort_by(f64::total_cmp);

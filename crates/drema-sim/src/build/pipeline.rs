@@ -3,6 +3,7 @@
 use std::collections::BTreeMap;
 use std::time::Instant;
 
+use drema_core::camera::CameraFrame;
 use drema_core::episode::Episode;
 use drema_core::geometry::{Pose, PoseRecord};
 use drema_splat::cloud::GaussianCloud;
@@ -14,6 +15,7 @@ use crate::world::{
 
 use super::appearance::*;
 use super::coverage::*;
+use super::extrinsics::*;
 use super::fill::*;
 use super::gaussians::*;
 use super::handeye::*;
@@ -213,6 +215,71 @@ pub fn build(
         }
         None => views,
     };
+    // 2c. A rig of fixed cameras (one view each), each refined against the robot.
+    let one_view_each = {
+        let mut names: Vec<&String> = views.iter().map(|v| &v.camera.name).collect();
+        names.sort();
+        names.windows(2).all(|w| w[0] != w[1])
+    };
+    let found: Vec<ViewCorrection> = match &robot {
+        Some((_, model, _, _, postures))
+            if options.refine_hand_eye && refined.is_none() && one_view_each =>
+        {
+            refine_against_robot(&views, model, postures, options.robot_margin).unwrap_or_default()
+        }
+        _ => Vec::new(),
+    };
+    let mut camera_corrections = Vec::new();
+    let mut applied_to: Vec<Option<&CameraFrame>> = vec![None; views.len()];
+    for f in &found {
+        let t = f.correction.translation.vector;
+        let (r, p, y) = f.correction.rotation.euler_angles();
+        let (distance, angle) = (t.norm(), f.correction.rotation.angle());
+        let applied = (distance > 3e-4 || angle > 0.03f64.to_radians())
+            && f.rms.1 < MIN_HAND_EYE_GAIN * f.rms.0;
+        let name = &views[f.view].camera.name;
+        say(
+            BuildStage::Views,
+            1,
+            1,
+            format!(
+                "camera {name} against the robot ({} pixels): correction {:.2} mm, {:.3}° \
+                 (distance to its surface {:.2} → {:.2} mm RMS){}",
+                f.points,
+                distance * 1e3,
+                angle.to_degrees(),
+                f.rms.0 * 1e3,
+                f.rms.1 * 1e3,
+                if applied {
+                    ", applied"
+                } else {
+                    ": within the noise, not applied"
+                }
+            ),
+        );
+        camera_corrections.push(crate::world::CameraCorrectionRecord {
+            camera: name.clone(),
+            translation: [t.x, t.y, t.z],
+            rpy: [r, p, y],
+            distance,
+            angle,
+            rms_before: f.rms.0,
+            rms_after: f.rms.1,
+            points: f.points,
+            applied,
+        });
+        if applied {
+            applied_to[f.view] = Some(&f.camera);
+        }
+    }
+    let views: Vec<View> = views
+        .into_iter()
+        .zip(applied_to)
+        .map(|(v, c)| match c {
+            Some(camera) => View { camera, ..v },
+            None => v,
+        })
+        .collect();
     let points = back_project(&views, postures, options);
 
     // 3. Table.
@@ -447,6 +514,7 @@ pub fn build(
             warnings: Vec::new(),
             optimize: optimized,
             hand_eye: hand_eye_record,
+            camera_corrections,
             still_cameras: merged
                 .iter()
                 .filter(|m| m.views < m.frames)

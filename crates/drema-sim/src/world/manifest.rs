@@ -255,6 +255,34 @@ pub struct BuildRecord {
     /// Still cameras whose frames from one pose were merged into one view each (step 1a).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub still_cameras: Vec<StillCameraRecord>,
+    /// Fixed cameras' poses refined against the robot (step 2c), one per refined view.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub camera_corrections: Vec<CameraCorrectionRecord>,
+}
+
+/// What the refinement of a fixed camera's pose against the robot found (`build`, step 2c).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraCorrectionRecord {
+    /// The camera.
+    pub camera: String,
+    /// The correction `T_recorded⁻¹ · T_refined` in the camera frame: translation, metres.
+    pub translation: [f64; 3],
+    /// … and rotation, URDF roll, pitch, yaw, radians.
+    pub rpy: [f64; 3],
+    /// Its length, metres, and angle, radians.
+    pub distance: f64,
+    /// See `distance`.
+    pub angle: f64,
+    /// RMS distance of the camera's robot pixels to the robot's surface before and after,
+    /// metres.
+    pub rms_before: f64,
+    /// See `rms_before`.
+    pub rms_after: f64,
+    /// Robot pixels compared.
+    pub points: usize,
+    /// Whether the view was posed with the refined pose.
+    pub applied: bool,
 }
 
 /// A still camera of the scan: its frames and the views they were merged into (`build`,

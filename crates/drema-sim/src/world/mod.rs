@@ -20,9 +20,9 @@ mod scene;
 
 pub use directory::WorldError;
 pub use manifest::{
-    BuildRecord, CameraRecord, CoverageRecord, HandEyeRecord, LinkCoverage, ObjectRecord,
-    OptimizeRecord, ROBOT_LABEL, RobotRecord, SourceRecord, StillCameraRecord, TableRecord,
-    ViewQuality, WORLD_FORMAT, WORLD_VERSION, WorldManifest,
+    BuildRecord, CameraCorrectionRecord, CameraRecord, CoverageRecord, HandEyeRecord, LinkCoverage,
+    ObjectRecord, OptimizeRecord, ROBOT_LABEL, RobotRecord, SourceRecord, StillCameraRecord,
+    TableRecord, ViewQuality, WORLD_FORMAT, WORLD_VERSION, WorldManifest,
 };
 pub use model::{WorldModel, WorldObject, WorldRobot};
 pub(crate) use model::{append, robot_model, subset};
