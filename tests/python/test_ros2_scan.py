@@ -144,9 +144,7 @@ def test_fixed_cameras_keep_their_sharp_frames_and_build_merges_them(tmp_path):
     assert r.returncode == 0, r.stderr
     assert "robot moving" not in r.stdout
     for i in range(len(poses)):
-        assert f"camera cam{i}: 3 frames from 1 still pose merged into 1 view" in r.stdout, (
-            r.stdout
-        )
+        assert f"camera cam{i}: 3 frames from 1 still pose merged into 1 view" in r.stdout, r.stdout
     manifest = json.loads((tmp_path / "world" / "world.json").read_text())
     assert manifest["build"]["views"] == len(poses)
     assert len(positions(tmp_path / "world")) >= 3
