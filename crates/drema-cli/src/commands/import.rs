@@ -38,6 +38,24 @@ impl ImportRobot {
     }
 }
 
+/// Spacing of the robot's surface samples a still camera's clock is measured against, metres.
+const STILL_CLOCK_SPACING: f64 = 0.003;
+
+/// The robot's surface distances a still camera's clock is measured against, the surface
+/// sampled on first use (only a still camera with the arm moving asks).
+fn still_clock_residuals<'a>(
+    model: &'a RobotModel,
+    surface: &'a std::sync::OnceLock<Option<drema_sim::robot::RobotSurface>>,
+) -> impl Fn(&drema_core::episode::JointState, &[nalgebra::Point3<f64>]) -> Vec<Option<f64>> + Sync + 'a
+{
+    move |joints, points| match surface
+        .get_or_init(|| drema_sim::robot::RobotSurface::new(model, STILL_CLOCK_SPACING).ok())
+    {
+        Some(s) => s.residuals(model, joints, points, 0.02),
+        None => vec![None; points.len()],
+    }
+}
+
 /// `drema-cli import ros2`: the bag as one episode in `out`, named after the bag.
 pub(crate) fn ros2(
     bag: &Path,
@@ -88,7 +106,13 @@ pub(crate) fn ros2(
             .map(|(_, pose)| (robot.base_link.clone(), pose * offset))
             .ok_or_else(|| format!("robot {:?} has no link {link:?}", robot.name()))
     };
-    let (mut episode, report) = import_ros2(bag, &mapping, Some(&fk))?;
+    let surface = std::sync::OnceLock::new();
+    let residuals = still_clock_residuals(&model, &surface);
+    let access = drema_core::format::ros2::RobotSurfaceAccess {
+        base_link: model.base_link.clone(),
+        residuals: &residuals,
+    };
+    let (mut episode, report) = import_ros2(bag, &mapping, Some(&fk), Some(&access))?;
     episode.robot_urdf = urdf_text;
     episode.robot_description = description_text;
     warn_about(&report, &mapping);
@@ -207,8 +231,8 @@ fn warn_about(
         } else if applied {
             eprintln!(
                 "camera {}: clock offset measured from motion: stamp_offset_s = {:+.4} ± \
-                 {:.4} s over {} frame pairs, applied",
-                e.camera, e.offset_s, e.uncertainty_s, e.pairs
+                 {:.4} s over {} frame pairs ({}), applied",
+                e.camera, e.offset_s, e.uncertainty_s, e.pairs, e.method
             );
         }
     }
@@ -227,8 +251,14 @@ pub(crate) fn ros2_scan(
 ) -> anyhow::Result<()> {
     use drema_core::format::ros2::import_ros2_scan;
     let mapping = load_mapping(map, estimate_clock)?;
-    let (urdf_text, description_text, _) = robot.load()?;
-    let (mut episode, report) = import_ros2_scan(bag, &mapping)?;
+    let (urdf_text, description_text, model) = robot.load()?;
+    let surface = std::sync::OnceLock::new();
+    let residuals = still_clock_residuals(&model, &surface);
+    let access = drema_core::format::ros2::RobotSurfaceAccess {
+        base_link: model.base_link.clone(),
+        residuals: &residuals,
+    };
+    let (mut episode, report) = import_ros2_scan(bag, &mapping, Some(&access))?;
     episode.robot_urdf = urdf_text;
     episode.robot_description = description_text;
     warn_about(&report, &mapping);

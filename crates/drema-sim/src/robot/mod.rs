@@ -9,7 +9,8 @@
 //! Files: `config` (descriptions and the bundled Panda), `builtin` (the Panda's embedded
 //! meshes, package `drema_panda`), `package` (mesh URI resolution), `agreement` (a demo's
 //! keyframes against the forward kinematics of its own joint states),
-//! `chain` (URDF → chain, FK, Jacobian), `ik` (inverse kinematics on the chain).
+//! `chain` (URDF → chain, FK, Jacobian), `ik` (inverse kinematics on the chain), `surface`
+//! (the visual surface as a distance field, for measuring depth against the robot).
 
 mod agreement;
 pub(crate) mod appearance;
@@ -18,6 +19,7 @@ mod chain;
 mod config;
 mod ik;
 mod package;
+mod surface;
 #[cfg(test)]
 mod tests;
 
@@ -35,3 +37,4 @@ pub use config::{
 };
 pub use ik::{IkError, IkOptions, IkSolution};
 pub use package::PackageResolver;
+pub use surface::RobotSurface;

@@ -7,13 +7,21 @@
 //! back-projected, carried into the next frame's camera and compared with its depth (the mean
 //! of truncated absolute depth residuals), over a 1-D search of ±100 ms in 2 ms steps refined
 //! to 0.1 ms. The uncertainty is the spread of the estimates of eight disjoint blocks of frame
-//! pairs (its standard error). A camera that stands still in tf has no such signal:
-//! [`estimate`] returns `None` for it.
+//! pairs (its standard error).
+//!
+//! A camera that stands still in tf has no such signal ([`estimate`] returns `None` for it).
+//! With the robot's surface ([`RobotSurfaceAccess`], from its URDF) it has another one: the
+//! arm in front of the background — pixels 3 cm or more nearer than the median depth over the
+//! frames — must lie on the robot's visual surface posed at the joint state of `stamp + δ`
+//! ([`estimate_still`]): the mean of absolute point-to-surface distances truncated at 2 cm,
+//! over the same ±100 ms search (5 ms steps refined to 0.2 ms), its uncertainty from eight
+//! blocks of frames.
 
 use nalgebra::Point3;
 
 use super::decode::Frame;
 use super::tf::TfTree;
+use crate::episode::JointState;
 use crate::geometry::Pose;
 use crate::image::DepthImage;
 
@@ -34,7 +42,7 @@ pub struct ClockEstimate {
     pub offset_s: f64,
     /// One standard error of the estimate, s.
     pub uncertainty_s: f64,
-    /// Consecutive frame pairs compared.
+    /// Consecutive frame pairs compared (a moving camera), or frames compared (a still one).
     pub pairs: usize,
     /// How it was measured ("depth consistency of consecutive frames under the tf poses").
     pub method: String,
@@ -193,5 +201,169 @@ pub(super) fn estimate(
         uncertainty_s: uncertainty_s.max(1e-4),
         pairs,
         method: "depth consistency of consecutive frames under the tf poses".into(),
+    })
+}
+
+/// The robot's surface as a still camera's clock estimate needs it (see [`estimate_still`]):
+/// the tf frame its points are given in (the robot description's base link), and for a joint
+/// state and points in that frame, each point's signed distance to the robot's visual surface
+/// (metres, `None` beyond 2 cm).
+pub struct RobotSurfaceAccess<'a> {
+    /// The frame of the points, in tf.
+    pub base_link: String,
+    /// Signed distances of `points` to the surface of the robot at `joints`.
+    #[allow(clippy::type_complexity)]
+    pub residuals: &'a (dyn Fn(&JointState, &[Point3<f64>]) -> Vec<Option<f64>> + Sync),
+}
+
+/// Residuals beyond this say the point is not the robot's, metres.
+const ROBOT_REACH_M: f64 = 0.02;
+/// Foreground points per frame.
+const STILL_POINTS: usize = 800;
+
+/// The clock offset of a still camera (see the module docs): the `δ` that puts the arm's pixels
+/// of every depth frame on the robot's visual surface at the joint state of `stamp + δ`.
+/// `frames` is its depth topic (stamps in ns), `frame` its optical frame in tf, `joints_at`
+/// the joint state at a time. `None` with fewer than 9 frames, no pose for the camera or the
+/// robot's base in tf, or no frame with the arm in front of the background.
+#[allow(clippy::too_many_arguments)]
+pub(super) fn estimate_still(
+    camera: &str,
+    frames: &[(u64, Frame)],
+    frame: &str,
+    k: &Pinhole,
+    tf: &TfTree,
+    world: &str,
+    tolerance: u64,
+    joints_at: &(dyn Fn(u64) -> Option<JointState> + Sync),
+    robot: &RobotSurfaceAccess,
+) -> Option<ClockEstimate> {
+    let mut depth: Vec<(u64, &DepthImage)> = frames
+        .iter()
+        .filter_map(|(t, f)| match f {
+            Frame::Depth(d, _) => Some((*t, d)),
+            _ => None,
+        })
+        .collect();
+    depth.sort_by_key(|d| d.0);
+    depth.dedup_by_key(|d| d.0);
+    if depth.len() < 9 {
+        return None;
+    }
+    let margin = (SEARCH_S * 1e9) as u64 + tolerance;
+    let t_world_camera = tf.lookup(world, frame, depth[0].0, margin).ok()?;
+    let (w, h) = (depth[0].1.width(), depth[0].1.height());
+    let step = (((w * h) as f64 / 20000.0).sqrt().floor() as u32).max(1);
+    let grid: Vec<(u32, u32)> = (0..h)
+        .step_by(step as usize)
+        .flat_map(|y| (0..w).step_by(step as usize).map(move |x| (x, y)))
+        .collect();
+    // The background: per pixel the median depth over the frames (the arm moves through it).
+    let background: Vec<Option<f32>> = grid
+        .iter()
+        .map(|&(x, y)| {
+            let mut v: Vec<f32> = depth.iter().filter_map(|(_, d)| d.depth(x, y)).collect();
+            v.sort_by(f32::total_cmp);
+            (v.len() * 2 > depth.len()).then(|| v[v.len() / 2])
+        })
+        .collect();
+    // Each frame's foreground — pixels 3 cm or more in front of the background — in the
+    // robot's base frame, evenly thinned to `STILL_POINTS`.
+    let frames_points: Vec<(u64, Vec<Point3<f64>>)> = depth
+        .iter()
+        .filter_map(|(t, d)| {
+            if d.width() != w || d.height() != h {
+                return None;
+            }
+            let t_world_base = tf.lookup(world, &robot.base_link, *t, margin).ok()?;
+            let to_base = t_world_base.inverse() * t_world_camera;
+            let all: Vec<Point3<f64>> = grid
+                .iter()
+                .zip(&background)
+                .filter_map(|(&(x, y), b)| {
+                    let z = d.depth(x, y)?;
+                    if b.is_some_and(|b| z > b - 0.03) {
+                        return None;
+                    }
+                    let z = z as f64;
+                    Some(
+                        to_base
+                            * Point3::new(
+                                (x as f64 - k.cx) / k.fx * z,
+                                (y as f64 - k.cy) / k.fy * z,
+                                z,
+                            ),
+                    )
+                })
+                .collect();
+            if all.len() < 20 {
+                return None;
+            }
+            let every = all.len().div_ceil(STILL_POINTS);
+            Some((*t, all.into_iter().step_by(every).collect()))
+        })
+        .collect();
+    if frames_points.len() < 9 {
+        return None;
+    }
+    let n = frames_points.len();
+    let block_of = |i: usize| i * BLOCKS / n;
+    // Mean truncated |residual| at δ (ns) over the frames `wanted` takes.
+    let score = |delta: i64, wanted: &(dyn Fn(usize) -> bool + Sync)| -> Option<f64> {
+        let (sum, count) = frames_points
+            .iter()
+            .enumerate()
+            .filter(|(i, _)| wanted(block_of(*i)))
+            .filter_map(|(_, (t, pts))| {
+                let joints = joints_at((*t as i64 + delta).max(0) as u64)?;
+                let r = (robot.residuals)(&joints, pts);
+                Some(r.iter().fold((0.0, 0usize), |(s, c), r| {
+                    (
+                        s + r.map_or(ROBOT_REACH_M, |r| r.abs().min(ROBOT_REACH_M)),
+                        c + 1,
+                    )
+                }))
+            })
+            .fold((0.0, 0usize), |a, b| (a.0 + b.0, a.1 + b.1));
+        (count > 0).then(|| sum / count as f64)
+    };
+    let search = |centre: i64, step: i64, count: i64, wanted: &(dyn Fn(usize) -> bool + Sync)| {
+        (-count..=count)
+            .filter_map(|s| {
+                let d = centre + s * step;
+                (d.abs() <= (SEARCH_S * 1e9) as i64 + step).then_some(())?;
+                Some((d, score(d, wanted)?))
+            })
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .map(|(d, _)| d)
+    };
+    let all = |_: usize| true;
+    let coarse = search(0, 5_000_000, 20, &all)?;
+    let mut best = coarse;
+    for step in [1_000_000i64, 200_000] {
+        best = search(best, step, 5, &all)?;
+    }
+    let blocks: Vec<f64> = (0..BLOCKS)
+        .filter_map(|b| {
+            let mine = move |i: usize| i == b;
+            let mine = &mine as &(dyn Fn(usize) -> bool + Sync);
+            let mut c = search(best, 1_000_000, 5, mine)?;
+            c = search(c, 200_000, 5, mine)?;
+            Some(c as f64 * 1e-9)
+        })
+        .collect();
+    let uncertainty_s = if blocks.len() >= 2 {
+        let m = blocks.iter().sum::<f64>() / blocks.len() as f64;
+        let var = blocks.iter().map(|b| (b - m).powi(2)).sum::<f64>() / (blocks.len() - 1) as f64;
+        (var / blocks.len() as f64).sqrt()
+    } else {
+        f64::INFINITY
+    };
+    Some(ClockEstimate {
+        camera: camera.to_string(),
+        offset_s: best as f64 * 1e-9,
+        uncertainty_s: uncertainty_s.max(1e-4),
+        pairs: n,
+        method: "the arm's depth on the URDF's surface at the joint states (a still camera)".into(),
     })
 }

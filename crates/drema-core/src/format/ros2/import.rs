@@ -338,8 +338,11 @@ pub(super) fn measure_clocks(
     tf: &TfTree,
     infos: &BTreeMap<String, Vec<(u64, CameraInfo)>>,
     frames: &BTreeMap<String, Vec<(u64, Frame)>>,
+    joints: &[(u64, JointStateMsg)],
+    robot: Option<&super::clock::RobotSurfaceAccess>,
 ) -> Vec<super::clock::ClockEstimate> {
     let tol = (mapping.tolerance_s * 1e9) as u64;
+    let state_at = |t: u64| joints_at(joints, t, tol);
     mapping
         .cameras
         .iter()
@@ -359,6 +362,19 @@ pub(super) fn measure_clocks(
                 cy: info.k[5],
             };
             super::clock::estimate(&c.name, list, &frame, &k, tf, &mapping.world_frame, tol)
+                .or_else(|| {
+                    super::clock::estimate_still(
+                        &c.name,
+                        list,
+                        &frame,
+                        &k,
+                        tf,
+                        &mapping.world_frame,
+                        tol,
+                        &state_at,
+                        robot?,
+                    )
+                })
         })
         .collect()
 }
@@ -381,11 +397,14 @@ pub(super) fn with_measured_offsets(
 
 /// Converts the bag at `bag` (an MCAP file or a rosbag2 folder) with `mapping` into one episode (URDF not attached) and a report.
 /// `kinematics` places a `[tcp] link` (the CLI passes the robot's URDF); without it such a
-/// mapping is refused.
+/// mapping is refused. `robot`, the robot's surface, lets a still camera's clock offset be
+/// measured (docs of [`RobotSurfaceAccess`](super::RobotSurfaceAccess)); without it only moving
+/// cameras' are.
 pub fn import_ros2(
     bag: &Path,
     mapping: &Ros2Mapping,
     kinematics: Option<TcpKinematics<'_>>,
+    robot: Option<&super::clock::RobotSurfaceAccess>,
 ) -> Result<(Episode, Ros2Report), Ros2Error> {
     let bag_err = |problem: String| Ros2Error::Bag {
         path: bag.to_path_buf(),
@@ -403,7 +422,7 @@ pub fn import_ros2(
         frames,
     } = read_bag(bag, mapping)?;
     let tol = (mapping.tolerance_s * 1e9) as u64;
-    report.clock_estimates = measure_clocks(mapping, &tf, &infos, &frames);
+    report.clock_estimates = measure_clocks(mapping, &tf, &infos, &frames, &joints, robot);
     let measured = with_measured_offsets(mapping, &report.clock_estimates);
     let mapping = &measured;
     let gripper_at = |i: usize, t: u64| -> Result<bool, String> {
@@ -676,4 +695,47 @@ pub fn import_ros2(
         episode.observations.insert(c.name.clone(), observations);
     }
     Ok((episode, report))
+}
+
+/// The joint state at `time`: interpolated between the states before and after (each joint
+/// by name), or the nearest within `tolerance` at the ends.
+pub(super) fn joints_at(
+    joints: &[(u64, JointStateMsg)],
+    time: u64,
+    tolerance: u64,
+) -> Option<JointState> {
+    let i = joints.partition_point(|(t, _)| *t < time);
+    let state = |m: &JointStateMsg, position: Vec<f64>| {
+        JointState::from_positions(m.name.clone(), position)
+    };
+    if let Some((t, m)) = joints.get(i) {
+        if *t == time {
+            return Some(state(m, m.position.clone()));
+        }
+    }
+    if i > 0 && i < joints.len() {
+        let (a, ma) = &joints[i - 1];
+        let (b, mb) = &joints[i];
+        if b - a <= 2 * tolerance.max(1) {
+            let s = (time - a) as f64 / (b - a) as f64;
+            let position = ma
+                .name
+                .iter()
+                .zip(&ma.position)
+                .map(|(n, p)| {
+                    let q = mb
+                        .name
+                        .iter()
+                        .position(|m| m == n)
+                        .and_then(|k| mb.position.get(k))
+                        .copied()
+                        .unwrap_or(*p);
+                    p + s * (q - p)
+                })
+                .collect();
+            return Some(state(ma, position));
+        }
+    }
+    let (t, m) = nearest(joints, time)?;
+    (t.abs_diff(time) <= tolerance).then(|| state(m, m.position.clone()))
 }

@@ -27,7 +27,7 @@ mod scan;
 mod tests;
 mod tf;
 
-pub use clock::ClockEstimate;
+pub use clock::{ClockEstimate, RobotSurfaceAccess};
 pub use import::import_ros2;
 pub use keyframes::{DiscoveredKeyframe, KeyframeCause, discover_keyframes};
 pub use mapping::{

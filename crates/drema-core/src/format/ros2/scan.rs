@@ -56,10 +56,13 @@ struct Candidate<'a> {
 
 /// Converts the scan bag at `bag` with `mapping` into one `kind = scan` episode (URDF not
 /// attached) and a report whose `scan_frames` says what became of every camera's frames.
-/// Every camera needs a colour and a depth topic; frames are chosen by `mapping.scan`.
+/// Every camera needs a colour and a depth topic; frames are chosen by `mapping.scan`. `robot`,
+/// the robot's surface, lets a still camera's clock offset be measured (as in
+/// [`import_ros2`](super::import_ros2)).
 pub fn import_ros2_scan(
     bag: &Path,
     mapping: &Ros2Mapping,
+    robot: Option<&super::clock::RobotSurfaceAccess>,
 ) -> Result<(Episode, Ros2Report), Ros2Error> {
     let bag_err = |problem: String| Ros2Error::Bag {
         path: bag.to_path_buf(),
@@ -88,7 +91,7 @@ pub fn import_ros2_scan(
         frames,
         ..
     } = read_bag(bag, mapping)?;
-    report.clock_estimates = measure_clocks(mapping, &tf, &infos, &frames);
+    report.clock_estimates = measure_clocks(mapping, &tf, &infos, &frames, &joints, robot);
     let measured = with_measured_offsets(mapping, &report.clock_estimates);
     let mapping = &measured;
     let tol = (mapping.tolerance_s * 1e9) as u64;
@@ -302,45 +305,6 @@ pub fn import_ros2_scan(
     }
     report.scan_frames = summaries;
     Ok((episode, report))
-}
-
-/// The joint state at `time`: interpolated between the states before and after (each joint
-/// by name), or the nearest within `tolerance` at the ends.
-fn joints_at(joints: &[(u64, JointStateMsg)], time: u64, tolerance: u64) -> Option<JointState> {
-    let i = joints.partition_point(|(t, _)| *t < time);
-    let state = |m: &JointStateMsg, position: Vec<f64>| {
-        JointState::from_positions(m.name.clone(), position)
-    };
-    if let Some((t, m)) = joints.get(i) {
-        if *t == time {
-            return Some(state(m, m.position.clone()));
-        }
-    }
-    if i > 0 && i < joints.len() {
-        let (a, ma) = &joints[i - 1];
-        let (b, mb) = &joints[i];
-        if b - a <= 2 * tolerance.max(1) {
-            let s = (time - a) as f64 / (b - a) as f64;
-            let position = ma
-                .name
-                .iter()
-                .zip(&ma.position)
-                .map(|(n, p)| {
-                    let q = mb
-                        .name
-                        .iter()
-                        .position(|m| m == n)
-                        .and_then(|k| mb.position.get(k))
-                        .copied()
-                        .unwrap_or(*p);
-                    p + s * (q - p)
-                })
-                .collect();
-            return Some(state(ma, position));
-        }
-    }
-    let (t, m) = nearest(joints, time)?;
-    (t.abs_diff(time) <= tolerance).then(|| state(m, m.position.clone()))
 }
 
 /// Mean squared intensity gradient (central differences of the grey image, 0–255 scale): high
