@@ -583,9 +583,11 @@ def test_cameras_sharing_topics_each_get_their_observations(tmp_path):
 
 
 def test_a_fixed_cameras_clock_offset_is_not_guessed_from_log_times_and_is_correctable(tmp_path):
-    """A fixed camera's stamps 40 ms behind: its depth alone cannot measure that (the camera
-    does not move; tests/python/test_ros2_clock.py measures wrist cameras), and the log times
-    cannot tell a clock offset from transport latency — so no value is suggested."""
+    """A fixed camera's stamps 40 ms behind: its depth (a synthetic ramp, no arm in it) cannot
+    measure that — the camera does not move, and what changes in it is not the arm on the
+    URDF's surface (tests/python/test_ros2_clock.py measures wrist and still cameras that see
+    the arm) — and the log times cannot tell a clock offset from transport latency: so no
+    value is suggested."""
     bag = tmp_path / "lag.mcap"
     write_bag(bag, keyframe_topic=False, skipped=False, camera_lag_ns=40_000_000)
     r = run_import(tmp_path, bag, MAP.replace("{extra}", ""))

@@ -220,12 +220,18 @@ pub struct RobotSurfaceAccess<'a> {
 const ROBOT_REACH_M: f64 = 0.02;
 /// Foreground points per frame.
 const STILL_POINTS: usize = 800;
+/// A foreground point this near the robot's surface is on it, metres.
+const ON_SURFACE_M: f64 = 0.01;
+/// The fraction of the foreground on the robot's surface at the best offset below which the
+/// foreground is not the arm and nothing is estimated.
+const MIN_ON_SURFACE: f64 = 0.5;
 
 /// The clock offset of a still camera (see the module docs): the `δ` that puts the arm's pixels
 /// of every depth frame on the robot's visual surface at the joint state of `stamp + δ`.
 /// `frames` is its depth topic (stamps in ns), `frame` its optical frame in tf, `joints_at`
-/// the joint state at a time. `None` with fewer than 9 frames, no pose for the camera or the
-/// robot's base in tf, or no frame with the arm in front of the background.
+/// the joint state at a time. `None` with fewer than 20 frames, no pose for the camera or the
+/// robot's base in tf, no frame with anything in front of the background, or when at the best
+/// offset under half of that foreground lies on the robot's surface (it is not the arm).
 #[allow(clippy::too_many_arguments)]
 pub(super) fn estimate_still(
     camera: &str,
@@ -247,7 +253,7 @@ pub(super) fn estimate_still(
         .collect();
     depth.sort_by_key(|d| d.0);
     depth.dedup_by_key(|d| d.0);
-    if depth.len() < 9 {
+    if depth.len() < 20 {
         return None;
     }
     let margin = (SEARCH_S * 1e9) as u64 + tolerance;
@@ -342,6 +348,26 @@ pub(super) fn estimate_still(
     let mut best = coarse;
     for step in [1_000_000i64, 200_000] {
         best = search(best, step, 5, &all)?;
+    }
+    // The foreground must be the arm: at the best offset most of it lies on the robot's
+    // surface. Depth that moves for another reason (a person, a drifting sensor) has a best
+    // offset too, and it means nothing.
+    let (on, total) = frames_points
+        .iter()
+        .filter_map(|(t, pts)| {
+            let joints = joints_at((*t as i64 + best).max(0) as u64)?;
+            let r = (robot.residuals)(&joints, pts);
+            Some((
+                r.iter()
+                    .flatten()
+                    .filter(|r| r.abs() < ON_SURFACE_M)
+                    .count(),
+                r.len(),
+            ))
+        })
+        .fold((0usize, 0usize), |a, b| (a.0 + b.0, a.1 + b.1));
+    if (on as f64) < MIN_ON_SURFACE * total as f64 {
+        return None;
     }
     let blocks: Vec<f64> = (0..BLOCKS)
         .filter_map(|b| {
