@@ -78,22 +78,22 @@ def render_depth(t_world_camera: np.ndarray, size=None) -> np.ndarray:
     return best.reshape(h, w)
 
 
-def write_wrist_bag(path, folder, offset_s: float, seed: int) -> None:
-    """3 s of sweep; the camera's stamp of a frame taken at t is t − offset_s (the mapping's
-    `stamp_offset_s = offset_s` corrects it)."""
+def write_sweep_bag(path, folder, offset_s, seed, statics, render, size) -> None:
+    """3 s of the arm's sweep: /joint_states and robot_state_publisher's /tf at 100 Hz, logged
+    within 1 ms; `statics` (besides world → panda_link0) on /tf_static; 80 depth frames at
+    30 Hz, `render(robot)` with the robot at each frame's true capture time t, at `size` =
+    (width, height, (fx, fy, cx, cy)), stamped t − offset_s and logged 10–40 ms after t."""
     from mcap_ros2.writer import Writer
 
     rng = np.random.default_rng(seed)
     robot = PyBulletRobot(URDF.read_text(), folder)
-    # The optical frame 5 cm beside the hand, looking along its z (down at the table).
-    hand_eye = _matrix((0.05, 0.0, 0.04), (0.0, 0.0, 0.0, 1.0))
+    w, h, k = size
     t0 = 10**9
     with open(path, "wb") as f:
         wr = Writer(f)
         s = register_all(wr)
-        statics = [
-            identity_tf("world", "panda_link0", t0),
-            _tf("panda_hand", "cam", hand_eye, t0),
+        statics = [identity_tf("world", "panda_link0", t0)] + [
+            _tf(parent, child, pose, t0) for parent, child, pose in statics
         ]
         wr.write_message(
             "/tf_static", s["tf2_msgs/TFMessage"], {"transforms": statics}, log_time=t0
@@ -116,20 +116,35 @@ def write_wrist_bag(path, folder, offset_s: float, seed: int) -> None:
             tf = {"transforms": robot.transforms(t_ns)}
             events.append((log, "/tf", s["tf2_msgs/TFMessage"], tf))
         frames = []
-        for k in range(80):
-            taken = 0.2 + k / 30.0 + rng.uniform(-0.002, 0.002)
+        for _ in range(80):
+            taken = 0.2 + len(frames) / 30.0 + rng.uniform(-0.002, 0.002)
             robot.set(NAMES, joints_at(taken))
-            pose = robot.link_pose("panda_hand") @ hand_eye
-            frames.append((taken, render_depth(pose)))
-        for events_ in sorted(events, key=lambda e: e[0]):
-            wr.write_message(events_[1], events_[2], events_[3], log_time=events_[0])
+            frames.append((taken, render(robot)))
+        for e in sorted(events, key=lambda e: e[0]):
+            wr.write_message(e[1], e[2], e[3], log_time=e[0])
         for taken, depth in frames:
             st = t0 + int(round((taken - offset_s) * 1e9))
             log = t0 + int(round(taken * 1e9)) + int(rng.uniform(10e6, 40e6))
-            rgb = np.full((H, W, 3), 128, np.uint8)
-            write_rgbd(wr, s, "/camera", "cam", st, rgb, depth, K, log_ns=max(log, st))
+            rgb = np.full((h, w, 3), 128, np.uint8)
+            write_rgbd(wr, s, "/camera", "cam", st, rgb, depth, k, log_ns=max(log, st))
         wr.finish()
     robot.close()
+
+
+def write_wrist_bag(path, folder, offset_s: float, seed: int) -> None:
+    """A RealSense on the hand (`write_sweep_bag`); the camera's stamp of a frame taken at t is
+    t − offset_s (the mapping's `stamp_offset_s = offset_s` corrects it)."""
+    # The optical frame 5 cm beside the hand, looking along its z (down at the table).
+    hand_eye = _matrix((0.05, 0.0, 0.04), (0.0, 0.0, 0.0, 1.0))
+    write_sweep_bag(
+        path,
+        folder,
+        offset_s,
+        seed,
+        [("panda_hand", "cam", hand_eye)],
+        lambda robot: render_depth(robot.link_pose("panda_hand") @ hand_eye),
+        (W, H, K),
+    )
 
 
 MEASURED = re.compile(
@@ -203,52 +218,18 @@ def render_arm_depth(robot, pose: np.ndarray) -> np.ndarray:
 
 
 def write_fixed_bag(path, folder, offset_s: float, seed: int) -> None:
-    """3 s of the arm's sweep seen by a still camera on a tripod (a static tf): its stamp of a
-    frame taken at t is t − offset_s, logged 10–40 ms after t."""
-    from mcap_ros2.writer import Writer
-
-    rng = np.random.default_rng(seed)
-    robot = PyBulletRobot(URDF.read_text(), folder)
+    """The arm's sweep seen by a still camera on a tripod (a static tf, `write_sweep_bag`): its
+    stamp of a frame taken at t is t − offset_s."""
     pose = fixed_camera_pose()
-    t0 = 10**9
-    with open(path, "wb") as f:
-        wr = Writer(f)
-        s = register_all(wr)
-        statics = [identity_tf("world", "panda_link0", t0), _tf("world", "cam", pose, t0)]
-        wr.write_message(
-            "/tf_static", s["tf2_msgs/TFMessage"], {"transforms": statics}, log_time=t0
-        )
-        events = []
-        for i in range(301):
-            t = i * 0.01
-            q = joints_at(t)
-            robot.set(NAMES, q)
-            t_ns = t0 + int(round(t * 1e9))
-            log = t_ns + int(rng.uniform(0, 1e6))
-            js = {
-                "header": {**stamp(t_ns), "frame_id": ""},
-                "name": NAMES,
-                "position": [float(x) for x in q],
-                "velocity": [],
-                "effort": [],
-            }
-            events.append((log, "/joint_states", s["sensor_msgs/JointState"], js))
-            tf = {"transforms": robot.transforms(t_ns)}
-            events.append((log, "/tf", s["tf2_msgs/TFMessage"], tf))
-        frames = []
-        for k in range(80):
-            taken = 0.2 + k / 30.0 + rng.uniform(-0.002, 0.002)
-            robot.set(NAMES, joints_at(taken))
-            frames.append((taken, render_arm_depth(robot, pose)))
-        for e in sorted(events, key=lambda e: e[0]):
-            wr.write_message(e[1], e[2], e[3], log_time=e[0])
-        for taken, depth in frames:
-            st = t0 + int(round((taken - offset_s) * 1e9))
-            log = t0 + int(round(taken * 1e9)) + int(rng.uniform(10e6, 40e6))
-            rgb = np.full((FH, FW, 3), 128, np.uint8)
-            write_rgbd(wr, s, "/camera", "cam", st, rgb, depth, FK, log_ns=max(log, st))
-        wr.finish()
-    robot.close()
+    write_sweep_bag(
+        path,
+        folder,
+        offset_s,
+        seed,
+        [("world", "cam", pose)],
+        lambda robot: render_arm_depth(robot, pose),
+        (FW, FH, FK),
+    )
 
 
 @pytest.mark.parametrize("offset_ms", [-40, 0, 15])

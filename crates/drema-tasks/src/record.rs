@@ -423,17 +423,8 @@ pub fn record_scan(instance: &TaskInstance, options: &ScanOptions) -> Result<Epi
     if options.wrist {
         return record_wrist_scan(instance, &scene, &view, options);
     }
-    let mut meta = metadata(instance);
-    meta.kind = EpisodeKind::Scan;
-    let mut episode = Episode::new(meta);
-    episode.robot_urdf = Some(instance.robot.urdf.clone());
-    episode.robot_description = Some(instance.robot.model.description.to_toml());
-    episode.steps.push(Step {
-        time_ns: 0,
-        joints: scene.joint_state(),
-        links: scene.link_poses().into_iter().collect(),
-        objects: scene.object_poses(),
-    });
+    let mut episode = scan_episode(instance);
+    episode.steps.push(still_step(&scene));
     let center = Point3::new(0.45, 0.0, 0.0);
     let items = view.items(&scene);
     let mut list = Vec::with_capacity(options.views + options.robot_views);
@@ -484,6 +475,26 @@ pub fn record_scan(instance: &TaskInstance, options: &ScanOptions) -> Result<Epi
     Ok(episode)
 }
 
+/// An empty `kind = scan` episode of `instance` with its robot's URDF and description attached.
+fn scan_episode(instance: &TaskInstance) -> Episode {
+    let mut meta = metadata(instance);
+    meta.kind = EpisodeKind::Scan;
+    let mut episode = Episode::new(meta);
+    episode.robot_urdf = Some(instance.robot.urdf.clone());
+    episode.robot_description = Some(instance.robot.model.description.to_toml());
+    episode
+}
+
+/// The one step of a scan whose robot stands still: `scene`'s joint, link and object state.
+fn still_step(scene: &Scene) -> Step {
+    Step {
+        time_ns: 0,
+        joints: scene.joint_state(),
+        links: scene.link_poses().into_iter().collect(),
+        objects: scene.object_poses(),
+    }
+}
+
 /// A fixed-camera scan: the policy rig's fixed cameras, `frames` frames each from where they
 /// stand (one rendering per camera, then each frame its own sensor noise, as a still camera
 /// records), the robot at rest (one step).
@@ -500,17 +511,8 @@ fn record_fixed_scan(
             problem: "a fixed-camera scan needs at least one frame per camera".into(),
         });
     }
-    let mut meta = metadata(instance);
-    meta.kind = EpisodeKind::Scan;
-    let mut episode = Episode::new(meta);
-    episode.robot_urdf = Some(instance.robot.urdf.clone());
-    episode.robot_description = Some(instance.robot.model.description.to_toml());
-    episode.steps.push(Step {
-        time_ns: 0,
-        joints: scene.joint_state(),
-        links: scene.link_poses().into_iter().collect(),
-        objects: scene.object_poses(),
-    });
+    let mut episode = scan_episode(instance);
+    episode.steps.push(still_step(scene));
     let items = view.items(scene);
     let rig = CameraRig::default();
     let mut index = 0u64;
@@ -567,11 +569,7 @@ fn record_wrist_scan(
     let rest_links: BTreeMap<String, Pose> = model.link_poses_for(&start).into_iter().collect();
     let t_hand_tcp =
         rest_links[wrist].inverse() * rest_links[&model.description.tcp.link] * model.tcp_offset;
-    let mut meta = metadata(instance);
-    meta.kind = EpisodeKind::Scan;
-    let mut episode = Episode::new(meta);
-    episode.robot_urdf = Some(instance.robot.urdf.clone());
-    episode.robot_description = Some(instance.robot.model.description.to_toml());
+    let mut episode = scan_episode(instance);
     let objects = scene.object_poses();
     let centre = Point3::new(0.45, 0.0, 0.0);
     let arm = model.arm_joint_names();

@@ -238,50 +238,13 @@ pub(crate) fn world_summary(dir: &Path, world: &WorldModel) -> String {
         );
     }
     for c in &m.build.still_cameras {
-        let _ = writeln!(
-            s,
-            "still      camera {}: {} frames from {} still pose{} merged into {} view{} (median depth)",
-            c.camera,
-            c.frames,
-            c.views,
-            if c.views == 1 { "" } else { "s" },
-            c.views,
-            if c.views == 1 { "" } else { "s" }
-        );
+        let _ = writeln!(s, "still      {}", c.summary());
     }
     for c in &m.build.camera_corrections {
-        let _ = writeln!(
-            s,
-            "camera     {} against the robot ({} pixels): correction {:.2} mm, {:.3}° (distance to its surface {:.2} → {:.2} mm RMS){}",
-            c.camera,
-            c.points,
-            c.distance * 1e3,
-            c.angle.to_degrees(),
-            c.rms_before * 1e3,
-            c.rms_after * 1e3,
-            if c.applied {
-                ", applied"
-            } else {
-                ", not applied"
-            }
-        );
+        let _ = writeln!(s, "camera     {}", c.summary());
     }
     if let Some(h) = &m.build.hand_eye {
-        let _ = writeln!(
-            s,
-            "hand–eye   {}: correction {:.2} mm, {:.3}° over {} view pairs (depth disagreement {:.2} → {:.2} mm RMS){}",
-            h.link,
-            h.distance * 1e3,
-            h.angle.to_degrees(),
-            h.pairs,
-            h.rms_before * 1e3,
-            h.rms_after * 1e3,
-            if h.applied {
-                ", applied"
-            } else {
-                ", not applied"
-            }
-        );
+        let _ = writeln!(s, "hand–eye   {}", h.summary());
     }
     if let Some(o) = &m.build.optimize {
         let _ = writeln!(

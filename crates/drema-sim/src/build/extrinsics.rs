@@ -9,11 +9,10 @@
 
 use drema_core::camera::CameraFrame;
 use drema_core::geometry::Pose;
-use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use nalgebra::{Matrix6, Point2, Point3, Translation3, UnitQuaternion, Vector3, Vector6};
 use rayon::prelude::*;
 
-use crate::robot::RobotModel;
+use crate::robot::{RobotModel, RobotSurface};
 
 use super::robot::RobotPostures;
 use super::views::View;
@@ -42,53 +41,6 @@ pub(super) struct ViewCorrection {
     pub points: usize,
 }
 
-/// The robot's visual surface at the first posture: a k-d tree of samples, their positions and
-/// outward normals (world frame).
-struct Surface {
-    tree: ImmutableKdTree<f64, 3>,
-    points: Vec<Point3<f64>>,
-    normals: Vec<Vector3<f64>>,
-}
-
-impl Surface {
-    fn new(model: &RobotModel, postures: &RobotPostures) -> Option<Self> {
-        let surfaces = crate::robot::link_surfaces(model, SPACING, 5).ok()?;
-        let links = &postures.first().links;
-        let (mut points, mut normals) = (Vec::new(), Vec::new());
-        for s in &surfaces {
-            let Some((_, pose)) = links.iter().find(|(n, _)| *n == s.link) else {
-                continue;
-            };
-            for sample in &s.samples {
-                points.push(pose * sample.position);
-                normals.push(pose * sample.normal);
-            }
-        }
-        let flat: Vec<[f64; 3]> = points.iter().map(|p| [p.x, p.y, p.z]).collect();
-        let tree = ImmutableKdTree::new_from_slice(&flat).ok()?;
-        (!points.is_empty()).then_some(Self {
-            tree,
-            points,
-            normals,
-        })
-    }
-
-    /// The nearest sample to `p` within `reach`: its point-to-plane residual and normal.
-    fn residual(&self, p: &Point3<f64>, reach: f64) -> Option<(f64, Vector3<f64>)> {
-        let nn = self
-            .tree
-            .query(&[p.x, p.y, p.z])
-            .nearest_one::<SquaredEuclidean<f64>>()
-            .execute();
-        if nn.distance > reach * reach {
-            return None;
-        }
-        let k = nn.item as usize;
-        let n = self.normals[k];
-        Some((n.dot(&(p - self.points[k])), n))
-    }
-}
-
 /// Refines each view's camera against the robot (see the module docs), for a scan whose robot
 /// stands still; `None` where the robot has no visual surface. Views with fewer than 300
 /// robot pixels are left out.
@@ -101,8 +53,10 @@ pub(super) fn refine_against_robot(
     if postures.moves() {
         return None;
     }
-    let surface = Surface::new(model, postures)?;
+    // The build's world frame is the robot's base frame (its base at the identity).
+    let surface = RobotSurface::new(model, SPACING).ok()?;
     let geometry = postures.first();
+    let joints = &geometry.joints;
     let out = views
         .par_iter()
         .enumerate()
@@ -131,13 +85,14 @@ pub(super) fn refine_against_robot(
             if local.len() < MIN_POINTS {
                 return None;
             }
+            let world =
+                |pose: &Pose| -> Vec<Point3<f64>> { local.iter().map(|p| pose * p).collect() };
             let rms = |pose: &Pose, reach: f64| -> Option<f64> {
-                let (s, n) = local.iter().fold((0.0, 0usize), |(s, n), p| {
-                    match surface.residual(&(pose * p), reach) {
-                        Some((r, _)) => (s + r * r, n + 1),
-                        None => (s, n),
-                    }
-                });
+                let r = surface.residuals(model, joints, &world(pose), reach);
+                let (s, n) = r
+                    .iter()
+                    .flatten()
+                    .fold((0.0, 0usize), |(s, n), r| (s + r * r, n + 1));
                 (n > 0).then(|| (s / n as f64).sqrt())
             };
             let start = v.camera.t_world_camera;
@@ -147,9 +102,12 @@ pub(super) fn refine_against_robot(
                 let reach = if it < 5 { REACH[0] } else { REACH[1] };
                 let (mut a, mut b) = (Matrix6::<f64>::zeros(), Vector6::<f64>::zeros());
                 let mut used = 0usize;
-                for p in &local {
-                    let q = pose * p;
-                    let Some((r, n)) = surface.residual(&q, reach) else {
+                let points = world(&pose);
+                for (q, near) in points
+                    .iter()
+                    .zip(surface.nearest(model, joints, &points, reach))
+                {
+                    let Some((r, n)) = near else {
                         continue;
                     };
                     // r + (q × n)·ω + n·t for a small world motion (ω, t) of the points.

@@ -32,6 +32,35 @@ use super::views::*;
 /// below this fraction of what it was.
 const MIN_HAND_EYE_GAIN: f64 = 0.97;
 
+/// A camera correction (`T_recorded⁻¹ · T_refined`, camera frame) as world.json records it, and
+/// whether it is applied: when it is a correction at all (over 0.3 mm or 0.03°) and the RMS
+/// disagreement `rms` (before, after) falls below [`MIN_HAND_EYE_GAIN`] of what it was — under
+/// RealSense-like noise (5.4 mm RMS between views) a 0.4 % gain came with a rotation 0.17° off
+/// the truth.
+struct Judged {
+    translation: [f64; 3],
+    rpy: [f64; 3],
+    distance: f64,
+    angle: f64,
+    applied: bool,
+}
+
+impl Judged {
+    fn of(correction: &Pose, rms: (f64, f64)) -> Self {
+        let t = correction.translation.vector;
+        let (r, p, y) = correction.rotation.euler_angles();
+        let (distance, angle) = (t.norm(), correction.rotation.angle());
+        Self {
+            translation: [t.x, t.y, t.z],
+            rpy: [r, p, y],
+            distance,
+            angle,
+            applied: (distance > 3e-4 || angle > 0.03f64.to_radians())
+                && rms.1 < MIN_HAND_EYE_GAIN * rms.0,
+        }
+    }
+}
+
 /// Fewer views than this is a few-view scan (three or four fixed cameras), warned about.
 const FEW_VIEWS: usize = 8;
 
@@ -59,22 +88,7 @@ pub fn build(
     let (scan, merged) = merge_still_frames(scan);
     let scan = scan.as_ref();
     for m in &merged {
-        if m.views < m.frames {
-            say(
-                BuildStage::Views,
-                0,
-                1,
-                format!(
-                    "camera {}: {} frames from {} still pose{} merged into {} view{} (median depth)",
-                    m.camera,
-                    m.frames,
-                    m.views,
-                    if m.views == 1 { "" } else { "s" },
-                    m.views,
-                    if m.views == 1 { "" } else { "s" }
-                ),
-            );
-        }
+        say(BuildStage::Views, 0, 1, m.summary());
     }
     // Merged views are each a consensus of several frames: a one-frame error (a flying pixel,
     // a segmenter's blob) is already voted out, and with three or four cameras a surface that
@@ -87,11 +101,7 @@ pub fn build(
         min_object_views: options.min_object_views.min(2),
         ..options.clone()
     };
-    let options = if merged.iter().any(|m| m.views < m.frames) {
-        &few
-    } else {
-        options
-    };
+    let options = if !merged.is_empty() { &few } else { options };
 
     // 1. Views.
     let views = collect_views(scan, &file, options)?;
@@ -157,57 +167,30 @@ pub fn build(
     let mut hand_eye_record = None;
     let views: Vec<View> = match &refined {
         Some((cameras, found)) => {
-            let t = found.correction.translation.vector;
-            let (r, p, y) = found.correction.rotation.euler_angles();
-            let distance = t.norm();
-            let angle = found.correction.rotation.angle();
-            // Applied when it is a correction at all and the views agree better by more than
-            // the noise's wobble: under RealSense-like noise (5.4 mm RMS between views) a
-            // 0.4 % gain came with a rotation 0.17° off the truth.
-            let applied = (distance > 3e-4 || angle > 0.03f64.to_radians())
-                && found.rms.1 < MIN_HAND_EYE_GAIN * found.rms.0;
+            let j = Judged::of(&found.correction, found.rms);
+            let record = crate::world::HandEyeRecord {
+                link: found.link.clone(),
+                translation: j.translation,
+                rpy: j.rpy,
+                distance: j.distance,
+                angle: j.angle,
+                rms_before: found.rms.0,
+                rms_after: found.rms.1,
+                pairs: found.pairs,
+                applied: j.applied,
+            };
             say(
                 BuildStage::Views,
                 1,
                 1,
-                format!(
-                    "hand–eye ({}) against {} view pairs: correction {:.2} mm, {:.3}° \
-                     (depth disagreement {:.2} → {:.2} mm RMS){}",
-                    found.link,
-                    found.pairs,
-                    distance * 1e3,
-                    angle.to_degrees(),
-                    found.rms.0 * 1e3,
-                    found.rms.1 * 1e3,
-                    if applied {
-                        ", applied"
-                    } else {
-                        ": within the noise, not applied"
-                    }
-                ),
+                format!("hand–eye {}", record.summary()),
             );
-            hand_eye_record = Some(crate::world::HandEyeRecord {
-                link: found.link.clone(),
-                translation: [t.x, t.y, t.z],
-                rpy: [r, p, y],
-                distance,
-                angle,
-                rms_before: found.rms.0,
-                rms_after: found.rms.1,
-                pairs: found.pairs,
-                applied,
-            });
-            if applied {
+            hand_eye_record = Some(record);
+            if j.applied {
                 views
-                    .iter()
+                    .into_iter()
                     .zip(cameras)
-                    .map(|(v, c)| View {
-                        time_ns: v.time_ns,
-                        camera: c,
-                        rgb: v.rgb,
-                        depth: v.depth,
-                        mask: v.mask,
-                    })
+                    .map(|(v, camera)| View { camera, ..v })
                     .collect()
             } else {
                 views
@@ -232,43 +215,26 @@ pub fn build(
     let mut camera_corrections = Vec::new();
     let mut applied_to: Vec<Option<&CameraFrame>> = vec![None; views.len()];
     for f in &found {
-        let t = f.correction.translation.vector;
-        let (r, p, y) = f.correction.rotation.euler_angles();
-        let (distance, angle) = (t.norm(), f.correction.rotation.angle());
-        let applied = (distance > 3e-4 || angle > 0.03f64.to_radians())
-            && f.rms.1 < MIN_HAND_EYE_GAIN * f.rms.0;
-        let name = &views[f.view].camera.name;
+        let j = Judged::of(&f.correction, f.rms);
+        let record = crate::world::CameraCorrectionRecord {
+            camera: views[f.view].camera.name.clone(),
+            translation: j.translation,
+            rpy: j.rpy,
+            distance: j.distance,
+            angle: j.angle,
+            rms_before: f.rms.0,
+            rms_after: f.rms.1,
+            points: f.points,
+            applied: j.applied,
+        };
         say(
             BuildStage::Views,
             1,
             1,
-            format!(
-                "camera {name} against the robot ({} pixels): correction {:.2} mm, {:.3}° \
-                 (distance to its surface {:.2} → {:.2} mm RMS){}",
-                f.points,
-                distance * 1e3,
-                angle.to_degrees(),
-                f.rms.0 * 1e3,
-                f.rms.1 * 1e3,
-                if applied {
-                    ", applied"
-                } else {
-                    ": within the noise, not applied"
-                }
-            ),
+            format!("camera {}", record.summary()),
         );
-        camera_corrections.push(crate::world::CameraCorrectionRecord {
-            camera: name.clone(),
-            translation: [t.x, t.y, t.z],
-            rpy: [r, p, y],
-            distance,
-            angle,
-            rms_before: f.rms.0,
-            rms_after: f.rms.1,
-            points: f.points,
-            applied,
-        });
-        if applied {
+        camera_corrections.push(record);
+        if j.applied {
             applied_to[f.view] = Some(&f.camera);
         }
     }
@@ -515,15 +481,7 @@ pub fn build(
             optimize: optimized,
             hand_eye: hand_eye_record,
             camera_corrections,
-            still_cameras: merged
-                .iter()
-                .filter(|m| m.views < m.frames)
-                .map(|m| crate::world::StillCameraRecord {
-                    camera: m.camera.clone(),
-                    frames: m.frames,
-                    views: m.views,
-                })
-                .collect(),
+            still_cameras: merged,
         },
     };
     let mut world = WorldModel {

@@ -10,23 +10,14 @@ use std::borrow::Cow;
 use drema_core::episode::{CameraObservation, Episode};
 use drema_core::image::{DepthImage, MaskImage, RgbImage};
 
+use crate::world::StillCameraRecord;
+
 /// Two frames are from one pose within this, metres and radians.
 const SAME_PLACE_M: f64 = 1e-3;
 /// See `SAME_PLACE_M` (0.1°).
 const SAME_ANGLE_RAD: f64 = 0.001_745;
 /// Joint positions that differ by less than this are the same posture, radians or metres.
 const SAME_JOINTS: f64 = 1e-3;
-
-/// What merging did to one camera.
-#[derive(Debug, Clone, PartialEq)]
-pub(super) struct Merged {
-    /// The camera.
-    pub camera: String,
-    /// Frames it had and views they became.
-    pub frames: usize,
-    /// See `frames`.
-    pub views: usize,
-}
 
 /// Whether `o` has colour and depth (and a mask, if any) at its camera's size.
 fn fits(o: &CameraObservation) -> bool {
@@ -42,9 +33,10 @@ fn fits(o: &CameraObservation) -> bool {
             .is_none_or(|i| (i.width(), i.height()) == size)
 }
 
-/// `scan` with every run of still frames merged into one view (see the module docs), and what
-/// was merged; the scan itself (borrowed) when no camera has two frames from one pose.
-pub(super) fn merge_still_frames(scan: &Episode) -> (Cow<'_, Episode>, Vec<Merged>) {
+/// `scan` with every run of still frames merged into one view (see the module docs), and the
+/// cameras that had frames merged; the scan itself (borrowed) when no camera has two frames
+/// from one pose.
+pub(super) fn merge_still_frames(scan: &Episode) -> (Cow<'_, Episode>, Vec<StillCameraRecord>) {
     let posture = |time: u64| {
         scan.steps
             .iter()
@@ -100,11 +92,13 @@ pub(super) fn merge_still_frames(scan: &Episode) -> (Cow<'_, Episode>, Vec<Merge
             .iter()
             .map(|r| merge(&list[r.clone()]).unwrap_or_else(|| list[r.start].clone()))
             .collect();
-        report.push(Merged {
-            camera: name.clone(),
-            frames: list.len(),
-            views: views.len(),
-        });
+        if views.len() < list.len() {
+            report.push(StillCameraRecord {
+                camera: name.clone(),
+                frames: list.len(),
+                views: views.len(),
+            });
+        }
         merged.observations.insert(name.clone(), views);
     }
     (Cow::Owned(merged), report)

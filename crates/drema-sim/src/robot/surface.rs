@@ -70,6 +70,21 @@ impl RobotSurface {
         points: &[Point3<f64>],
         reach: f64,
     ) -> Vec<Option<f64>> {
+        self.nearest(model, joints, points, reach)
+            .into_iter()
+            .map(|n| n.map(|(r, _)| r))
+            .collect()
+    }
+
+    /// [`residuals`](Self::residuals) with the nearest sample's outward unit normal (base-link
+    /// frame) beside each: what a point-to-plane fit against the robot needs.
+    pub fn nearest(
+        &self,
+        model: &RobotModel,
+        joints: &JointState,
+        points: &[Point3<f64>],
+        reach: f64,
+    ) -> Vec<Option<(f64, Vector3<f64>)>> {
         let poses = model.link_poses_for(joints);
         let posed: Vec<(&LinkSamples, nalgebra::Isometry3<f64>)> = self
             .links
@@ -78,15 +93,15 @@ impl RobotSurface {
                 poses
                     .iter()
                     .find(|(n, _)| *n == l.link)
-                    .map(|(_, p)| (l, p.inverse()))
+                    .map(|(_, p)| (l, *p))
             })
             .collect();
         points
             .par_iter()
             .map(|p| {
-                let mut best: Option<(f64, f64)> = None;
-                for (l, to_link) in &posed {
-                    let q = to_link * p;
+                let mut best: Option<(f64, f64, Vector3<f64>)> = None;
+                for (l, t_base_link) in &posed {
+                    let q = t_base_link.inverse_transform_point(p);
                     if (q - l.centre).norm() - l.radius > reach {
                         continue;
                     }
@@ -95,13 +110,15 @@ impl RobotSurface {
                         .query(&[q.x, q.y, q.z])
                         .nearest_one::<SquaredEuclidean<f64>>()
                         .execute();
-                    if nn.distance > reach * reach || best.is_some_and(|(d, _)| d <= nn.distance) {
+                    if nn.distance > reach * reach || best.is_some_and(|(d, _, _)| d <= nn.distance)
+                    {
                         continue;
                     }
                     let k = nn.item as usize;
-                    best = Some((nn.distance, l.normals[k].dot(&(q - l.points[k]))));
+                    let n = l.normals[k];
+                    best = Some((nn.distance, n.dot(&(q - l.points[k])), t_base_link * n));
                 }
-                best.map(|(_, r)| r)
+                best.map(|(_, r, n)| (r, n))
             })
             .collect()
     }

@@ -322,6 +322,59 @@ pub struct HandEyeRecord {
     pub applied: bool,
 }
 
+fn applied(applied: bool) -> &'static str {
+    if applied {
+        ", applied"
+    } else {
+        ", not applied"
+    }
+}
+
+impl HandEyeRecord {
+    /// One line for people: the link, the correction, the views' disagreement before and
+    /// after, and whether it was applied.
+    pub fn summary(&self) -> String {
+        format!(
+            "{}: correction {:.2} mm, {:.3}° over {} view pairs (depth disagreement {:.2} → {:.2} mm RMS){}",
+            self.link,
+            self.distance * 1e3,
+            self.angle.to_degrees(),
+            self.pairs,
+            self.rms_before * 1e3,
+            self.rms_after * 1e3,
+            applied(self.applied)
+        )
+    }
+}
+
+impl CameraCorrectionRecord {
+    /// One line for people: the camera, the correction, its robot pixels' distance to the
+    /// robot's surface before and after, and whether it was applied.
+    pub fn summary(&self) -> String {
+        format!(
+            "{} against the robot ({} pixels): correction {:.2} mm, {:.3}° (distance to its surface {:.2} → {:.2} mm RMS){}",
+            self.camera,
+            self.points,
+            self.distance * 1e3,
+            self.angle.to_degrees(),
+            self.rms_before * 1e3,
+            self.rms_after * 1e3,
+            applied(self.applied)
+        )
+    }
+}
+
+impl StillCameraRecord {
+    /// One line for people: the camera's frames and the views they became.
+    pub fn summary(&self) -> String {
+        let s = if self.views == 1 { "" } else { "s" };
+        format!(
+            "camera {}: {} frames from {} still pose{s} merged into {} view{s} (median depth)",
+            self.camera, self.frames, self.views, self.views
+        )
+    }
+}
+
 /// What the photometric optimisation of a build did and measured.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

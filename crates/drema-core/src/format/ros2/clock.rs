@@ -188,13 +188,7 @@ pub(super) fn estimate(
     };
     let offset_s = refine(None)?;
     let blocks: Vec<f64> = (0..BLOCKS).filter_map(|b| refine(Some(b))).collect();
-    let uncertainty_s = if blocks.len() >= 2 {
-        let m = blocks.iter().sum::<f64>() / blocks.len() as f64;
-        let var = blocks.iter().map(|b| (b - m).powi(2)).sum::<f64>() / (blocks.len() - 1) as f64;
-        (var / blocks.len() as f64).sqrt()
-    } else {
-        f64::INFINITY
-    };
+    let uncertainty_s = standard_error(&blocks);
     Some(ClockEstimate {
         camera: camera.to_string(),
         offset_s,
@@ -335,17 +329,14 @@ pub(super) fn estimate_still(
     };
     let search = |centre: i64, step: i64, count: i64, wanted: &(dyn Fn(usize) -> bool + Sync)| {
         (-count..=count)
-            .filter_map(|s| {
-                let d = centre + s * step;
-                (d.abs() <= (SEARCH_S * 1e9) as i64 + step).then_some(())?;
-                Some((d, score(d, wanted)?))
-            })
+            .map(|s| centre + s * step)
+            .filter(|d| d.abs() <= (SEARCH_S * 1e9) as i64 + step)
+            .filter_map(|d| Some((d, score(d, wanted)?)))
             .min_by(|a, b| a.1.total_cmp(&b.1))
             .map(|(d, _)| d)
     };
     let all = |_: usize| true;
-    let coarse = search(0, 5_000_000, 20, &all)?;
-    let mut best = coarse;
+    let mut best = search(0, 5_000_000, 20, &all)?;
     for step in [1_000_000i64, 200_000] {
         best = search(best, step, 5, &all)?;
     }
@@ -378,13 +369,7 @@ pub(super) fn estimate_still(
             Some(c as f64 * 1e-9)
         })
         .collect();
-    let uncertainty_s = if blocks.len() >= 2 {
-        let m = blocks.iter().sum::<f64>() / blocks.len() as f64;
-        let var = blocks.iter().map(|b| (b - m).powi(2)).sum::<f64>() / (blocks.len() - 1) as f64;
-        (var / blocks.len() as f64).sqrt()
-    } else {
-        f64::INFINITY
-    };
+    let uncertainty_s = standard_error(&blocks);
     Some(ClockEstimate {
         camera: camera.to_string(),
         offset_s: best as f64 * 1e-9,
@@ -392,4 +377,14 @@ pub(super) fn estimate_still(
         pairs: n,
         method: "the arm's depth on the URDF's surface at the joint states (a still camera)".into(),
     })
+}
+
+/// The standard error of the mean of the blocks' estimates (infinite from fewer than two).
+fn standard_error(blocks: &[f64]) -> f64 {
+    if blocks.len() < 2 {
+        return f64::INFINITY;
+    }
+    let m = blocks.iter().sum::<f64>() / blocks.len() as f64;
+    let var = blocks.iter().map(|b| (b - m).powi(2)).sum::<f64>() / (blocks.len() - 1) as f64;
+    (var / blocks.len() as f64).sqrt()
 }
